@@ -1,0 +1,3 @@
+//! Robot kinematics: forward kinematics from joint states (TCP pose in the base frame).
+
+pub mod ur;

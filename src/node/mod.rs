@@ -1,0 +1,1 @@
+//! Node decision logic (no ROS types).
