@@ -1,1 +1,246 @@
+//! `sensor_msgs/PointCloud2` payload → [`PointCloud`], trusting nothing in the header.
+//!
+//! Fields are found by name and offset; xyz may be FLOAT32 or FLOAT64; colour may be a packed
+//! `rgb`/`rgba` FLOAT32 (PCL's packing: the float's bits are `0x00RRGGBB`) or UINT32, or separate
+//! `r`, `g`, `b` UINT8 fields. Any point_step/row_step is honoured, as is the big-endian flag.
+//! Non-finite points are dropped whatever `is_dense` says.
 
+use thiserror::Error;
+
+use super::{Grid, PointCloud};
+
+/// PointField datatypes (sensor_msgs/PointField constants).
+pub mod datatype {
+    pub const INT8: u8 = 1;
+    pub const UINT8: u8 = 2;
+    pub const INT16: u8 = 3;
+    pub const UINT16: u8 = 4;
+    pub const INT32: u8 = 5;
+    pub const UINT32: u8 = 6;
+    pub const FLOAT32: u8 = 7;
+    pub const FLOAT64: u8 = 8;
+
+    /// Size in bytes of one element, or `None` for an unknown datatype.
+    pub fn size(dt: u8) -> Option<usize> {
+        match dt {
+            INT8 | UINT8 => Some(1),
+            INT16 | UINT16 => Some(2),
+            INT32 | UINT32 | FLOAT32 => Some(4),
+            FLOAT64 => Some(8),
+            _ => None,
+        }
+    }
+}
+
+/// One `sensor_msgs/PointField`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FieldDesc {
+    pub name: String,
+    pub offset: u32,
+    pub datatype: u8,
+    pub count: u32,
+}
+
+/// The parts of a `sensor_msgs/PointCloud2` the decoder reads, without ROS types.
+#[derive(Debug, Clone, Copy)]
+pub struct RawCloud<'a> {
+    pub frame_id: &'a str,
+    pub stamp_ns: i64,
+    pub height: u32,
+    pub width: u32,
+    pub fields: &'a [FieldDesc],
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: &'a [u8],
+}
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CloudError {
+    #[error("cloud frame_id is '{got}' but the node works in '{expected}' (publish the cloud calibrated into the base frame)")]
+    WrongFrame { got: String, expected: String },
+    #[error("empty cloud (width {width} x height {height})")]
+    Empty { width: u32, height: u32 },
+    #[error("cloud has no '{0}' field")]
+    MissingField(&'static str),
+    #[error("field '{name}' has unsupported datatype {datatype} (x/y/z need FLOAT32 or FLOAT64; rgb/rgba FLOAT32 or UINT32; r/g/b UINT8)")]
+    UnsupportedDatatype { name: String, datatype: u8 },
+    #[error("field '{name}' (offset {offset}, {size} bytes) does not fit in point_step {point_step}")]
+    FieldOutsidePoint { name: String, offset: u32, size: usize, point_step: u32 },
+    #[error("point_step is 0")]
+    ZeroPointStep,
+    #[error("row_step {row_step} is smaller than width {width} x point_step {point_step}")]
+    RowStepTooSmall { row_step: u32, width: u32, point_step: u32 },
+    #[error("data holds {got} bytes but row_step {row_step} x height {height} needs {needed}")]
+    Truncated { got: usize, needed: u64, row_step: u32, height: u32 },
+    #[error("no finite point in the cloud ({total} points, all NaN/inf)")]
+    NoFinitePoints { total: u64 },
+}
+
+#[derive(Clone, Copy)]
+enum Scalar {
+    F32(usize),
+    F64(usize),
+}
+
+#[derive(Clone, Copy)]
+enum Color {
+    None,
+    Packed(usize),
+    Separate(usize, usize, usize),
+}
+
+fn find<'a>(fields: &'a [FieldDesc], name: &str) -> Option<&'a FieldDesc> {
+    fields.iter().find(|f| f.name == name && f.count >= 1)
+}
+
+fn check_fits(f: &FieldDesc, size: usize, point_step: u32) -> Result<usize, CloudError> {
+    let end = f.offset as u64 + size as u64;
+    if end > point_step as u64 {
+        return Err(CloudError::FieldOutsidePoint {
+            name: f.name.clone(),
+            offset: f.offset,
+            size,
+            point_step,
+        });
+    }
+    Ok(f.offset as usize)
+}
+
+fn coord(fields: &[FieldDesc], name: &'static str, point_step: u32) -> Result<Scalar, CloudError> {
+    let f = find(fields, name).ok_or(CloudError::MissingField(name))?;
+    match f.datatype {
+        datatype::FLOAT32 => Ok(Scalar::F32(check_fits(f, 4, point_step)?)),
+        datatype::FLOAT64 => Ok(Scalar::F64(check_fits(f, 8, point_step)?)),
+        dt => Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: dt }),
+    }
+}
+
+fn color(fields: &[FieldDesc], point_step: u32) -> Result<Color, CloudError> {
+    if let Some(f) = find(fields, "rgb").or_else(|| find(fields, "rgba")) {
+        return match f.datatype {
+            datatype::FLOAT32 | datatype::UINT32 => Ok(Color::Packed(check_fits(f, 4, point_step)?)),
+            dt => Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: dt }),
+        };
+    }
+    match (find(fields, "r"), find(fields, "g"), find(fields, "b")) {
+        (Some(r), Some(g), Some(b)) => {
+            for f in [r, g, b] {
+                if f.datatype != datatype::UINT8 {
+                    return Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: f.datatype });
+                }
+            }
+            Ok(Color::Separate(
+                check_fits(r, 1, point_step)?,
+                check_fits(g, 1, point_step)?,
+                check_fits(b, 1, point_step)?,
+            ))
+        }
+        _ => Ok(Color::None),
+    }
+}
+
+#[inline]
+fn read_u32(p: &[u8], off: usize, big: bool) -> u32 {
+    let b = [p[off], p[off + 1], p[off + 2], p[off + 3]];
+    if big {
+        u32::from_be_bytes(b)
+    } else {
+        u32::from_le_bytes(b)
+    }
+}
+
+#[inline]
+fn read_scalar(p: &[u8], s: Scalar, big: bool) -> f64 {
+    match s {
+        Scalar::F32(off) => f32::from_bits(read_u32(p, off, big)) as f64,
+        Scalar::F64(off) => {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&p[off..off + 8]);
+            if big {
+                f64::from_be_bytes(b)
+            } else {
+                f64::from_le_bytes(b)
+            }
+        }
+    }
+}
+
+/// Strips one leading '/', which ROS 1 tools still write.
+fn canonical_frame(frame: &str) -> &str {
+    frame.strip_prefix('/').unwrap_or(frame)
+}
+
+/// Decodes and validates a cloud that must be expressed in `expected_frame`.
+pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<PointCloud, CloudError> {
+    if canonical_frame(raw.frame_id) != canonical_frame(expected_frame) {
+        return Err(CloudError::WrongFrame { got: raw.frame_id.to_string(), expected: expected_frame.to_string() });
+    }
+    if raw.width == 0 || raw.height == 0 {
+        return Err(CloudError::Empty { width: raw.width, height: raw.height });
+    }
+    if raw.point_step == 0 {
+        return Err(CloudError::ZeroPointStep);
+    }
+    let x = coord(raw.fields, "x", raw.point_step)?;
+    let y = coord(raw.fields, "y", raw.point_step)?;
+    let z = coord(raw.fields, "z", raw.point_step)?;
+    let col = color(raw.fields, raw.point_step)?;
+
+    let min_row = raw.width as u64 * raw.point_step as u64;
+    if (raw.row_step as u64) < min_row {
+        return Err(CloudError::RowStepTooSmall { row_step: raw.row_step, width: raw.width, point_step: raw.point_step });
+    }
+    // The last row only needs width*point_step bytes, but REP/rclpy always send row_step*height:
+    // demanding the full size catches truncation early and precisely.
+    let needed = raw.row_step as u64 * raw.height as u64;
+    if (raw.data.len() as u64) < needed {
+        return Err(CloudError::Truncated { got: raw.data.len(), needed, row_step: raw.row_step, height: raw.height });
+    }
+
+    let (w, h) = (raw.width as usize, raw.height as usize);
+    let (ps, rs) = (raw.point_step as usize, raw.row_step as usize);
+    let big = raw.is_bigendian;
+    let organized = h > 1;
+    let total = w * h;
+    let mut xyz = Vec::with_capacity(total);
+    let mut rgb = Vec::with_capacity(total);
+    let mut pixel = if organized { Vec::with_capacity(total) } else { Vec::new() };
+
+    for row in 0..h {
+        let row_bytes = &raw.data[row * rs..row * rs + w * ps];
+        for (colidx, p) in row_bytes.chunks_exact(ps).enumerate() {
+            let (px, py, pz) = (read_scalar(p, x, big), read_scalar(p, y, big), read_scalar(p, z, big));
+            let (fx, fy, fz) = (px as f32, py as f32, pz as f32);
+            // Cast first: a finite f64 beyond f32's range becomes inf and is dropped too.
+            if !(fx.is_finite() && fy.is_finite() && fz.is_finite()) {
+                continue;
+            }
+            xyz.push([fx, fy, fz]);
+            rgb.push(match col {
+                Color::None => [0, 0, 0],
+                Color::Packed(off) => {
+                    let v = read_u32(p, off, big);
+                    [((v >> 16) & 0xff) as u8, ((v >> 8) & 0xff) as u8, (v & 0xff) as u8]
+                }
+                Color::Separate(r, g, b) => [p[r], p[g], p[b]],
+            });
+            if organized {
+                pixel.push((row * w + colidx) as u32);
+            }
+        }
+    }
+    if xyz.is_empty() {
+        return Err(CloudError::NoFinitePoints { total: total as u64 });
+    }
+    Ok(PointCloud {
+        xyz,
+        rgb,
+        grid: organized.then(|| Grid { height: h, width: w, pixel }),
+        frame_id: canonical_frame(raw.frame_id).to_string(),
+        stamp_ns: raw.stamp_ns,
+    })
+}
+
+#[cfg(test)]
+mod tests;
