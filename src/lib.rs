@@ -12,3 +12,4 @@ pub mod node;
 pub mod policy;
 pub mod pose;
 pub mod ros;
+pub mod text;

@@ -1,0 +1,34 @@
+//! Frozen pretrained text encoders that turn an instruction into per-token features.
+//!
+//! The policy only sees the [`LanguageEncoder`] trait; implementations load their weights from
+//! a local directory (no network access at run time).
+
+use thiserror::Error;
+
+/// Per-token features of one instruction: `n_tokens` rows of `dim` numbers, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TokenFeatures {
+    pub n_tokens: usize,
+    pub dim: usize,
+    pub data: Vec<f32>,
+}
+
+#[derive(Debug, Error)]
+pub enum TextError {
+    #[error("text encoder directory {path}: {reason}")]
+    Load { path: String, reason: String },
+    #[error("tokenizer: {0}")]
+    Tokenizer(String),
+    #[error("empty instruction")]
+    Empty,
+}
+
+/// A frozen text encoder. Implementations cache features per instruction string.
+pub trait LanguageEncoder: Send {
+    /// Width of each token feature.
+    fn dim(&self) -> usize;
+    /// Token features for `text` (including special tokens such as [CLS]/[SEP]).
+    fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError>;
+    /// E.g. "all-MiniLM-L6-v2 (/path)".
+    fn describe(&self) -> String;
+}
