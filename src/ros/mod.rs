@@ -1,1 +1,4 @@
-//! ROS 2 wiring.
+//! ROS 2 wiring (ros2-client): message structs, conversions to the core types, and the node.
+
+pub mod convert;
+pub mod msgs;

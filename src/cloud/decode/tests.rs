@@ -1,1 +1,139 @@
+use super::*;
+use proptest::prelude::*;
 
+fn f(name: &str, offset: u32, dt: u8) -> FieldDesc {
+    FieldDesc { name: name.into(), offset, datatype: dt, count: 1 }
+}
+
+fn xyzrgb_fields() -> Vec<FieldDesc> {
+    vec![f("x", 0, datatype::FLOAT32), f("y", 4, datatype::FLOAT32), f("z", 8, datatype::FLOAT32), f("rgb", 12, datatype::FLOAT32)]
+}
+
+fn pack(points: &[([f32; 3], [u8; 3])], big: bool) -> Vec<u8> {
+    let mut data = Vec::new();
+    for (p, c) in points {
+        let rgb = ((c[0] as u32) << 16) | ((c[1] as u32) << 8) | c[2] as u32;
+        for v in [p[0].to_bits(), p[1].to_bits(), p[2].to_bits(), rgb] {
+            data.extend_from_slice(&if big { v.to_be_bytes() } else { v.to_le_bytes() });
+        }
+    }
+    data
+}
+
+fn raw<'a>(fields: &'a [FieldDesc], data: &'a [u8], w: u32, h: u32, ps: u32) -> RawCloud<'a> {
+    RawCloud { frame_id: "base_link", stamp_ns: 7, height: h, width: w, fields, is_bigendian: false, point_step: ps, row_step: w * ps, data }
+}
+
+#[test]
+fn decodes_organized_cloud_dropping_nan_and_keeping_pixels() {
+    let nan = f32::NAN;
+    let pts = [([0.1, 0.2, 0.3], [255, 0, 0]), ([nan, nan, nan], [0, 0, 0]), ([1.0, 2.0, 3.0], [1, 2, 3]), ([f32::INFINITY, 0.0, 0.0], [9, 9, 9])];
+    let data = pack(&pts, false);
+    let fields = xyzrgb_fields();
+    let c = decode_point_cloud(&raw(&fields, &data, 2, 2, 16), "base_link").unwrap();
+    assert_eq!(c.xyz, vec![[0.1, 0.2, 0.3], [1.0, 2.0, 3.0]]);
+    assert_eq!(c.rgb, vec![[255, 0, 0], [1, 2, 3]]);
+    let g = c.grid.unwrap();
+    assert_eq!((g.height, g.width), (2, 2));
+    assert_eq!(g.pixel, vec![0, 2]);
+    assert_eq!(c.stamp_ns, 7);
+}
+
+#[test]
+fn honours_big_endian_and_padding_in_point_and_row_step() {
+    let pts = [([0.5, -0.5, 0.25], [10, 20, 30]), ([1.5, 2.5, 3.5], [40, 50, 60])];
+    let packed = pack(&pts, true);
+    // point_step 20 (4 bytes padding), row_step 48 (8 bytes row padding), 1 row of 2 points.
+    let mut data = Vec::new();
+    for chunk in packed.chunks(16) {
+        data.extend_from_slice(chunk);
+        data.extend_from_slice(&[0xAB; 4]);
+    }
+    data.extend_from_slice(&[0xCD; 8]);
+    let fields = xyzrgb_fields();
+    let r = RawCloud { is_bigendian: true, row_step: 48, ..raw(&fields, &data, 2, 1, 20) };
+    let c = decode_point_cloud(&r, "base_link").unwrap();
+    assert_eq!(c.xyz, vec![[0.5, -0.5, 0.25], [1.5, 2.5, 3.5]]);
+    assert_eq!(c.rgb, vec![[10, 20, 30], [40, 50, 60]]);
+    assert!(c.grid.is_none(), "height 1 is unorganized");
+}
+
+#[test]
+fn float64_xyz_and_separate_rgb_bytes() {
+    let fields = vec![f("x", 0, datatype::FLOAT64), f("y", 8, datatype::FLOAT64), f("z", 16, datatype::FLOAT64), f("r", 24, datatype::UINT8), f("g", 25, datatype::UINT8), f("b", 26, datatype::UINT8)];
+    let mut data = Vec::new();
+    for v in [1.25f64, -2.0, 0.125] {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    data.extend_from_slice(&[7, 8, 9, 0]);
+    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 28), "base_link").unwrap();
+    assert_eq!(c.xyz, vec![[1.25, -2.0, 0.125]]);
+    assert_eq!(c.rgb, vec![[7, 8, 9]]);
+}
+
+#[test]
+fn fields_found_by_name_not_position() {
+    // z first, then rgba, then x, y: offsets decide, not order.
+    let fields = vec![f("z", 0, datatype::FLOAT32), f("rgba", 4, datatype::UINT32), f("x", 8, datatype::FLOAT32), f("y", 12, datatype::FLOAT32)];
+    let mut data = Vec::new();
+    for v in [3.0f32.to_bits(), 0x00112233, 1.0f32.to_bits(), 2.0f32.to_bits()] {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 16), "base_link").unwrap();
+    assert_eq!(c.xyz, vec![[1.0, 2.0, 3.0]]);
+    assert_eq!(c.rgb, vec![[0x11, 0x22, 0x33]]);
+}
+
+#[test]
+fn precise_errors() {
+    let fields = xyzrgb_fields();
+    let data = pack(&[([0.0, 0.0, 0.0], [0, 0, 0]); 4], false);
+    let wrong_frame = RawCloud { frame_id: "camera_link", ..raw(&fields, &data, 2, 2, 16) };
+    assert!(matches!(decode_point_cloud(&wrong_frame, "base_link"), Err(CloudError::WrongFrame { .. })));
+    assert!(decode_point_cloud(&RawCloud { frame_id: "/base_link", ..raw(&fields, &data, 2, 2, 16) }, "base_link").is_ok());
+    assert!(matches!(decode_point_cloud(&raw(&fields, &data, 0, 2, 16), "base_link"), Err(CloudError::Empty { .. })));
+    assert_eq!(decode_point_cloud(&raw(&fields[1..], &data, 2, 2, 16), "base_link"), Err(CloudError::MissingField("x")));
+    assert_eq!(decode_point_cloud(&raw(&fields, &data[..60], 2, 2, 16), "base_link"), Err(CloudError::Truncated { got: 60, needed: 64, row_step: 32, height: 2 }));
+    // point_step too small for the rgb field at offset 12.
+    assert!(matches!(decode_point_cloud(&raw(&fields, &data, 2, 2, 12), "base_link"), Err(CloudError::FieldOutsidePoint { .. })));
+    let int_x = vec![f("x", 0, datatype::INT16), f("y", 4, datatype::FLOAT32), f("z", 8, datatype::FLOAT32)];
+    assert!(matches!(decode_point_cloud(&raw(&int_x, &data, 2, 2, 16), "base_link"), Err(CloudError::UnsupportedDatatype { .. })));
+    let nan = pack(&[([f32::NAN, 0.0, 0.0], [0, 0, 0]); 4], false);
+    assert_eq!(decode_point_cloud(&raw(&fields, &nan, 2, 2, 16), "base_link"), Err(CloudError::NoFinitePoints { total: 4 }));
+    let r = RawCloud { row_step: 16, ..raw(&fields, &data, 2, 2, 16) };
+    assert!(matches!(decode_point_cloud(&r, "base_link"), Err(CloudError::RowStepTooSmall { .. })));
+    assert_eq!(decode_point_cloud(&raw(&fields, &data, 2, 2, 0), "base_link"), Err(CloudError::ZeroPointStep));
+}
+
+fn arb_field() -> impl Strategy<Value = FieldDesc> {
+    (prop::sample::select(vec!["x", "y", "z", "rgb", "rgba", "r", "g", "b", "intensity"]), 0u32..64, 0u8..10, 0u32..3)
+        .prop_map(|(n, o, d, c)| FieldDesc { name: n.to_string(), offset: o, datatype: d, count: c })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+    /// Arbitrary headers and bytes never panic; a successful decode only holds finite points.
+    #[test]
+    fn no_panic_on_arbitrary_input(
+        fields in prop::collection::vec(arb_field(), 0..8),
+        data in prop::collection::vec(any::<u8>(), 0..512),
+        w in 0u32..20, h in 0u32..6, ps in 0u32..40, extra_row in 0u32..16, big in any::<bool>(),
+    ) {
+        let r = RawCloud { frame_id: "base_link", stamp_ns: 0, height: h, width: w, fields: &fields, is_bigendian: big, point_step: ps, row_step: w.saturating_mul(ps).saturating_add(extra_row), data: &data };
+        if let Ok(c) = decode_point_cloud(&r, "base_link") {
+            prop_assert!(c.xyz.iter().flatten().all(|v| v.is_finite()));
+            prop_assert_eq!(c.xyz.len(), c.rgb.len());
+            prop_assert!(c.len() as u64 <= w as u64 * h as u64);
+        }
+    }
+
+    /// Huge dimensions with little data are rejected, not allocated.
+    #[test]
+    fn huge_header_small_data(w in 1u32..u32::MAX, h in 1u32..u32::MAX) {
+        let fields = xyzrgb_fields();
+        let data = [0u8; 64];
+        let r = RawCloud { frame_id: "base_link", stamp_ns: 0, height: h, width: w, fields: &fields, is_bigendian: false, point_step: 16, row_step: w.saturating_mul(16), data: &data };
+        let res = decode_point_cloud(&r, "base_link");
+        if (w as u64) * (h as u64) > 4 { prop_assert!(res.is_err()); }
+    }
+}
