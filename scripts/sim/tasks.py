@@ -1,0 +1,524 @@
+"""Tasks: objects, seeded randomisation, instructions, success checks and scripted experts.
+
+Every task builds its objects into the world spec once, re-randomises poses and colours on each
+``reset(world, rng)``, and answers ``success(world)``. ``expert(world)`` plans the episode as a
+list of ``Keyframe`` (TCP pose in base_link, gripper state to reach there, and whether the way
+there needs collision avoidance), computed from the privileged state after the reset.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .kinematics import closest_symmetric_yaw, quat_xyzw_from_matrix, top_down, wrap_angle
+
+# Named colours (RGB 0..1). Shades are jittered per episode.
+COLORS = {
+    "red": (0.85, 0.08, 0.08),
+    "green": (0.10, 0.65, 0.15),
+    "blue": (0.10, 0.25, 0.90),
+    "yellow": (0.95, 0.85, 0.10),
+    "purple": (0.55, 0.15, 0.75),
+    "orange": (1.00, 0.50, 0.05),
+}
+
+WORKSPACE_X = (0.38, 0.62)
+WORKSPACE_Y = (-0.22, 0.22)
+BLOCK_HALF = 0.02
+HOME_YAW = -np.pi / 2  # tool x axis at HOME_Q points along -y
+SAFE_Z = 0.22  # TCP height for collision-avoiding detours
+# Pad tips sit this far below the TCP along the tool axis when the gripper is closed.
+FINGERTIP_BELOW_TCP = 0.021
+
+
+@dataclass
+class Keyframe:
+    pos: np.ndarray  # (3,) TCP position, base_link, metres
+    quat: np.ndarray  # (4,) TCP orientation, xyzw
+    gripper_open: bool
+    collision_avoidance: bool
+    name: str = ""
+
+    @staticmethod
+    def top_down(pos, yaw, gripper_open, collision_avoidance, name=""):
+        return Keyframe(np.asarray(pos, float), quat_xyzw_from_matrix(top_down(yaw)), bool(gripper_open), bool(collision_avoidance), name)
+
+
+def jitter_color(rng, name):
+    c = np.clip(np.asarray(COLORS[name]) + rng.uniform(-0.05, 0.05, 3), 0, 1)
+    return [*c, 1.0]
+
+
+def sample_positions(rng, radii, x=WORKSPACE_X, y=WORKSPACE_Y, tries=5000):
+    """Positions with clearance: objects i and j at least radii[i] + radii[j] apart."""
+    for _ in range(50):
+        pts = []
+        for r in radii:
+            for _ in range(tries):
+                p = np.array([rng.uniform(*x), rng.uniform(*y)])
+                if all(np.linalg.norm(p - q) >= r + rq for q, rq in zip(pts, radii)):
+                    pts.append(p)
+                    break
+            else:
+                break
+        if len(pts) == len(radii):
+            return pts
+    raise RuntimeError("could not place objects")
+
+
+# Clearance radii for placement: a block plus the open fingers around it, the bowl plus fingers.
+R_BLOCK = 0.05
+R_BOWL = 0.115
+R_BUTTON = 0.06
+
+
+def grasp_yaw(block_yaw):
+    """Fingers close across two opposite faces; the 4-fold symmetric yaw closest to HOME_YAW."""
+    return closest_symmetric_yaw(block_yaw, HOME_YAW, np.pi / 2)
+
+
+def body_yaw(R):
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def _quat_wxyz_z(yaw):
+    return [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+
+
+# ---------------------------------------------------------------------------- object builders
+
+def add_block(spec, name):
+    b = spec.worldbody.add_body()
+    b.name = name
+    b.pos = [0.5, 0.0, BLOCK_HALF]
+    j = b.add_freejoint()
+    j.name = name + "_joint"
+    g = b.add_geom()
+    g.name = name + "_geom"
+    g.type = mujoco.mjtGeom.mjGEOM_BOX
+    g.size = [BLOCK_HALF] * 3
+    g.mass = 0.05
+    g.friction = [1.0, 0.01, 0.001]
+    g.condim = 4
+    g.rgba = [0.8, 0.1, 0.1, 1]
+    return b
+
+
+def add_bowl(spec, name="bowl", radius=0.08, height=0.045, n_walls=16):
+    b = spec.worldbody.add_body()
+    b.name = name
+    g = b.add_geom()
+    g.name = name + "_bottom"
+    g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    g.size = [radius, 0.003, 0]
+    g.pos = [0, 0, 0.003]
+    g.rgba = [0.9, 0.9, 0.88, 1]
+    seg = 2 * radius * np.tan(np.pi / n_walls) + 0.004
+    for k in range(n_walls):
+        a = 2 * np.pi * k / n_walls
+        w = b.add_geom()
+        w.name = f"{name}_wall{k}"
+        w.type = mujoco.mjtGeom.mjGEOM_BOX
+        w.size = [0.004, seg / 2, height / 2]
+        w.pos = [radius * np.cos(a), radius * np.sin(a), height / 2]
+        w.quat = _quat_wxyz_z(a)
+        w.rgba = [0.9, 0.9, 0.88, 1]
+    return b
+
+
+BUTTON_CAP_REST_TOP = 0.03
+BUTTON_PRESSED = -0.008
+
+
+def add_button(spec, name):
+    base = spec.worldbody.add_body()
+    base.name = name
+    g = base.add_geom()
+    g.name = name + "_base"
+    g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    g.size = [0.035, 0.005, 0]
+    g.pos = [0, 0, 0.005]
+    g.rgba = [0.2, 0.2, 0.2, 1]
+    cap = base.add_body()
+    cap.name = name + "_cap"
+    cap.pos = [0, 0, 0.02]
+    j = cap.add_joint()
+    j.name = name + "_press"
+    j.type = mujoco.mjtJoint.mjJNT_SLIDE
+    j.axis = [0, 0, 1]
+    j.range = [-0.012, 0.0]
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    j.stiffness = [200.0, 0.0, 0.0]
+    j.springref = 0.005
+    j.damping = [2.0, 0.0, 0.0]
+    c = cap.add_geom()
+    c.name = name + "_cap_geom"
+    c.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    c.size = [0.022, 0.01, 0]
+    c.mass = 0.02
+    c.rgba = [0.8, 0.1, 0.1, 1]
+    return base
+
+
+CAB_HALF = (0.10, 0.13, 0.07)  # cabinet outer half sizes (x depth, y width, z height)
+DRAWER_TRAVEL = 0.16
+HANDLE_STANDOFF = 0.075
+DRAWER_OPEN = 0.10
+
+
+def add_cabinet(spec, name="cabinet"):
+    hx, hy, hz = CAB_HALF
+    t = 0.01
+    cab = spec.worldbody.add_body()
+    cab.name = name
+    grey = [0.75, 0.75, 0.72, 1]
+
+    def box(body, nm, size, pos, rgba=grey, **kw):
+        g = body.add_geom()
+        g.name = nm
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = list(size)
+        g.pos = list(pos)
+        g.rgba = list(rgba)
+        for k, v in kw.items():
+            setattr(g, k, v)
+        return g
+
+    box(cab, name + "_top", (hx, hy, t / 2), (0, 0, 2 * hz - t / 2))
+    box(cab, name + "_bottom", (hx, hy, t / 2), (0, 0, t / 2))
+    box(cab, name + "_left", (hx, t / 2, hz), (0, hy - t / 2, hz))
+    box(cab, name + "_right", (hx, t / 2, hz), (0, -hy + t / 2, hz))
+    box(cab, name + "_back", (t / 2, hy, hz), (hx - t / 2, 0, hz))
+    dr = cab.add_body()
+    dr.name = name + "_drawer"
+    dr.pos = [0, 0, hz]
+    j = dr.add_joint()
+    j.name = name + "_slide"
+    j.type = mujoco.mjtJoint.mjJNT_SLIDE
+    j.axis = [-1, 0, 0]
+    j.range = [0.0, DRAWER_TRAVEL]
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    j.damping = [4.0, 0.0, 0.0]
+    j.frictionloss = 0.3
+    ix, iy, iz = hx - t - 0.004, hy - t - 0.004, hz - t - 0.006
+    front_rgba = [0.3, 0.5, 0.7, 1]
+    box(dr, name + "_front", (0.006, hy - 0.002, hz - 0.003), (-hx - 0.006, 0, 0), front_rgba)  # in front of the carcass
+    box(dr, name + "_dbottom", (ix, iy, 0.004), (0.0, 0, -iz), mass=0.3)
+    box(dr, name + "_dleft", (ix, 0.004, iz), (0.0, iy - 0.004, 0), mass=0.05)
+    box(dr, name + "_dright", (ix, 0.004, iz), (0.0, -iy + 0.004, 0), mass=0.05)
+    box(dr, name + "_dback", (0.004, iy, iz), (ix - 0.004, 0, 0), mass=0.05)
+    hxp = -hx - 0.012 - HANDLE_STANDOFF
+    metal = [0.55, 0.55, 0.58, 1]
+    box(dr, name + "_handle", (0.007, 0.05, 0.007), (hxp, 0, 0), metal, friction=[1.0, 0.01, 0.001])
+    for s in (-1, 1):
+        box(dr, name + f"_standoff{s}", (HANDLE_STANDOFF / 2, 0.005, 0.006), (-hx - 0.012 - HANDLE_STANDOFF / 2, s * 0.045, 0), metal)
+    return cab
+
+
+def set_free_pose(world, body, xy, z, yaw):
+    m, d = world.model, world.data
+    jid = m.body(body).jntadr[0]
+    a = m.jnt_qposadr[jid]
+    d.qpos[a : a + 3] = [xy[0], xy[1], z]
+    d.qpos[a + 3 : a + 7] = _quat_wxyz_z(yaw)
+    d.qvel[m.jnt_dofadr[jid] : m.jnt_dofadr[jid] + 6] = 0
+
+
+def set_static_pose(world, body, xy, yaw, z=0.0):
+    b = world.model.body(body).id
+    world.model.body_pos[b] = [xy[0], xy[1], z]
+    world.model.body_quat[b] = _quat_wxyz_z(yaw)
+
+
+def set_rgba(world, geom, rgba):
+    world.model.geom_rgba[world.model.geom(geom).id] = rgba
+
+
+# ---------------------------------------------------------------------------- tasks
+
+class Task:
+    name = ""
+    templates: tuple = ()
+    max_keyframes = 10
+
+    def build(self, world, spec):
+        raise NotImplementedError
+
+    def reset(self, world, rng) -> dict:
+        raise NotImplementedError
+
+    def after_settle(self, world):
+        pass
+
+    def on_step(self, world):
+        pass
+
+    def success(self, world) -> bool:
+        raise NotImplementedError
+
+    def expert(self, world, rng=None) -> list:
+        raise NotImplementedError
+
+    def instruction(self, rng, **kw):
+        return self.templates[rng.integers(len(self.templates))].format(**kw)
+
+    # shared expert pieces
+    @staticmethod
+    def block_grasp_keyframes(world, block, lift_z=0.15, pregrasp_z=0.12):
+        p, R = world.body_pose(block)
+        yaw = grasp_yaw(body_yaw(R))
+        gz = p[2] + 0.005
+        return [
+            Keyframe.top_down([p[0], p[1], pregrasp_z], yaw, True, True, "pregrasp"),
+            Keyframe.top_down([p[0], p[1], gz], yaw, False, False, "grasp"),
+            Keyframe.top_down([p[0], p[1], lift_z], yaw, False, False, "lift"),
+        ], yaw
+
+
+class PickPlaceBowl(Task):
+    name = "pick_place_bowl"
+    templates = (
+        "put the {c} block in the bowl",
+        "place the {c} block into the bowl",
+        "pick up the {c} block and drop it in the bowl",
+        "move the {c} cube to the bowl",
+    )
+    n_blocks = 3
+    max_keyframes = 8
+
+    def build(self, world, spec):
+        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
+        for b in self.blocks:
+            add_block(spec, b)
+        add_bowl(spec)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
+        pts = sample_positions(rng, [R_BOWL] + [R_BLOCK] * self.n_blocks)
+        set_static_pose(world, "bowl", pts[0], 0.0)
+        for b, c, p in zip(self.blocks, colors, pts[1:]):
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        k = int(rng.integers(self.n_blocks))
+        self.target = self.blocks[k]
+        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target, "colors": dict(zip(self.blocks, colors))}
+
+    def success(self, world):
+        p, _ = world.body_pose(self.target)
+        c, _ = world.body_pose("bowl")
+        inside = np.linalg.norm(p[:2] - c[:2]) < 0.07 and p[2] < 0.05
+        held = any(world.gripper_touching(self.target))
+        return bool(inside and not held)
+
+    def expert(self, world, rng=None):
+        kfs, yaw = self.block_grasp_keyframes(world, self.target)
+        c, _ = world.body_pose("bowl")
+        kfs += [
+            Keyframe.top_down([c[0], c[1], 0.15], yaw, False, True, "above_bowl"),
+            Keyframe.top_down([c[0], c[1], 0.10], yaw, True, False, "release"),
+            Keyframe.top_down([c[0], c[1], 0.18], yaw, True, False, "retreat"),
+        ]
+        return kfs
+
+
+class Stack(Task):
+    name = "stack_blocks"
+    templates = (
+        "stack the {a} block on the {b} block",
+        "put the {a} block on top of the {b} block",
+        "place the {a} cube onto the {b} cube",
+        "stack {a} on {b}",
+    )
+    n_blocks = 3
+    max_keyframes = 8
+
+    def build(self, world, spec):
+        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
+        for b in self.blocks:
+            add_block(spec, b)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
+        pts = sample_positions(rng, [R_BLOCK] * self.n_blocks)
+        for b, c, p in zip(self.blocks, colors, pts):
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        i, j = rng.choice(self.n_blocks, 2, replace=False)
+        self.top, self.bottom = self.blocks[i], self.blocks[j]
+        return {
+            "task": self.name,
+            "instruction": self.instruction(rng, a=colors[i], b=colors[j]),
+            "top": self.top,
+            "bottom": self.bottom,
+            "colors": dict(zip(self.blocks, colors)),
+        }
+
+    def success(self, world):
+        pt, _ = world.body_pose(self.top)
+        pb, _ = world.body_pose(self.bottom)
+        ok = np.linalg.norm(pt[:2] - pb[:2]) < 0.02 and 0.035 < pt[2] - pb[2] < 0.045 and pb[2] < 0.025
+        return bool(ok and not any(world.gripper_touching(self.top)))
+
+    def expert(self, world, rng=None):
+        kfs, yaw = self.block_grasp_keyframes(world, self.top)
+        pb, Rb = world.body_pose(self.bottom)
+        # Align the carried block's faces with the bottom block's (4-fold symmetric).
+        yaw_place = closest_symmetric_yaw(body_yaw(Rb), yaw, np.pi / 2)
+        place_z = pb[2] + BLOCK_HALF + BLOCK_HALF + 0.005 + 0.004
+        kfs += [
+            Keyframe.top_down([pb[0], pb[1], 0.15], yaw_place, False, True, "above_bottom"),
+            Keyframe.top_down([pb[0], pb[1], place_z], yaw_place, True, False, "release"),
+            Keyframe.top_down([pb[0], pb[1], 0.18], yaw_place, True, False, "retreat"),
+        ]
+        return kfs
+
+
+class PressButton(Task):
+    name = "press_button"
+    templates = (
+        "press the {c} button",
+        "push the {c} button",
+        "push down the {c} button",
+        "hit the {c} button",
+    )
+    n_buttons = 3
+    max_keyframes = 6
+
+    def build(self, world, spec):
+        self.buttons = [f"button{i}" for i in range(self.n_buttons)]
+        for b in self.buttons:
+            add_button(spec, b)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_buttons, replace=False))
+        pts = sample_positions(rng, [R_BUTTON] * self.n_buttons)
+        for b, c, p in zip(self.buttons, colors, pts):
+            set_static_pose(world, b, p, 0.0)
+            set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
+        k = int(rng.integers(self.n_buttons))
+        self.target = self.buttons[k]
+        self.pressed = {b: False for b in self.buttons}
+        self._jadr = {b: world.model.jnt_qposadr[world.model.joint(b + "_press").id] for b in self.buttons}
+        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target, "colors": dict(zip(self.buttons, colors))}
+
+    def after_settle(self, world):
+        self.pressed = {b: False for b in self.buttons}
+
+    def on_step(self, world):
+        for b, a in self._jadr.items():
+            if world.data.qpos[a] < BUTTON_PRESSED:
+                self.pressed[b] = True
+
+    def success(self, world):
+        return bool(self.pressed[self.target] and sum(self.pressed.values()) == 1)
+
+    def expert(self, world, rng=None):
+        p, _ = world.body_pose(self.target)
+        top = BUTTON_CAP_REST_TOP
+        press_z = top + FINGERTIP_BELOW_TCP - 0.016  # past the 12 mm travel: the servo compliance absorbs the rest
+        return [
+            Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, True, "above_button"),
+            Keyframe.top_down([p[0], p[1], press_z], HOME_YAW, False, False, "press"),
+            Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, False, "release"),
+        ]
+
+
+class OpenDrawer(Task):
+    name = "open_drawer"
+    templates = (
+        "open the drawer",
+        "pull the drawer open",
+        "slide the drawer out",
+        "pull out the drawer",
+    )
+    max_keyframes = 6
+
+    def build(self, world, spec):
+        add_cabinet(spec)
+
+    def reset(self, world, rng):
+        # The cabinet stands to one side, its drawer facing the middle of the table and turned
+        # towards the camera, so that both the robot and the front camera see the drawer front.
+        side = 1 if rng.uniform() < 0.5 else -1
+        xy = np.array([rng.uniform(0.50, 0.60), side * rng.uniform(0.17, 0.23)])
+        normal = -side * np.pi / 2 + side * rng.uniform(0.25, 0.6)  # drawer front normal angle
+        yaw = wrap_angle(normal + np.pi)  # the cabinet's -x axis is the front normal
+        set_static_pose(world, "cabinet", xy, yaw)
+        self.yaw = yaw
+        cname = list(COLORS)[int(rng.integers(len(COLORS)))]
+        set_rgba(world, "cabinet_front", jitter_color(rng, cname))
+        self._jadr = world.model.jnt_qposadr[world.model.joint("cabinet_slide").id]
+        return {"task": self.name, "instruction": self.instruction(rng), "cabinet_yaw": yaw}
+
+    def opening(self, world):
+        return float(world.data.qpos[self._jadr])
+
+    def success(self, world):
+        return self.opening(world) > DRAWER_OPEN
+
+    def expert(self, world, rng=None):
+        hid = world.model.geom("cabinet_handle").id
+        h = world.data.geom_xpos[hid].copy()
+        pull = -np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])  # drawer opens along -x_cabinet
+        # Fingers close along the pull axis, across the handle bar.
+        yaw = closest_symmetric_yaw(self.yaw, HOME_YAW, np.pi)
+        pulled = h + 0.14 * pull
+        return [
+            Keyframe.top_down([h[0], h[1], h[2] + 0.10], yaw, True, True, "above_handle"),
+            Keyframe.top_down(h + [0, 0, 0.002], yaw, False, False, "grasp_handle"),
+            Keyframe.top_down(pulled + [0, 0, 0.002], yaw, False, False, "pull"),
+            Keyframe.top_down(pulled + [0, 0, 0.002], yaw, True, False, "release"),
+            Keyframe.top_down(pulled + [0, 0, 0.10], yaw, True, False, "retreat"),
+        ]
+
+
+class PickAny(Task):
+    """Two equally valid answers: two blocks share the named colour."""
+
+    name = "pick_any_block"
+    templates = (
+        "pick up a {c} block",
+        "lift one of the {c} blocks",
+        "grab a {c} cube",
+        "pick any {c} block",
+    )
+    max_keyframes = 6
+
+    def build(self, world, spec):
+        self.blocks = [f"block{i}" for i in range(4)]
+        for b in self.blocks:
+            add_block(spec, b)
+
+    def reset(self, world, rng):
+        names = list(rng.choice(list(COLORS), 3, replace=False))
+        colors = [names[0], names[0], names[1], names[2]]
+        pts = sample_positions(rng, [R_BLOCK] * 4)
+        for b, c, p in zip(self.blocks, colors, pts):
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        self.targets = self.blocks[:2]
+        self.choice = self.targets[int(rng.integers(2))]
+        return {"task": self.name, "instruction": self.instruction(rng, c=names[0]), "targets": list(self.targets), "colors": dict(zip(self.blocks, colors))}
+
+    def lifted(self, world, b):
+        p, _ = world.body_pose(b)
+        l, r = world.gripper_touching(b)
+        return p[2] > 0.08 and l and r
+
+    def success(self, world):
+        return bool(any(self.lifted(world, b) for b in self.targets) and not any(self.lifted(world, b) for b in self.blocks[2:]))
+
+    def expert(self, world, rng=None):
+        kfs, _ = self.block_grasp_keyframes(world, self.choice)
+        return kfs
+
+
+TASKS = {t.name: t for t in (PickPlaceBowl, PressButton, Stack, OpenDrawer, PickAny)}
+
+
+def make_task(name):
+    if name not in TASKS:
+        raise KeyError(f"unknown task {name!r}; known: {', '.join(TASKS)}")
+    return TASKS[name]()
