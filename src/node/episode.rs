@@ -1,0 +1,253 @@
+//! When the node acts: the episode state machine, free of ROS and of clocks (callers pass
+//! times in), so the live node and `replay` share it.
+//!
+//! ```text
+//!            instruction "pick ..."                 cloud newer than last action, taken after
+//!   Idle ───────────────────────────▶ Active ──────  the arm settled (or trigger) ──▶ Infer
+//!    ▲   ◀── "" instruction / max_keyframes ──┘  ▲                                     │
+//!    │                                           └──── action published / rejected ◀───┘
+//!  new instruction while Active = new episode (keyframe count restarts)
+//! ```
+//! Inputs older than their staleness limit are not used; every "not now" carries a reason
+//! that the node publishes in its status.
+
+/// Inputs the machine looks at, as seen at time `now_s` (seconds on the caller's clock).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Snapshot {
+    pub now_s: f64,
+    /// Latest cloud: (header stamp ns, receipt time s).
+    pub cloud: Option<(i64, f64)>,
+    /// Receipt time of the latest usable joint state; `None` if none or unusable.
+    pub joints_received_s: Option<f64>,
+    /// Why the latest joint state is unusable (unknown joint names, ...), if it is.
+    pub joints_problem: Option<&'static str>,
+    pub at_rest: bool,
+    /// Earliest cloud stamp that counts as taken at rest.
+    pub settled_from_ns: Option<i64>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Run the policy on the latest cloud (`cloud_stamp_ns`).
+    Infer { cloud_stamp_ns: i64, triggered: bool },
+    /// No episode is active.
+    Idle(String),
+    /// An episode is active but some condition is not met.
+    Wait(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    pub id: u32,
+    pub instruction: String,
+    pub keyframes: u32,
+}
+
+#[derive(Debug, Clone)]
+pub struct EpisodeMachine {
+    pub auto_trigger: bool,
+    pub max_keyframes: u32,
+    pub cloud_timeout_s: f64,
+    pub joints_timeout_s: f64,
+    episode: Option<Episode>,
+    next_id: u32,
+    last_consumed_cloud_ns: Option<i64>,
+    trigger_pending: bool,
+    idle_reason: String,
+}
+
+impl EpisodeMachine {
+    pub fn new(auto_trigger: bool, max_keyframes: u32, cloud_timeout_s: f64, joints_timeout_s: f64) -> Self {
+        Self {
+            auto_trigger,
+            max_keyframes,
+            cloud_timeout_s,
+            joints_timeout_s,
+            episode: None,
+            next_id: 1,
+            last_consumed_cloud_ns: None,
+            trigger_pending: false,
+            idle_reason: "no instruction yet".into(),
+        }
+    }
+
+    pub fn episode(&self) -> Option<&Episode> {
+        self.episode.as_ref()
+    }
+
+    /// A new instruction starts a new episode; an empty (or blank) one ends the current one.
+    /// Returns a line for the log.
+    pub fn on_instruction(&mut self, text: &str) -> String {
+        let text = text.trim();
+        if text.is_empty() {
+            self.trigger_pending = false;
+            return match self.episode.take() {
+                Some(e) => {
+                    self.idle_reason = format!("episode {} ended by an empty instruction", e.id);
+                    self.idle_reason.clone()
+                }
+                None => {
+                    self.idle_reason = "empty instruction received; waiting for an instruction".into();
+                    self.idle_reason.clone()
+                }
+            };
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0 });
+        // Clouds taken before the instruction may not show the scene the operator means, but
+        // waiting for a fresh one is what keeps actions tied to current observations.
+        format!("episode {id} started: '{text}'")
+    }
+
+    pub fn on_trigger(&mut self) {
+        self.trigger_pending = true;
+    }
+
+    /// What to do now.
+    pub fn decide(&mut self, s: &Snapshot) -> Decision {
+        let Some(ep) = &self.episode else {
+            self.trigger_pending = false;
+            return Decision::Idle(self.idle_reason.clone());
+        };
+        if self.max_keyframes > 0 && ep.keyframes >= self.max_keyframes {
+            let msg = format!("episode {} ended after max_keyframes = {}", ep.id, self.max_keyframes);
+            self.episode = None;
+            self.idle_reason = msg.clone();
+            return Decision::Idle(msg);
+        }
+        let Some((cloud_ns, cloud_rx)) = s.cloud else {
+            return Decision::Wait("no point cloud received yet".into());
+        };
+        let cloud_age = s.now_s - cloud_rx;
+        if cloud_age > self.cloud_timeout_s {
+            return Decision::Wait(format!("latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)", self.cloud_timeout_s));
+        }
+        if let Some(problem) = s.joints_problem {
+            return Decision::Wait(format!("joint states unusable: {problem}"));
+        }
+        let Some(js_rx) = s.joints_received_s else {
+            return Decision::Wait("no joint states received yet".into());
+        };
+        let js_age = s.now_s - js_rx;
+        if js_age > self.joints_timeout_s {
+            return Decision::Wait(format!("joint states are stale: {js_age:.2} s old (limit {:.2} s)", self.joints_timeout_s));
+        }
+        if self.trigger_pending {
+            return Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: true };
+        }
+        if !self.auto_trigger {
+            return Decision::Wait("automatic triggering is off; waiting for the trigger topic".into());
+        }
+        if self.last_consumed_cloud_ns.is_some_and(|last| cloud_ns <= last) {
+            return Decision::Wait("waiting for a point cloud newer than the last one used".into());
+        }
+        if !s.at_rest {
+            return Decision::Wait("waiting for the arm to come to rest".into());
+        }
+        match s.settled_from_ns {
+            Some(from) if cloud_ns >= from => Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false },
+            _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
+        }
+    }
+
+    /// Records the outcome of an inference on the cloud stamped `cloud_stamp_ns`. A rejected
+    /// cloud (undecodable, unsafe action) is consumed too, so it is not retried forever.
+    pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: bool) {
+        self.last_consumed_cloud_ns = Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
+        self.trigger_pending = false;
+        if published {
+            if let Some(ep) = self.episode.as_mut() {
+                ep.keyframes += 1;
+            }
+        }
+    }
+
+    /// Forget the last consumed cloud stamp (the cloud publisher restarted with an older clock).
+    pub fn on_cloud_clock_reset(&mut self) {
+        self.last_consumed_cloud_ns = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ready(now: f64, cloud_ns: i64) -> Snapshot {
+        Snapshot { now_s: now, cloud: Some((cloud_ns, now - 0.1)), joints_received_s: Some(now - 0.01), joints_problem: None, at_rest: true, settled_from_ns: Some(0) }
+    }
+
+    #[test]
+    fn idle_until_instruction_then_infers_once_per_cloud() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        assert!(matches!(m.decide(&ready(10.0, 5)), Decision::Idle(_)));
+        m.on_instruction("pick up the red block");
+        assert_eq!(m.decide(&ready(10.0, 5)), Decision::Infer { cloud_stamp_ns: 5, triggered: false });
+        m.on_outcome(5, true);
+        assert!(matches!(m.decide(&ready(10.1, 5)), Decision::Wait(r) if r.contains("newer")));
+        assert!(matches!(m.decide(&ready(10.2, 6)), Decision::Infer { cloud_stamp_ns: 6, .. }));
+        assert_eq!(m.episode().unwrap().keyframes, 1);
+    }
+
+    #[test]
+    fn waits_for_rest_and_for_a_cloud_taken_after_settling() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.on_instruction("press the button");
+        let moving = Snapshot { at_rest: false, settled_from_ns: None, ..ready(1.0, 100) };
+        assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("rest")));
+        let early = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 100) };
+        assert!(matches!(m.decide(&early), Decision::Wait(r) if r.contains("before the arm settled")));
+        let ok = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 250) };
+        assert!(matches!(m.decide(&ok), Decision::Infer { .. }));
+    }
+
+    #[test]
+    fn stale_inputs_are_not_used() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.on_instruction("open the drawer");
+        let stale_cloud = Snapshot { cloud: Some((5, 0.0)), ..ready(3.0, 5) };
+        assert!(matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud")));
+        let stale_js = Snapshot { joints_received_s: Some(1.0), ..ready(3.0, 5) };
+        assert!(matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale")));
+        let bad_js = Snapshot { joints_received_s: None, joints_problem: Some("lacks wrist_3_joint"), ..ready(3.0, 5) };
+        assert!(matches!(m.decide(&bad_js), Decision::Wait(r) if r.contains("wrist_3_joint")));
+    }
+
+    #[test]
+    fn empty_instruction_and_max_keyframes_end_the_episode() {
+        let mut m = EpisodeMachine::new(true, 2, 2.0, 0.5);
+        m.on_instruction("stack the blocks");
+        m.on_outcome(1, true);
+        m.on_outcome(2, true);
+        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes")));
+        assert!(m.episode().is_none());
+        m.on_instruction("stack the blocks again");
+        assert_eq!(m.episode().unwrap().id, 2);
+        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Infer { .. }));
+        m.on_instruction("   ");
+        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction")));
+    }
+
+    #[test]
+    fn trigger_infers_while_moving_and_manual_mode_waits_for_it() {
+        let mut m = EpisodeMachine::new(false, 0, 2.0, 0.5);
+        m.on_instruction("pick");
+        let moving = Snapshot { at_rest: false, ..ready(1.0, 7) };
+        assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("trigger")));
+        m.on_trigger();
+        assert_eq!(m.decide(&moving), Decision::Infer { cloud_stamp_ns: 7, triggered: true });
+        m.on_outcome(7, false);
+        assert!(matches!(m.decide(&moving), Decision::Wait(_)));
+    }
+
+    #[test]
+    fn rejected_cloud_is_consumed() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.on_instruction("pick");
+        m.on_outcome(9, false);
+        assert!(matches!(m.decide(&ready(1.0, 9)), Decision::Wait(_)));
+        assert_eq!(m.episode().unwrap().keyframes, 0);
+        m.on_cloud_clock_reset();
+        assert!(matches!(m.decide(&ready(1.0, 9)), Decision::Infer { .. }));
+    }
+}

@@ -1,0 +1,370 @@
+//! Node parameters: one table defines each key, its type, default and documentation. The table
+//! drives the YAML loader (unknown or ill-typed keys are errors naming the key), the ROS 2
+//! parameter declarations and the README's parameter table (`pdfactor params --markdown`).
+//!
+//! The file format is the ROS 2 parameters YAML:
+//! ```yaml
+//! pdfactor:
+//!   ros__parameters:
+//!     base_frame: base_link
+//!     topics:
+//!       points: /points
+//! ```
+//! Nested mappings flatten to dotted keys (`topics.points`), as `ros2 param` shows them.
+
+use std::path::Path;
+
+use serde_norway::Value;
+use thiserror::Error;
+
+/// A parameter value as ROS 2 types it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    Bool(bool),
+    Integer(i64),
+    Double(f64),
+    String(String),
+    DoubleArray(Vec<f64>),
+}
+
+#[derive(Debug, Error)]
+pub enum ParamError {
+    #[error("cannot read parameters file {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("parameters file {path} is not valid YAML: {reason}")]
+    Yaml { path: String, reason: String },
+    #[error("parameters file {path}: no '{node}: ros__parameters:' mapping (top-level keys: {found:?})")]
+    NoNodeSection { path: String, node: String, found: Vec<String> },
+    #[error("unknown parameter '{0}' (see `pdfactor params` for the list)")]
+    Unknown(String),
+    #[error("parameter '{key}' must be {expected}, got {got}")]
+    Type { key: String, expected: &'static str, got: String },
+    #[error("parameter '{key}': {reason}")]
+    Invalid { key: String, reason: String },
+}
+
+trait ParamType: Sized {
+    const TYPE: &'static str;
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError>;
+    fn to_param(&self) -> ParamValue;
+}
+
+fn type_err(key: &str, expected: &'static str, v: &Value) -> ParamError {
+    let got = serde_norway::to_string(v).unwrap_or_else(|_| format!("{v:?}"));
+    ParamError::Type { key: key.to_string(), expected, got: got.trim().to_string() }
+}
+
+impl ParamType for String {
+    const TYPE: &'static str = "string";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        v.as_str().map(str::to_string).ok_or_else(|| type_err(key, "a string", v))
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::String(self.clone())
+    }
+}
+
+impl ParamType for bool {
+    const TYPE: &'static str = "bool";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        v.as_bool().ok_or_else(|| type_err(key, "a bool", v))
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::Bool(*self)
+    }
+}
+
+impl ParamType for i64 {
+    const TYPE: &'static str = "integer";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        v.as_i64().ok_or_else(|| type_err(key, "an integer", v))
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::Integer(*self)
+    }
+}
+
+impl ParamType for f64 {
+    const TYPE: &'static str = "double";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        // ROS accepts an integer literal for a double parameter only as an error; we are kinder
+        // because YAML writers often drop the ".0".
+        v.as_f64().ok_or_else(|| type_err(key, "a number", v))
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::Double(*self)
+    }
+}
+
+impl ParamType for Vec<f64> {
+    const TYPE: &'static str = "double[]";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        let seq = v.as_sequence().ok_or_else(|| type_err(key, "a list of numbers", v))?;
+        seq.iter().map(|x| x.as_f64().ok_or_else(|| type_err(key, "a list of numbers", v))).collect()
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::DoubleArray(self.clone())
+    }
+}
+
+macro_rules! params {
+    ($( $field:ident : $ty:ty = $default:expr ; $key:literal ; $doc:literal ; )*) => {
+        /// All node parameters. See the table in `params!` below (and README) for meanings.
+        #[derive(Debug, Clone, PartialEq)]
+        pub struct NodeParams { $( #[doc = $doc] pub $field: $ty, )* }
+
+        impl Default for NodeParams {
+            fn default() -> Self { Self { $( $field: $default, )* } }
+        }
+
+        impl NodeParams {
+            /// (key, type, documentation) of every parameter.
+            pub const TABLE: &'static [(&'static str, &'static str, &'static str)] =
+                &[ $( ($key, <$ty as ParamType>::TYPE, $doc), )* ];
+
+            fn set(&mut self, key: &str, v: &Value) -> Result<(), ParamError> {
+                match key {
+                    $( $key => { self.$field = <$ty as ParamType>::from_yaml(key, v)?; Ok(()) } )*
+                    _ => Err(ParamError::Unknown(key.to_string())),
+                }
+            }
+
+            /// Every parameter with its current value, in table order.
+            pub fn values(&self) -> Vec<(&'static str, ParamValue)> {
+                vec![ $( ($key, self.$field.to_param()), )* ]
+            }
+        }
+    };
+}
+
+fn s(v: &str) -> String {
+    v.to_string()
+}
+
+params! {
+    base_frame: String = s("base_link"); "base_frame"; "Frame every input must be in and every output is expressed in.";
+    topic_points: String = s("/points"); "topics.points"; "PointCloud2 input (best-effort, depth 1), calibrated into base_frame.";
+    topic_instruction: String = s("/instruction"); "topics.instruction"; "std_msgs/String instruction input (reliable). Empty string ends the episode.";
+    topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input; joints matched by name.";
+    topic_trigger: String = s("/pdfactor/trigger"); "topics.trigger"; "std_msgs/Empty: infer now on the latest inputs, even if the robot is not at rest.";
+    topic_action: String = s("/pdfactor/action"); "topics.action"; "pdfactor_msgs/KeyframeAction output (reliable).";
+    topic_target_pose: String = s("/pdfactor/target_pose"); "topics.target_pose"; "geometry_msgs/PoseStamped of the chosen target, for RViz.";
+    topic_markers: String = s("/pdfactor/markers"); "topics.markers"; "visualization_msgs/MarkerArray: target gripper and sampled candidates.";
+    topic_status: String = s("/pdfactor/status"); "topics.status"; "pdfactor_msgs/PolicyStatus output (reliable), on every transition and at status_rate_hz.";
+    scene_min: Vec<f64> = vec![0.2, -0.5, -0.05]; "scene.min"; "Scene box minimum corner in base_frame (m); points outside are dropped and actions outside rejected.";
+    scene_max: Vec<f64> = vec![1.0, 0.5, 0.6]; "scene.max"; "Scene box maximum corner in base_frame (m).";
+    robot_model: String = s("ur5e"); "robot.model"; "Arm kinematics for proprioception: ur5 or ur5e.";
+    tcp_offset_z: f64 = 0.1493; "robot.tcp_offset_z"; "TCP (between the finger pads) offset from tool0 along its z axis (m).";
+    gripper_joint: String = s("finger_joint"); "robot.gripper_joint"; "Gripper joint name in joint_states ('' = none: gripper assumed open).";
+    gripper_open_position: f64 = 0.0; "robot.gripper_open_position"; "Gripper joint position when fully open.";
+    gripper_closed_position: f64 = 0.8; "robot.gripper_closed_position"; "Gripper joint position when fully closed.";
+    rest_velocity: f64 = 0.02; "trigger.rest_velocity"; "The arm is at rest when every joint speed is below this (rad/s).";
+    settle_time_s: f64 = 0.3; "trigger.settle_time_s"; "How long the arm must stay at rest before a cloud counts as taken at rest (s).";
+    auto_trigger: bool = true; "trigger.auto"; "Infer automatically on a new cloud taken at rest; false = only on the trigger topic.";
+    max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
+    cloud_timeout_s: f64 = 2.0; "staleness.cloud_s"; "A cloud received longer ago than this is not used (s).";
+    joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states received longer ago than this are not used (s).";
+    status_rate_hz: f64 = 2.0; "status_rate_hz"; "Rate of periodic status messages (Hz).";
+    policy_weights: String = s(""); "policy.weights"; "safetensors file of a trained model ('' requires policy.random_weights).";
+    policy_preset: String = s("micro"); "policy.preset"; "Model preset when running random weights: micro, tiny, small, base.";
+    policy_random_weights: bool = false; "policy.random_weights"; "Run seeded random weights (plumbing tests only: actions are marked untrained).";
+    policy_seed: i64 = 0; "policy.seed"; "Seed for random weights and for sampling noise.";
+    policy_candidates: i64 = 32; "policy.candidates"; "Candidates sampled in parallel per decision (the densest mode is chosen).";
+    policy_steps: i64 = 10; "policy.steps"; "Few-step diffusion sampling steps.";
+    policy_eta: f64 = 0.0; "policy.eta"; "DDIM eta (0 = deterministic given the initial noise, 1 = DDPM-like).";
+    text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the sentence-transformers text encoder ('' = the one shipped in the project venv).";
+    publish_candidates: bool = true; "markers.candidates"; "Publish every sampled candidate as a marker.";
+}
+
+impl NodeParams {
+    /// Loads `node_name: ros__parameters:` from a ROS 2 parameters YAML file. Keys absent from
+    /// the file keep their defaults; `/**` sections (all nodes) apply first.
+    pub fn load(path: &Path, node_name: &str) -> Result<Self, ParamError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+        Self::from_yaml_str(&text, node_name, &path.display().to_string())
+    }
+
+    pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
+        let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml { path: path.to_string(), reason: e.to_string() })?;
+        let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml { path: path.to_string(), reason: "top level is not a mapping".into() })?;
+        let wanted = [String::from("/**"), node_name.to_string(), format!("/{node_name}")];
+        let mut params = NodeParams::default();
+        let mut found_any = false;
+        for name in &wanted {
+            if let Some(section) = top.get(Value::String(name.clone())) {
+                let Some(rp) = section.get("ros__parameters") else { continue };
+                found_any = true;
+                let mut flat = Vec::new();
+                flatten("", rp, &mut flat)?;
+                for (k, v) in flat {
+                    params.set(&k, v)?;
+                }
+            }
+        }
+        if !found_any {
+            let found = top.keys().map(|k| k.as_str().unwrap_or("?").to_string()).collect();
+            return Err(ParamError::NoNodeSection { path: path.to_string(), node: node_name.to_string(), found });
+        }
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Checks ranges and cross-parameter rules.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let inv = |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });
+        if self.scene_min.len() != 3 {
+            return inv("scene.min", format!("needs 3 numbers, got {}", self.scene_min.len()));
+        }
+        if self.scene_max.len() != 3 {
+            return inv("scene.max", format!("needs 3 numbers, got {}", self.scene_max.len()));
+        }
+        if let Err(e) = self.scene_bounds() {
+            return inv("scene.min", e);
+        }
+        if let Err(e) = self.robot_model.parse::<crate::kinematics::ur::UrModel>() {
+            return inv("robot.model", e);
+        }
+        for (key, v) in [
+            ("trigger.rest_velocity", self.rest_velocity),
+            ("staleness.cloud_s", self.cloud_timeout_s),
+            ("staleness.joint_states_s", self.joint_states_timeout_s),
+            ("status_rate_hz", self.status_rate_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return inv(key, format!("must be > 0, got {v}"));
+            }
+        }
+        if !(self.settle_time_s.is_finite() && self.settle_time_s >= 0.0) {
+            return inv("trigger.settle_time_s", format!("must be >= 0, got {}", self.settle_time_s));
+        }
+        if self.max_keyframes < 0 {
+            return inv("trigger.max_keyframes", format!("must be >= 0, got {}", self.max_keyframes));
+        }
+        if !(1..=1024).contains(&self.policy_candidates) {
+            return inv("policy.candidates", format!("must be in 1..=1024, got {}", self.policy_candidates));
+        }
+        if !(1..=1000).contains(&self.policy_steps) {
+            return inv("policy.steps", format!("must be in 1..=1000, got {}", self.policy_steps));
+        }
+        if !(0.0..=1.0).contains(&self.policy_eta) {
+            return inv("policy.eta", format!("must be in [0, 1], got {}", self.policy_eta));
+        }
+        if self.policy_weights.is_empty() && !self.policy_random_weights {
+            return inv("policy.weights", "no weights file given; set policy.weights, or policy.random_weights: true for plumbing tests".into());
+        }
+        if self.gripper_open_position == self.gripper_closed_position && !self.gripper_joint.is_empty() {
+            return inv("robot.gripper_closed_position", "equals robot.gripper_open_position".into());
+        }
+        Ok(())
+    }
+
+    pub fn scene_bounds(&self) -> Result<crate::cloud::SceneBounds, String> {
+        let v = |x: &[f64]| -> [f32; 3] { [x[0] as f32, x[1] as f32, x[2] as f32] };
+        if self.scene_min.len() != 3 || self.scene_max.len() != 3 {
+            return Err("scene.min and scene.max need 3 numbers each".into());
+        }
+        crate::cloud::SceneBounds::new(v(&self.scene_min), v(&self.scene_max))
+    }
+
+    /// Gripper opening 0 (closed) ..= 1 (open) from the gripper joint position.
+    pub fn gripper_opening(&self, position: f64) -> f32 {
+        let t = (position - self.gripper_closed_position) / (self.gripper_open_position - self.gripper_closed_position);
+        t.clamp(0.0, 1.0) as f32
+    }
+
+    /// The parameter table as Markdown, for the README.
+    pub fn markdown_table() -> String {
+        let defaults = NodeParams::default().values();
+        let mut out = String::from("| parameter | type | default | meaning |\n|---|---|---|---|\n");
+        for ((key, ty, doc), (_, v)) in Self::TABLE.iter().zip(defaults) {
+            let d = match v {
+                ParamValue::Bool(b) => b.to_string(),
+                ParamValue::Integer(i) => i.to_string(),
+                ParamValue::Double(x) => format!("{x}"),
+                ParamValue::String(s) if s.is_empty() => "''".into(),
+                ParamValue::String(s) => s,
+                ParamValue::DoubleArray(a) => format!("{a:?}"),
+            };
+            out.push_str(&format!("| `{key}` | {ty} | `{d}` | {doc} |\n"));
+        }
+        out
+    }
+}
+
+fn flatten<'a>(prefix: &str, v: &'a Value, out: &mut Vec<(String, &'a Value)>) -> Result<(), ParamError> {
+    match v {
+        Value::Mapping(m) => {
+            for (k, child) in m {
+                let Some(k) = k.as_str() else {
+                    return Err(ParamError::Unknown(format!("{prefix}{k:?}")));
+                };
+                let key = if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
+                flatten(&key, child, out)?;
+            }
+            Ok(())
+        }
+        _ => {
+            out.push((prefix.to_string(), v));
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OK: &str = "pdfactor:\n  ros__parameters:\n    base_frame: world\n    topics:\n      points: /cam/points\n    scene:\n      min: [0, -1, 0]\n      max: [1, 1, 1.5]\n    policy:\n      random_weights: true\n      candidates: 8\n";
+
+    #[test]
+    fn loads_nested_keys_and_keeps_defaults() {
+        let p = NodeParams::from_yaml_str(OK, "pdfactor", "t.yaml").unwrap();
+        assert_eq!(p.base_frame, "world");
+        assert_eq!(p.topic_points, "/cam/points");
+        assert_eq!(p.scene_min, vec![0.0, -1.0, 0.0]);
+        assert_eq!(p.policy_candidates, 8);
+        assert_eq!(p.topic_instruction, "/instruction");
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let y = OK.replace("candidates: 8", "candidatez: 8");
+        let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("policy.candidatez"), "{e}");
+    }
+
+    #[test]
+    fn ill_typed_key_is_named() {
+        let y = OK.replace("candidates: 8", "candidates: many");
+        let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
+        assert!(matches!(&e, ParamError::Type { key, .. } if key == "policy.candidates"), "{e}");
+        let y = OK.replace("points: /cam/points", "points: 3");
+        let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("topics.points"), "{e}");
+    }
+
+    #[test]
+    fn missing_section_and_invalid_values() {
+        let e = NodeParams::from_yaml_str("other:\n  ros__parameters: {}\n", "pdfactor", "t.yaml").unwrap_err();
+        assert!(matches!(e, ParamError::NoNodeSection { .. }));
+        let y = OK.replace("max: [1, 1, 1.5]", "max: [1, -2, 1.5]");
+        assert!(NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").is_err());
+        let y = OK.replace("random_weights: true", "random_weights: false");
+        let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("policy.weights"), "{e}");
+    }
+
+    #[test]
+    fn gripper_opening_maps_joint_range() {
+        let p = NodeParams::default();
+        assert_eq!(p.gripper_opening(0.0), 1.0);
+        assert_eq!(p.gripper_opening(0.8), 0.0);
+        assert!((p.gripper_opening(0.4) - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn table_covers_every_value() {
+        assert_eq!(NodeParams::TABLE.len(), NodeParams::default().values().len());
+        assert!(NodeParams::markdown_table().contains("`policy.weights`"));
+    }
+}
