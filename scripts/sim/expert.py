@@ -25,11 +25,13 @@ class EpisodeResult:
     keyframe_log: list = field(default_factory=list)
 
 
-def run_episode(world, seed: int, on_keyframe=None, step_hook=None, stop_on_success=True) -> EpisodeResult:
-    """on_keyframe(world, index, kf) is called when the expert issues a keyframe (before motion);
-    step_hook(world) after every chunk of 10 physics steps."""
+def run_episode(world, seed: int, on_keyframe=None, step_hook=None, after_keyframe=None, stop_on_success=True,
+                chunk: int = 10, reset: bool = True) -> EpisodeResult:
+    """on_keyframe(world, index, kf) is called when the expert issues a keyframe (before motion),
+    after_keyframe(world, index, kf) when its motion and gripper action are done (before the
+    success check); step_hook(world) after every chunk of ``chunk`` physics steps."""
     t_wall = time.perf_counter()
-    ep = world.reset(seed=seed)
+    ep = world.reset(seed=seed) if reset else world.episode
     task = world.task
     t0 = world.time
     kfs = task.expert(world)
@@ -46,10 +48,12 @@ def run_episode(world, seed: int, on_keyframe=None, step_hook=None, stop_on_succ
             break
         t_end = world.time + 20.0
         while world.controller.busy() and world.time < t_end:
-            world.step(nsteps=10)
+            world.step(nsteps=chunk)
             if step_hook is not None:
                 step_hook(world)
         done += 1
+        if after_keyframe is not None:
+            after_keyframe(world, i, kf)
         if task.success(world):
             success = True
             if stop_on_success:

@@ -51,7 +51,7 @@ class CameraSpec:
     height: int = 96
 
 
-FRONT_CAMERA = CameraSpec("front", (1.05, 0.0, 0.55), (0.48, 0.0, 0.0))
+FRONT_CAMERA = CameraSpec("front", (1.05, 0.0, 0.55), (0.45, 0.0, 0.03), fovy=45.0)
 LEFT_CAMERA = CameraSpec("left", (0.45, 0.9, 0.6), (0.45, 0.0, 0.0))
 
 
@@ -115,8 +115,8 @@ class World:
         spec.visual.map.znear = 0.01
         spec.visual.map.zfar = 10.0
         spec.stat.extent = 1.0  # znear/zfar above are then in metres
-        spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-        spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+        spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+        spec.visual.headlight.diffuse = [0.35, 0.35, 0.35]
         self._add_scene(spec)
         self.objects = {}
         if task is not None:
@@ -162,7 +162,7 @@ class World:
         g.name = "table_top"
         g.type = mujoco.mjtGeom.mjGEOM_BOX
         g.size = [TABLE_HALF[0], TABLE_HALF[1], 0.025]
-        g.rgba = [0.72, 0.62, 0.48, 1.0]
+        g.rgba = [0.62, 0.54, 0.43, 1.0]
         g.friction = [0.8, 0.01, 0.001]
         for sx in (-1, 1):
             for sy in (-1, 1):
@@ -181,7 +181,7 @@ class World:
         light.name = "top"
         light.pos = [0.4, 0.0, 2.0]
         light.dir = [0.0, 0.0, -1.0]
-        light.diffuse = [0.5, 0.5, 0.5]
+        light.diffuse = [0.3, 0.3, 0.3]
         light.castshadow = False
         for cam in self.config.cameras:
             c = wb.add_camera()

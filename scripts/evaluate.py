@@ -1,0 +1,266 @@
+#!/usr/bin/env python3
+"""Closed-loop evaluation in the simulated cell, through ROS 2.
+
+    .venv/bin/python scripts/evaluate.py --tasks pick_place_bowl press_button --episodes 25 --seed 0 \
+        [--policy expert|node] [--json out/eval.json] [--params config/sim.yaml]
+
+The cell (fake camera + fake robot in direct mode) runs in this process; the policy talks to it
+only over ROS topics: /points, /joint_states, /instruction in, /pdfactor/action out, executed by
+the robot's direct mode (IK + straight moves). ``--policy node`` starts
+``target/release/pdfactor node --params <params>``; ``--policy expert`` runs the scripted expert
+as a ROS node that behaves like it (sanity reference for the whole path).
+
+An episode ends on success, after ``--max-keyframes`` actions (default: the task's), or after
+``--timeout`` seconds of sim time. Prints a per-task table (success rate, mean over tasks,
+keyframes per episode, policy latency median/p90 = cloud publication → action received by the
+robot) and writes the same as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import numpy as np  # noqa: E402
+
+import sim  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
+from sim.tasks import TASKS  # noqa: E402
+
+DEFAULT_TIMEOUT_S = 60.0
+
+
+def env_sh_vars() -> dict:
+    """Variables exported by scripts/env.sh (ROS_DISTRO, RMW, FastDDS profile)."""
+    env_sh = ROOT / "scripts" / "env.sh"
+    if not env_sh.exists():
+        return {"ROS_DISTRO": "jazzy"}
+    out = subprocess.run(["bash", "-c", 'source "$1" >/dev/null && env -0', "bash", str(env_sh)],
+                         check=True, capture_output=True, env={"PATH": os.environ.get("PATH", "/usr/bin:/bin")}).stdout.decode()
+    env = dict(kv.split("=", 1) for kv in out.split("\0") if "=" in kv)
+    keep = ("ROS_DISTRO", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE")
+    return {k: env[k] for k in keep if k in env}
+
+
+def percentile(v, q):
+    return float(np.percentile(v, q)) if len(v) else None
+
+
+class PolicyProcess:
+    def __init__(self, binary: Path, params: str, domain_id: int, log_path: Path, extra_args=()):
+        env = dict(os.environ)
+        env.update(env_sh_vars())
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.log = open(log_path, "wb")
+        self.log_path = log_path
+        self.proc = subprocess.Popen([str(binary), "node", "--params", params, *extra_args], cwd=ROOT, env=env,
+                                     stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT)
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def stop(self):
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.log.close()
+
+
+def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict):
+    w = cell.world
+    ep = cell.reset(seed, publish_instruction=False)
+    first_result = len(cell.robot.results)
+    if expert is not None:
+        with w.lock:
+            plan = w.task.expert(w)
+        expert.new_episode(plan, ep["instruction"], episode_id, cell.clock.ros_ns(w.time))
+    cell.robot.publish_instruction(ep["instruction"])
+    t0 = w.time
+    success = False
+    reason = "timeout"
+    while True:
+        time.sleep(0.01)
+        if cell.loop_error:
+            raise RuntimeError("sim loop died") from cell.loop_error
+        with w.lock:
+            success = w.task.success(w)
+            busy = w.controller.busy()
+            now = w.time
+        results = cell.robot.results[first_result:]
+        attempts = [r for r in results if r["result"] == "executed" or not (r["reason"] in ("busy", "duplicate sequence") or r["reason"].startswith("stale"))]
+        if success:
+            reason = "success"
+            break
+        if len(attempts) >= max_keyframes and not busy and cell.robot.pending is None:
+            reason = "keyframe limit"
+            break
+        if expert is not None and expert.failed:
+            reason = f"expert: {expert.failed}"
+            break
+        if expert is not None and expert.index >= len(expert.plan) and not busy and cell.robot.pending is None:
+            reason = "plan exhausted"
+            break
+        if now - t0 > timeout_s:
+            break
+        if policy is not None and not policy.alive():
+            raise RuntimeError(f"policy node exited ({policy.proc.returncode}); log: {policy.log_path}")
+    results = cell.robot.results[first_result:]
+    executed = [r for r in results if r["result"] == "executed"]
+    lat = []
+    for r in results:
+        if r["reason"] in ("duplicate sequence",):
+            continue
+        wall = cloud_walls.get(r["stamp_ns"])
+        if wall is not None:
+            lat.append((r["received_wall"] - wall) * 1e3)
+    return {
+        "seed": seed,
+        "instruction": ep["instruction"],
+        "success": bool(success),
+        "end": reason,
+        "keyframes": len(executed) + (1 if cell.robot.pending is not None else 0),
+        "actions": len(results),
+        "rejected": [r["reason"] for r in results if r["result"] != "executed"],
+        "sim_time_s": round(now - t0, 3),
+        "latency_ms": [round(x, 3) for x in lat],
+    }
+
+
+def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", params: str = "config/sim.yaml",
+             realtime_factor: float = 1.0, timeout_s: float = DEFAULT_TIMEOUT_S, max_keyframes: int | None = None,
+             camera_rate_hz: float = 5.0, width: int = 128, height: int = 96, noise: bool = False,
+             binary: Path = ROOT / "target" / "release" / "pdfactor", log_dir: Path = ROOT / "out" / "eval",
+             domain_id: int | None = None, node_args=(), progress=print):
+    from sim.cell import SimCell, camera_specs
+    from sim.cloud import DepthNoise
+
+    report = {"policy": policy, "seed": seed, "episodes_per_task": episodes, "realtime_factor": realtime_factor,
+              "tasks": {}}
+    proc = None
+    if policy == "node":
+        if not binary.exists():
+            raise FileNotFoundError(f"{binary} not built (cargo build --release)")
+        if domain_id is None:
+            domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+        proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", node_args)
+    try:
+        for ti, task in enumerate(tasks):
+            cell = SimCell(context, task, cameras=camera_specs(("front",), width, height), camera_rate_hz=camera_rate_hz,
+                           noise=DepthNoise(enabled=noise), realtime_factor=realtime_factor, seed=seed)
+            cloud_walls = {}
+
+            def remember(stamp, wall, d=cloud_walls):
+                d[stamp] = wall
+                if len(d) > 2000:
+                    for k in list(d)[:1000]:
+                        del d[k]
+
+            cell.camera.listeners.append(remember)
+            expert = None
+            if policy == "expert":
+                from sim.expert_node import ExpertPolicyNode
+
+                expert = ExpertPolicyNode(context)
+                cell.add_node(expert.node)
+            cell.start()
+            time.sleep(0.5)  # discovery
+            rows = []
+            try:
+                mk = max_keyframes or cell.world.task.max_keyframes
+                for e in range(episodes):
+                    s = seed * 100003 + ti * 1009 + e
+                    r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
+                                    cloud_walls=cloud_walls)
+                    rows.append(r)
+                    progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} kf {r['keyframes']:2d} "
+                             f"{r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
+            finally:
+                cell.stop()
+                if expert is not None:
+                    expert.destroy()
+            lat = [x for r in rows for x in r["latency_ms"]]
+            report["tasks"][task] = {
+                "episodes": len(rows),
+                "success_rate": float(np.mean([r["success"] for r in rows])) if rows else 0.0,
+                "keyframes_per_episode": float(np.mean([r["keyframes"] for r in rows])) if rows else 0.0,
+                "latency_ms_median": percentile(lat, 50),
+                "latency_ms_p90": percentile(lat, 90),
+                "episodes_detail": rows,
+            }
+    finally:
+        if proc is not None:
+            proc.stop()
+    rates = [t["success_rate"] for t in report["tasks"].values()]
+    report["mean_success_rate"] = float(np.mean(rates)) if rates else 0.0
+    return report
+
+
+def format_table(report) -> str:
+    lines = [f"policy: {report['policy']}   seed: {report['seed']}   episodes/task: {report['episodes_per_task']}",
+             f"{'task':18s} {'success':>8s} {'kf/ep':>6s} {'lat med ms':>11s} {'lat p90 ms':>11s}"]
+    fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11s}"  # noqa: E731
+    for name, t in report["tasks"].items():
+        lines.append(f"{name:18s} {t['success_rate'] * 100:7.1f}% {t['keyframes_per_episode']:6.2f} "
+                     f"{fmt(t['latency_ms_median'])} {fmt(t['latency_ms_p90'])}")
+    lines.append(f"{'mean':18s} {report['mean_success_rate'] * 100:7.1f}%")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
+    ap.add_argument("--episodes", type=int, default=25)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--policy", choices=("expert", "node"), default="expert")
+    ap.add_argument("--params", default="config/sim.yaml", help="pdfactor node params (with --policy node)")
+    ap.add_argument("--binary", default=str(ROOT / "target" / "release" / "pdfactor"))
+    ap.add_argument("--node-arg", action="append", default=[], help="extra argument for the pdfactor node")
+    ap.add_argument("--json", default=str(ROOT / "out" / "eval.json"), help="where to write the JSON report")
+    ap.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="episode timeout, sim seconds")
+    ap.add_argument("--max-keyframes", type=int, default=None)
+    ap.add_argument("--realtime-factor", type=float, default=None,
+                    help="sim speed vs wall clock (default 1; --policy expert may go faster)")
+    ap.add_argument("--camera-rate", type=float, default=5.0)
+    ap.add_argument("--width", type=int, default=128)
+    ap.add_argument("--height", type=int, default=96)
+    ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+
+    import rclpy
+
+    os.environ.setdefault("ROS_DISTRO", "jazzy")
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        rep = evaluate(ctx, a.tasks, a.episodes, a.seed, policy=a.policy, params=a.params,
+                       realtime_factor=a.realtime_factor or 1.0, timeout_s=a.timeout, max_keyframes=a.max_keyframes,
+                       camera_rate_hz=a.camera_rate, width=a.width, height=a.height, noise=a.noise,
+                       binary=Path(a.binary), domain_id=domain, node_args=tuple(a.node_arg),
+                       progress=(lambda *_: None) if a.quiet else print)
+    finally:
+        ctx.try_shutdown()
+    print(format_table(rep))
+    if a.json:
+        p = Path(a.json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(rep, indent=1))
+        print(f"wrote {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

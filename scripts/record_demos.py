@@ -1,0 +1,235 @@
+#!/usr/bin/env python3
+"""Record scripted-expert demonstrations as rosbag2 MCAP bags (one bag per episode).
+
+    .venv/bin/python scripts/record_demos.py --task pick_place_bowl --episodes 10 --out demos/ [--seed 0]
+
+Each episode is simulated with the expert in the loop and written, straight from the sim loop
+(no DDS in between, nothing lost), to ``OUT/<task>_<seed>/`` (metadata.yaml + .mcap), with what
+a real teleoperated recording of the cell has:
+  /points          sensor_msgs/msg/PointCloud2   organized, base_link, xyz + packed rgb (5 Hz)
+  /joint_states    sensor_msgs/msg/JointState    six UR joints + finger_joint (125 Hz)
+  /instruction     std_msgs/msg/String           once, at the episode start
+plus, for checking keyframe extraction,
+  /expert/keyframe pdfactor_msgs/msg/KeyframeAction  one per expert keyframe, logged when the
+                   expert commands it; header.stamp = the stamp of the latest /points cloud then
+                   (the observation it answers, as the policy's actions do), pose = TCP target in
+                   base_link, gripper_open / collision_avoidance as the expert sets them,
+                   keyframe_index = its index, confidence 1.
+Every message's bag timestamp equals its header stamp (sim time mapped to ROS time; /instruction:
+the episode start). After each keyframe the expert holds still until a cloud at rest has been
+captured, and at the end for ``--tail`` seconds. ``OUT/index.json`` lists the episodes (task, seed,
+instruction, success, message counts, bag path). Failed episodes are kept only with --keep-failed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import numpy as np  # noqa: E402
+
+import sim  # noqa: E402,F401
+from sim import cloud as C  # noqa: E402
+from sim.expert import run_episode  # noqa: E402
+from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT  # noqa: E402
+from sim.tasks import TASKS, make_task  # noqa: E402
+from sim.world import World, WorldConfig  # noqa: E402
+
+KEYFRAME_MSG = ROOT / "msg" / "msg" / "KeyframeAction.msg"
+TOPICS = {
+    "/points": "sensor_msgs/msg/PointCloud2",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/instruction": "std_msgs/msg/String",
+    "/expert/keyframe": "pdfactor_msgs/msg/KeyframeAction",
+}
+
+
+def make_typestore():
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts.register(get_types_from_msg(KEYFRAME_MSG.read_text(), "pdfactor_msgs/msg/KeyframeAction"))
+    return ts
+
+
+class BagEpisodeWriter:
+    """Serialises sim state into one rosbag2 bag with the rosbags typestore."""
+
+    def __init__(self, path: Path, typestore, compress: bool = False):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+        self.ts = typestore
+        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self.writer.open()
+        self.conns = {t: self.writer.add_connection(t, ty, typestore=typestore) for t, ty in TOPICS.items()}
+        self.counts = {t: 0 for t in TOPICS}
+        T = typestore.types
+        self.Time = T["builtin_interfaces/msg/Time"]
+        self.Header = T["std_msgs/msg/Header"]
+        self.T = T
+
+    def _time(self, ns):
+        return self.Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+    def _write(self, topic, msg, ns):
+        self.writer.write(self.conns[topic], int(ns), self.ts.serialize_cdr(msg, TOPICS[topic]))
+        self.counts[topic] += 1
+
+    def cloud(self, xyz, rgb, ns):
+        T = self.T
+        h, w, _ = xyz.shape
+        fields = [T["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=C.FLOAT32, count=1) for n, o in C.FIELDS]
+        msg = T["sensor_msgs/msg/PointCloud2"](
+            header=self.Header(stamp=self._time(ns), frame_id="base_link"), height=h, width=w, fields=fields,
+            is_bigendian=False, point_step=C.POINT_STEP, row_step=C.POINT_STEP * w,
+            data=np.frombuffer(C.pack_points(xyz, rgb), dtype=np.uint8), is_dense=False)
+        self._write("/points", msg, ns)
+
+    def joint_state(self, world, ns):
+        q, qd, eff = world.arm_q(), world.arm_qd(), world.arm_effort()
+        msg = self.T["sensor_msgs/msg/JointState"](
+            header=self.Header(stamp=self._time(ns), frame_id=""),
+            name=list(ARM_JOINTS) + [GRIPPER_JOINT],
+            position=np.array(list(q) + [float(np.clip(world.finger_q(), 0.0, GRIPPER_CLOSED))], dtype=np.float64),
+            velocity=np.array(list(qd) + [world.finger_qd()], dtype=np.float64),
+            effort=np.array(list(eff) + [0.0], dtype=np.float64))
+        self._write("/joint_states", msg, ns)
+
+    def instruction(self, text, ns):
+        self._write("/instruction", self.T["std_msgs/msg/String"](data=text), ns)
+
+    def keyframe(self, kf, index, episode_id, instruction, cloud_ns, ns):
+        T = self.T
+        pose = T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=float(kf.pos[0]), y=float(kf.pos[1]), z=float(kf.pos[2])),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=float(kf.quat[0]), y=float(kf.quat[1]), z=float(kf.quat[2]), w=float(kf.quat[3])))
+        msg = T["pdfactor_msgs/msg/KeyframeAction"](
+            header=self.Header(stamp=self._time(cloud_ns), frame_id="base_link"), pose=pose,
+            gripper_open=bool(kf.gripper_open), collision_avoidance=bool(kf.collision_avoidance), confidence=1.0,
+            instruction=instruction, episode_id=int(episode_id), keyframe_index=int(index), sequence=int(index),
+            untrained=False)
+        self._write("/expert/keyframe", msg, ns)
+
+    def close(self):
+        self.writer.close()
+
+
+def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, camera_rate=5.0,
+                   js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False):
+    """Simulate one expert episode and write it as a bag. Returns the index entry."""
+    noise = noise or C.DepthNoise()
+    rng = np.random.default_rng(seed + 7)
+    world.reset(seed=seed)
+    ep = world.episode
+    name = f"{world.task.name}_{seed}"
+    bag_path = out_dir / name
+    if bag_path.exists():
+        import shutil
+
+        shutil.rmtree(bag_path)
+    bw = BagEpisodeWriter(bag_path, typestore, compress)
+    t0 = world.time
+    ns = lambda t: epoch_ns + int(round((t - t0) * 1e9))  # noqa: E731
+    cams = world.config.cameras
+    state = {"next_cloud": t0, "next_js": t0, "last_cloud_ns": None, "clouds_at": []}
+    cam_period, js_period = 1.0 / camera_rate, 1.0 / js_rate
+
+    def sample(w):
+        t = w.time
+        if t + 1e-9 >= state["next_js"]:
+            bw.joint_state(w, ns(t))
+            state["next_js"] += js_period
+        if t + 1e-9 >= state["next_cloud"]:
+            xyz, rgb = C.capture(w, cams, noise, rng)
+            bw.cloud(xyz, rgb, ns(t))
+            state["last_cloud_ns"] = ns(t)
+            state["clouds_at"].append(t)
+            state["next_cloud"] += cam_period
+
+    def hold_until_cloud(w):
+        n = len(state["clouds_at"])
+        while len(state["clouds_at"]) == n:
+            w.step(nsteps=2)
+            sample(w)
+        w.step(nsteps=2)
+        sample(w)
+
+    # Episode start: first cloud + joint state, then the instruction.
+    sample(world)
+    bw.instruction(ep["instruction"], ns(world.time))
+
+    def on_keyframe(w, i, kf):
+        bw.keyframe(kf, i, episode_id, ep["instruction"], state["last_cloud_ns"], ns(w.time))
+
+    def after_keyframe(w, i, kf):
+        hold_until_cloud(w)
+
+    res = run_episode(world, seed, on_keyframe=on_keyframe, step_hook=sample, after_keyframe=after_keyframe,
+                      chunk=2, reset=False)
+    t_end = world.time + tail_s
+    while world.time < t_end:
+        world.step(nsteps=2)
+        sample(world)
+    bw.close()
+    entry = {"task": world.task.name, "seed": seed, "episode_id": episode_id, "instruction": ep["instruction"],
+             "success": res.success, "keyframes": res.keyframes, "sim_time_s": round(world.time - t0, 3),
+             "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
+    if not res.success and not keep_failed:
+        import shutil
+
+        shutil.rmtree(bag_path)
+        entry["bag"] = None
+    return entry
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", required=True, choices=sorted(TASKS))
+    ap.add_argument("--episodes", type=int, required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=0, help="first episode seed; episode i uses seed + i")
+    ap.add_argument("--camera-rate", type=float, default=5.0)
+    ap.add_argument("--js-rate", type=float, default=125.0)
+    ap.add_argument("--width", type=int, default=128)
+    ap.add_argument("--height", type=int, default=96)
+    ap.add_argument("--cameras", default="front", help="comma list of front,left (merged, stacked vertically)")
+    ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
+    ap.add_argument("--compress", action="store_true", help="zstd-compressed MCAP chunks")
+    ap.add_argument("--keep-failed", action="store_true")
+    a = ap.parse_args(argv)
+
+    from sim.cell import camera_specs
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    world = World(make_task(a.task), WorldConfig(cameras=camera_specs(a.cameras.split(","), a.width, a.height)))
+    ts = make_typestore()
+    index_path = out / "index.json"
+    index = json.loads(index_path.read_text()) if index_path.exists() else {"episodes": []}
+    epoch = time.time_ns()
+    t_wall = time.perf_counter()
+    for i in range(a.episodes):
+        seed = a.seed + i
+        e = record_episode(world, out, seed, i, ts, epoch, a.camera_rate, a.js_rate, C.DepthNoise(enabled=a.noise),
+                           compress=a.compress, keep_failed=a.keep_failed)
+        epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
+        index["episodes"] = [x for x in index["episodes"] if not (x["task"] == e["task"] and x["seed"] == e["seed"])]
+        index["episodes"].append(e)
+        print(f"{a.task} seed {seed}: {'OK' if e['success'] else 'FAILED'} kf {e['keyframes']} "
+              f"{e['sim_time_s']:.1f}s sim  counts {e['counts']}  '{e['instruction']}'")
+    index_path.write_text(json.dumps(index, indent=1))
+    ok = sum(1 for x in index["episodes"][-a.episodes:] if x["success"])
+    print(f"{ok}/{a.episodes} successful, {time.perf_counter() - t_wall:.1f}s wall, index: {index_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
