@@ -12,7 +12,7 @@
 //! that the node publishes in its status.
 
 /// Inputs the machine looks at, as seen at time `now_s` (seconds on the caller's clock).
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct Snapshot {
     pub now_s: f64,
     /// Latest cloud: (header stamp ns, receipt time s).
@@ -20,7 +20,7 @@ pub struct Snapshot {
     /// Receipt time of the latest usable joint state; `None` if none or unusable.
     pub joints_received_s: Option<f64>,
     /// Why the latest joint state is unusable (unknown joint names, ...), if it is.
-    pub joints_problem: Option<&'static str>,
+    pub joints_problem: Option<String>,
     pub at_rest: bool,
     /// Earliest cloud stamp that counts as taken at rest.
     pub settled_from_ns: Option<i64>,
@@ -95,8 +95,6 @@ impl EpisodeMachine {
         let id = self.next_id;
         self.next_id += 1;
         self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0 });
-        // Clouds taken before the instruction may not show the scene the operator means, but
-        // waiting for a fresh one is what keeps actions tied to current observations.
         format!("episode {id} started: '{text}'")
     }
 
@@ -123,7 +121,7 @@ impl EpisodeMachine {
         if cloud_age > self.cloud_timeout_s {
             return Decision::Wait(format!("latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)", self.cloud_timeout_s));
         }
-        if let Some(problem) = s.joints_problem {
+        if let Some(problem) = &s.joints_problem {
             return Decision::Wait(format!("joint states unusable: {problem}"));
         }
         let Some(js_rx) = s.joints_received_s else {
@@ -209,7 +207,7 @@ mod tests {
         assert!(matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud")));
         let stale_js = Snapshot { joints_received_s: Some(1.0), ..ready(3.0, 5) };
         assert!(matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale")));
-        let bad_js = Snapshot { joints_received_s: None, joints_problem: Some("lacks wrist_3_joint"), ..ready(3.0, 5) };
+        let bad_js = Snapshot { joints_received_s: None, joints_problem: Some("lacks wrist_3_joint".into()), ..ready(3.0, 5) };
         assert!(matches!(m.decide(&bad_js), Decision::Wait(r) if r.contains("wrist_3_joint")));
     }
 

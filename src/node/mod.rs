@@ -1,5 +1,7 @@
-//! Node decision logic (no ROS types): parameters, rest detection, the episode state machine.
+//! Node decision logic (no ROS types): parameters, rest detection, the episode state machine,
+//! pre-publication checks.
 
 pub mod episode;
 pub mod params;
 pub mod rest;
+pub mod safety;

@@ -1,4 +1,6 @@
 //! ROS 2 wiring (ros2-client): message structs, conversions to the core types, and the node.
 
 pub mod convert;
+pub mod markers;
 pub mod msgs;
+pub mod node;

@@ -48,6 +48,7 @@ pub struct StringMsg {
 /// std_msgs/Empty (rosidl adds one dummy byte so the struct is not empty).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Empty {
+    #[serde(default)]
     pub structure_needs_at_least_one_member: u8,
 }
 
@@ -169,6 +170,7 @@ pub struct Marker {
     pub header: Header,
     pub ns: String,
     pub id: i32,
+    #[serde(rename = "type")]
     pub type_: i32,
     pub action: i32,
     pub pose: Pose,
