@@ -148,3 +148,5 @@ class SimCell:
             with self._reset_done:
                 self._reset_done.notify_all()
             raise
+        finally:
+            self.world.close_renderers()

@@ -55,10 +55,16 @@ class Spline:
         pos = list(self.positions)
         vel = None if self.velocities is None else list(self.velocities)
         if self.prepend_current and (len(times) == 0 or times[0] > t + 1e-9):
-            times.insert(0, t)
+            # Start from the current reference; hold it until a future start time (JTC).
+            times.insert(0, t0)
             pos.insert(0, ctl.q_ref.copy())
             if vel is not None:
                 vel.insert(0, np.zeros(6))
+            if t0 > t + 1e-9:
+                times.insert(0, t)
+                pos.insert(0, ctl.q_ref.copy())
+                if vel is not None:
+                    vel.insert(0, np.zeros(6))
         self.t = np.asarray(times)
         self.p = np.asarray(pos)
         if vel is None:

@@ -327,6 +327,16 @@ class World:
             self._renderers[key] = r
         return r
 
+    def close_renderers(self) -> None:
+        """Free the GL renderers; call from the thread that rendered (its context is current there)."""
+        for r in self._renderers.values():
+            try:
+                r.close()
+            except Exception:
+                pass
+        self._renderers = {}
+        self._render_thread = None
+
     def camera_intrinsics(self, cam: CameraSpec) -> tuple[float, float, float, float]:
         """(fx, fy, cx, cy) in pixels, OpenCV convention, pixel centres at integer + 0.5."""
         fy = 0.5 * cam.height / np.tan(np.deg2rad(cam.fovy) / 2)

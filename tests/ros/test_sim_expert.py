@@ -1,0 +1,54 @@
+"""The scripted expert through the whole ROS 2 path: fake camera → /points, /joint_states,
+/instruction → expert policy node → /pdfactor/action → fake robot's direct mode → physics.
+This is the issue's "≥ 98 % through the ROS 2 path", on fewer episodes."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import evaluate as E
+from sim.tasks import TASKS
+
+ROOT = Path(__file__).resolve().parents[2]
+EPISODES = 2
+REALTIME_FACTOR = 3.0  # the expert needs no wall-clock time to think: run the cell 3x faster
+
+
+@pytest.mark.timeout(400)
+def test_expert_succeeds_on_every_task_through_ros(rclpy_context):
+    rep = E.evaluate(rclpy_context, sorted(TASKS), EPISODES, seed=42, policy="expert",
+                     realtime_factor=REALTIME_FACTOR, timeout_s=40.0)
+    print(E.format_table(rep))
+    for name, t in rep["tasks"].items():
+        detail = [(e["seed"], e["end"], e["rejected"]) for e in t["episodes_detail"]]
+        assert t["episodes"] == EPISODES
+        assert t["success_rate"] >= 0.98, (name, detail)
+        # Every episode took real keyframe actions, answered real clouds.
+        assert t["keyframes_per_episode"] >= 1, name
+        assert t["latency_ms_median"] is not None and 0 < t["latency_ms_median"] < 500, (name, t["latency_ms_median"])
+        for e in t["episodes_detail"]:
+            assert e["end"] == "success"
+            # The protocol is clean: no action had to be rejected.
+            assert not e["rejected"], (name, e)
+    assert rep["mean_success_rate"] >= 0.98
+
+
+@pytest.mark.timeout(120)
+def test_evaluate_cli_writes_table_and_json(ros_domain_id, tmp_path):
+    out = tmp_path / "eval.json"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--tasks", "press_button", "--episodes", "2",
+                        "--seed", "3", "--realtime-factor", "3", "--json", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=110)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "press_button" in p.stdout and "mean" in p.stdout
+    rep = json.loads(out.read_text())
+    assert rep["policy"] == "expert" and rep["tasks"]["press_button"]["episodes"] == 2
+    assert rep["tasks"]["press_button"]["success_rate"] == 1.0
+    seeds = [e["seed"] for e in rep["tasks"]["press_button"]["episodes_detail"]]
+    assert len(set(seeds)) == 2
