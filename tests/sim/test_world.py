@@ -86,3 +86,24 @@ def test_camera_sees_table_and_objects(world):
     # Most of the view is the table top (z = 0) inside its extent.
     on_table = ok & (np.abs(pts[..., 2]) < 2e-3)
     assert on_table.mean() > 0.4
+
+
+def test_two_cameras_merge_into_one_organized_cloud():
+    from sim import cloud as C
+    from sim.cell import camera_specs
+    from sim.world import WorldConfig
+
+    w = World(make_task("press_button"), WorldConfig(cameras=camera_specs(("front", "left"), 128, 96)))
+    w.reset(seed=2)
+    xyz, rgb = C.capture(w, w.config.cameras, C.DepthNoise(), np.random.default_rng(0))
+    assert xyz.shape == (192, 128, 3) and rgb.shape == (192, 128, 3)
+    for half in (xyz[:96], xyz[96:]):
+        p = half[np.isfinite(half).all(axis=-1)]
+        t = p[(p[:, 0] > 0.3) & (p[:, 0] < 0.8) & (np.abs(p[:, 1]) < 0.3) & (np.abs(p[:, 2]) < 0.01)]
+        assert len(t) > 1000 and abs(np.median(t[:, 2])) < 1e-3
+    # Both views see the same button cap top (z = 0.03) at the same place in base_link.
+    c = w.body_pose(w.task.buttons[0])[0]
+    for half in (xyz[:96], xyz[96:]):
+        p = half[np.isfinite(half).all(axis=-1)]
+        cap = p[(np.linalg.norm(p[:, :2] - c[:2], axis=1) < 0.012) & (p[:, 2] > 0.02)]
+        assert len(cap) >= 2 and abs(np.median(cap[:, 2]) - 0.03) < 2e-3
