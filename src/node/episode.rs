@@ -41,6 +41,8 @@ pub struct Episode {
     pub id: u32,
     pub instruction: String,
     pub keyframes: u32,
+    /// When the instruction arrived (caller's clock): older clouds do not answer it.
+    pub started_s: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -77,7 +79,7 @@ impl EpisodeMachine {
 
     /// A new instruction starts a new episode; an empty (or blank) one ends the current one.
     /// Returns a line for the log.
-    pub fn on_instruction(&mut self, text: &str) -> String {
+    pub fn on_instruction(&mut self, text: &str, now_s: f64) -> String {
         let text = text.trim();
         if text.is_empty() {
             self.trigger_pending = false;
@@ -94,7 +96,7 @@ impl EpisodeMachine {
         }
         let id = self.next_id;
         self.next_id += 1;
-        self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0 });
+        self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
         format!("episode {id} started: '{text}'")
     }
 
@@ -120,6 +122,9 @@ impl EpisodeMachine {
         let cloud_age = s.now_s - cloud_rx;
         if cloud_age > self.cloud_timeout_s {
             return Decision::Wait(format!("latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)", self.cloud_timeout_s));
+        }
+        if cloud_rx < ep.started_s {
+            return Decision::Wait("waiting for a point cloud received after the instruction".into());
         }
         if let Some(problem) = &s.joints_problem {
             return Decision::Wait(format!("joint states unusable: {problem}"));
@@ -179,7 +184,7 @@ mod tests {
     fn idle_until_instruction_then_infers_once_per_cloud() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         assert!(matches!(m.decide(&ready(10.0, 5)), Decision::Idle(_)));
-        m.on_instruction("pick up the red block");
+        m.on_instruction("pick up the red block", 0.0);
         assert_eq!(m.decide(&ready(10.0, 5)), Decision::Infer { cloud_stamp_ns: 5, triggered: false });
         m.on_outcome(5, true);
         assert!(matches!(m.decide(&ready(10.1, 5)), Decision::Wait(r) if r.contains("newer")));
@@ -190,7 +195,7 @@ mod tests {
     #[test]
     fn waits_for_rest_and_for_a_cloud_taken_after_settling() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
-        m.on_instruction("press the button");
+        m.on_instruction("press the button", 0.0);
         let moving = Snapshot { at_rest: false, settled_from_ns: None, ..ready(1.0, 100) };
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("rest")));
         let early = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 100) };
@@ -202,7 +207,7 @@ mod tests {
     #[test]
     fn stale_inputs_are_not_used() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
-        m.on_instruction("open the drawer");
+        m.on_instruction("open the drawer", 0.0);
         let stale_cloud = Snapshot { cloud: Some((5, 0.0)), ..ready(3.0, 5) };
         assert!(matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud")));
         let stale_js = Snapshot { joints_received_s: Some(1.0), ..ready(3.0, 5) };
@@ -214,22 +219,32 @@ mod tests {
     #[test]
     fn empty_instruction_and_max_keyframes_end_the_episode() {
         let mut m = EpisodeMachine::new(true, 2, 2.0, 0.5);
-        m.on_instruction("stack the blocks");
+        m.on_instruction("stack the blocks", 0.0);
         m.on_outcome(1, true);
         m.on_outcome(2, true);
         assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes")));
         assert!(m.episode().is_none());
-        m.on_instruction("stack the blocks again");
+        m.on_instruction("stack the blocks again", 0.0);
         assert_eq!(m.episode().unwrap().id, 2);
         assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Infer { .. }));
-        m.on_instruction("   ");
+        m.on_instruction("   ", 0.0);
         assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction")));
+    }
+
+    #[test]
+    fn clouds_received_before_the_instruction_do_not_answer_it() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.on_instruction("pick", 10.0);
+        let old = Snapshot { cloud: Some((5, 9.95)), ..ready(10.0, 5) };
+        assert!(matches!(m.decide(&old), Decision::Wait(r) if r.contains("after the instruction")));
+        let fresh = Snapshot { cloud: Some((6, 10.05)), ..ready(10.1, 6) };
+        assert!(matches!(m.decide(&fresh), Decision::Infer { cloud_stamp_ns: 6, .. }));
     }
 
     #[test]
     fn trigger_infers_while_moving_and_manual_mode_waits_for_it() {
         let mut m = EpisodeMachine::new(false, 0, 2.0, 0.5);
-        m.on_instruction("pick");
+        m.on_instruction("pick", 0.0);
         let moving = Snapshot { at_rest: false, ..ready(1.0, 7) };
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("trigger")));
         m.on_trigger();
@@ -241,7 +256,7 @@ mod tests {
     #[test]
     fn rejected_cloud_is_consumed() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
-        m.on_instruction("pick");
+        m.on_instruction("pick", 0.0);
         m.on_outcome(9, false);
         assert!(matches!(m.decide(&ready(1.0, 9)), Decision::Wait(_)));
         assert_eq!(m.episode().unwrap().keyframes, 0);

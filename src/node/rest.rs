@@ -6,7 +6,7 @@ pub struct RestDetector {
     threshold: f64,
     settle_ns: i64,
     rest_since_ns: Option<i64>,
-    last: Option<(i64, [f64; 6])>,
+    last: Option<(i64, Vec<f64>)>,
     latest_stamp_ns: Option<i64>,
 }
 
@@ -16,9 +16,10 @@ impl RestDetector {
         Self { threshold, settle_ns: (settle_s * 1e9) as i64, rest_since_ns: None, last: None, latest_stamp_ns: None }
     }
 
-    /// Feeds one joint sample. `velocities` are used when the driver publishes them; otherwise
+    /// Feeds one joint sample (arm joints, plus the gripper joint when there is one: a closing
+    /// gripper is motion too). `velocities` are used when the driver publishes them; otherwise
     /// speeds are estimated from consecutive positions.
-    pub fn update(&mut self, stamp_ns: i64, q: &[f64; 6], velocities: Option<&[f64; 6]>) {
+    pub fn update(&mut self, stamp_ns: i64, q: &[f64], velocities: Option<&[f64]>) {
         if let Some(latest) = self.latest_stamp_ns {
             if stamp_ns < latest {
                 // Time went backwards (a restarted publisher or bag loop): start over.
@@ -28,9 +29,9 @@ impl RestDetector {
         }
         let speed = match velocities {
             Some(v) => v.iter().fold(0.0f64, |m, x| m.max(x.abs())),
-            None => match self.last {
-                Some((t0, q0)) if stamp_ns > t0 => {
-                    let dt = (stamp_ns - t0) as f64 * 1e-9;
+            None => match &self.last {
+                Some((t0, q0)) if stamp_ns > *t0 && q0.len() == q.len() => {
+                    let dt = (stamp_ns - *t0) as f64 * 1e-9;
                     q.iter().zip(q0.iter()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs() / dt))
                 }
                 // First sample or same stamp: no evidence of motion yet.
@@ -44,7 +45,7 @@ impl RestDetector {
         } else {
             self.rest_since_ns = None;
         }
-        self.last = Some((stamp_ns, *q));
+        self.last = Some((stamp_ns, q.to_vec()));
         self.latest_stamp_ns = Some(stamp_ns);
     }
 

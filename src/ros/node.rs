@@ -312,12 +312,26 @@ fn on_joint_state(i: &mut Inbox, msg: &JointState, params: &NodeParams) {
     }
     match arm_joints(&msg.name, &msg.position) {
         Ok(q) => {
-            let vel = (msg.velocity.len() == msg.name.len())
-                .then(|| arm_joints(&msg.name, &msg.velocity).ok())
-                .flatten();
+            let by_name = msg.velocity.len() == msg.name.len();
+            let arm_vel = if by_name { arm_joints(&msg.name, &msg.velocity).ok() } else { None };
+            // The gripper joint counts for rest too: a keyframe that only closes the gripper
+            // leaves the arm still while the fingers move.
+            let gripper_idx = msg.name.iter().position(|n| !params.gripper_joint.is_empty() && n == &params.gripper_joint);
+            let mut positions = q.to_vec();
+            let mut velocities = arm_vel.map(|v| v.to_vec());
+            if let Some(k) = gripper_idx.filter(|k| msg.position.get(*k).is_some_and(|p| p.is_finite())) {
+                positions.push(msg.position[k]);
+                velocities = match (velocities, by_name) {
+                    (Some(mut v), true) => {
+                        v.push(msg.velocity[k]);
+                        Some(v)
+                    }
+                    _ => None,
+                };
+            }
             let stamp = msg.header.stamp.to_nanos();
             if let Some(r) = i.rest.as_mut() {
-                r.update(stamp, &q, vel.as_ref());
+                r.update(stamp, &positions, velocities.as_deref());
             }
             i.joints = Some(JointSample { q, received: now });
             i.joints_problem = None;
@@ -406,7 +420,7 @@ impl Worker {
                 self.machine.on_cloud_clock_reset();
             }
             for (text, at) in instructions {
-                let line = self.machine.on_instruction(&text);
+                let line = self.machine.on_instruction(&text, self.secs(at));
                 info!("{line}");
                 last_instruction_at = Some(at);
                 if text.trim().is_empty() {
