@@ -1,0 +1,29 @@
+# pdfactor node in the simulated UR5e + 2F-85 workcell (scripts/sim_cell.py, scripts/evaluate.py).
+# base_link = the MuJoCo world: table top at z = 0, the arm reaches along +x.
+pdfactor:
+  ros__parameters:
+    base_frame: base_link
+    scene:
+      min: [0.2, -0.5, -0.05]
+      max: [1.0, 0.5, 0.6]
+    robot:
+      model: ur5e
+      tcp_offset_z: 0.152        # pad midpoint, measured in the MuJoCo model
+      gripper_joint: finger_joint
+      gripper_open_position: 0.0
+      gripper_closed_position: 0.8
+    trigger:
+      rest_velocity: 0.02
+      settle_time_s: 0.3
+      max_keyframes: 12
+    staleness:
+      cloud_s: 2.0
+      joint_states_s: 0.5
+    policy:
+      # Until trained weights are shipped under models/, the node runs seeded random weights
+      # and marks every action untrained (the simulated robot refuses to execute those).
+      preset: micro
+      random_weights: true
+      seed: 0
+      candidates: 32
+      steps: 10
