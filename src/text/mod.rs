@@ -5,6 +5,11 @@
 
 use thiserror::Error;
 
+pub mod bert;
+pub mod minilm;
+
+pub use minilm::{default_minilm_dir, MiniLmEncoder, TEXT_ENCODER_DIR_ENV};
+
 /// Per-token features of one instruction: `n_tokens` rows of `dim` numbers, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TokenFeatures {
@@ -17,8 +22,24 @@ pub struct TokenFeatures {
 pub enum TextError {
     #[error("text encoder directory {path}: {reason}")]
     Load { path: String, reason: String },
+    #[error("text encoder directory {dir}: missing {file}")]
+    MissingFile { dir: String, file: String },
+    #[error("{file}: {reason}")]
+    Config { file: String, reason: String },
+    #[error("{file}: not a valid safetensors file: {reason}")]
+    Safetensors { file: String, reason: String },
+    #[error("{file}: missing tensor {tensor}")]
+    MissingTensor { file: String, tensor: String },
+    #[error("{file}: tensor {tensor}: {reason}")]
+    BadTensor {
+        file: String,
+        tensor: String,
+        reason: String,
+    },
     #[error("tokenizer: {0}")]
     Tokenizer(String),
+    #[error("{tokens} tokens exceed the model's {max} positions")]
+    TooLong { tokens: usize, max: usize },
     #[error("empty instruction")]
     Empty,
 }
