@@ -20,12 +20,6 @@ def test_node_answers_sim_clouds_and_untrained_actions_are_not_executed(rclpy_co
         if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
             pytest.fail("target/release/pdfactor not built")
         pytest.skip("target/release/pdfactor not built")
-    import subprocess
-
-    help_text = subprocess.run([str(E.ROOT / "target" / "release" / "pdfactor"), "--help"], capture_output=True, text=True,
-                               timeout=20).stdout
-    if "node" not in help_text:
-        pytest.skip("this pdfactor binary has no `node` subcommand yet")
     rep = E.evaluate(rclpy_context, ["press_button"], 1, seed=5, policy="node", params=PARAMS, realtime_factor=1.0,
                      timeout_s=12.0, max_keyframes=3, domain_id=ros_domain_id, log_dir=tmp_path)
     t = rep["tasks"]["press_button"]
