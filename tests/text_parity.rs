@@ -169,3 +169,52 @@ fn minilm_missing_files_are_named() {
     assert!(e.to_string().contains("model.safetensors"), "{e}");
     eprintln!("truncated weights: {e}");
 }
+
+/// Timing (run in release: `cargo test --release --test text_parity -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn minilm_speed() {
+    let Some(dir) = model_dir() else { return };
+    let mut enc = MiniLmEncoder::load(&dir).expect("load");
+    let text = "pick up the small red block next to the bowl and put it on the green plate";
+    let ids = enc.tokenize(text).expect("tokenize");
+    // (min, median) in ms; the min is the number to trust on a shared, busy machine.
+    let timing = |enc: &mut MiniLmEncoder, ids: &[u32], reps: usize| {
+        let mut t: Vec<f64> = (0..reps)
+            .map(|_| {
+                let s = Instant::now();
+                std::hint::black_box(enc.forward_ids(ids).expect("forward"));
+                s.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        (t[0], t[reps / 2])
+    };
+    for n in [16usize, 32, 64, 256] {
+        let mut v = ids.clone();
+        v.truncate(n.min(v.len()));
+        while v.len() < n {
+            v.insert(1, 2003);
+        }
+        let reps = if n > 64 { 21 } else { 101 };
+        for (label, par) in [("seq", faer::Par::Seq), ("rayon", faer::Par::rayon(0))] {
+            enc.set_parallelism(par);
+            timing(&mut enc, &v, 3);
+            let (min, med) = timing(&mut enc, &v, reps);
+            eprintln!("forward {n:3} tokens ({label}): min {min:.2} ms, median {med:.2} ms");
+        }
+    }
+    enc.set_parallelism(faer::Par::rayon(0));
+    let s = Instant::now();
+    enc.encode(text).expect("encode");
+    let first = s.elapsed().as_secs_f64() * 1e3;
+    let s = Instant::now();
+    for _ in 0..1000 {
+        std::hint::black_box(enc.encode(text).expect("encode"));
+    }
+    let cached = s.elapsed().as_secs_f64() * 1e6 / 1000.0;
+    eprintln!(
+        "encode {} tokens: first {first:.2} ms, cached {cached:.2} µs",
+        ids.len()
+    );
+}

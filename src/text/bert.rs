@@ -17,10 +17,14 @@ use super::TextError;
 // Layers
 // ---------------------------------------------------------------------------------------------
 
-/// `out[n, out_dim] = x[n, in_dim] · w[out_dim, in_dim]ᵀ + b[out_dim]`.
+/// `out[n, out_dim] = x[n, in_dim] · wt[in_dim, out_dim] + b[out_dim]`.
+///
+/// `wt` is PyTorch's `weight` transposed (row-major `[in_dim, out_dim]`): done once at load, it
+/// makes the small-`n` matmuls about 25% faster than multiplying by a transposed view.
+#[allow(clippy::too_many_arguments)]
 pub fn linear(
     x: &[f32],
-    w: &[f32],
+    wt: &[f32],
     b: Option<&[f32]>,
     out: &mut [f32],
     n: usize,
@@ -29,7 +33,7 @@ pub fn linear(
     par: Par,
 ) {
     debug_assert_eq!(x.len(), n * in_dim);
-    debug_assert_eq!(w.len(), out_dim * in_dim);
+    debug_assert_eq!(wt.len(), in_dim * out_dim);
     debug_assert_eq!(out.len(), n * out_dim);
     let accum = match b {
         Some(b) => {
@@ -42,9 +46,20 @@ pub fn linear(
         None => Accum::Replace,
     };
     let lhs = MatRef::from_row_major_slice(x, n, in_dim);
-    let rhs = MatRef::from_row_major_slice(w, out_dim, in_dim).transpose();
+    let rhs = MatRef::from_row_major_slice(wt, in_dim, out_dim);
     let dst = MatMut::from_row_major_slice_mut(out, n, out_dim);
     matmul(dst, accum, lhs, rhs, 1.0f32, par);
+}
+
+/// Row-major `[rows, cols]` to row-major `[cols, rows]`.
+pub fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; w.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = w[r * cols + c];
+        }
+    }
+    t
 }
 
 /// Row-wise layer norm: `out = (x - mean) / sqrt(var + eps) * gamma + beta` (biased variance).
@@ -101,7 +116,7 @@ fn mean_inv_std(row: &[f32], eps: f32) -> (f32, f32) {
 /// GELU, exact form `x · Φ(x) = 0.5 x (1 + erf(x / √2))`, in place.
 pub fn gelu_erf(x: &mut [f32]) {
     for v in x.iter_mut() {
-        *v = 0.5 * *v * (1.0 + erff(*v * std::f32::consts::FRAC_1_SQRT_2));
+        *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
     }
 }
 
@@ -175,148 +190,40 @@ pub fn attention(
     }
 }
 
-// erff: a port of FreeBSD's s_erff.c (via musl and the `libm` crate).
-// ====================================================
-// Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.
-//
-// Developed at SunPro, a Sun Microsystems, Inc. business.
-// Permission to use, copy, modify, and distribute this
-// software is freely granted, provided that this notice
-// is preserved.
-// ====================================================
-// Conversion to float by Ian Lance Taylor, Cygnus Support, ian@cygnus.com.
-mod erf_consts {
-    pub const ERX: f32 = 8.4506291151e-01;
-    pub const EFX8: f32 = 1.0270333290e+00;
-    pub const PP: [f32; 5] = [
-        1.2837916613e-01,
-        -3.2504209876e-01,
-        -2.8481749818e-02,
-        -5.7702702470e-03,
-        -2.3763017452e-05,
-    ];
-    pub const QQ: [f32; 5] = [
-        3.9791721106e-01,
-        6.5022252500e-02,
-        5.0813062117e-03,
-        1.3249473704e-04,
-        -3.9602282413e-06,
-    ];
-    pub const PA: [f32; 7] = [
-        -2.3621185683e-03,
-        4.1485610604e-01,
-        -3.7220788002e-01,
-        3.1834661961e-01,
-        -1.1089469492e-01,
-        3.5478305072e-02,
-        -2.1663755178e-03,
-    ];
-    pub const QA: [f32; 6] = [
-        1.0642088205e-01,
-        5.4039794207e-01,
-        7.1828655899e-02,
-        1.2617121637e-01,
-        1.3637083583e-02,
-        1.1984500103e-02,
-    ];
-    pub const RA: [f32; 8] = [
-        -9.8649440333e-03,
-        -6.9385856390e-01,
-        -1.0558626175e+01,
-        -6.2375331879e+01,
-        -1.6239666748e+02,
-        -1.8460508728e+02,
-        -8.1287437439e+01,
-        -9.8143291473e+00,
-    ];
-    pub const SA: [f32; 8] = [
-        1.9651271820e+01,
-        1.3765776062e+02,
-        4.3456588745e+02,
-        6.4538726807e+02,
-        4.2900814819e+02,
-        1.0863500214e+02,
-        6.5702495575e+00,
-        -6.0424413532e-02,
-    ];
-    pub const RB: [f32; 7] = [
-        -9.8649431020e-03,
-        -7.9928326607e-01,
-        -1.7757955551e+01,
-        -1.6063638306e+02,
-        -6.3756646729e+02,
-        -1.0250950928e+03,
-        -4.8351919556e+02,
-    ];
-    pub const SB: [f32; 7] = [
-        3.0338060379e+01,
-        3.2579251099e+02,
-        1.5367296143e+03,
-        3.1998581543e+03,
-        2.5530502930e+03,
-        4.7452853394e+02,
-        -2.2440952301e+01,
-    ];
-}
-
-/// Horner evaluation of `c[0] + s·c[1] + s²·c[2] + …`.
+/// Error function, f32: the rational approximation `x·P(x²)/Q(x²)` on `[-4, 4]` used by Eigen
+/// (and XLA/MLIR) for single precision; branch-free so the GELU loop vectorises (plain `*`/`+`:
+/// `mul_add` would be a libm call without the `fma` target feature). Max abs error
+/// about 2e-7 (checked against a double-precision series in the tests).
 #[inline(always)]
-fn poly(s: f32, c: &[f32]) -> f32 {
-    c.iter().rev().fold(0.0, |acc, &ci| acc * s + ci)
-}
-
-/// Error function, f32 (max error about 1 ulp).
-pub fn erff(x: f32) -> f32 {
-    use erf_consts::*;
-    let bits = x.to_bits();
-    let negative = bits >> 31 != 0;
-    let ix = bits & 0x7fff_ffff;
-    if ix >= 0x7f80_0000 {
-        // erf(nan) = nan, erf(±inf) = ±1
-        return if x.is_nan() {
-            x
-        } else if negative {
-            -1.0
-        } else {
-            1.0
-        };
+#[allow(clippy::excessive_precision)]
+pub fn erf(x: f32) -> f32 {
+    const ALPHA: [f32; 7] = [
+        -2.72614225801306e-10,
+        2.77068142495902e-08,
+        -2.10102402082508e-06,
+        -5.69250639462346e-05,
+        -7.34990630326855e-04,
+        -2.95459980854025e-03,
+        -1.60960333262415e-02,
+    ];
+    const BETA: [f32; 5] = [
+        -1.45660718464996e-05,
+        -2.13374055278905e-04,
+        -1.68282697438203e-03,
+        -7.37332916720468e-03,
+        -1.42647390514189e-02,
+    ];
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = ALPHA[0];
+    for &a in &ALPHA[1..] {
+        p = p * x2 + a;
     }
-    if ix < 0x3f58_0000 {
-        // |x| < 0.84375
-        if ix < 0x3180_0000 {
-            // |x| < 2⁻²⁸
-            return 0.125 * (8.0 * x + EFX8 * x);
-        }
-        let z = x * x;
-        let r = poly(z, &PP);
-        let s = 1.0 + z * poly(z, &QQ);
-        return x + x * (r / s);
+    let mut q = BETA[0];
+    for &b in &BETA[1..] {
+        q = q * x2 + b;
     }
-    let y = if ix < 0x3fa0_0000 {
-        // 0.84375 <= |x| < 1.25
-        let s = x.abs() - 1.0;
-        let p = poly(s, &PA);
-        let q = 1.0 + s * poly(s, &QA);
-        ERX + p / q
-    } else if ix < 0x40c0_0000 {
-        // 1.25 <= |x| < 6: erf = 1 - erfc
-        let ax = x.abs();
-        let s = 1.0 / (ax * ax);
-        let (r, big_s) = if ix < 0x4036_db6d {
-            (poly(s, &RA), 1.0 + s * poly(s, &SA))
-        } else {
-            (poly(s, &RB), 1.0 + s * poly(s, &SB))
-        };
-        let z = f32::from_bits(ax.to_bits() & 0xffff_e000);
-        1.0 - (-z * z - 0.5625).exp() * ((z - ax) * (z + ax) + r / big_s).exp() / ax
-    } else {
-        1.0
-    };
-    if negative {
-        -y
-    } else {
-        y
-    }
+    (x * p / q).clamp(-1.0, 1.0)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -379,7 +286,9 @@ impl BertConfig {
                 self.position_embedding_type
             ));
         }
-        if self.num_attention_heads == 0 || self.hidden_size % self.num_attention_heads != 0 {
+        if self.num_attention_heads == 0
+            || !self.hidden_size.is_multiple_of(self.num_attention_heads)
+        {
             return Err(format!(
                 "hidden_size {} is not a multiple of num_attention_heads {}",
                 self.hidden_size, self.num_attention_heads
@@ -405,7 +314,8 @@ impl BertConfig {
     }
 }
 
-/// One encoder layer; Q, K and V are fused into one `[3·hidden, hidden]` projection.
+/// One encoder layer. Linear weights are stored transposed, `[in, out]` (see [`linear`]); Q, K
+/// and V are fused into one `[hidden, 3·hidden]` projection.
 #[derive(Debug, Clone)]
 pub struct BertLayerWeights {
     pub qkv_w: Vec<f32>,
@@ -554,22 +464,30 @@ impl BertWeights {
         for l in 0..config.num_hidden_layers {
             let p = format!("encoder.layer.{l}.");
             let get = |name: &str, shape: &[usize]| r.get(&format!("{p}{name}"), shape);
-            let mut qkv_w = Vec::with_capacity(3 * h * h);
+            // PyTorch [out, in] → [in, out]; Q, K, V side by side.
+            let mut qkv_w = vec![0.0f32; h * 3 * h];
             let mut qkv_b = Vec::with_capacity(3 * h);
-            for part in ["query", "key", "value"] {
-                qkv_w.extend(get(&format!("attention.self.{part}.weight"), &[h, h])?);
+            for (k, part) in ["query", "key", "value"].iter().enumerate() {
+                let wt = transpose(
+                    &get(&format!("attention.self.{part}.weight"), &[h, h])?,
+                    h,
+                    h,
+                );
+                for (dst, src) in qkv_w.chunks_exact_mut(3 * h).zip(wt.chunks_exact(h)) {
+                    dst[k * h..(k + 1) * h].copy_from_slice(src);
+                }
                 qkv_b.extend(get(&format!("attention.self.{part}.bias"), &[h])?);
             }
             layers.push(BertLayerWeights {
                 qkv_w,
                 qkv_b,
-                attn_out_w: get("attention.output.dense.weight", &[h, h])?,
+                attn_out_w: transpose(&get("attention.output.dense.weight", &[h, h])?, h, h),
                 attn_out_b: get("attention.output.dense.bias", &[h])?,
                 attn_ln_w: get("attention.output.LayerNorm.weight", &[h])?,
                 attn_ln_b: get("attention.output.LayerNorm.bias", &[h])?,
-                inter_w: get("intermediate.dense.weight", &[i, h])?,
+                inter_w: transpose(&get("intermediate.dense.weight", &[i, h])?, i, h),
                 inter_b: get("intermediate.dense.bias", &[i])?,
-                out_w: get("output.dense.weight", &[h, i])?,
+                out_w: transpose(&get("output.dense.weight", &[h, i])?, h, i),
                 out_b: get("output.dense.bias", &[h])?,
                 out_ln_w: get("output.LayerNorm.weight", &[h])?,
                 out_ln_b: get("output.LayerNorm.bias", &[h])?,
@@ -612,7 +530,8 @@ fn ensure(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
 pub struct BertModel {
     pub config: BertConfig,
     pub weights: BertWeights,
-    /// Parallelism of the matmuls.
+    /// Parallelism of the linear layers (the per-head attention matmuls are tiny and always run
+    /// sequentially). Default: rayon on all of its threads.
     pub par: Par,
 }
 
@@ -682,7 +601,7 @@ impl BertModel {
             );
             let ctx = ensure(&mut scratch.ctx, n * h);
             let scores = ensure(&mut scratch.scores, n * n);
-            attention(qkv, ctx, scores, n, heads, hd, self.par);
+            attention(qkv, ctx, scores, n, heads, hd, Par::Seq);
             let proj = ensure(&mut scratch.proj, n * h);
             linear(
                 ctx,

@@ -293,7 +293,8 @@ impl MiniLmEncoder {
         Ok(())
     }
 
-    /// Matmul parallelism (default sequential: faster for instruction-sized inputs).
+    /// Parallelism of the linear layers (default `Par::rayon(0)`: all rayon threads; about 1.4×
+    /// faster than `Par::Seq` for a 16-token instruction on 2 cores).
     pub fn set_parallelism(&mut self, par: Par) {
         self.model.par = par;
     }

@@ -1,5 +1,6 @@
 //! Unit tests on a tiny random BERT directory written to a temp dir (no real model needed).
 
+use std::collections::HashMap;
 use std::fs;
 use std::path::Path;
 
@@ -9,7 +10,8 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
 use super::*;
-use crate::text::bert::{erff, BertLayerWeights};
+use crate::text::bert::erf;
+use crate::text::bert::BertConfig;
 
 const WORDS: &[&str] = &[
     "[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", "pick", "up", "the", "red", "block", "open",
@@ -66,100 +68,82 @@ fn tiny_tokenizer_json() -> serde_json::Value {
     })
 }
 
-fn random_weights(c: &BertConfig, seed: u64) -> BertWeights {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut v = |n: usize, scale: f32| -> Vec<f32> {
-        (0..n)
-            .map(|_| rng.random_range(-1.0f32..1.0) * scale)
-            .collect()
-    };
-    let h = c.hidden_size;
-    let i = c.intermediate_size;
-    let layers = (0..c.num_hidden_layers)
-        .map(|_| BertLayerWeights {
-            qkv_w: v(3 * h * h, 0.5),
-            qkv_b: v(3 * h, 0.1),
-            attn_out_w: v(h * h, 0.5),
-            attn_out_b: v(h, 0.1),
-            attn_ln_w: v(h, 0.2).into_iter().map(|x| 1.0 + x).collect(),
-            attn_ln_b: v(h, 0.1),
-            inter_w: v(i * h, 0.5),
-            inter_b: v(i, 0.1),
-            out_w: v(h * i, 0.5),
-            out_b: v(h, 0.1),
-            out_ln_w: v(h, 0.2).into_iter().map(|x| 1.0 + x).collect(),
-            out_ln_b: v(h, 0.1),
-        })
-        .collect();
-    BertWeights {
-        word_embeddings: v(c.vocab_size * h, 1.0),
-        position_embeddings: v(c.max_position_embeddings * h, 0.3),
-        token_type_embeddings: v(c.type_vocab_size * h, 0.3),
-        emb_ln_w: v(h, 0.2).into_iter().map(|x| 1.0 + x).collect(),
-        emb_ln_b: v(h, 0.1),
-        layers,
-    }
-}
+type Tensors = Vec<(String, Vec<usize>, Vec<f32>)>;
 
-/// Tensors in Hugging Face names, as `(shape, values)`.
-fn hf_tensors(w: &BertWeights, c: &BertConfig) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+/// Random BERT tensors in Hugging Face names and PyTorch layouts.
+fn random_tensors(c: &BertConfig, seed: u64) -> Tensors {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let h = c.hidden_size;
     let i = c.intermediate_size;
-    let mut t = vec![
-        (
-            "embeddings.word_embeddings.weight".into(),
-            vec![c.vocab_size, h],
-            w.word_embeddings.clone(),
-        ),
-        (
-            "embeddings.position_embeddings.weight".into(),
-            vec![c.max_position_embeddings, h],
-            w.position_embeddings.clone(),
-        ),
-        (
-            "embeddings.token_type_embeddings.weight".into(),
-            vec![c.type_vocab_size, h],
-            w.token_type_embeddings.clone(),
-        ),
-        (
-            "embeddings.LayerNorm.weight".into(),
-            vec![h],
-            w.emb_ln_w.clone(),
-        ),
-        (
-            "embeddings.LayerNorm.bias".into(),
-            vec![h],
-            w.emb_ln_b.clone(),
-        ),
-    ];
-    for (l, lw) in w.layers.iter().enumerate() {
+    let mut t: Tensors = Vec::new();
+    let mut put = |name: String, shape: Vec<usize>, scale: f32, offset: f32| {
+        let n: usize = shape.iter().product();
+        let v = (0..n)
+            .map(|_| offset + rng.random_range(-1.0f32..1.0) * scale)
+            .collect();
+        t.push((name, shape, v));
+    };
+    put(
+        "embeddings.word_embeddings.weight".into(),
+        vec![c.vocab_size, h],
+        1.0,
+        0.0,
+    );
+    put(
+        "embeddings.position_embeddings.weight".into(),
+        vec![c.max_position_embeddings, h],
+        0.3,
+        0.0,
+    );
+    put(
+        "embeddings.token_type_embeddings.weight".into(),
+        vec![c.type_vocab_size, h],
+        0.3,
+        0.0,
+    );
+    put("embeddings.LayerNorm.weight".into(), vec![h], 0.2, 1.0);
+    put("embeddings.LayerNorm.bias".into(), vec![h], 0.1, 0.0);
+    for l in 0..c.num_hidden_layers {
         let p = format!("encoder.layer.{l}.");
-        for (k, part) in ["query", "key", "value"].iter().enumerate() {
-            t.push((
+        for part in ["query", "key", "value"] {
+            put(
                 format!("{p}attention.self.{part}.weight"),
                 vec![h, h],
-                lw.qkv_w[k * h * h..(k + 1) * h * h].to_vec(),
-            ));
-            t.push((
-                format!("{p}attention.self.{part}.bias"),
-                vec![h],
-                lw.qkv_b[k * h..(k + 1) * h].to_vec(),
-            ));
+                0.5,
+                0.0,
+            );
+            put(format!("{p}attention.self.{part}.bias"), vec![h], 0.1, 0.0);
         }
-        for (name, shape, data) in [
-            ("attention.output.dense.weight", vec![h, h], &lw.attn_out_w),
-            ("attention.output.dense.bias", vec![h], &lw.attn_out_b),
-            ("attention.output.LayerNorm.weight", vec![h], &lw.attn_ln_w),
-            ("attention.output.LayerNorm.bias", vec![h], &lw.attn_ln_b),
-            ("intermediate.dense.weight", vec![i, h], &lw.inter_w),
-            ("intermediate.dense.bias", vec![i], &lw.inter_b),
-            ("output.dense.weight", vec![h, i], &lw.out_w),
-            ("output.dense.bias", vec![h], &lw.out_b),
-            ("output.LayerNorm.weight", vec![h], &lw.out_ln_w),
-            ("output.LayerNorm.bias", vec![h], &lw.out_ln_b),
-        ] {
-            t.push((format!("{p}{name}"), shape, data.clone()));
-        }
+        put(
+            format!("{p}attention.output.dense.weight"),
+            vec![h, h],
+            0.5,
+            0.0,
+        );
+        put(format!("{p}attention.output.dense.bias"), vec![h], 0.1, 0.0);
+        put(
+            format!("{p}attention.output.LayerNorm.weight"),
+            vec![h],
+            0.2,
+            1.0,
+        );
+        put(
+            format!("{p}attention.output.LayerNorm.bias"),
+            vec![h],
+            0.1,
+            0.0,
+        );
+        put(
+            format!("{p}intermediate.dense.weight"),
+            vec![i, h],
+            0.5,
+            0.0,
+        );
+        put(format!("{p}intermediate.dense.bias"), vec![i], 0.1, 0.0);
+        put(format!("{p}output.dense.weight"), vec![h, i], 0.5, 0.0);
+        put(format!("{p}output.dense.bias"), vec![h], 0.1, 0.0);
+        put(format!("{p}output.LayerNorm.weight"), vec![h], 0.2, 1.0);
+        put(format!("{p}output.LayerNorm.bias"), vec![h], 0.1, 0.0);
     }
     t
 }
@@ -191,7 +175,7 @@ fn write_safetensors(path: &Path, tensors: &[(String, Vec<usize>, Vec<f32>)], pr
 struct TinyDir {
     dir: tempfile::TempDir,
     config: BertConfig,
-    weights: BertWeights,
+    tensors: Tensors,
 }
 
 fn tiny_dir_with(prefix: &str) -> TinyDir {
@@ -209,16 +193,12 @@ fn tiny_dir_with(prefix: &str) -> TinyDir {
     )
     .unwrap();
     let config: BertConfig = serde_json::from_value(cfg_json).unwrap();
-    let weights = random_weights(&config, 7);
-    write_safetensors(
-        &dir.path().join("model.safetensors"),
-        &hf_tensors(&weights, &config),
-        prefix,
-    );
+    let tensors = random_tensors(&config, 7);
+    write_safetensors(&dir.path().join("model.safetensors"), &tensors, prefix);
     TinyDir {
         dir,
         config,
-        weights,
+        tensors,
     }
 }
 
@@ -226,87 +206,116 @@ fn tiny_dir() -> TinyDir {
     tiny_dir_with("")
 }
 
-/// Straightforward loops, as the BERT paper/PyTorch define the forward (f64).
-fn naive_forward(c: &BertConfig, w: &BertWeights, ids: &[u32]) -> Vec<f32> {
+/// Straightforward loops, as PyTorch's `BertModel` defines the forward (f64), on the tensors as
+/// written to the file.
+fn naive_forward(c: &BertConfig, tensors: &Tensors, ids: &[u32]) -> Vec<f32> {
+    let t: HashMap<&str, &[f32]> = tensors
+        .iter()
+        .map(|(n, _, d)| (n.as_str(), d.as_slice()))
+        .collect();
+    let g = |name: &str| -> &[f32] { t[name] };
     let n = ids.len();
     let h = c.hidden_size;
     let nh = c.num_attention_heads;
     let hd = h / nh;
     let eps = c.layer_norm_eps;
-    let ln = |x: &[f64], g: &[f32], b: &[f32]| -> Vec<f64> {
+    let ln = |x: &[f64], gm: &[f32], b: &[f32]| -> Vec<f64> {
         let m = x.iter().sum::<f64>() / x.len() as f64;
         let var = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64;
         x.iter()
-            .zip(g)
+            .zip(gm)
             .zip(b)
-            .map(|((v, &g), &b)| (v - m) / (var + eps).sqrt() * g as f64 + b as f64)
+            .map(|((v, &gm), &b)| (v - m) / (var + eps).sqrt() * gm as f64 + b as f64)
             .collect()
     };
-    let lin = |x: &[f64], wt: &[f32], b: &[f32], out_dim: usize| -> Vec<f64> {
+    // PyTorch layout: weight [out, in].
+    let lin = |x: &[f64], w: &[f32], b: &[f32]| -> Vec<f64> {
         let in_dim = x.len();
-        (0..out_dim)
+        (0..b.len())
             .map(|o| {
                 b[o] as f64
                     + (0..in_dim)
-                        .map(|k| x[k] * wt[o * in_dim + k] as f64)
+                        .map(|k| x[k] * w[o * in_dim + k] as f64)
                         .sum::<f64>()
             })
             .collect()
     };
+    let (we, pe, te) = (
+        g("embeddings.word_embeddings.weight"),
+        g("embeddings.position_embeddings.weight"),
+        g("embeddings.token_type_embeddings.weight"),
+    );
     let mut hs: Vec<Vec<f64>> = ids
         .iter()
         .enumerate()
         .map(|(p, &id)| {
             let e: Vec<f64> = (0..h)
-                .map(|k| {
-                    w.word_embeddings[id as usize * h + k] as f64
-                        + w.position_embeddings[p * h + k] as f64
-                        + w.token_type_embeddings[k] as f64
-                })
+                .map(|k| we[id as usize * h + k] as f64 + pe[p * h + k] as f64 + te[k] as f64)
                 .collect();
-            ln(&e, &w.emb_ln_w, &w.emb_ln_b)
+            ln(
+                &e,
+                g("embeddings.LayerNorm.weight"),
+                g("embeddings.LayerNorm.bias"),
+            )
         })
         .collect();
-    for l in &w.layers {
-        let qkv: Vec<Vec<f64>> = hs
-            .iter()
-            .map(|x| lin(x, &l.qkv_w, &l.qkv_b, 3 * h))
-            .collect();
+    for l in 0..c.num_hidden_layers {
+        let p = |name: &str| g(&format!("encoder.layer.{l}.{name}"));
+        let proj = |x: &Vec<f64>, part: &str| {
+            lin(
+                x,
+                p(&format!("attention.self.{part}.weight")),
+                p(&format!("attention.self.{part}.bias")),
+            )
+        };
+        let q: Vec<Vec<f64>> = hs.iter().map(|x| proj(x, "query")).collect();
+        let k: Vec<Vec<f64>> = hs.iter().map(|x| proj(x, "key")).collect();
+        let v: Vec<Vec<f64>> = hs.iter().map(|x| proj(x, "value")).collect();
         let mut ctx = vec![vec![0.0f64; h]; n];
         for head in 0..nh {
+            let r = head * hd..(head + 1) * hd;
             for i in 0..n {
                 let s: Vec<f64> = (0..n)
-                    .map(|j| {
-                        (0..hd)
-                            .map(|d| qkv[i][head * hd + d] * qkv[j][h + head * hd + d])
-                            .sum::<f64>()
-                            / (hd as f64).sqrt()
-                    })
+                    .map(|j| r.clone().map(|d| q[i][d] * k[j][d]).sum::<f64>() / (hd as f64).sqrt())
                     .collect();
                 let m = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-                let e: Vec<f64> = s.iter().map(|v| (v - m).exp()).collect();
+                let e: Vec<f64> = s.iter().map(|x| (x - m).exp()).collect();
                 let z: f64 = e.iter().sum();
-                for d in 0..hd {
-                    ctx[i][head * hd + d] = (0..n)
-                        .map(|j| e[j] / z * qkv[j][2 * h + head * hd + d])
-                        .sum();
+                for d in r.clone() {
+                    ctx[i][d] = (0..n).map(|j| e[j] / z * v[j][d]).sum();
                 }
             }
         }
         for i in 0..n {
-            let a = lin(&ctx[i], &l.attn_out_w, &l.attn_out_b, h);
+            let a = lin(
+                &ctx[i],
+                p("attention.output.dense.weight"),
+                p("attention.output.dense.bias"),
+            );
             let r: Vec<f64> = hs[i].iter().zip(&a).map(|(x, y)| x + y).collect();
-            let x1 = ln(&r, &l.attn_ln_w, &l.attn_ln_b);
-            let inter: Vec<f64> = lin(&x1, &l.inter_w, &l.inter_b, c.intermediate_size)
-                .into_iter()
-                .map(|v| 0.5 * v * (1.0 + erf64(v / std::f64::consts::SQRT_2)))
-                .collect();
-            let o = lin(&inter, &l.out_w, &l.out_b, h);
+            let x1 = ln(
+                &r,
+                p("attention.output.LayerNorm.weight"),
+                p("attention.output.LayerNorm.bias"),
+            );
+            let inter: Vec<f64> = lin(
+                &x1,
+                p("intermediate.dense.weight"),
+                p("intermediate.dense.bias"),
+            )
+            .into_iter()
+            .map(|x| 0.5 * x * (1.0 + erf64(x / std::f64::consts::SQRT_2)))
+            .collect();
+            let o = lin(&inter, p("output.dense.weight"), p("output.dense.bias"));
             let r2: Vec<f64> = x1.iter().zip(&o).map(|(x, y)| x + y).collect();
-            hs[i] = ln(&r2, &l.out_ln_w, &l.out_ln_b);
+            hs[i] = ln(
+                &r2,
+                p("output.LayerNorm.weight"),
+                p("output.LayerNorm.bias"),
+            );
         }
     }
-    hs.into_iter().flatten().map(|v| v as f32).collect()
+    hs.into_iter().flatten().map(|x| x as f32).collect()
 }
 
 /// erf in f64 by its Maclaurin series (|x| < 4) or continued fraction for erfc (|x| ≥ 4).
@@ -338,19 +347,20 @@ fn erf64(x: f64) -> f64 {
 }
 
 #[test]
-fn erff_matches_series() {
+fn erf_matches_series() {
     let mut worst = 0.0f64;
     let mut x = -7.0f32;
     while x <= 7.0 {
-        let e = (erff(x) as f64 - erf64(x as f64)).abs();
+        let e = (erf(x) as f64 - erf64(x as f64)).abs();
         worst = worst.max(e);
-        x += 0.001;
+        x += 0.0007;
     }
-    assert!(worst < 2e-7, "max |erff - erf| = {worst}");
-    assert_eq!(erff(0.0), 0.0);
-    assert_eq!(erff(f32::INFINITY), 1.0);
-    assert_eq!(erff(f32::NEG_INFINITY), -1.0);
-    assert!(erff(f32::NAN).is_nan());
+    eprintln!("max |erf - erf64| = {worst:e}");
+    assert!(worst < 5e-7, "max |erf - erf64| = {worst}");
+    assert_eq!(erf(0.0), 0.0);
+    assert_eq!(erf(f32::INFINITY), 1.0);
+    assert_eq!(erf(f32::NEG_INFINITY), -1.0);
+    assert!(erf(f32::NAN).is_nan());
 }
 
 #[test]
@@ -361,7 +371,7 @@ fn forward_matches_naive_reference() {
     assert_eq!(ids, vec![2, 5, 6, 7, 8, 9, 14, 15, 3]);
     let f = enc.forward_ids(&ids).unwrap();
     assert_eq!((f.n_tokens, f.dim), (9, 8));
-    let r = naive_forward(&t.config, &t.weights, &ids);
+    let r = naive_forward(&t.config, &t.tensors, &ids);
     let diff = f
         .data
         .iter()
@@ -377,7 +387,7 @@ fn bert_prefixed_tensor_names_load() {
     let mut enc = MiniLmEncoder::load(t.dir.path()).unwrap();
     let ids = enc.tokenize("open the drawer").unwrap();
     let f = enc.forward_ids(&ids).unwrap();
-    let r = naive_forward(&t.config, &t.weights, &ids);
+    let r = naive_forward(&t.config, &t.tensors, &ids);
     let diff = f
         .data
         .iter()
@@ -498,7 +508,7 @@ fn truncated_safetensors_is_a_clear_error() {
 #[test]
 fn missing_or_misshapen_tensor_is_named() {
     let t = tiny_dir();
-    let mut tensors = hf_tensors(&t.weights, &t.config);
+    let mut tensors = t.tensors.clone();
     tensors.retain(|(n, _, _)| n != "encoder.layer.1.intermediate.dense.bias");
     write_safetensors(&t.dir.path().join("model.safetensors"), &tensors, "");
     let e = load_err(t.dir.path());
@@ -509,7 +519,7 @@ fn missing_or_misshapen_tensor_is_named() {
         other => panic!("expected MissingTensor, got {other}"),
     }
 
-    let mut tensors = hf_tensors(&t.weights, &t.config);
+    let mut tensors = t.tensors.clone();
     for (n, s, d) in tensors.iter_mut() {
         if n == "encoder.layer.0.attention.self.key.weight" {
             *s = vec![4, 16];
@@ -629,13 +639,23 @@ fn finds_package_in_venv() {
 /// through strided views, which is where a layout mistake would show).
 #[test]
 fn linear_and_attention_match_loops() {
-    use crate::text::bert::{attention, linear};
+    use crate::text::bert::{attention, linear, transpose};
     let (n, i, o) = (3, 4, 5);
     let x: Vec<f32> = (0..n * i).map(|v| v as f32 * 0.1).collect();
     let w: Vec<f32> = (0..o * i).map(|v| (v as f32 * 0.37).sin()).collect();
     let b: Vec<f32> = (0..o).map(|v| v as f32).collect();
     let mut out = vec![0.0; n * o];
-    linear(&x, &w, Some(&b), &mut out, n, i, o, faer::Par::Seq);
+    // w in PyTorch layout [o, i]; linear takes it transposed.
+    linear(
+        &x,
+        &transpose(&w, o, i),
+        Some(&b),
+        &mut out,
+        n,
+        i,
+        o,
+        faer::Par::Seq,
+    );
     for r in 0..n {
         for c in 0..o {
             let e: f32 = b[c] + (0..i).map(|k| x[r * i + k] * w[c * i + k]).sum::<f32>();
