@@ -1,7 +1,12 @@
 //! BERT encoder forward pass (inference only) on faer.
 //!
 //! Layout conventions: activations are row-major `[n_tokens, dim]` slices; linear weights are
-//! stored as PyTorch stores them, row-major `[out_dim, in_dim]`, so `y = x Wᵀ + b`.
+//! held transposed from PyTorch's `[out_dim, in_dim]`, i.e. row-major `[in_dim, out_dim]`, so
+//! `y = x · wt + b` (transposed once at load; see [`linear`]).
+//!
+//! Note for faer 0.24.4: `MatMut::from_row_major_slice_with_stride_mut` builds a column-major
+//! view (its strides are swapped); [`attention`] builds the strided row-major output view as a
+//! transposed column-major one instead.
 //!
 //! The layer functions are shaped `(input, weights…, output, dims)` and allocate nothing; they
 //! are meant to be unified with the policy network's layers (`src/model/layers.rs`) later.
