@@ -1,6 +1,44 @@
 //! The PDFactor network (issue 3): point featurizer, tri-perspective planes, TPV transformer
 //! with adaLN and 3D RoPE, triplane field, denoising MLP and heads, on faer matmuls and fused
 //! allocation-free kernels.
+//!
+//! - [`config`]: [`ModelConfig`] and the presets micro / tiny / small / base.
+//! - [`layers`]: reusable primitives (linear, layer norm, adaLN modulate, GELU/SiLU, softmax,
+//!   attention), also used by the text encoder.
+//! - [`weights`]: parameter names and shapes (the contract with the trainer), safetensors IO.
+//! - [`network`]: [`Model`] (encoder, denoiser, heads) and the forward pass, documented step by
+//!   step.
+//! - [`policy`]: [`PdfactorPolicy`], the [`crate::policy::Policy`] implementation.
+//! - [`inspect`]: parameter/FLOP report and a quick benchmark.
 
+pub mod config;
+pub mod featurize;
+pub mod field;
 pub mod layers;
+pub mod network;
+pub mod rope;
 pub mod simd;
+pub mod weights;
+
+use thiserror::Error;
+
+pub use config::{ModelConfig, POINT_IN_DIM, PROPRIO_DIM};
+pub use field::Field;
+pub use network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource};
+pub use weights::Params;
+
+#[derive(Debug, Error)]
+pub enum ModelError {
+    #[error("model config: {0}")]
+    Config(String),
+    #[error("weights file {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("weights: {0}")]
+    Format(String),
+    #[error("tensor {name}: {reason}")]
+    Tensor { name: String, reason: String },
+    #[error("weights file holds config {found}, expected {expected}")]
+    ConfigMismatch { expected: String, found: String },
+    #[error("model input: {0}")]
+    Input(String),
+}
