@@ -16,6 +16,7 @@ pub mod featurize;
 pub mod field;
 pub mod layers;
 pub mod network;
+pub mod policy;
 pub mod rope;
 pub mod simd;
 pub mod weights;
@@ -25,6 +26,7 @@ use thiserror::Error;
 pub use config::{ModelConfig, POINT_IN_DIM, PROPRIO_DIM};
 pub use field::Field;
 pub use network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource};
+pub use policy::{PdfactorPolicy, PolicyConfig};
 pub use weights::Params;
 
 #[derive(Debug, Error)]
@@ -41,4 +43,37 @@ pub enum ModelError {
     ConfigMismatch { expected: String, found: String },
     #[error("model input: {0}")]
     Input(String),
+}
+
+/// Counts heap allocations per thread (test binary only), to check allocation-free loops.
+#[cfg(test)]
+pub(crate) mod alloc_counter {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local!(static COUNT: Cell<usize> = const { Cell::new(0) });
+
+    struct Counting;
+
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            unsafe { System.dealloc(p, l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.realloc(p, l, new) }
+        }
+    }
+
+    #[global_allocator]
+    static ALLOC: Counting = Counting;
+
+    /// Allocations made by the calling thread so far.
+    pub fn count() -> usize {
+        COUNT.with(|c| c.get())
+    }
 }

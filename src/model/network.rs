@@ -46,7 +46,7 @@ use crate::model::config::{ModelConfig, PROPRIO_DIM};
 use crate::model::featurize::{gather_patches, scatter_max, FeaturizeWorkspace, FeaturizerKernels};
 use crate::model::field::Field;
 use crate::model::layers::{
-    attention, attention_flops, gated_residual, gelu_inplace, layer_norm_modulate, par_for, silu, silu_inplace,
+    attention, attention_flops, gated_residual, gelu_inplace, layer_norm_modulate, silu, silu_inplace,
     AttentionScratch, Linear, Modulation, Par, StridedRows,
 };
 use crate::model::rope::{token_positions, RopeTable};
@@ -417,7 +417,9 @@ impl Model {
         d.time_fc1.forward_par(&ws.freq, 1, &mut ws.temb_h, Par::Seq);
         silu_inplace(&mut ws.temb_h);
         d.time_fc2.forward_par(&ws.temb_h, 1, &mut ws.temb, Par::Seq);
-        let par = par_for(n, dw, dw);
+        // Sequential: these products are small (batch = candidates) and a thread hand-off
+        // costs more than it saves; it also keeps the sampling loop allocation-free.
+        let par = Par::Seq;
         d.cond_proj.forward_par(&ws.z[..n * f], n, &mut ws.cond[..n * dw], par);
         for row in ws.cond[..n * dw].chunks_exact_mut(dw) {
             for (c, t) in row.iter_mut().zip(&ws.temb) {
@@ -425,7 +427,7 @@ impl Model {
             }
         }
         silu(&ws.cond[..n * dw], &mut ws.silu[..n * dw]);
-        self.den_ada.forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par_for(n, stride, dw));
+        self.den_ada.forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par);
         d.input_proj.forward_par(&x_t[..n * ACTION_DIM], n, &mut ws.h[..n * dw], Par::Seq);
         for (j, b) in d.blocks.iter().enumerate() {
             let off = j * 3 * dw;
@@ -459,9 +461,9 @@ impl Model {
         let f = cfg.field_dim;
         field.sample_rows(points, stride, n, &mut ws.z[..n * f]);
         for (head, out) in [(&self.params.open_head, &mut *open), (&self.params.collision_head, &mut *collision)] {
-            head.fc1.forward(&ws.z[..n * f], n, &mut ws.h[..n * f]);
+            head.fc1.forward_par(&ws.z[..n * f], n, &mut ws.h[..n * f], Par::Seq);
             gelu_inplace(&mut ws.h[..n * f]);
-            head.fc2.forward(&ws.h[..n * f], n, &mut ws.logit[..n]);
+            head.fc2.forward_par(&ws.h[..n * f], n, &mut ws.logit[..n], Par::Seq);
             out[..n].copy_from_slice(&ws.logit[..n]);
         }
     }
