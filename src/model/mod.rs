@@ -14,6 +14,7 @@
 pub mod config;
 pub mod featurize;
 pub mod field;
+pub mod inspect;
 pub mod layers;
 pub mod network;
 pub mod policy;
@@ -25,6 +26,7 @@ use thiserror::Error;
 
 pub use config::{ModelConfig, POINT_IN_DIM, PROPRIO_DIM};
 pub use field::Field;
+pub use inspect::{inspect_report, quick_bench, BenchReport};
 pub use network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource};
 pub use policy::{PdfactorPolicy, PolicyConfig};
 pub use weights::Params;

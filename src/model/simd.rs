@@ -78,8 +78,13 @@ pub fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
+    // Round x·log2(e) to the nearest integer with the 1.5·2^23 trick: the integer k then sits
+    // in the low mantissa bits of `t`, so no float→int conversion is needed (that conversion
+    // saturates in Rust and blocks vectorisation).
+    const MAGIC: f32 = 12_582_912.0;
     let x = x.max(-87.0).min(88.3);
-    let k = (x * LOG2E + 0.5).floor();
+    let t = x * LOG2E + MAGIC;
+    let k = t - MAGIC;
     let r = x - k * LN2_HI - k * LN2_LO;
     let r2 = r * r;
     let mut p = 1.987_569_1e-4f32;
@@ -89,7 +94,8 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 1.666_666_5e-1;
     p = p * r + 5.000_000_1e-1;
     let y = p * r2 + r + 1.0;
-    let scale = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    let ki = t.to_bits().wrapping_sub(0x4B40_0000);
+    let scale = f32::from_bits(ki.wrapping_add(127) << 23);
     y * scale
 }
 
