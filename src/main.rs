@@ -9,7 +9,6 @@ use clap::{Parser, Subcommand};
 
 use pdfactor::node::params::NodeParams;
 
-mod policy_factory;
 
 #[derive(Parser)]
 #[command(name = "pdfactor", version, about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells")]
@@ -25,6 +24,19 @@ enum Command {
         /// ROS 2 parameters YAML with a `pdfactor: ros__parameters:` section.
         #[arg(long)]
         params: PathBuf,
+    },
+    /// Parameter count per part and FLOPs of one forward pass of a model preset.
+    Inspect {
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+    },
+    /// Quick speed check of a preset with random weights (medians; one `name: value` per line).
+    Bench {
+        #[arg(long, default_value = "micro")]
+        preset: String,
+        /// Language tokens.
+        #[arg(long, default_value_t = 16)]
+        tokens: usize,
     },
     /// Print the node's parameters (key, type, default, meaning).
     Params {
@@ -49,11 +61,22 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Node { params } => {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
-            let policy = policy_factory::build_policy(&p, &params)?;
+            let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
             let shutdown = Arc::new(AtomicBool::new(false));
             let flag = shutdown.clone();
             ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
             pdfactor::ros::node::run_node(p, policy, shutdown)?;
+            Ok(())
+        }
+        Command::Inspect { preset } => {
+            let cfg = preset_config(&preset)?;
+            print!("{}", pdfactor::model::inspect_report(&cfg));
+            Ok(())
+        }
+        Command::Bench { preset, tokens } => {
+            let cfg = preset_config(&preset)?;
+            let report = pdfactor::model::quick_bench(&cfg, tokens)?;
+            print!("{report}");
             Ok(())
         }
         Command::Params { markdown } => {
@@ -67,4 +90,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn preset_config(name: &str) -> Result<pdfactor::model::ModelConfig> {
+    pdfactor::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
 }

@@ -20,16 +20,6 @@ pub mod datatype {
     pub const FLOAT32: u8 = 7;
     pub const FLOAT64: u8 = 8;
 
-    /// Size in bytes of one element, or `None` for an unknown datatype.
-    pub fn size(dt: u8) -> Option<usize> {
-        match dt {
-            INT8 | UINT8 => Some(1),
-            INT16 | UINT16 => Some(2),
-            INT32 | UINT32 | FLOAT32 => Some(4),
-            FLOAT64 => Some(8),
-            _ => None,
-        }
-    }
 }
 
 /// One `sensor_msgs/PointField`.

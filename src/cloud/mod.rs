@@ -5,7 +5,7 @@ mod bounds;
 mod decode;
 
 pub use bounds::SceneBounds;
-pub use decode::{decode_point_cloud, CloudError, FieldDesc, RawCloud};
+pub use decode::{datatype, decode_point_cloud, CloudError, FieldDesc, RawCloud};
 
 /// Organized layout of a cloud that came from a depth image (height > 1).
 #[derive(Debug, Clone, PartialEq)]

@@ -1,6 +1,7 @@
 //! Node decision logic (no ROS types): parameters, rest detection, the episode state machine,
-//! pre-publication checks.
+//! pre-publication checks, and building the policy from parameters.
 
+pub mod build_policy;
 pub mod episode;
 pub mod params;
 pub mod rest;

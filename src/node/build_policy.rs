@@ -1,0 +1,82 @@
+//! Builds the policy a params file asks for: trained weights, or seeded random weights
+//! (plumbing tests only), with the frozen text encoder. Shared by `node` and offline tools.
+
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::diffusion::SamplerConfig;
+use crate::model::{ModelConfig, PdfactorPolicy, PolicyConfig};
+use crate::policy::Policy;
+use crate::text::{default_minilm_dir, MiniLmEncoder};
+
+use super::params::NodeParams;
+
+#[derive(Debug, Error)]
+pub enum BuildPolicyError {
+    #[error("policy.weights: {path}: file not found")]
+    WeightsMissing { path: String },
+    #[error("policy.weights: {path}: {reason}")]
+    Weights { path: String, reason: String },
+    #[error("policy.preset: unknown preset '{0}' (micro, tiny, small, base)")]
+    Preset(String),
+    #[error("text encoder: no directory given (policy.text_encoder_dir) and none found in the project venv; run scripts/setup.sh or set PDFACTOR_TEXT_ENCODER_DIR")]
+    NoTextEncoder,
+    #[error("text encoder: {0}")]
+    TextEncoder(String),
+    #[error("policy: {0}")]
+    Model(String),
+}
+
+/// Relative paths in a params file are relative to the file's directory's parent when they do
+/// not exist relative to the working directory (so `models/x` works from the repo root and from
+/// `config/`).
+fn resolve(path: &str, params_file: &Path) -> PathBuf {
+    let p = PathBuf::from(path);
+    if p.is_absolute() || p.exists() {
+        return p;
+    }
+    let base = params_file.parent().and_then(Path::parent).unwrap_or(Path::new("."));
+    let alt = base.join(&p);
+    if alt.exists() {
+        alt
+    } else {
+        p
+    }
+}
+
+pub fn build_policy(params: &NodeParams, params_file: &Path) -> Result<Box<dyn Policy>, BuildPolicyError> {
+    let bounds = params.scene_bounds().map_err(BuildPolicyError::Model)?;
+    let mut cfg = PolicyConfig::new(bounds);
+    cfg.candidates = params.policy_candidates as usize;
+    cfg.seed = params.policy_seed as u64;
+    cfg.sampler = SamplerConfig { steps: params.policy_steps as usize, eta: params.policy_eta as f32, ..SamplerConfig::default() };
+
+    // Check the weights before loading the (larger) text encoder, so a wrong path fails fast.
+    let weights = if params.policy_weights.is_empty() {
+        None
+    } else {
+        let w = resolve(&params.policy_weights, params_file);
+        if !w.is_file() {
+            return Err(BuildPolicyError::WeightsMissing { path: w.display().to_string() });
+        }
+        Some(w)
+    };
+
+    let text_dir = if params.text_encoder_dir.is_empty() {
+        default_minilm_dir().ok_or(BuildPolicyError::NoTextEncoder)?
+    } else {
+        resolve(&params.text_encoder_dir, params_file)
+    };
+    let encoder = MiniLmEncoder::load(&text_dir).map_err(|e| BuildPolicyError::TextEncoder(e.to_string()))?;
+
+    let policy = match weights {
+        Some(w) => PdfactorPolicy::from_weights_file(&w, Box::new(encoder), cfg)
+            .map_err(|e| BuildPolicyError::Weights { path: w.display().to_string(), reason: e.to_string() })?,
+        None => {
+            let model_cfg = ModelConfig::by_name(&params.policy_preset).ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
+            PdfactorPolicy::random(model_cfg, params.policy_seed as u64, Box::new(encoder), cfg).map_err(|e| BuildPolicyError::Model(e.to_string()))?
+        }
+    };
+    Ok(Box::new(policy))
+}
