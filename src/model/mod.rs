@@ -14,6 +14,7 @@
 pub mod config;
 pub mod featurize;
 pub mod field;
+pub mod forward_io;
 pub mod layers;
 pub mod network;
 pub mod rope;
