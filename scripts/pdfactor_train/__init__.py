@@ -1,0 +1,10 @@
+"""PDFactor training pipeline (PyTorch): the network twin of src/model, weights export in the
+Rust layout, and the training loss. See DESIGN.md and issue 5."""
+
+from .config import ACTION_DIM, POINT_IN_DIM, PROPRIO_DIM, DiffusionConfig, ModelConfig
+from .model import CloudBatch, Encoded, PDFactor, tensor_specs
+
+__all__ = [
+    "ACTION_DIM", "POINT_IN_DIM", "PROPRIO_DIM", "DiffusionConfig", "ModelConfig",
+    "CloudBatch", "Encoded", "PDFactor", "tensor_specs",
+]
