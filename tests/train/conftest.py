@@ -14,7 +14,13 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
 
+import torch  # noqa: E402
+
 from pdfactor_train.config import DiffusionConfig, ModelConfig  # noqa: E402
+
+# Small tensors: one thread is as fast, and immune to the spin-wait slow-down of OpenMP pools
+# when other processes load the CPU (FINDINGS, "Model and numerics").
+torch.set_num_threads(1)
 
 EXAMPLE = "pdfactor_forward"
 

@@ -80,14 +80,18 @@ def run_rust(forward_cmd: list[str], weights: Path, obs: dict, tmp: Path, tag: s
 
 
 @torch.no_grad()
-def run_torch(model: PDFactor, batch: list[dict]) -> list[dict[str, torch.Tensor]]:
-    """Runs the observations as one batch (language padded to the longest, masked)."""
+def run_torch(model: PDFactor, batch: list[dict], device: str = "cpu") -> list[dict[str, torch.Tensor]]:
+    """Runs the observations as one batch (language padded to the longest, masked); outputs on
+    the CPU."""
     dt = model.plane_embed.dtype
+    if device != "cpu":
+        model = copy.deepcopy(model).to(device)
+        batch = [{k: v.to(device) for k, v in o.items()} for o in batch]
     b = len(batch)
     xyz = torch.cat([o["xyz_norm"] for o in batch]).to(dt)
     rgb = torch.cat([o["rgb"] for o in batch])
     counts = [o["xyz_norm"].shape[0] for o in batch]
-    bidx = torch.cat([torch.full((n,), i, dtype=torch.long) for i, n in enumerate(counts)])
+    bidx = torch.cat([torch.full((n,), i, dtype=torch.long, device=xyz.device) for i, n in enumerate(counts)])
     grid_hw, pixel = None, None
     if "grid_hw" in batch[0]:
         grid_hw = tuple(int(v) for v in batch[0]["grid_hw"])
@@ -95,7 +99,7 @@ def run_torch(model: PDFactor, batch: list[dict]) -> list[dict[str, torch.Tensor
         pixel = torch.cat([o["grid_pixel"] for o in batch])
     cloud = CloudBatch(xyz, rgb, bidx, b, grid_hw, pixel)
     lens = [o["lang"].shape[0] for o in batch]
-    lang = torch.zeros(b, max(lens), model.cfg.lang_dim, dtype=dt)
+    lang = torch.zeros(b, max(lens), model.cfg.lang_dim, dtype=dt, device=xyz.device)
     for i, o in enumerate(batch):
         lang[i, :lens[i]] = o["lang"].to(dt)
         lang[i, lens[i]:] = 1e3  # padding garbage must not leak through the mask
@@ -116,7 +120,7 @@ def run_torch(model: PDFactor, batch: list[dict]) -> list[dict[str, torch.Tensor
         for k, name in enumerate(PLANE_NAMES):
             o[f"planes.{name}"] = enc.planes[k][i].permute(1, 2, 0)
             o[f"field.{name}"] = enc.field[k][i].permute(1, 2, 0)
-        outs.append(o)
+        outs.append({k: v.cpu() for k, v in o.items()})
     return outs
 
 
@@ -181,6 +185,25 @@ def test_torch_and_rust_forward_agree(case, nano_model, forward_cmd, tmp_path):
     assert float((rust[0]["field.hw"] - rust[1]["field.hw"]).abs().max()) > 1e-2
     # Rust's padding-free single observation = torch's padded batch: the padding was masked.
     assert (rust[1]["latents"] - runs["float32 batch of 2"][1]["latents"]).abs().max() < TOL
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_forward_agrees_with_rust(nano_model, forward_cmd, tmp_path):
+    """The torch model on the GPU (where training runs) against Rust. TF32 off for the check."""
+    model, weights = nano_model
+    prev = (torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32)
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = False
+    try:
+        for case, (npts, nlang, grid) in CASES.items():
+            gen = torch.Generator().manual_seed(200 + len(case))
+            obs = [make_obs(model.cfg, gen, npts[i], nlang[i], grid) for i in range(2)]
+            rust = [run_rust(forward_cmd, weights, o, tmp_path, f"cuda{case}{i}") for i, o in enumerate(obs)]
+            for i, o in enumerate(run_torch(model, obs, device="cuda")):
+                d = compare(o, rust[i])
+                report(f"[{case}] cuda float32, observation {i}", d)
+                assert max(d.values()) < TOL, d
+    finally:
+        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = prev
 
 
 def test_parity_check_is_sensitive(nano_model, forward_cmd, tmp_path):

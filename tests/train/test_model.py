@@ -1,0 +1,51 @@
+"""Config JSON and initialisation of the torch model (the parts the parity test cannot see:
+parity uses fully random weights)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from conftest import nano_config
+from pdfactor_train.config import ModelConfig
+from pdfactor_train.model import PDFactor
+
+
+def test_config_json_round_trip_and_strictness():
+    c = nano_config()
+    assert ModelConfig.from_json(c.to_json()) == c
+    d = json.loads(c.to_json())
+    d["depht"] = 3
+    with pytest.raises(ValueError, match="depht"):
+        ModelConfig.from_dict(d)
+    d = json.loads(c.to_json())
+    del d["diffusion"]  # required by the Rust serde struct too
+    with pytest.raises(ValueError, match="diffusion"):
+        ModelConfig.from_dict(d)
+    d = json.loads(c.to_json())
+    d["plane_res"] = [16, 10, 8]
+    with pytest.raises(ValueError, match=r"plane_res\[1\]"):
+        ModelConfig.from_dict(d)
+
+
+def test_training_initialisation():
+    cfg = ModelConfig.micro()
+    model = PDFactor(cfg)
+    model.reset_parameters(torch.Generator().manual_seed(0))
+    zero = set(model.zero_init_names())
+    assert {"blocks.3.adaln.weight", "final_adaln.bias", "denoiser.out.weight", "denoiser.blocks.2.adaln.weight"} <= zero
+    for name, p in model.named_parameters():
+        p = p.detach()
+        if name in zero or name.endswith(".bias"):
+            assert float(p.abs().max()) == 0.0, name
+        elif name == "plane_embed":
+            assert 0.015 < float(p.std()) < 0.025
+        else:
+            # Xavier-uniform with torch's fans (conv: in·k·k, out·k·k), as Rust's Init::Xavier.
+            rf = p[0, 0].numel() if p.dim() > 2 else 1
+            a = math.sqrt(6.0 / (p[0].numel() + p.shape[0] * rf))
+            assert float(p.abs().max()) <= a + 1e-7, name
+            assert float(p.abs().max()) > 0.8 * a, name
