@@ -150,7 +150,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let rgb: Vec<[u8; 3]> = rgb_t.data().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
 
     let names = st.names();
-    let has = |n: &str| names.iter().any(|x| *x == n);
+    let has = |n: &str| names.contains(&n);
     let grid = match (has("grid_hw"), has("grid_pixel")) {
         (false, false) => None,
         (true, true) => {
