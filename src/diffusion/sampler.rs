@@ -222,20 +222,24 @@ mod tests {
             let k = self.weights.len();
             for i in 0..n {
                 let x = &x_t[i * self.d..(i + 1) * self.d];
-                let mut logw = vec![0.0; k];
-                for c in 0..k {
-                    let v = ab * self.stds[c].powi(2) + 1.0 - ab;
-                    let sq: f64 = (0..self.d).map(|j| (x[j] as f64 - a * self.means[c][j]).powi(2)).sum();
-                    logw[c] = self.weights[c].ln() - 0.5 * self.d as f64 * v.ln() - 0.5 * sq / v;
-                }
+                let logw: Vec<f64> = (0..k)
+                    .map(|c| {
+                        let v = ab * self.stds[c].powi(2) + 1.0 - ab;
+                        let sq: f64 = (0..self.d).map(|j| (x[j] as f64 - a * self.means[c][j]).powi(2)).sum();
+                        self.weights[c].ln() - 0.5 * self.d as f64 * v.ln() - 0.5 * sq / v
+                    })
+                    .collect();
                 let m = logw.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
                 let z: f64 = logw.iter().map(|l| (l - m).exp()).sum();
                 for j in 0..self.d {
-                    let mut score = 0.0;
-                    for c in 0..k {
-                        let v = ab * self.stds[c].powi(2) + 1.0 - ab;
-                        score += (logw[c] - m).exp() / z * (-(x[j] as f64 - a * self.means[c][j]) / v);
-                    }
+                    let score: f64 = logw
+                        .iter()
+                        .enumerate()
+                        .map(|(c, lw)| {
+                            let v = ab * self.stds[c].powi(2) + 1.0 - ab;
+                            (lw - m).exp() / z * (-(x[j] as f64 - a * self.means[c][j]) / v)
+                        })
+                        .sum();
                     eps[i * self.d + j] = (-(1.0 - ab).sqrt() * score) as f32;
                 }
             }

@@ -170,7 +170,7 @@ impl ModelConfig {
                 return bad(format!("{name} must be positive"));
             }
         }
-        if self.width % self.heads != 0 {
+        if !self.width.is_multiple_of(self.heads) {
             return bad(format!("width {} is not a multiple of heads {}", self.width, self.heads));
         }
         if self.head_dim() < 6 {
@@ -181,7 +181,7 @@ impl ModelConfig {
                 return bad(format!("plane_res[{a}] = {r} is not a positive multiple of patch {}", self.patch));
             }
         }
-        if self.time_freq_dim == 0 || self.time_freq_dim % 2 != 0 {
+        if self.time_freq_dim == 0 || !self.time_freq_dim.is_multiple_of(2) {
             return bad(format!("time_freq_dim must be even and positive, got {}", self.time_freq_dim));
         }
         if !(self.rope_theta.is_finite() && self.rope_theta > 1.0) {

@@ -281,7 +281,7 @@ mod tests {
         // DH plane [D×H]: point 0 at d=7, h=0.
         assert_eq!(&planes[1][(7 * rh) * 2..(7 * rh) * 2 + 2], &[3.0, -2.0]);
         // WD plane [W×D]: point 2 at w=1, d=0.
-        assert_eq!(&planes[2][(1 * rd) * 2..(1 * rd) * 2 + 2], &[0.5, 7.0]);
+        assert_eq!(&planes[2][rd * 2..rd * 2 + 2], &[0.5, 7.0]); // row w=1, col d=0
         // Empty cells are 0, and nothing is -inf.
         assert_eq!(&planes[0][2..4], &[0.0, 0.0]);
         assert!(planes.iter().all(|p| p.iter().all(|v| v.is_finite())));

@@ -167,10 +167,11 @@ mod tests {
         }
         f.fill_from_tokens(&tokens, 2);
         // HW token 1 = (ti 0, tj 1) → rows 0..2, cols 2..4.
-        assert_eq!(f.planes[0][0 * 4 + 2], 10.0);
-        assert_eq!(f.planes[0][0 * 4 + 3], 11.0);
-        assert_eq!(f.planes[0][1 * 4 + 2], 12.0);
-        assert_eq!(f.planes[0][3 * 4 + 3], 33.0);
+        let at = |r: usize, c: usize| f.planes[0][r * 4 + c];
+        assert_eq!(at(0, 2), 10.0);
+        assert_eq!(at(0, 3), 11.0);
+        assert_eq!(at(1, 2), 12.0);
+        assert_eq!(at(3, 3), 33.0);
         assert_eq!(f.planes[1], vec![40.0, 41.0, 42.0, 43.0]);
         assert_eq!(f.planes[2], vec![50.0, 51.0, 52.0, 53.0]);
     }

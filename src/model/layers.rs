@@ -46,7 +46,7 @@ fn par_threads(elems: usize) -> usize {
 
 /// Runs `f` on row blocks of `x` (rows of `dim` floats), in parallel when large.
 fn for_row_blocks(x: &mut [f32], dim: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
-    let rows = if dim == 0 { 0 } else { x.len() / dim };
+    let rows = x.len().checked_div(dim).unwrap_or(0);
     let threads = par_threads(x.len());
     if threads <= 1 || rows < 2 {
         f(0, x);

@@ -36,7 +36,7 @@
 //!    `sh, sc = final_adaln(SiLU(y)).chunk(2)`; `ε = out(mod(LN(h), sh, sc))`. The latent `z`
 //!    is taken at the translation part (first 3 numbers) of the noisy action `a_t`.
 //! 10. **Heads**: `logit = fc2(GELU(fc1(z)))` for `open_head` and `collision_head`, z at the
-//!    final translation.
+//!     final translation.
 
 use std::path::Path;
 
@@ -446,6 +446,7 @@ impl Model {
 
     /// Gripper-open and collision logits at the translations (first 3 numbers of each row of
     /// `points`, `stride` apart), into `open[n]` and `collision[n]`.
+    #[allow(clippy::too_many_arguments)]
     pub fn head_logits(
         &self,
         field: &Field,

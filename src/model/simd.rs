@@ -46,6 +46,7 @@ pub fn simd_level() -> SimdLevel {
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
@@ -82,7 +83,7 @@ pub fn exp_f32(x: f32) -> f32 {
     // in the low mantissa bits of `t`, so no float→int conversion is needed (that conversion
     // saturates in Rust and blocks vectorisation).
     const MAGIC: f32 = 12_582_912.0;
-    let x = x.max(-87.0).min(88.3);
+    let x = x.clamp(-87.0, 88.3);
     let t = x * LOG2E + MAGIC;
     let k = t - MAGIC;
     let r = x - k * LN2_HI - k * LN2_LO;
@@ -92,7 +93,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let y = p * r2 + r + 1.0;
     let ki = t.to_bits().wrapping_sub(0x4B40_0000);
     let scale = f32::from_bits(ki.wrapping_add(127) << 23);

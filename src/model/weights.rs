@@ -176,6 +176,9 @@ pub enum Init {
     Zero,
 }
 
+/// Callback of [`Params::visit`]: `(name, torch shape, init, data)`.
+pub type TensorVisitor<'a> = dyn FnMut(&str, Vec<usize>, Init, &mut [f32]) + 'a;
+
 /// Part of the network a tensor belongs to (for parameter counts).
 pub fn part_of(name: &str) -> &'static str {
     if name.starts_with("featurizer.") {
@@ -197,7 +200,7 @@ pub fn part_of(name: &str) -> &'static str {
     }
 }
 
-fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut dyn FnMut(&str, Vec<usize>, Init, &mut [f32])) {
+fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut TensorVisitor<'_>) {
     let (fi, fo) = (l.in_dim, l.out_dim);
     let init = if zero_in_training { Init::ZeroInTraining { fan_in: fi, fan_out: fo } } else { Init::Xavier { fan_in: fi, fan_out: fo } };
     f(&format!("{prefix}.weight"), vec![fo, fi], init, &mut l.weight);
@@ -207,7 +210,7 @@ fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut dyn F
     }
 }
 
-fn conv_visit(prefix: &str, c: &mut Conv2d, f: &mut dyn FnMut(&str, Vec<usize>, Init, &mut [f32])) {
+fn conv_visit(prefix: &str, c: &mut Conv2d, f: &mut TensorVisitor<'_>) {
     let kk = c.k * c.k;
     let init = Init::Xavier { fan_in: c.in_ch * kk, fan_out: c.out_ch * kk };
     f(&format!("{prefix}.weight"), vec![c.out_ch, c.in_ch, c.k, c.k], init, &mut c.weight);
@@ -265,7 +268,7 @@ impl Params {
 
     /// Visits every tensor with its contract name, torch shape and initialisation, in a fixed
     /// order. The single source of truth for names and shapes.
-    pub fn visit(&mut self, f: &mut dyn FnMut(&str, Vec<usize>, Init, &mut [f32])) {
+    pub fn visit(&mut self, f: &mut TensorVisitor<'_>) {
         let fz = &mut self.featurizer;
         conv_visit("featurizer.conv1", &mut fz.conv1, f);
         conv_visit("featurizer.conv2", &mut fz.conv2, f);
@@ -550,7 +553,7 @@ mod tests {
         }
         let l = c.to_linear_kkc();
         // kkc index (ky*3+kx)*2 + ci
-        assert_eq!(l.weight[(1 * 3 + 2) * 2 + 1], (9 + 5) as f32);
+        assert_eq!(l.weight[(3 + 2) * 2 + 1], (9 + 5) as f32); // ky=1, kx=2, ci=1
         assert_eq!(l.weight[0], 0.0);
         assert_eq!(l.weight[1], 9.0);
     }
