@@ -36,7 +36,12 @@ pub struct DiffusionConfig {
 
 impl Default for DiffusionConfig {
     fn default() -> Self {
-        Self { train_steps: 100, schedule: ScheduleKind::SquaredcosCapV2, beta_start: 1e-4, beta_end: 0.02 }
+        Self {
+            train_steps: 100,
+            schedule: ScheduleKind::SquaredcosCapV2,
+            beta_start: 1e-4,
+            beta_end: 0.02,
+        }
     }
 }
 
@@ -65,7 +70,9 @@ impl NoiseSchedule {
     pub fn new(cfg: &DiffusionConfig) -> Result<Self, DiffusionError> {
         let t = cfg.train_steps;
         if t == 0 {
-            return Err(DiffusionError::Config("train_steps must be at least 1".into()));
+            return Err(DiffusionError::Config(
+                "train_steps must be at least 1".into(),
+            ));
         }
         let betas = match cfg.schedule {
             ScheduleKind::Linear | ScheduleKind::ScaledLinear => {
@@ -75,11 +82,19 @@ impl NoiseSchedule {
                         "need 0 < beta_start <= beta_end < 1, got {b0} and {b1}"
                     )));
                 }
-                let lin = |a: f64, b: f64, i: usize| if t == 1 { a } else { a + (b - a) * i as f64 / (t - 1) as f64 };
+                let lin = |a: f64, b: f64, i: usize| {
+                    if t == 1 {
+                        a
+                    } else {
+                        a + (b - a) * i as f64 / (t - 1) as f64
+                    }
+                };
                 if cfg.schedule == ScheduleKind::Linear {
                     (0..t).map(|i| lin(b0, b1, i)).collect()
                 } else {
-                    (0..t).map(|i| lin(b0.sqrt(), b1.sqrt(), i).powi(2)).collect()
+                    (0..t)
+                        .map(|i| lin(b0.sqrt(), b1.sqrt(), i).powi(2))
+                        .collect()
                 }
             }
             ScheduleKind::SquaredcosCapV2 => (0..t)
@@ -103,7 +118,10 @@ impl NoiseSchedule {
                 acc
             })
             .collect();
-        Self { betas, alphas_cumprod }
+        Self {
+            betas,
+            alphas_cumprod,
+        }
     }
 
     pub fn train_steps(&self) -> usize {
@@ -142,7 +160,12 @@ mod tests {
     use super::*;
 
     fn cfg(kind: ScheduleKind, t: usize, b0: f64, b1: f64) -> DiffusionConfig {
-        DiffusionConfig { train_steps: t, schedule: kind, beta_start: b0, beta_end: b1 }
+        DiffusionConfig {
+            train_steps: t,
+            schedule: kind,
+            beta_start: b0,
+            beta_end: b1,
+        }
     }
 
     #[test]
@@ -152,7 +175,10 @@ mod tests {
         assert!((s.beta(99) - 0.02).abs() < 1e-15);
         assert!((s.beta(50) - (1e-4 + (0.02 - 1e-4) * 50.0 / 99.0)).abs() < 1e-15);
         // ᾱ_t = exp(Σ log(1 − β)), computed independently.
-        let want: f64 = (0..=99).map(|i| (1.0 - (1e-4 + (0.02 - 1e-4) * i as f64 / 99.0)).ln()).sum::<f64>().exp();
+        let want: f64 = (0..=99)
+            .map(|i| (1.0 - (1e-4 + (0.02 - 1e-4) * i as f64 / 99.0)).ln())
+            .sum::<f64>()
+            .exp();
         assert!((s.alpha_bar(99) - want).abs() < 1e-12);
         assert_eq!(s.alpha_bar(-1), 1.0);
     }
@@ -166,7 +192,11 @@ mod tests {
             assert!((s.beta(i) - r * r).abs() < 1e-15);
         }
         // diffusers' value for ᾱ at t=999 of Stable Diffusion's schedule: 0.0046...
-        assert!((s.alpha_bar(999) - 0.004660).abs() < 2e-5, "{}", s.alpha_bar(999));
+        assert!(
+            (s.alpha_bar(999) - 0.004660).abs() < 2e-5,
+            "{}",
+            s.alpha_bar(999)
+        );
     }
 
     #[test]
@@ -176,7 +206,10 @@ mod tests {
             // Uncapped steps: the product telescopes to ᾱ((i+1)/T)/ᾱ(0).
             for i in 0..t - 1 {
                 let want = cosine_alpha_bar((i + 1) as f64 / t as f64) / cosine_alpha_bar(0.0);
-                assert!((s.alpha_bar(i as isize) - want).abs() < 1e-12, "T={t} i={i}");
+                assert!(
+                    (s.alpha_bar(i as isize) - want).abs() < 1e-12,
+                    "T={t} i={i}"
+                );
                 assert!(s.beta(i) < 0.999);
             }
             // The last step would be β = 1 (ᾱ(1) = 0) and is capped.
@@ -186,7 +219,11 @@ mod tests {
         }
         let s = NoiseSchedule::new(&cfg(ScheduleKind::SquaredcosCapV2, 100, 0.0, 0.0)).unwrap();
         // A known value: ᾱ at t=49 of T=100 is cos²((0.5+0.008)/1.008·π/2)/cos²(0.008/1.008·π/2).
-        assert!((s.alpha_bar(49) - 0.4937).abs() < 1e-3, "{}", s.alpha_bar(49));
+        assert!(
+            (s.alpha_bar(49) - 0.4937).abs() < 1e-3,
+            "{}",
+            s.alpha_bar(49)
+        );
     }
 
     #[test]

@@ -58,7 +58,14 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
-    fn preset(name: &str, depth: usize, width: usize, heads: usize, plane: usize, point_dim: usize) -> Self {
+    fn preset(
+        name: &str,
+        depth: usize,
+        width: usize,
+        heads: usize,
+        plane: usize,
+        point_dim: usize,
+    ) -> Self {
         Self {
             name: name.to_string(),
             depth,
@@ -140,7 +147,8 @@ impl ModelConfig {
 
     /// Field grids (rows, cols) per plane: token grid × `field_upsample`.
     pub fn field_grids(&self) -> [(usize, usize); 3] {
-        self.plane_token_grids().map(|(a, b)| (a * self.field_upsample, b * self.field_upsample))
+        self.plane_token_grids()
+            .map(|(a, b)| (a * self.field_upsample, b * self.field_upsample))
     }
 
     /// Plane grids (rows, cols) of the projected point features: HW, DH, WD.
@@ -171,18 +179,30 @@ impl ModelConfig {
             }
         }
         if !self.width.is_multiple_of(self.heads) {
-            return bad(format!("width {} is not a multiple of heads {}", self.width, self.heads));
+            return bad(format!(
+                "width {} is not a multiple of heads {}",
+                self.width, self.heads
+            ));
         }
         if self.head_dim() < 6 {
-            return bad(format!("head dim {} too small for 3D RoPE (need >= 6)", self.head_dim()));
+            return bad(format!(
+                "head dim {} too small for 3D RoPE (need >= 6)",
+                self.head_dim()
+            ));
         }
         for (a, &r) in self.plane_res.iter().enumerate() {
             if r == 0 || r % self.patch != 0 {
-                return bad(format!("plane_res[{a}] = {r} is not a positive multiple of patch {}", self.patch));
+                return bad(format!(
+                    "plane_res[{a}] = {r} is not a positive multiple of patch {}",
+                    self.patch
+                ));
             }
         }
         if self.time_freq_dim == 0 || !self.time_freq_dim.is_multiple_of(2) {
-            return bad(format!("time_freq_dim must be even and positive, got {}", self.time_freq_dim));
+            return bad(format!(
+                "time_freq_dim must be even and positive, got {}",
+                self.time_freq_dim
+            ));
         }
         if !(self.rope_theta.is_finite() && self.rope_theta > 1.0) {
             return bad(format!("rope_theta must be > 1, got {}", self.rope_theta));
@@ -190,7 +210,8 @@ impl ModelConfig {
         if !(self.ln_eps.is_finite() && self.ln_eps > 0.0) {
             return bad(format!("ln_eps must be > 0, got {}", self.ln_eps));
         }
-        crate::diffusion::NoiseSchedule::new(&self.diffusion).map_err(|e| ModelError::Config(e.to_string()))?;
+        crate::diffusion::NoiseSchedule::new(&self.diffusion)
+            .map_err(|e| ModelError::Config(e.to_string()))?;
         Ok(())
     }
 }
@@ -218,10 +239,18 @@ mod tests {
     fn validation_names_the_problem() {
         let mut c = ModelConfig::micro();
         c.plane_res = [32, 30, 32];
-        assert!(c.validate().unwrap_err().to_string().contains("plane_res[1]"));
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("plane_res[1]"));
         let mut c = ModelConfig::micro();
         c.heads = 3;
-        assert!(c.validate().unwrap_err().to_string().contains("multiple of heads"));
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("multiple of heads"));
         let j = r#"{"name":"x","depth":1}"#;
         assert!(serde_json::from_str::<ModelConfig>(j).is_err());
     }

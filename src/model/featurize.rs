@@ -82,7 +82,10 @@ impl FeaturizerKernels {
     ) -> Result<(), ModelError> {
         let n = xyz_norm.len();
         if rgb.len() != n {
-            return Err(ModelError::Input(format!("{} colours for {n} points", rgb.len())));
+            return Err(ModelError::Input(format!(
+                "{} colours for {n} points",
+                rgb.len()
+            )));
         }
         let c = self.out_dim();
         grow(&mut ws.inputs, n * 6);
@@ -95,20 +98,35 @@ impl FeaturizerKernels {
                 grow(&mut ws.y1, CHUNK * hid);
                 for start in (0..n).step_by(CHUNK) {
                     let m = CHUNK.min(n - start);
-                    self.mlp1.forward(&ws.inputs[start * 6..(start + m) * 6], m, &mut ws.y1);
+                    self.mlp1
+                        .forward(&ws.inputs[start * 6..(start + m) * 6], m, &mut ws.y1);
                     gelu_inplace(&mut ws.y1[..m * hid]);
-                    self.mlp2.forward(&ws.y1[..m * hid], m, &mut ws.feats[start * c..(start + m) * c]);
+                    self.mlp2.forward(
+                        &ws.y1[..m * hid],
+                        m,
+                        &mut ws.feats[start * c..(start + m) * c],
+                    );
                 }
                 Ok(())
             }
         }
     }
 
-    fn run_organized(&self, n: usize, g: &Grid, ws: &mut FeaturizeWorkspace) -> Result<(), ModelError> {
+    fn run_organized(
+        &self,
+        n: usize,
+        g: &Grid,
+        ws: &mut FeaturizeWorkspace,
+    ) -> Result<(), ModelError> {
         let (h, w) = (g.height, g.width);
-        let npix = h.checked_mul(w).ok_or_else(|| ModelError::Input("organized grid too large".into()))?;
+        let npix = h
+            .checked_mul(w)
+            .ok_or_else(|| ModelError::Input("organized grid too large".into()))?;
         if g.pixel.len() != n {
-            return Err(ModelError::Input(format!("grid has {} pixel indices for {n} points", g.pixel.len())));
+            return Err(ModelError::Input(format!(
+                "grid has {} pixel indices for {n} points",
+                g.pixel.len()
+            )));
         }
         let c = self.out_dim();
         let c1 = self.conv1.out_dim;
@@ -117,7 +135,9 @@ impl FeaturizerKernels {
         for (i, &p) in g.pixel.iter().enumerate() {
             let p = p as usize;
             if p >= npix {
-                return Err(ModelError::Input(format!("pixel index {p} outside the {h}x{w} grid")));
+                return Err(ModelError::Input(format!(
+                    "pixel index {p} outside the {h}x{w} grid"
+                )));
             }
             ws.pix_map[p] = i as i32;
         }
@@ -152,7 +172,11 @@ impl FeaturizerKernels {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
                 gather_3x3(q as usize, h, w, 6, &ws.pix_map, &ws.inputs, dst);
             }
-            self.conv1.forward(&ws.cols[..m * k], m, &mut ws.y1[start * c1..(start + m) * c1]);
+            self.conv1.forward(
+                &ws.cols[..m * k],
+                m,
+                &mut ws.y1[start * c1..(start + m) * c1],
+            );
         }
         gelu_inplace(&mut ws.y1[..n1 * c1]);
         // conv2 at the kept pixels.
@@ -163,7 +187,11 @@ impl FeaturizerKernels {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
                 gather_3x3(p as usize, h, w, c1, &ws.s1_map, &ws.y1, dst);
             }
-            self.conv2.forward(&ws.cols[..m * k], m, &mut ws.feats[start * c..(start + m) * c]);
+            self.conv2.forward(
+                &ws.cols[..m * k],
+                m,
+                &mut ws.feats[start * c..(start + m) * c],
+            );
         }
         Ok(())
     }
@@ -177,7 +205,11 @@ fn gather_3x3(p: usize, h: usize, w: usize, ch: usize, map: &[i32], src: &[f32],
         for kx in 0..3i64 {
             let o = &mut dst[((ky * 3 + kx) as usize) * ch..((ky * 3 + kx) as usize + 1) * ch];
             let (rr, cc) = (r + ky - 1, c + kx - 1);
-            let idx = if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 { -1 } else { map[rr as usize * w + cc as usize] };
+            let idx = if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 {
+                -1
+            } else {
+                map[rr as usize * w + cc as usize]
+            };
             if idx < 0 {
                 o.fill(0.0);
             } else {
@@ -210,7 +242,13 @@ multiversion! {
 
 /// Max-pools point features onto the planes HW `[H×W×C]`, DH `[D×H×C]`, WD `[W×D×C]`
 /// (cells of `plane_res = [H, W, D]`). Cells no point falls in are 0.
-pub fn scatter_max(xyz_norm: &[[f32; 3]], feats: &[f32], c: usize, plane_res: [usize; 3], planes: &mut [Vec<f32>; 3]) {
+pub fn scatter_max(
+    xyz_norm: &[[f32; 3]],
+    feats: &[f32],
+    c: usize,
+    plane_res: [usize; 3],
+    planes: &mut [Vec<f32>; 3],
+) {
     let [rh, rw, rd] = plane_res;
     let sizes = [rh * rw, rd * rh, rw * rd];
     for (plane, &cells) in planes.iter_mut().zip(&sizes) {
@@ -218,7 +256,11 @@ pub fn scatter_max(xyz_norm: &[[f32; 3]], feats: &[f32], c: usize, plane_res: [u
         plane.resize(cells * c, f32::NEG_INFINITY);
     }
     for (i, p) in xyz_norm.iter().enumerate() {
-        let (hi, wi, di) = (cell_index(p[0], rh), cell_index(p[1], rw), cell_index(p[2], rd));
+        let (hi, wi, di) = (
+            cell_index(p[0], rh),
+            cell_index(p[1], rw),
+            cell_index(p[2], rd),
+        );
         let f = &feats[i * c..(i + 1) * c];
         let cells = [hi * rw + wi, di * rh + hi, wi * rd + di];
         for (plane, &cell) in planes.iter_mut().zip(&cells) {
@@ -236,7 +278,14 @@ pub fn scatter_max(xyz_norm: &[[f32; 3]], feats: &[f32], c: usize, plane_res: [u
 
 /// Gathers the non-overlapping `p×p` patches of a `[rows × cols × c]` plane into
 /// `out[(rows/p)(cols/p) × p·p·c]`, patches row-major, each in `(pi, pj, c)` order.
-pub fn gather_patches(plane: &[f32], rows: usize, cols: usize, c: usize, p: usize, out: &mut [f32]) {
+pub fn gather_patches(
+    plane: &[f32],
+    rows: usize,
+    cols: usize,
+    c: usize,
+    p: usize,
+    out: &mut [f32],
+) {
     let (tr, tc) = (rows / p, cols / p);
     let k = p * p * c;
     for ti in 0..tr {
@@ -244,7 +293,8 @@ pub fn gather_patches(plane: &[f32], rows: usize, cols: usize, c: usize, p: usiz
             let dst = &mut out[(ti * tc + tj) * k..(ti * tc + tj + 1) * k];
             for pi in 0..p {
                 let src_row = (ti * p + pi) * cols + tj * p;
-                dst[pi * p * c..(pi + 1) * p * c].copy_from_slice(&plane[src_row * c..(src_row + p) * c]);
+                dst[pi * p * c..(pi + 1) * p * c]
+                    .copy_from_slice(&plane[src_row * c..(src_row + p) * c]);
             }
         }
     }
@@ -277,12 +327,15 @@ mod tests {
         // HW: point 0 and 1 share cell (h0, w0) → max per channel.
         assert_eq!(&planes[0][0..2], &[3.0, -2.0]);
         // point 2: h=3, w=1
-        assert_eq!(&planes[0][(3 * rw + 1) * 2..(3 * rw + 1) * 2 + 2], &[0.5, 7.0]);
+        assert_eq!(
+            &planes[0][(3 * rw + 1) * 2..(3 * rw + 1) * 2 + 2],
+            &[0.5, 7.0]
+        );
         // DH plane [D×H]: point 0 at d=7, h=0.
         assert_eq!(&planes[1][(7 * rh) * 2..(7 * rh) * 2 + 2], &[3.0, -2.0]);
         // WD plane [W×D]: point 2 at w=1, d=0.
         assert_eq!(&planes[2][rd * 2..rd * 2 + 2], &[0.5, 7.0]); // row w=1, col d=0
-        // Empty cells are 0, and nothing is -inf.
+                                                                 // Empty cells are 0, and nothing is -inf.
         assert_eq!(&planes[0][2..4], &[0.0, 0.0]);
         assert!(planes.iter().all(|p| p.iter().all(|v| v.is_finite())));
     }
@@ -331,16 +384,38 @@ mod tests {
         let (h, w, c) = (9, 11, 5);
         let mut conv1 = Conv2d::zeros(6, c, 3);
         let mut conv2 = Conv2d::zeros(c, c, 3);
-        for v in conv1.weight.iter_mut().chain(conv1.bias.iter_mut()).chain(conv2.weight.iter_mut()).chain(conv2.bias.iter_mut()) {
+        for v in conv1
+            .weight
+            .iter_mut()
+            .chain(conv1.bias.iter_mut())
+            .chain(conv2.weight.iter_mut())
+            .chain(conv2.bias.iter_mut())
+        {
             *v = rng.random_range(-0.5..0.5);
         }
         // Keep about half of the pixels, in a random order.
-        let mut pixels: Vec<u32> = (0..(h * w) as u32).filter(|_| rng.random_bool(0.5)).collect();
+        let mut pixels: Vec<u32> = (0..(h * w) as u32)
+            .filter(|_| rng.random_bool(0.5))
+            .collect();
         pixels.reverse();
         let n = pixels.len();
-        let xyz: Vec<[f32; 3]> = (0..n).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
-        let rgb: Vec<[u8; 3]> = (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
-        let grid = Grid { height: h, width: w, pixel: pixels.clone() };
+        let xyz: Vec<[f32; 3]> = (0..n)
+            .map(|_| {
+                [
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ]
+            })
+            .collect();
+        let rgb: Vec<[u8; 3]> = (0..n)
+            .map(|_| [rng.random(), rng.random(), rng.random()])
+            .collect();
+        let grid = Grid {
+            height: h,
+            width: w,
+            pixel: pixels.clone(),
+        };
         let k = FeaturizerKernels {
             conv1: conv1.to_linear_kkc(),
             conv2: conv2.to_linear_kkc(),
@@ -365,11 +440,18 @@ mod tests {
             for o in 0..c {
                 let got = ws.feats[i * c + o];
                 let want = y2[p as usize * c + o];
-                assert!((got - want).abs() < 1e-4, "point {i} ch {o}: {got} vs {want}");
+                assert!(
+                    (got - want).abs() < 1e-4,
+                    "point {i} ch {o}: {got} vs {want}"
+                );
             }
         }
         // Bad pixel index → error, not panic.
-        let bad = Grid { height: h, width: w, pixel: vec![(h * w) as u32; n] };
+        let bad = Grid {
+            height: h,
+            width: w,
+            pixel: vec![(h * w) as u32; n],
+        };
         assert!(k.run(&xyz, &rgb, Some(&bad), &mut ws).is_err());
     }
 }

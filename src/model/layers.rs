@@ -53,7 +53,9 @@ fn for_row_blocks(x: &mut [f32], dim: usize, f: impl Fn(usize, &mut [f32]) + Syn
         return;
     }
     let rows_per = rows.div_ceil(threads);
-    x.par_chunks_mut(rows_per * dim).enumerate().for_each(|(i, chunk)| f(i * rows_per, chunk));
+    x.par_chunks_mut(rows_per * dim)
+        .enumerate()
+        .for_each(|(i, chunk)| f(i * rows_per, chunk));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -63,14 +65,62 @@ fn for_row_blocks(x: &mut [f32], dim: usize, f: impl Fn(usize, &mut [f32]) + Syn
 /// layout). Row strides are the slices' dense widths unless given by the `*_stride` arguments
 /// of [`gemm_strided`].
 #[allow(clippy::too_many_arguments)]
-pub fn gemm_nt(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize, accumulate: bool, par: Par) {
-    gemm_strided(out, n, a, k, Op::N, b, k, Op::T, m, n, k, 1.0, accumulate, par);
+pub fn gemm_nt(
+    out: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    n: usize,
+    k: usize,
+    accumulate: bool,
+    par: Par,
+) {
+    gemm_strided(
+        out,
+        n,
+        a,
+        k,
+        Op::N,
+        b,
+        k,
+        Op::T,
+        m,
+        n,
+        k,
+        1.0,
+        accumulate,
+        par,
+    );
 }
 
 /// `out[m×n] (=|+=) a[m×k] · b[k×n]`, all row-major and dense.
 #[allow(clippy::too_many_arguments)]
-pub fn gemm_nn(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize, accumulate: bool, par: Par) {
-    gemm_strided(out, n, a, k, Op::N, b, n, Op::N, m, n, k, 1.0, accumulate, par);
+pub fn gemm_nn(
+    out: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    n: usize,
+    k: usize,
+    accumulate: bool,
+    par: Par,
+) {
+    gemm_strided(
+        out,
+        n,
+        a,
+        k,
+        Op::N,
+        b,
+        n,
+        Op::N,
+        m,
+        n,
+        k,
+        1.0,
+        accumulate,
+        par,
+    );
 }
 
 /// Whether an operand is used as stored (`N`) or transposed (`T`).
@@ -113,20 +163,37 @@ pub fn gemm_strided(
         Op::N => MatRef::from_row_major_slice_with_stride(b, k, n, b_stride),
         Op::T => MatRef::from_row_major_slice_with_stride(b, n, k, b_stride).transpose(),
     };
-    let beta = if accumulate { Accum::Add } else { Accum::Replace };
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
     matmul(dst, beta, lhs, rhs, alpha, par);
 }
 
 /// Row-major mutable view with a row stride. (faer 0.24.4's
 /// `MatMut::from_row_major_slice_with_stride_mut` swaps the strides and yields a column-major
 /// view: do not use it.)
-fn row_major_mut(slice: &mut [f32], rows: usize, cols: usize, row_stride: usize) -> MatMut<'_, f32> {
-    assert!(cols <= row_stride || rows <= 1, "row stride {row_stride} < cols {cols}");
+fn row_major_mut(
+    slice: &mut [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+) -> MatMut<'_, f32> {
+    assert!(
+        cols <= row_stride || rows <= 1,
+        "row stride {row_stride} < cols {cols}"
+    );
     if rows > 0 && cols > 0 {
-        assert!(slice.len() >= (rows - 1) * row_stride + cols, "slice too short for a {rows}x{cols} view");
+        assert!(
+            slice.len() >= (rows - 1) * row_stride + cols,
+            "slice too short for a {rows}x{cols} view"
+        );
     }
     // SAFETY: the bounds were checked above and the view borrows `slice` mutably.
-    unsafe { MatMut::from_raw_parts_mut(slice.as_mut_ptr(), rows, cols, row_stride as isize, 1isize) }
+    unsafe {
+        MatMut::from_raw_parts_mut(slice.as_mut_ptr(), rows, cols, row_stride as isize, 1isize)
+    }
 }
 
 /// A fully connected layer, weight `[out, in]` row-major as `torch.nn.Linear`.
@@ -140,7 +207,12 @@ pub struct Linear {
 
 impl Linear {
     pub fn zeros(in_dim: usize, out_dim: usize, bias: bool) -> Self {
-        Self { in_dim, out_dim, weight: vec![0.0; in_dim * out_dim], bias: bias.then(|| vec![0.0; out_dim]) }
+        Self {
+            in_dim,
+            out_dim,
+            weight: vec![0.0; in_dim * out_dim],
+            bias: bias.then(|| vec![0.0; out_dim]),
+        }
     }
 
     pub fn num_params(&self) -> usize {
@@ -163,9 +235,27 @@ impl Linear {
         match &self.bias {
             Some(b) => {
                 broadcast_rows(out, b);
-                gemm_nt(out, &x[..n * self.in_dim], &self.weight, n, self.out_dim, self.in_dim, true, par);
+                gemm_nt(
+                    out,
+                    &x[..n * self.in_dim],
+                    &self.weight,
+                    n,
+                    self.out_dim,
+                    self.in_dim,
+                    true,
+                    par,
+                );
             }
-            None => gemm_nt(out, &x[..n * self.in_dim], &self.weight, n, self.out_dim, self.in_dim, false, par),
+            None => gemm_nt(
+                out,
+                &x[..n * self.in_dim],
+                &self.weight,
+                n,
+                self.out_dim,
+                self.in_dim,
+                false,
+                par,
+            ),
         }
     }
 }
@@ -314,7 +404,14 @@ multiversion! {
 
 /// Layer norm over rows of `dim` (torch `nn.LayerNorm(dim, eps)`; `weight`/`bias` `None` for
 /// `elementwise_affine=False`).
-pub fn layer_norm(x: &[f32], out: &mut [f32], dim: usize, weight: Option<&[f32]>, bias: Option<&[f32]>, eps: f32) {
+pub fn layer_norm(
+    x: &[f32],
+    out: &mut [f32],
+    dim: usize,
+    weight: Option<&[f32]>,
+    bias: Option<&[f32]>,
+    eps: f32,
+) {
     let out = &mut out[..x.len()];
     if par_threads(x.len()) <= 1 {
         layer_norm_rows(x, out, dim, weight, bias, eps);
@@ -361,9 +458,21 @@ pub fn layer_norm_modulate(x: &[f32], out: &mut [f32], dim: usize, m: Modulation
     let rows = x.len() / dim;
     let per_rows = rows.div_ceil(rayon::current_num_threads());
     let per = per_rows * dim;
-    out.par_chunks_mut(per).zip(x.par_chunks(per)).enumerate().for_each(|(i, (o, xi))| {
-        ln_modulate_rows(xi, o, dim, m.shift, m.scale, m.row_stride, i * per_rows, eps)
-    });
+    out.par_chunks_mut(per)
+        .zip(x.par_chunks(per))
+        .enumerate()
+        .for_each(|(i, (o, xi))| {
+            ln_modulate_rows(
+                xi,
+                o,
+                dim,
+                m.shift,
+                m.scale,
+                m.row_stride,
+                i * per_rows,
+                eps,
+            )
+        });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -541,7 +650,12 @@ pub fn attention(
                 )
             };
             let lhs = MatRef::from_row_major_slice(&*scores, rows, n_kv);
-            let rhs = MatRef::from_row_major_slice_with_stride(&v.data[h * head_dim..], n_kv, head_dim, v.stride);
+            let rhs = MatRef::from_row_major_slice_with_stride(
+                &v.data[h * head_dim..],
+                n_kv,
+                head_dim,
+                v.stride,
+            );
             matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
             item += threads;
         }
@@ -549,7 +663,10 @@ pub fn attention(
     if threads == 1 {
         run(0, &mut scratch.buf[..per]);
     } else {
-        scratch.buf[..threads * per].par_chunks_mut(per).enumerate().for_each(|(t, s)| run(t, s));
+        scratch.buf[..threads * per]
+            .par_chunks_mut(per)
+            .enumerate()
+            .for_each(|(t, s)| run(t, s));
     }
 }
 
@@ -572,7 +689,12 @@ mod tests {
     fn linear_matches_naive() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for &(n, i, o) in &[(1, 3, 5), (7, 16, 9), (130, 64, 200)] {
-            let lin = Linear { in_dim: i, out_dim: o, weight: rand_vec(&mut rng, i * o), bias: Some(rand_vec(&mut rng, o)) };
+            let lin = Linear {
+                in_dim: i,
+                out_dim: o,
+                weight: rand_vec(&mut rng, i * o),
+                bias: Some(rand_vec(&mut rng, o)),
+            };
             let x = rand_vec(&mut rng, n * i);
             let mut y = vec![0.0; n * o];
             lin.forward(&x, n, &mut y);
@@ -582,7 +704,11 @@ mod tests {
                     for t in 0..i {
                         want += x[r * i + t] as f64 * lin.weight[c * i + t] as f64;
                     }
-                    assert!((y[r * o + c] as f64 - want).abs() < 1e-4, "{n} {i} {o} r{r} c{c} got {} want {want}", y[r * o + c]);
+                    assert!(
+                        (y[r * o + c] as f64 - want).abs() < 1e-4,
+                        "{n} {i} {o} r{r} c{c} got {} want {want}",
+                        y[r * o + c]
+                    );
                 }
             }
             let mut y2 = vec![0.0; n * o];
@@ -598,7 +724,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let dim = 37;
         let n = 5;
-        let x: Vec<f32> = rand_vec(&mut rng, n * dim).iter().map(|v| v * 3.0 + 1.0).collect();
+        let x: Vec<f32> = rand_vec(&mut rng, n * dim)
+            .iter()
+            .map(|v| v * 3.0 + 1.0)
+            .collect();
         let w = rand_vec(&mut rng, dim);
         let b = rand_vec(&mut rng, dim);
         let mut y = vec![0.0; n * dim];
@@ -606,9 +735,29 @@ mod tests {
         let shift = rand_vec(&mut rng, n * dim);
         let scale = rand_vec(&mut rng, n * dim);
         let mut z = vec![0.0; n * dim];
-        layer_norm_modulate(&x, &mut z, dim, Modulation { shift: &shift, scale: &scale, row_stride: dim }, 1e-5);
+        layer_norm_modulate(
+            &x,
+            &mut z,
+            dim,
+            Modulation {
+                shift: &shift,
+                scale: &scale,
+                row_stride: dim,
+            },
+            1e-5,
+        );
         let mut z0 = vec![0.0; n * dim];
-        layer_norm_modulate(&x, &mut z0, dim, Modulation { shift: &shift[..dim], scale: &scale[..dim], row_stride: 0 }, 1e-5);
+        layer_norm_modulate(
+            &x,
+            &mut z0,
+            dim,
+            Modulation {
+                shift: &shift[..dim],
+                scale: &scale[..dim],
+                row_stride: 0,
+            },
+            1e-5,
+        );
         for r in 0..n {
             let row = &x[r * dim..(r + 1) * dim];
             let mean = row.iter().map(|&v| v as f64).sum::<f64>() / dim as f64;
@@ -633,7 +782,17 @@ mod tests {
         let shift = rand_vec(&mut rng, dim);
         let scale = rand_vec(&mut rng, dim);
         let mut a = vec![0.0; n * dim];
-        layer_norm_modulate(&x, &mut a, dim, Modulation { shift: &shift, scale: &scale, row_stride: 0 }, 1e-6);
+        layer_norm_modulate(
+            &x,
+            &mut a,
+            dim,
+            Modulation {
+                shift: &shift,
+                scale: &scale,
+                row_stride: 0,
+            },
+            1e-6,
+        );
         let mut b = vec![0.0; n * dim];
         ln_modulate_rows(&x, &mut b, dim, &shift, &scale, 0, 0, 1e-6);
         assert_eq!(a, b);
@@ -654,7 +813,13 @@ mod tests {
         assert!(x.iter().all(|v| v.is_finite()));
     }
 
-    fn naive_attention(qkv: &[f32], n: usize, heads: usize, hd: usize, bias: Option<&[f32]>) -> Vec<f32> {
+    fn naive_attention(
+        qkv: &[f32],
+        n: usize,
+        heads: usize,
+        hd: usize,
+        bias: Option<&[f32]>,
+    ) -> Vec<f32> {
         let w = heads * hd;
         let mut out = vec![0.0f32; n * w];
         for h in 0..heads {
@@ -663,7 +828,8 @@ mod tests {
                 for j in 0..n {
                     let mut d = 0.0f64;
                     for t in 0..hd {
-                        d += qkv[i * 3 * w + h * hd + t] as f64 * qkv[j * 3 * w + w + h * hd + t] as f64;
+                        d += qkv[i * 3 * w + h * hd + t] as f64
+                            * qkv[j * 3 * w + w + h * hd + t] as f64;
                     }
                     s[j] = d / (hd as f64).sqrt() + bias.map_or(0.0, |b| b[j] as f64);
                 }
@@ -684,18 +850,36 @@ mod tests {
     #[test]
     fn attention_matches_naive() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        for &(n, heads, hd, par) in &[(5, 2, 8, Par::Seq), (150, 3, 16, Par::rayon(2)), (70, 4, 6, Par::rayon(3))] {
+        for &(n, heads, hd, par) in &[
+            (5, 2, 8, Par::Seq),
+            (150, 3, 16, Par::rayon(2)),
+            (70, 4, 6, Par::rayon(3)),
+        ] {
             let w = heads * hd;
-            let qkv: Vec<f32> = rand_vec(&mut rng, n * 3 * w).iter().map(|v| v * 2.0).collect();
-            let bias: Vec<f32> = (0..n).map(|j| if j % 7 == 3 { -1e4 } else { 0.0 }).collect();
+            let qkv: Vec<f32> = rand_vec(&mut rng, n * 3 * w)
+                .iter()
+                .map(|v| v * 2.0)
+                .collect();
+            let bias: Vec<f32> = (0..n)
+                .map(|j| if j % 7 == 3 { -1e4 } else { 0.0 })
+                .collect();
             for b in [None, Some(bias.as_slice())] {
                 let want = naive_attention(&qkv, n, heads, hd, b);
                 let mut out = vec![0.0; n * w];
                 let mut scratch = AttentionScratch::new();
                 attention(
-                    StridedRows { data: &qkv, stride: 3 * w },
-                    StridedRows { data: &qkv[w..], stride: 3 * w },
-                    StridedRows { data: &qkv[2 * w..], stride: 3 * w },
+                    StridedRows {
+                        data: &qkv,
+                        stride: 3 * w,
+                    },
+                    StridedRows {
+                        data: &qkv[w..],
+                        stride: 3 * w,
+                    },
+                    StridedRows {
+                        data: &qkv[2 * w..],
+                        stride: 3 * w,
+                    },
                     n,
                     n,
                     heads,

@@ -46,8 +46,8 @@ use crate::model::config::{ModelConfig, PROPRIO_DIM};
 use crate::model::featurize::{gather_patches, scatter_max, FeaturizeWorkspace, FeaturizerKernels};
 use crate::model::field::Field;
 use crate::model::layers::{
-    attention, attention_flops, gated_residual, gelu_inplace, layer_norm_modulate, silu, silu_inplace,
-    AttentionScratch, Linear, Modulation, Par, StridedRows,
+    attention, attention_flops, gated_residual, gelu_inplace, layer_norm_modulate, silu,
+    silu_inplace, AttentionScratch, Linear, Modulation, Par, StridedRows,
 };
 use crate::model::rope::{token_positions, RopeTable};
 use crate::model::weights::Params;
@@ -58,7 +58,10 @@ use crate::pose::ACTION_DIM;
 #[derive(Debug, Clone, PartialEq)]
 pub enum WeightsSource {
     /// Seeded random; `dense = false` is the training initialisation.
-    Random { seed: u64, dense: bool },
+    Random {
+        seed: u64,
+        dense: bool,
+    },
     File(String),
 }
 
@@ -108,7 +111,9 @@ impl EncoderWorkspace {
         let patch_k = cfg.patch * cfg.patch * cfg.point_dim;
         Self {
             featurize: FeaturizeWorkspace::default(),
-            planes: cfg.plane_grids().map(|(r, c)| vec![0.0; r * c * cfg.point_dim]),
+            planes: cfg
+                .plane_grids()
+                .map(|(r, c)| vec![0.0; r * c * cfg.point_dim]),
             patches: vec![0.0; nv * patch_k],
             x: vec![0.0; l * w],
             h: vec![0.0; l * w],
@@ -202,7 +207,11 @@ pub struct Model {
 
 impl Model {
     /// Builds the model; errors when `params` does not have the shapes `cfg` implies.
-    pub fn new(cfg: ModelConfig, mut params: Params, source: WeightsSource) -> Result<Self, ModelError> {
+    pub fn new(
+        cfg: ModelConfig,
+        mut params: Params,
+        source: WeightsSource,
+    ) -> Result<Self, ModelError> {
         cfg.validate()?;
         let want = Params::tensor_specs(&cfg);
         let mut got = Vec::new();
@@ -216,7 +225,10 @@ impl Model {
         }
         for ((wn, ws), (gn, gs, len)) in want.iter().zip(&got) {
             if wn != gn || ws != gs || *len != ws.iter().product::<usize>() {
-                return Err(ModelError::Tensor { name: gn.clone(), reason: format!("shape {gs:?}, config implies {ws:?}") });
+                return Err(ModelError::Tensor {
+                    name: gn.clone(),
+                    reason: format!("shape {gs:?}, config implies {ws:?}"),
+                });
             }
         }
         let fz = &params.featurizer;
@@ -236,10 +248,29 @@ impl Model {
         }
         ada_w.extend_from_slice(&params.denoiser.final_adaln.weight);
         ada_b.extend_from_slice(params.denoiser.final_adaln.bias.as_deref().unwrap_or(&[]));
-        let den_ada = Linear { in_dim: dw, out_dim: ada_b.len(), weight: ada_w, bias: Some(ada_b) };
-        let rope = RopeTable::new(&token_positions(&cfg, cfg.max_lang_tokens), cfg.rope_axis_dims(), cfg.rope_theta);
-        let schedule = NoiseSchedule::new(&cfg.diffusion).map_err(|e| ModelError::Config(e.to_string()))?;
-        Ok(Self { cfg, params, featurizer, patch, den_ada, rope, schedule, source })
+        let den_ada = Linear {
+            in_dim: dw,
+            out_dim: ada_b.len(),
+            weight: ada_w,
+            bias: Some(ada_b),
+        };
+        let rope = RopeTable::new(
+            &token_positions(&cfg, cfg.max_lang_tokens),
+            cfg.rope_axis_dims(),
+            cfg.rope_theta,
+        );
+        let schedule =
+            NoiseSchedule::new(&cfg.diffusion).map_err(|e| ModelError::Config(e.to_string()))?;
+        Ok(Self {
+            cfg,
+            params,
+            featurizer,
+            patch,
+            den_ada,
+            rope,
+            schedule,
+            source,
+        })
     }
 
     /// Seeded random weights with the training initialisation (adaLN modulations and the ε
@@ -297,7 +328,11 @@ impl Model {
 
     /// Steps 1–5: featurize, project, tokenize, condition. Leaves the token matrix and the
     /// condition in `ws`.
-    pub fn embed(&self, input: &EncoderInput<'_>, ws: &mut EncoderWorkspace) -> Result<(), ModelError> {
+    pub fn embed(
+        &self,
+        input: &EncoderInput<'_>,
+        ws: &mut EncoderWorkspace,
+    ) -> Result<(), ModelError> {
         let cfg = &self.cfg;
         let (w, c, p) = (cfg.width, cfg.point_dim, cfg.patch);
         if input.n_lang * cfg.lang_dim > input.lang.len() {
@@ -312,18 +347,33 @@ impl Model {
         if input.proprio.iter().any(|v| !v.is_finite()) {
             return Err(ModelError::Input("non-finite proprioception".into()));
         }
-        self.featurizer.run(input.xyz_norm, input.rgb, input.grid, &mut ws.featurize)?;
-        scatter_max(input.xyz_norm, &ws.featurize.feats, c, cfg.plane_res, &mut ws.planes);
+        self.featurizer
+            .run(input.xyz_norm, input.rgb, input.grid, &mut ws.featurize)?;
+        scatter_max(
+            input.xyz_norm,
+            &ws.featurize.feats,
+            c,
+            cfg.plane_res,
+            &mut ws.planes,
+        );
         // Plane tokens.
         let pk = p * p * c;
         let mut row = 0;
         for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
             let nt = (rows / p) * (cols / p);
-            gather_patches(&ws.planes[k], rows, cols, c, p, &mut ws.patches[row * pk..(row + nt) * pk]);
+            gather_patches(
+                &ws.planes[k],
+                rows,
+                cols,
+                c,
+                p,
+                &mut ws.patches[row * pk..(row + nt) * pk],
+            );
             row += nt;
         }
         let nv = row;
-        self.patch.forward(&ws.patches[..nv * pk], nv, &mut ws.x[..nv * w]);
+        self.patch
+            .forward(&ws.patches[..nv * pk], nv, &mut ws.x[..nv * w]);
         let mut row = 0;
         for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
             let nt = (rows / p) * (cols / p);
@@ -337,12 +387,20 @@ impl Model {
         }
         // Language tokens.
         let nl = input.n_lang.min(cfg.max_lang_tokens);
-        self.params.lang_proj.forward(&input.lang[..nl * cfg.lang_dim], nl, &mut ws.x[nv * w..(nv + nl) * w]);
+        self.params.lang_proj.forward(
+            &input.lang[..nl * cfg.lang_dim],
+            nl,
+            &mut ws.x[nv * w..(nv + nl) * w],
+        );
         ws.n_tokens = nv + nl;
         // Condition.
-        self.params.proprio_fc1.forward(&input.proprio, 1, &mut ws.cond_hidden);
+        self.params
+            .proprio_fc1
+            .forward(&input.proprio, 1, &mut ws.cond_hidden);
         silu_inplace(&mut ws.cond_hidden);
-        self.params.proprio_fc2.forward(&ws.cond_hidden, 1, &mut ws.cond);
+        self.params
+            .proprio_fc2
+            .forward(&ws.cond_hidden, 1, &mut ws.cond);
         silu(&ws.cond, &mut ws.silu_cond);
         Ok(())
     }
@@ -354,20 +412,43 @@ impl Model {
         let hd = cfg.head_dim();
         let rw = cfg.mlp_ratio * w;
         let eps = cfg.ln_eps;
-        let attn_par = if rayon::current_num_threads() > 1 { Par::rayon(0) } else { Par::Seq };
+        let attn_par = if rayon::current_num_threads() > 1 {
+            Par::rayon(0)
+        } else {
+            Par::Seq
+        };
         for b in &self.params.blocks {
             b.adaln.forward(&ws.silu_cond, 1, &mut ws.mods);
             let (m1, m2) = ws.mods.split_at(3 * w);
             let (sh1, sc1, g1) = (&m1[..w], &m1[w..2 * w], &m1[2 * w..3 * w]);
             let (sh2, sc2, g2) = (&m2[..w], &m2[w..2 * w], &m2[2 * w..3 * w]);
-            layer_norm_modulate(&ws.x[..l * w], &mut ws.h, w, Modulation { shift: sh1, scale: sc1, row_stride: 0 }, eps);
+            layer_norm_modulate(
+                &ws.x[..l * w],
+                &mut ws.h,
+                w,
+                Modulation {
+                    shift: sh1,
+                    scale: sc1,
+                    row_stride: 0,
+                },
+                eps,
+            );
             b.qkv.forward(&ws.h[..l * w], l, &mut ws.qkv);
             self.rope.apply(&mut ws.qkv, 3 * w, l, cfg.heads, hd);
             self.rope.apply(&mut ws.qkv[w..], 3 * w, l, cfg.heads, hd);
             attention(
-                StridedRows { data: &ws.qkv, stride: 3 * w },
-                StridedRows { data: &ws.qkv[w..], stride: 3 * w },
-                StridedRows { data: &ws.qkv[2 * w..], stride: 3 * w },
+                StridedRows {
+                    data: &ws.qkv,
+                    stride: 3 * w,
+                },
+                StridedRows {
+                    data: &ws.qkv[w..],
+                    stride: 3 * w,
+                },
+                StridedRows {
+                    data: &ws.qkv[2 * w..],
+                    stride: 3 * w,
+                },
                 l,
                 l,
                 cfg.heads,
@@ -379,22 +460,51 @@ impl Model {
             );
             b.proj.forward(&ws.attn[..l * w], l, &mut ws.y);
             gated_residual(&mut ws.x[..l * w], &ws.y, g1, 0, w);
-            layer_norm_modulate(&ws.x[..l * w], &mut ws.h, w, Modulation { shift: sh2, scale: sc2, row_stride: 0 }, eps);
+            layer_norm_modulate(
+                &ws.x[..l * w],
+                &mut ws.h,
+                w,
+                Modulation {
+                    shift: sh2,
+                    scale: sc2,
+                    row_stride: 0,
+                },
+                eps,
+            );
             b.fc1.forward(&ws.h[..l * w], l, &mut ws.hidden);
             gelu_inplace(&mut ws.hidden[..l * rw]);
             b.fc2.forward(&ws.hidden[..l * rw], l, &mut ws.y);
             gated_residual(&mut ws.x[..l * w], &ws.y, g2, 0, w);
         }
         let nv = cfg.num_plane_tokens();
-        self.params.final_adaln.forward(&ws.silu_cond, 1, &mut ws.mods[..2 * w]);
+        self.params
+            .final_adaln
+            .forward(&ws.silu_cond, 1, &mut ws.mods[..2 * w]);
         let (sh, sc) = ws.mods[..2 * w].split_at(w);
-        layer_norm_modulate(&ws.x[..nv * w], &mut ws.h, w, Modulation { shift: sh, scale: sc, row_stride: 0 }, eps);
-        self.params.field_proj.forward(&ws.h[..nv * w], nv, &mut ws.field_tmp);
+        layer_norm_modulate(
+            &ws.x[..nv * w],
+            &mut ws.h,
+            w,
+            Modulation {
+                shift: sh,
+                scale: sc,
+                row_stride: 0,
+            },
+            eps,
+        );
+        self.params
+            .field_proj
+            .forward(&ws.h[..nv * w], nv, &mut ws.field_tmp);
         field.fill_from_tokens(&ws.field_tmp, cfg.field_upsample);
     }
 
     /// The whole encoder: `embed` then `transform`.
-    pub fn encode(&self, input: &EncoderInput<'_>, ws: &mut EncoderWorkspace, field: &mut Field) -> Result<(), ModelError> {
+    pub fn encode(
+        &self,
+        input: &EncoderInput<'_>,
+        ws: &mut EncoderWorkspace,
+        field: &mut Field,
+    ) -> Result<(), ModelError> {
         self.embed(input, ws)?;
         self.transform(ws, field);
         Ok(())
@@ -405,7 +515,15 @@ impl Model {
 
     /// `eps[n × 9] = ε̂(x_t[n × 9], t)` with the latent re-sampled at each row's translation.
     /// Allocation-free once `ws` holds `n` rows.
-    pub fn denoise_eps(&self, field: &Field, x_t: &[f32], n: usize, t: usize, ws: &mut DenoiserWorkspace, eps: &mut [f32]) {
+    pub fn denoise_eps(
+        &self,
+        field: &Field,
+        x_t: &[f32],
+        n: usize,
+        t: usize,
+        ws: &mut DenoiserWorkspace,
+        eps: &mut [f32],
+    ) {
         let cfg = &self.cfg;
         ws.ensure(cfg, n);
         let d = &self.params.denoiser;
@@ -414,34 +532,56 @@ impl Model {
         let lnp = cfg.ln_eps;
         field.sample_rows(x_t, ACTION_DIM, n, &mut ws.z[..n * f]);
         timestep_features(t as f32, &mut ws.freq);
-        d.time_fc1.forward_par(&ws.freq, 1, &mut ws.temb_h, Par::Seq);
+        d.time_fc1
+            .forward_par(&ws.freq, 1, &mut ws.temb_h, Par::Seq);
         silu_inplace(&mut ws.temb_h);
-        d.time_fc2.forward_par(&ws.temb_h, 1, &mut ws.temb, Par::Seq);
+        d.time_fc2
+            .forward_par(&ws.temb_h, 1, &mut ws.temb, Par::Seq);
         // Sequential: these products are small (batch = candidates) and a thread hand-off
         // costs more than it saves; it also keeps the sampling loop allocation-free.
         let par = Par::Seq;
-        d.cond_proj.forward_par(&ws.z[..n * f], n, &mut ws.cond[..n * dw], par);
+        d.cond_proj
+            .forward_par(&ws.z[..n * f], n, &mut ws.cond[..n * dw], par);
         for row in ws.cond[..n * dw].chunks_exact_mut(dw) {
             for (c, t) in row.iter_mut().zip(&ws.temb) {
                 *c += *t;
             }
         }
         silu(&ws.cond[..n * dw], &mut ws.silu[..n * dw]);
-        self.den_ada.forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par);
-        d.input_proj.forward_par(&x_t[..n * ACTION_DIM], n, &mut ws.h[..n * dw], Par::Seq);
+        self.den_ada
+            .forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par);
+        d.input_proj
+            .forward_par(&x_t[..n * ACTION_DIM], n, &mut ws.h[..n * dw], Par::Seq);
         for (j, b) in d.blocks.iter().enumerate() {
             let off = j * 3 * dw;
-            let m = Modulation { shift: &ws.mods[off..], scale: &ws.mods[off + dw..], row_stride: stride };
+            let m = Modulation {
+                shift: &ws.mods[off..],
+                scale: &ws.mods[off + dw..],
+                row_stride: stride,
+            };
             layer_norm_modulate(&ws.h[..n * dw], &mut ws.y[..n * dw], dw, m, lnp);
-            b.fc1.forward_par(&ws.y[..n * dw], n, &mut ws.y1[..n * dw], par);
+            b.fc1
+                .forward_par(&ws.y[..n * dw], n, &mut ws.y1[..n * dw], par);
             silu_inplace(&mut ws.y1[..n * dw]);
-            b.fc2.forward_par(&ws.y1[..n * dw], n, &mut ws.y[..n * dw], par);
-            gated_residual(&mut ws.h[..n * dw], &ws.y[..n * dw], &ws.mods[off + 2 * dw..], stride, dw);
+            b.fc2
+                .forward_par(&ws.y1[..n * dw], n, &mut ws.y[..n * dw], par);
+            gated_residual(
+                &mut ws.h[..n * dw],
+                &ws.y[..n * dw],
+                &ws.mods[off + 2 * dw..],
+                stride,
+                dw,
+            );
         }
         let off = 3 * cfg.denoiser_blocks * dw;
-        let m = Modulation { shift: &ws.mods[off..], scale: &ws.mods[off + dw..], row_stride: stride };
+        let m = Modulation {
+            shift: &ws.mods[off..],
+            scale: &ws.mods[off + dw..],
+            row_stride: stride,
+        };
         layer_norm_modulate(&ws.h[..n * dw], &mut ws.y[..n * dw], dw, m, lnp);
-        d.out.forward_par(&ws.y[..n * dw], n, &mut eps[..n * ACTION_DIM], Par::Seq);
+        d.out
+            .forward_par(&ws.y[..n * dw], n, &mut eps[..n * ACTION_DIM], Par::Seq);
     }
 
     /// Gripper-open and collision logits at the translations (first 3 numbers of each row of
@@ -461,10 +601,15 @@ impl Model {
         ws.ensure(cfg, n);
         let f = cfg.field_dim;
         field.sample_rows(points, stride, n, &mut ws.z[..n * f]);
-        for (head, out) in [(&self.params.open_head, &mut *open), (&self.params.collision_head, &mut *collision)] {
-            head.fc1.forward_par(&ws.z[..n * f], n, &mut ws.h[..n * f], Par::Seq);
+        for (head, out) in [
+            (&self.params.open_head, &mut *open),
+            (&self.params.collision_head, &mut *collision),
+        ] {
+            head.fc1
+                .forward_par(&ws.z[..n * f], n, &mut ws.h[..n * f], Par::Seq);
             gelu_inplace(&mut ws.h[..n * f]);
-            head.fc2.forward_par(&ws.h[..n * f], n, &mut ws.logit[..n], Par::Seq);
+            head.fc2
+                .forward_par(&ws.h[..n * f], n, &mut ws.logit[..n], Par::Seq);
             out[..n].copy_from_slice(&ws.logit[..n]);
         }
     }
@@ -480,7 +625,11 @@ impl Model {
         let p = &self.params;
         let mut fl = self.patch.flops(nv) + p.lang_proj.flops(n_lang);
         for b in &p.blocks {
-            fl += b.qkv.flops(l) + b.proj.flops(l) + b.fc1.flops(l) + b.fc2.flops(l) + b.adaln.flops(1);
+            fl += b.qkv.flops(l)
+                + b.proj.flops(l)
+                + b.fc1.flops(l)
+                + b.fc2.flops(l)
+                + b.adaln.flops(1);
             fl += attention_flops(l, l, cfg.heads, cfg.head_dim());
         }
         fl + p.final_adaln.flops(1) + p.field_proj.flops(nv)
@@ -494,7 +643,10 @@ impl Model {
     /// FLOPs of one denoiser step for `n` candidates.
     pub fn denoise_step_flops(&self, n: usize) -> u64 {
         let d = &self.params.denoiser;
-        let mut fl = d.time_fc1.flops(1) + d.time_fc2.flops(1) + d.cond_proj.flops(n) + self.den_ada.flops(n);
+        let mut fl = d.time_fc1.flops(1)
+            + d.time_fc2.flops(1)
+            + d.cond_proj.flops(n)
+            + self.den_ada.flops(n);
         fl += d.input_proj.flops(n) + d.out.flops(n);
         for b in &d.blocks {
             fl += b.fc1.flops(n) + b.fc2.flops(n);
@@ -509,11 +661,28 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    pub(crate) fn random_input(cfg: &ModelConfig, n: usize, n_lang: usize, seed: u64) -> (Vec<[f32; 3]>, Vec<[u8; 3]>, Vec<f32>) {
+    pub(crate) fn random_input(
+        cfg: &ModelConfig,
+        n: usize,
+        n_lang: usize,
+        seed: u64,
+    ) -> (Vec<[f32; 3]>, Vec<[u8; 3]>, Vec<f32>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let xyz = (0..n).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
-        let rgb = (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
-        let lang = (0..n_lang * cfg.lang_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let xyz = (0..n)
+            .map(|_| {
+                [
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ]
+            })
+            .collect();
+        let rgb = (0..n)
+            .map(|_| [rng.random(), rng.random(), rng.random()])
+            .collect();
+        let lang = (0..n_lang * cfg.lang_dim)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         (xyz, rgb, lang)
     }
 
@@ -522,7 +691,14 @@ mod tests {
         let cfg = ModelConfig::micro();
         let model = Model::random_dense(cfg.clone(), 3).unwrap();
         let (xyz, rgb, lang) = random_input(&cfg, 500, 7, 1);
-        let input = EncoderInput { xyz_norm: &xyz, rgb: &rgb, grid: None, lang: &lang, n_lang: 7, proprio: [0.1; 10] };
+        let input = EncoderInput {
+            xyz_norm: &xyz,
+            rgb: &rgb,
+            grid: None,
+            lang: &lang,
+            n_lang: 7,
+            proprio: [0.1; 10],
+        };
         let mut ws = EncoderWorkspace::new(&cfg);
         let mut f1 = Field::new(&cfg);
         model.encode(&input, &mut ws, &mut f1).unwrap();
@@ -534,11 +710,29 @@ mod tests {
         // The instruction changes the field.
         let lang2: Vec<f32> = lang.iter().map(|v| -v).collect();
         let mut f3 = Field::new(&cfg);
-        model.encode(&EncoderInput { lang: &lang2, ..input }, &mut ws, &mut f3).unwrap();
+        model
+            .encode(
+                &EncoderInput {
+                    lang: &lang2,
+                    ..input
+                },
+                &mut ws,
+                &mut f3,
+            )
+            .unwrap();
         assert_ne!(f1, f3);
         // The proprioception too.
         let mut f4 = Field::new(&cfg);
-        model.encode(&EncoderInput { proprio: [0.5; 10], ..input }, &mut ws, &mut f4).unwrap();
+        model
+            .encode(
+                &EncoderInput {
+                    proprio: [0.5; 10],
+                    ..input
+                },
+                &mut ws,
+                &mut f4,
+            )
+            .unwrap();
         assert_ne!(f1, f4);
     }
 
@@ -550,11 +744,27 @@ mod tests {
         let (xyz, rgb, lang) = random_input(&cfg, 300, 4, 2);
         let mut ws = EncoderWorkspace::new(&cfg);
         let mut fa = Field::new(&cfg);
-        let input = EncoderInput { xyz_norm: &xyz, rgb: &rgb, grid: None, lang: &lang, n_lang: 4, proprio: [0.0; 10] };
+        let input = EncoderInput {
+            xyz_norm: &xyz,
+            rgb: &rgb,
+            grid: None,
+            lang: &lang,
+            n_lang: 4,
+            proprio: [0.0; 10],
+        };
         model.encode(&input, &mut ws, &mut fa).unwrap();
         let mut fb = Field::new(&cfg);
         let lang2 = vec![0.3; lang.len()];
-        model.encode(&EncoderInput { lang: &lang2, ..input }, &mut ws, &mut fb).unwrap();
+        model
+            .encode(
+                &EncoderInput {
+                    lang: &lang2,
+                    ..input
+                },
+                &mut ws,
+                &mut fb,
+            )
+            .unwrap();
         for (a, b) in fa.planes.iter().flatten().zip(fb.planes.iter().flatten()) {
             assert!((a - b).abs() < 1e-5);
         }
@@ -573,7 +783,14 @@ mod tests {
         let (xyz, rgb, lang) = random_input(&cfg, 400, 5, 3);
         let mut ws = EncoderWorkspace::new(&cfg);
         let mut field = Field::new(&cfg);
-        let input = EncoderInput { xyz_norm: &xyz, rgb: &rgb, grid: None, lang: &lang, n_lang: 5, proprio: [0.0; 10] };
+        let input = EncoderInput {
+            xyz_norm: &xyz,
+            rgb: &rgb,
+            grid: None,
+            lang: &lang,
+            n_lang: 5,
+            proprio: [0.0; 10],
+        };
         model.encode(&input, &mut ws, &mut field).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let n = 6;
@@ -609,7 +826,9 @@ mod tests {
         let back = Model::load_expecting(&path, &cfg).unwrap();
         assert_eq!(back.params(), model.params());
         assert!(matches!(back.source(), WeightsSource::File(_)));
-        let e = Model::load(&dir.path().join("missing.safetensors")).unwrap_err().to_string();
+        let e = Model::load(&dir.path().join("missing.safetensors"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing.safetensors"), "{e}");
     }
 }

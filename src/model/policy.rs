@@ -17,9 +17,14 @@ use crate::cloud::SceneBounds;
 use crate::diffusion::{rank_by_density, DdimSampler, EpsModel, SamplerConfig, SamplerWorkspace};
 use crate::model::config::{ModelConfig, PROPRIO_DIM};
 use crate::model::field::Field;
-use crate::model::network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource};
+use crate::model::network::{
+    DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource,
+};
 use crate::model::ModelError;
-use crate::policy::{ActionProposal, Candidate, InferenceTiming, Observation, Policy, PolicyError, PolicyInfo, Proprioception};
+use crate::policy::{
+    ActionProposal, Candidate, InferenceTiming, Observation, Policy, PolicyError, PolicyInfo,
+    Proprioception,
+};
 use crate::pose::{quat_xyzw_from_rot6d, rot6d_from_matrix, ACTION_DIM};
 use crate::text::LanguageEncoder;
 
@@ -122,7 +127,11 @@ pub struct PdfactorPolicy {
 impl PdfactorPolicy {
     /// Errors when the encoder's width differs from the model's `lang_dim`, or a setting is
     /// out of range.
-    pub fn new(model: Model, encoder: Box<dyn LanguageEncoder>, cfg: PolicyConfig) -> Result<Self, ModelError> {
+    pub fn new(
+        model: Model,
+        encoder: Box<dyn LanguageEncoder>,
+        cfg: PolicyConfig,
+    ) -> Result<Self, ModelError> {
         let mcfg = model.config().clone();
         if encoder.dim() != mcfg.lang_dim {
             return Err(ModelError::Config(format!(
@@ -136,10 +145,14 @@ impl PdfactorPolicy {
             return Err(ModelError::Config("candidates must be at least 1".into()));
         }
         if !(cfg.selection_radius_m.is_finite() && cfg.selection_radius_m > 0.0) {
-            return Err(ModelError::Config(format!("selection_radius_m must be > 0, got {}", cfg.selection_radius_m)));
+            return Err(ModelError::Config(format!(
+                "selection_radius_m must be > 0, got {}",
+                cfg.selection_radius_m
+            )));
         }
         SceneBounds::new(cfg.bounds.min, cfg.bounds.max).map_err(ModelError::Config)?;
-        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler).map_err(|e| ModelError::Config(e.to_string()))?;
+        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler)
+            .map_err(|e| ModelError::Config(e.to_string()))?;
         let n = cfg.candidates;
         Ok(Self {
             enc_ws: EncoderWorkspace::new(&mcfg),
@@ -159,12 +172,21 @@ impl PdfactorPolicy {
     }
 
     /// Loads a weights file (config from its metadata).
-    pub fn from_weights_file(path: &Path, encoder: Box<dyn LanguageEncoder>, cfg: PolicyConfig) -> Result<Self, ModelError> {
+    pub fn from_weights_file(
+        path: &Path,
+        encoder: Box<dyn LanguageEncoder>,
+        cfg: PolicyConfig,
+    ) -> Result<Self, ModelError> {
         Self::new(Model::load(path)?, encoder, cfg)
     }
 
     /// Seeded random weights (training initialisation): plumbing only, `info().trained` false.
-    pub fn random(model_cfg: ModelConfig, seed: u64, encoder: Box<dyn LanguageEncoder>, cfg: PolicyConfig) -> Result<Self, ModelError> {
+    pub fn random(
+        model_cfg: ModelConfig,
+        seed: u64,
+        encoder: Box<dyn LanguageEncoder>,
+        cfg: PolicyConfig,
+    ) -> Result<Self, ModelError> {
         Self::new(Model::random(model_cfg, seed)?, encoder, cfg)
     }
 
@@ -185,8 +207,18 @@ impl PdfactorPolicy {
     /// (allocation-free in steady state).
     fn sample(&mut self) {
         let n = self.cfg.candidates;
-        let mut eps = FieldEps { model: &self.model, field: &self.field, ws: &mut self.den_ws };
-        self.sampler.sample(&mut eps, &mut self.actions, n, &mut self.rng, &mut self.samp_ws);
+        let mut eps = FieldEps {
+            model: &self.model,
+            field: &self.field,
+            ws: &mut self.den_ws,
+        };
+        self.sampler.sample(
+            &mut eps,
+            &mut self.actions,
+            n,
+            &mut self.rng,
+            &mut self.samp_ws,
+        );
     }
 
     fn act_inner(&mut self, obs: &Observation<'_>) -> Result<ActionProposal, PolicyError> {
@@ -197,7 +229,9 @@ impl PdfactorPolicy {
         let bounds = self.cfg.bounds;
         let proprio = proprio_vector(&bounds, obs.proprio);
         if proprio.iter().any(|v| !v.is_finite()) {
-            return Err(PolicyError::InvalidObservation("non-finite proprioception".into()));
+            return Err(PolicyError::InvalidObservation(
+                "non-finite proprioception".into(),
+            ));
         }
         if obs.cloud.rgb.len() != obs.cloud.xyz.len() {
             return Err(PolicyError::InvalidObservation(format!(
@@ -220,8 +254,12 @@ impl PdfactorPolicy {
             return Err(PolicyError::EmptySceneAfterCrop);
         }
         self.xyz_norm.clear();
-        self.xyz_norm.extend(cloud.xyz.iter().map(|p| bounds.normalize(*p)));
-        let lang = self.encoder.encode(obs.instruction).map_err(|e| PolicyError::Language(e.to_string()))?;
+        self.xyz_norm
+            .extend(cloud.xyz.iter().map(|p| bounds.normalize(*p)));
+        let lang = self
+            .encoder
+            .encode(obs.instruction)
+            .map_err(|e| PolicyError::Language(e.to_string()))?;
         let mcfg = self.model.config();
         if lang.dim != mcfg.lang_dim || lang.data.len() < lang.n_tokens * lang.dim {
             return Err(PolicyError::Language(format!(
@@ -240,7 +278,9 @@ impl PdfactorPolicy {
             n_lang: lang.n_tokens.min(mcfg.max_lang_tokens),
             proprio,
         };
-        self.model.embed(&input, &mut self.enc_ws).map_err(|e| PolicyError::InvalidObservation(e.to_string()))?;
+        self.model
+            .embed(&input, &mut self.enc_ws)
+            .map_err(|e| PolicyError::InvalidObservation(e.to_string()))?;
         let prepare_ms = ms(t0);
         let t1 = Instant::now();
         self.model.transform(&mut self.enc_ws, &mut self.field);
@@ -248,7 +288,15 @@ impl PdfactorPolicy {
         let t2 = Instant::now();
         self.sample();
         let n = self.cfg.candidates;
-        self.model.head_logits(&self.field, &self.actions, ACTION_DIM, n, &mut self.den_ws, &mut self.open, &mut self.collision);
+        self.model.head_logits(
+            &self.field,
+            &self.actions,
+            ACTION_DIM,
+            n,
+            &mut self.den_ws,
+            &mut self.open,
+            &mut self.collision,
+        );
         let mut positions = Vec::with_capacity(n);
         let mut candidates = Vec::with_capacity(n);
         for i in 0..n {
@@ -279,7 +327,11 @@ impl PdfactorPolicy {
         for (c, d) in candidates.iter_mut().zip(&ranking.density) {
             c.density = *d;
         }
-        let ordered: Vec<Candidate> = ranking.order.iter().map(|&i| candidates[i].clone()).collect();
+        let ordered: Vec<Candidate> = ranking
+            .order
+            .iter()
+            .map(|&i| candidates[i].clone())
+            .collect();
         let chosen = ordered[0].clone();
         let sample_ms = ms(t2);
         Ok(ActionProposal {
@@ -288,7 +340,11 @@ impl PdfactorPolicy {
             confidence: chosen.density,
             chosen,
             candidates: ordered,
-            timing: InferenceTiming { prepare_ms, encode_ms, sample_ms },
+            timing: InferenceTiming {
+                prepare_ms,
+                encode_ms,
+                sample_ms,
+            },
         })
     }
 }
@@ -335,7 +391,10 @@ pub(crate) mod test_support {
         fn dim(&self) -> usize {
             self.dim
         }
-        fn encode(&mut self, text: &str) -> Result<crate::text::TokenFeatures, crate::text::TextError> {
+        fn encode(
+            &mut self,
+            text: &str,
+        ) -> Result<crate::text::TokenFeatures, crate::text::TextError> {
             let words: Vec<&str> = text.split_whitespace().collect();
             if words.is_empty() {
                 return Err(crate::text::TextError::Empty);
@@ -343,23 +402,37 @@ pub(crate) mod test_support {
             let n = words.len() + 2;
             let mut data = Vec::with_capacity(n * self.dim);
             for t in 0..n {
-                let word = if t == 0 { "[CLS]" } else if t == n - 1 { "[SEP]" } else { words[t - 1] };
+                let word = if t == 0 {
+                    "[CLS]"
+                } else if t == n - 1 {
+                    "[SEP]"
+                } else {
+                    words[t - 1]
+                };
                 let mut h: u64 = 0xcbf29ce484222325;
                 for b in word.bytes() {
                     h = (h ^ b as u64).wrapping_mul(0x100000001b3);
                 }
                 for _ in 0..self.dim {
-                    h = h.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    h = h
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
                     data.push(((h >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0);
                 }
             }
-            Ok(crate::text::TokenFeatures { n_tokens: n, dim: self.dim, data })
+            Ok(crate::text::TokenFeatures {
+                n_tokens: n,
+                dim: self.dim,
+                data,
+            })
         }
         fn describe(&self) -> String {
-            format!("hash stand-in encoder ({}-d, not a language model)", self.dim)
+            format!(
+                "hash stand-in encoder ({}-d, not a language model)",
+                self.dim
+            )
         }
     }
-
 }
 
 #[cfg(test)]
@@ -391,7 +464,11 @@ mod tests {
             }
         }
         if organized {
-            c.grid = Some(Grid { height: h, width: w, pixel });
+            c.grid = Some(Grid {
+                height: h,
+                width: w,
+                pixel,
+            });
         }
         c.frame_id = "base_link".into();
         c
@@ -399,14 +476,21 @@ mod tests {
 
     fn proprio() -> Proprioception {
         Proprioception {
-            tcp_in_base: Isometry3::from_parts(Translation3::new(0.2, 0.0, 1.1), UnitQuaternion::from_euler_angles(3.1, 0.0, 0.2)),
+            tcp_in_base: Isometry3::from_parts(
+                Translation3::new(0.2, 0.0, 1.1),
+                UnitQuaternion::from_euler_angles(3.1, 0.0, 0.2),
+            ),
             gripper_open: 1.0,
         }
     }
 
     fn policy(seed: u64, dense: bool) -> PdfactorPolicy {
         let mcfg = ModelConfig::micro();
-        let model = if dense { Model::random_dense(mcfg, 5).unwrap() } else { Model::random(mcfg, 5).unwrap() };
+        let model = if dense {
+            Model::random_dense(mcfg, 5).unwrap()
+        } else {
+            Model::random(mcfg, 5).unwrap()
+        };
         let mut cfg = PolicyConfig::new(bounds());
         cfg.candidates = 16;
         cfg.seed = seed;
@@ -419,7 +503,11 @@ mod tests {
             let mut p = policy(1, true);
             let c = cloud(organized);
             let pr = proprio();
-            let obs = Observation { cloud: &c, instruction: "put the red block in the bowl", proprio: &pr };
+            let obs = Observation {
+                cloud: &c,
+                instruction: "put the red block in the bowl",
+                proprio: &pr,
+            };
             let a = p.act(&obs).unwrap();
             assert_eq!(a.candidates.len(), 16);
             assert_eq!(a.chosen, a.candidates[0]);
@@ -432,11 +520,16 @@ mod tests {
                 let q = cand.orientation_xyzw;
                 let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
                 assert!((norm - 1.0).abs() < 1e-6 && q[3] >= 0.0);
-                assert!((0.0..=1.0).contains(&cand.gripper_open_prob) && (0.0..=1.0).contains(&cand.collision_prob));
+                assert!(
+                    (0.0..=1.0).contains(&cand.gripper_open_prob)
+                        && (0.0..=1.0).contains(&cand.collision_prob)
+                );
                 assert!(cand.density > 0.0 && cand.density <= 1.0);
             }
             assert_eq!(a.gripper_open, a.chosen.gripper_open_prob > 0.5);
-            assert!(a.timing.encode_ms > 0.0 && a.timing.sample_ms > 0.0 && a.timing.prepare_ms > 0.0);
+            assert!(
+                a.timing.encode_ms > 0.0 && a.timing.sample_ms > 0.0 && a.timing.prepare_ms > 0.0
+            );
             // Same seed → same answer; the stream continues across calls.
             let mut q = policy(1, true);
             let b = q.act(&obs).unwrap();
@@ -451,7 +544,13 @@ mod tests {
         let mut p = policy(2, false);
         let c = cloud(true);
         let pr = proprio();
-        let a = p.act(&Observation { cloud: &c, instruction: "open the drawer", proprio: &pr }).unwrap();
+        let a = p
+            .act(&Observation {
+                cloud: &c,
+                instruction: "open the drawer",
+                proprio: &pr,
+            })
+            .unwrap();
         assert_eq!(a.candidates.len(), 16);
         let info = p.info();
         assert!(!info.trained);
@@ -464,7 +563,11 @@ mod tests {
         let pr = proprio();
         let c = cloud(false);
         assert!(matches!(
-            p.act(&Observation { cloud: &c, instruction: "  ", proprio: &pr }),
+            p.act(&Observation {
+                cloud: &c,
+                instruction: "  ",
+                proprio: &pr
+            }),
             Err(PolicyError::EmptyInstruction)
         ));
         let mut far = c.clone();
@@ -472,26 +575,46 @@ mod tests {
             q[2] += 10.0;
         }
         assert!(matches!(
-            p.act(&Observation { cloud: &far, instruction: "pick", proprio: &pr }),
+            p.act(&Observation {
+                cloud: &far,
+                instruction: "pick",
+                proprio: &pr
+            }),
             Err(PolicyError::EmptySceneAfterCrop)
         ));
         let mut broken = cloud(true);
         broken.grid.as_mut().unwrap().pixel.pop();
         assert!(matches!(
-            p.act(&Observation { cloud: &broken, instruction: "pick", proprio: &pr }),
+            p.act(&Observation {
+                cloud: &broken,
+                instruction: "pick",
+                proprio: &pr
+            }),
             Err(PolicyError::InvalidObservation(_))
         ));
         let mut out_of_grid = cloud(true);
-        let inside = out_of_grid.xyz.iter().position(|q| bounds().contains(q)).unwrap();
+        let inside = out_of_grid
+            .xyz
+            .iter()
+            .position(|q| bounds().contains(q))
+            .unwrap();
         out_of_grid.grid.as_mut().unwrap().pixel[inside] = 1_000_000;
         assert!(matches!(
-            p.act(&Observation { cloud: &out_of_grid, instruction: "pick", proprio: &pr }),
+            p.act(&Observation {
+                cloud: &out_of_grid,
+                instruction: "pick",
+                proprio: &pr
+            }),
             Err(PolicyError::InvalidObservation(_))
         ));
         let mut nan = proprio();
         nan.gripper_open = f32::NAN;
         assert!(matches!(
-            p.act(&Observation { cloud: &c, instruction: "pick", proprio: &nan }),
+            p.act(&Observation {
+                cloud: &c,
+                instruction: "pick",
+                proprio: &nan
+            }),
             Err(PolicyError::InvalidObservation(_))
         ));
     }
@@ -499,7 +622,11 @@ mod tests {
     #[test]
     fn encoder_width_must_match() {
         let model = Model::random(ModelConfig::micro(), 1).unwrap();
-        let r = PdfactorPolicy::new(model, Box::new(HashTextEncoder { dim: 512 }), PolicyConfig::new(bounds()));
+        let r = PdfactorPolicy::new(
+            model,
+            Box::new(HashTextEncoder { dim: 512 }),
+            PolicyConfig::new(bounds()),
+        );
         assert!(r.is_err());
     }
 
@@ -515,7 +642,12 @@ mod tests {
         let mut p = policy(4, true);
         let c = cloud(false);
         let pr = proprio();
-        p.act(&Observation { cloud: &c, instruction: "stack the blocks", proprio: &pr }).unwrap();
+        p.act(&Observation {
+            cloud: &c,
+            instruction: "stack the blocks",
+            proprio: &pr,
+        })
+        .unwrap();
         p.sample(); // warm-up of any lazily grown buffer
         let before = crate::model::alloc_counter::count();
         p.sample();

@@ -30,7 +30,9 @@ pub fn simd_level() -> SimdLevel {
             {
                 return SimdLevel::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 return SimdLevel::Avx2;
             }
         }
@@ -163,7 +165,10 @@ mod tests {
         while x < 80.0 {
             let got = exp_f32(x) as f64;
             let want = (x as f64).exp();
-            assert!(((got - want) / want).abs() < 5e-7, "x={x} got={got} want={want}");
+            assert!(
+                ((got - want) / want).abs() < 5e-7,
+                "x={x} got={got} want={want}"
+            );
             x += 0.0137;
         }
         assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::NEG_INFINITY) < 1e-37);
@@ -175,7 +180,11 @@ mod tests {
         let mut x = -8.0f32;
         while x < 8.0 {
             let got = erf_f32(x) as f64;
-            assert!((got - erf_ref(x as f64)).abs() < 5e-7, "x={x} got={got} want={}", erf_ref(x as f64));
+            assert!(
+                (got - erf_ref(x as f64)).abs() < 5e-7,
+                "x={x} got={got} want={}",
+                erf_ref(x as f64)
+            );
             let g = gelu_f32(x) as f64;
             let gw = 0.5 * x as f64 * (1.0 + erf_ref(x as f64 / 2f64.sqrt()));
             assert!((g - gw).abs() < 1e-6 * (1.0 + gw.abs()), "gelu x={x}");

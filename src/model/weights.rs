@@ -79,7 +79,13 @@ pub struct Conv2d {
 
 impl Conv2d {
     pub fn zeros(in_ch: usize, out_ch: usize, k: usize) -> Self {
-        Self { in_ch, out_ch, k, weight: vec![0.0; out_ch * in_ch * k * k], bias: vec![0.0; out_ch] }
+        Self {
+            in_ch,
+            out_ch,
+            k,
+            weight: vec![0.0; out_ch * in_ch * k * k],
+            bias: vec![0.0; out_ch],
+        }
     }
 
     /// As a [`Linear`] over patches gathered in `(ky, kx, c)` order (channel fastest), which is
@@ -91,12 +97,18 @@ impl Conv2d {
             for ci in 0..c {
                 for ky in 0..k {
                     for kx in 0..k {
-                        w[oi * k * k * c + (ky * k + kx) * c + ci] = self.weight[((oi * c + ci) * k + ky) * k + kx];
+                        w[oi * k * k * c + (ky * k + kx) * c + ci] =
+                            self.weight[((oi * c + ci) * k + ky) * k + kx];
                     }
                 }
             }
         }
-        Linear { in_dim: c * k * k, out_dim: o, weight: w, bias: Some(self.bias.clone()) }
+        Linear {
+            in_dim: c * k * k,
+            out_dim: o,
+            weight: w,
+            bias: Some(self.bias.clone()),
+        }
     }
 }
 
@@ -202,19 +214,54 @@ pub fn part_of(name: &str) -> &'static str {
 
 fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut TensorVisitor<'_>) {
     let (fi, fo) = (l.in_dim, l.out_dim);
-    let init = if zero_in_training { Init::ZeroInTraining { fan_in: fi, fan_out: fo } } else { Init::Xavier { fan_in: fi, fan_out: fo } };
-    f(&format!("{prefix}.weight"), vec![fo, fi], init, &mut l.weight);
+    let init = if zero_in_training {
+        Init::ZeroInTraining {
+            fan_in: fi,
+            fan_out: fo,
+        }
+    } else {
+        Init::Xavier {
+            fan_in: fi,
+            fan_out: fo,
+        }
+    };
+    f(
+        &format!("{prefix}.weight"),
+        vec![fo, fi],
+        init,
+        &mut l.weight,
+    );
     if let Some(b) = l.bias.as_mut() {
-        let init = if zero_in_training { Init::ZeroInTraining { fan_in: 0, fan_out: 0 } } else { Init::Zero };
+        let init = if zero_in_training {
+            Init::ZeroInTraining {
+                fan_in: 0,
+                fan_out: 0,
+            }
+        } else {
+            Init::Zero
+        };
         f(&format!("{prefix}.bias"), vec![fo], init, b);
     }
 }
 
 fn conv_visit(prefix: &str, c: &mut Conv2d, f: &mut TensorVisitor<'_>) {
     let kk = c.k * c.k;
-    let init = Init::Xavier { fan_in: c.in_ch * kk, fan_out: c.out_ch * kk };
-    f(&format!("{prefix}.weight"), vec![c.out_ch, c.in_ch, c.k, c.k], init, &mut c.weight);
-    f(&format!("{prefix}.bias"), vec![c.out_ch], Init::Zero, &mut c.bias);
+    let init = Init::Xavier {
+        fan_in: c.in_ch * kk,
+        fan_out: c.out_ch * kk,
+    };
+    f(
+        &format!("{prefix}.weight"),
+        vec![c.out_ch, c.in_ch, c.k, c.k],
+        init,
+        &mut c.weight,
+    );
+    f(
+        &format!("{prefix}.bias"),
+        vec![c.out_ch],
+        Init::Zero,
+        &mut c.bias,
+    );
 }
 
 impl Params {
@@ -261,8 +308,14 @@ impl Params {
                 final_adaln: Linear::zeros(dw, 2 * dw, true),
                 out: Linear::zeros(dw, ACTION_DIM, true),
             },
-            open_head: HeadParams { fc1: Linear::zeros(f, f, true), fc2: Linear::zeros(f, 1, true) },
-            collision_head: HeadParams { fc1: Linear::zeros(f, f, true), fc2: Linear::zeros(f, 1, true) },
+            open_head: HeadParams {
+                fc1: Linear::zeros(f, f, true),
+                fc2: Linear::zeros(f, 1, true),
+            },
+            collision_head: HeadParams {
+                fc1: Linear::zeros(f, f, true),
+                fc2: Linear::zeros(f, 1, true),
+            },
         }
     }
 
@@ -276,7 +329,12 @@ impl Params {
         lin_visit("featurizer.point_mlp.fc2", &mut fz.mlp2, false, f);
         conv_visit("patch_embed", &mut self.patch_embed, f);
         let w = self.plane_embed.len() / 3;
-        f("plane_embed", vec![3, w], Init::Normal(0.02), &mut self.plane_embed);
+        f(
+            "plane_embed",
+            vec![3, w],
+            Init::Normal(0.02),
+            &mut self.plane_embed,
+        );
         lin_visit("lang_proj", &mut self.lang_proj, false, f);
         lin_visit("proprio_embed.fc1", &mut self.proprio_fc1, false, f);
         lin_visit("proprio_embed.fc2", &mut self.proprio_fc2, false, f);
@@ -343,7 +401,8 @@ impl Params {
                     }
                 }
                 Init::Normal(std) => {
-                    let n = Normal::new(0.0, std).unwrap_or_else(|_| Normal::new(0.0, 0.02).expect("valid std"));
+                    let n = Normal::new(0.0, std)
+                        .unwrap_or_else(|_| Normal::new(0.0, 0.02).expect("valid std"));
                     for v in data.iter_mut() {
                         *v = n.sample(&mut rng);
                     }
@@ -383,27 +442,45 @@ impl Params {
             .map(|(n, s, b)| {
                 TensorView::new(Dtype::F32, s.clone(), b)
                     .map(|v| (n.clone(), v))
-                    .map_err(|e| ModelError::Tensor { name: n.clone(), reason: e.to_string() })
+                    .map_err(|e| ModelError::Tensor {
+                        name: n.clone(),
+                        reason: e.to_string(),
+                    })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let config_json = serde_json::to_string(cfg).map_err(|e| ModelError::Format(e.to_string()))?;
-        let meta = HashMap::from([("format".to_string(), FORMAT_TAG.to_string()), (CONFIG_KEY.to_string(), config_json)]);
+        let config_json =
+            serde_json::to_string(cfg).map_err(|e| ModelError::Format(e.to_string()))?;
+        let meta = HashMap::from([
+            ("format".to_string(), FORMAT_TAG.to_string()),
+            (CONFIG_KEY.to_string(), config_json),
+        ]);
         safetensors::serialize(views, Some(meta)).map_err(|e| ModelError::Format(e.to_string()))
     }
 
     /// Parses safetensors bytes: config from the metadata (checked against `expected` when
     /// given), then every tensor by name, shape, dtype and finiteness.
-    pub fn from_safetensors(bytes: &[u8], expected: Option<&ModelConfig>) -> Result<(ModelConfig, Params), ModelError> {
-        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
-        let md = meta.metadata().as_ref().ok_or_else(|| ModelError::Format("no metadata (expected the model config)".into()))?;
+    pub fn from_safetensors(
+        bytes: &[u8],
+        expected: Option<&ModelConfig>,
+    ) -> Result<(ModelConfig, Params), ModelError> {
+        let (_, meta) =
+            SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
+        let md = meta
+            .metadata()
+            .as_ref()
+            .ok_or_else(|| ModelError::Format("no metadata (expected the model config)".into()))?;
         if let Some(tag) = md.get("format") {
             if tag != FORMAT_TAG {
-                return Err(ModelError::Format(format!("format tag {tag:?}, expected {FORMAT_TAG:?}")));
+                return Err(ModelError::Format(format!(
+                    "format tag {tag:?}, expected {FORMAT_TAG:?}"
+                )));
             }
         }
-        let cfg_json = md.get(CONFIG_KEY).ok_or_else(|| ModelError::Format(format!("metadata lacks {CONFIG_KEY:?}")))?;
-        let cfg: ModelConfig =
-            serde_json::from_str(cfg_json).map_err(|e| ModelError::Format(format!("config in metadata: {e}")))?;
+        let cfg_json = md
+            .get(CONFIG_KEY)
+            .ok_or_else(|| ModelError::Format(format!("metadata lacks {CONFIG_KEY:?}")))?;
+        let cfg: ModelConfig = serde_json::from_str(cfg_json)
+            .map_err(|e| ModelError::Format(format!("config in metadata: {e}")))?;
         cfg.validate()?;
         if let Some(exp) = expected {
             if exp != &cfg {
@@ -425,12 +502,18 @@ impl Params {
             let t = match st.tensor(name) {
                 Ok(t) => t,
                 Err(_) => {
-                    err = Some(ModelError::Tensor { name: name.into(), reason: format!("missing (expected shape {shape:?})") });
+                    err = Some(ModelError::Tensor {
+                        name: name.into(),
+                        reason: format!("missing (expected shape {shape:?})"),
+                    });
                     return;
                 }
             };
             if t.dtype() != Dtype::F32 {
-                err = Some(ModelError::Tensor { name: name.into(), reason: format!("dtype {:?}, expected F32", t.dtype()) });
+                err = Some(ModelError::Tensor {
+                    name: name.into(),
+                    reason: format!("dtype {:?}, expected F32", t.dtype()),
+                });
                 return;
             }
             if t.shape() != shape.as_slice() {
@@ -445,13 +528,20 @@ impl Params {
                 *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
             }
             if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
-                err = Some(ModelError::Tensor { name: name.into(), reason: format!("non-finite value at element {bad}") });
+                err = Some(ModelError::Tensor {
+                    name: name.into(),
+                    reason: format!("non-finite value at element {bad}"),
+                });
             }
         });
         if let Some(e) = err {
             return Err(e);
         }
-        let mut extra: Vec<&str> = st.names().into_iter().filter(|n| !seen.contains(*n)).collect();
+        let mut extra: Vec<&str> = st
+            .names()
+            .into_iter()
+            .filter(|n| !seen.contains(*n))
+            .collect();
         extra.sort();
         if let Some(first) = extra.first() {
             return Err(ModelError::Tensor {
@@ -464,14 +554,25 @@ impl Params {
 
     pub fn save(&mut self, cfg: &ModelConfig, path: &Path) -> Result<(), ModelError> {
         let bytes = self.to_safetensors(cfg)?;
-        std::fs::write(path, bytes).map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })
+        std::fs::write(path, bytes).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })
     }
 
-    pub fn load(path: &Path, expected: Option<&ModelConfig>) -> Result<(ModelConfig, Params), ModelError> {
-        let bytes =
-            std::fs::read(path).map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+    pub fn load(
+        path: &Path,
+        expected: Option<&ModelConfig>,
+    ) -> Result<(ModelConfig, Params), ModelError> {
+        let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
         Self::from_safetensors(&bytes, expected).map_err(|e| match e {
-            ModelError::Format(m) => ModelError::Io { path: path.display().to_string(), reason: m },
+            ModelError::Format(m) => ModelError::Io {
+                path: path.display().to_string(),
+                reason: m,
+            },
             other => other,
         })
     }
@@ -493,30 +594,45 @@ mod tests {
         // Wrong config expected.
         let mut other = cfg.clone();
         other.depth = 3;
-        assert!(matches!(Params::from_safetensors(&bytes, Some(&other)), Err(ModelError::ConfigMismatch { .. })));
+        assert!(matches!(
+            Params::from_safetensors(&bytes, Some(&other)),
+            Err(ModelError::ConfigMismatch { .. })
+        ));
 
         // A tensor with a wrong shape: write a file whose config says depth 4 but one block's
         // fc1 has a different width.
         let mut bad = p.clone();
         bad.blocks[2].fc1 = Linear::zeros(cfg.width, 100, true);
         let bytes = bad.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
-        assert!(e.contains("blocks.2.mlp.fc1.weight") && e.contains("[100, 128]"), "{e}");
+        let e = Params::from_safetensors(&bytes, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("blocks.2.mlp.fc1.weight") && e.contains("[100, 128]"),
+            "{e}"
+        );
 
         // Missing tensors: a file written for a shallower net but labelled with this config.
         let mut shallow_cfg = cfg.clone();
         shallow_cfg.depth = 3;
         let mut shallow = Params::random(&shallow_cfg, 1, false);
         let mut bytes = shallow.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
-        assert!(e.contains("blocks.3.adaln.weight") && e.contains("missing"), "{e}");
+        let e = Params::from_safetensors(&bytes, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("blocks.3.adaln.weight") && e.contains("missing"),
+            "{e}"
+        );
 
         // Extra tensors.
         let mut deep_cfg = cfg.clone();
         deep_cfg.depth = 5;
         let mut deep = Params::random(&deep_cfg, 1, false);
         bytes = deep.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
+        let e = Params::from_safetensors(&bytes, None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("blocks.4.") && e.contains("unexpected"), "{e}");
 
         // Garbage.
@@ -529,15 +645,23 @@ mod tests {
         let mut p = Params::random(&cfg, 5, false);
         p.lang_proj.weight[7] = f32::NAN;
         let bytes = p.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
-        assert!(e.contains("lang_proj.weight") && e.contains("non-finite"), "{e}");
+        let e = Params::from_safetensors(&bytes, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("lang_proj.weight") && e.contains("non-finite"),
+            "{e}"
+        );
     }
 
     #[test]
     fn training_init_zeroes_the_gates() {
         let cfg = ModelConfig::micro();
         let p = Params::random(&cfg, 1, false);
-        assert!(p.blocks.iter().all(|b| b.adaln.weight.iter().all(|&v| v == 0.0)));
+        assert!(p
+            .blocks
+            .iter()
+            .all(|b| b.adaln.weight.iter().all(|&v| v == 0.0)));
         assert!(p.denoiser.out.weight.iter().all(|&v| v == 0.0));
         assert!(p.blocks[0].qkv.weight.iter().any(|&v| v != 0.0));
         let q = Params::random(&cfg, 1, true);
