@@ -18,6 +18,8 @@ pub mod inspect;
 pub mod layers;
 pub mod network;
 pub mod policy;
+#[cfg(test)]
+mod reference;
 pub mod rope;
 pub mod simd;
 pub mod weights;
