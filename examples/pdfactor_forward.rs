@@ -33,7 +33,9 @@ fn main() -> ExitCode {
                 };
                 *slot = it.next().map(PathBuf::from);
             }
-            let (Some(w), Some(i), Some(o)) = (w, i, o) else { return usage() };
+            let (Some(w), Some(i), Some(o)) = (w, i, o) else {
+                return usage();
+            };
             match forward_from_files(&w, &i, &o) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
@@ -53,10 +55,12 @@ fn main() -> ExitCode {
             }
         },
         Some("specs") if args.len() == 2 => {
-            let cfg: ModelConfig = match serde_json::from_str(&args[1]).map_err(|e| e.to_string()).and_then(|c: ModelConfig| {
-                c.validate().map_err(|e| e.to_string())?;
-                Ok(c)
-            }) {
+            let cfg: ModelConfig = match serde_json::from_str(&args[1])
+                .map_err(|e| e.to_string())
+                .and_then(|c: ModelConfig| {
+                    c.validate().map_err(|e| e.to_string())?;
+                    Ok(c)
+                }) {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("error: config: {e}");
@@ -64,7 +68,10 @@ fn main() -> ExitCode {
                 }
             };
             let specs = Params::tensor_specs(&cfg);
-            println!("{}", serde_json::to_string(&specs).expect("specs serialise"));
+            println!(
+                "{}",
+                serde_json::to_string(&specs).expect("specs serialise")
+            );
             ExitCode::SUCCESS
         }
         _ => usage(),

@@ -52,28 +52,49 @@ fn input_err(m: impl Into<String>) -> ModelError {
 }
 
 fn tensor<'a>(st: &'a SafeTensors<'a>, name: &str) -> Result<TensorView<'a>, ModelError> {
-    st.tensor(name).map_err(|_| input_err(format!("inputs lack tensor {name:?}")))
+    st.tensor(name)
+        .map_err(|_| input_err(format!("inputs lack tensor {name:?}")))
 }
 
 fn check_shape(name: &str, got: &[usize], want: &[Option<usize>]) -> Result<(), ModelError> {
-    let ok = got.len() == want.len() && got.iter().zip(want).all(|(g, w)| w.is_none_or(|w| w == *g));
+    let ok =
+        got.len() == want.len() && got.iter().zip(want).all(|(g, w)| w.is_none_or(|w| w == *g));
     if ok {
         Ok(())
     } else {
-        let want: Vec<String> = want.iter().map(|w| w.map_or("_".to_string(), |v| v.to_string())).collect();
-        Err(input_err(format!("tensor {name:?} has shape {got:?}, expected [{}]", want.join(", "))))
+        let want: Vec<String> = want
+            .iter()
+            .map(|w| w.map_or("_".to_string(), |v| v.to_string()))
+            .collect();
+        Err(input_err(format!(
+            "tensor {name:?} has shape {got:?}, expected [{}]",
+            want.join(", ")
+        )))
     }
 }
 
-fn f32s(st: &SafeTensors<'_>, name: &str, shape: &[Option<usize>]) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
+fn f32s(
+    st: &SafeTensors<'_>,
+    name: &str,
+    shape: &[Option<usize>],
+) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
     let t = tensor(st, name)?;
     if t.dtype() != Dtype::F32 {
-        return Err(input_err(format!("tensor {name:?} has dtype {:?}, expected F32", t.dtype())));
+        return Err(input_err(format!(
+            "tensor {name:?} has dtype {:?}, expected F32",
+            t.dtype()
+        )));
     }
     check_shape(name, t.shape(), shape)?;
-    let v: Vec<f32> = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let v: Vec<f32> = t
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(input_err(format!("tensor {name:?}: non-finite value at element {i}")));
+        return Err(input_err(format!(
+            "tensor {name:?}: non-finite value at element {i}"
+        )));
     }
     Ok((t.shape().to_vec(), v))
 }
@@ -84,10 +105,23 @@ fn ints(st: &SafeTensors<'_>, name: &str, shape: &[Option<usize>]) -> Result<Vec
     check_shape(name, t.shape(), shape)?;
     let d = t.data();
     Ok(match t.dtype() {
-        Dtype::I64 => d.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect(),
-        Dtype::I32 => d.chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64).collect(),
-        Dtype::U32 => d.chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as i64).collect(),
-        other => return Err(input_err(format!("tensor {name:?} has dtype {other:?}, expected I64, I32 or U32"))),
+        Dtype::I64 => d
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
+            .collect(),
+        Dtype::I32 => d
+            .chunks_exact(4)
+            .map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64)
+            .collect(),
+        Dtype::U32 => d
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as i64)
+            .collect(),
+        other => {
+            return Err(input_err(format!(
+                "tensor {name:?} has dtype {other:?}, expected I64, I32 or U32"
+            )))
+        }
     })
 }
 
@@ -114,12 +148,19 @@ impl Outputs {
             .map(|(n, (dt, s, b))| {
                 TensorView::new(*dt, s.clone(), b)
                     .map(|v| (n.clone(), v))
-                    .map_err(|e| ModelError::Tensor { name: n.clone(), reason: e.to_string() })
+                    .map_err(|e| ModelError::Tensor {
+                        name: n.clone(),
+                        reason: e.to_string(),
+                    })
             })
             .collect::<Result<Vec<_>, _>>()?;
         let meta = HashMap::from([("format".to_string(), "pdfactor-forward-v1".to_string())]);
-        let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| ModelError::Format(e.to_string()))?;
-        std::fs::write(path, bytes).map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })
+        let bytes = safetensors::serialize(views, Some(meta))
+            .map_err(|e| ModelError::Format(e.to_string()))?;
+        std::fs::write(path, bytes).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })
     }
 }
 
@@ -129,10 +170,14 @@ const PLANE_NAMES: [&str; 3] = ["hw", "dh", "wd"];
 /// (tensor names in the module docs).
 pub fn forward_from_files(weights: &Path, inputs: &Path, out: &Path) -> Result<(), ModelError> {
     let model = Model::load(weights)?;
-    let bytes = std::fs::read(inputs)
-        .map_err(|e| ModelError::Io { path: inputs.display().to_string(), reason: e.to_string() })?;
-    let st = SafeTensors::deserialize(&bytes)
-        .map_err(|e| ModelError::Io { path: inputs.display().to_string(), reason: e.to_string() })?;
+    let bytes = std::fs::read(inputs).map_err(|e| ModelError::Io {
+        path: inputs.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| ModelError::Io {
+        path: inputs.display().to_string(),
+        reason: e.to_string(),
+    })?;
     let outputs = forward_tensors(&model, &st)?;
     outputs.write(out)
 }
@@ -141,13 +186,23 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let cfg = model.config();
     let (xyz_shape, xyz_flat) = f32s(st, "xyz_norm", &[None, Some(3)])?;
     let n_points = xyz_shape[0];
-    let xyz: Vec<[f32; 3]> = xyz_flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let xyz: Vec<[f32; 3]> = xyz_flat
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
     let rgb_t = tensor(st, "rgb")?;
     if rgb_t.dtype() != Dtype::U8 {
-        return Err(input_err(format!("tensor \"rgb\" has dtype {:?}, expected U8", rgb_t.dtype())));
+        return Err(input_err(format!(
+            "tensor \"rgb\" has dtype {:?}, expected U8",
+            rgb_t.dtype()
+        )));
     }
     check_shape("rgb", rgb_t.shape(), &[Some(n_points), Some(3)])?;
-    let rgb: Vec<[u8; 3]> = rgb_t.data().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let rgb: Vec<[u8; 3]> = rgb_t
+        .data()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
 
     let names = st.names();
     let has = |n: &str| names.contains(&n);
@@ -161,9 +216,16 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
             }
             let pixel = pix
                 .iter()
-                .map(|&p| u32::try_from(p).map_err(|_| input_err(format!("grid_pixel value {p} out of range"))))
+                .map(|&p| {
+                    u32::try_from(p)
+                        .map_err(|_| input_err(format!("grid_pixel value {p} out of range")))
+                })
                 .collect::<Result<Vec<u32>, _>>()?;
-            Some(Grid { height: hw[0] as usize, width: hw[1] as usize, pixel })
+            Some(Grid {
+                height: hw[0] as usize,
+                width: hw[1] as usize,
+                pixel,
+            })
         }
         _ => return Err(input_err("grid_hw and grid_pixel go together")),
     };
@@ -186,16 +248,37 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let mut outs = Outputs::default();
 
     // Encoder: cloud + instruction + proprioception → field.
-    let input = EncoderInput { xyz_norm: &xyz, rgb: &rgb, grid: grid.as_ref(), lang: &lang, n_lang, proprio };
+    let input = EncoderInput {
+        xyz_norm: &xyz,
+        rgb: &rgb,
+        grid: grid.as_ref(),
+        lang: &lang,
+        n_lang,
+        proprio,
+    };
     let mut ws = EncoderWorkspace::new(cfg);
     let mut field = Field::new(cfg);
     model.encode(&input, &mut ws, &mut field)?;
     let c = cfg.point_dim;
-    outs.f32("point_feats", vec![n_points, c], &ws.featurize.feats[..n_points * c]);
+    outs.f32(
+        "point_feats",
+        vec![n_points, c],
+        &ws.featurize.feats[..n_points * c],
+    );
     let mut planes = [Vec::new(), Vec::new(), Vec::new()];
-    scatter_max(&xyz, &ws.featurize.feats[..n_points * c], c, cfg.plane_res, &mut planes);
+    scatter_max(
+        &xyz,
+        &ws.featurize.feats[..n_points * c],
+        c,
+        cfg.plane_res,
+        &mut planes,
+    );
     for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
-        outs.f32(&format!("planes.{}", PLANE_NAMES[k]), vec![rows, cols, c], &planes[k]);
+        outs.f32(
+            &format!("planes.{}", PLANE_NAMES[k]),
+            vec![rows, cols, c],
+            &planes[k],
+        );
     }
     let p = model.params();
     let mut hidden = vec![0.0f32; cfg.width];
@@ -205,7 +288,11 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     p.proprio_fc2.forward(&hidden, 1, &mut cond);
     outs.f32("cond", vec![cfg.width], &cond);
     for (k, &(rows, cols)) in field.grids.iter().enumerate() {
-        outs.f32(&format!("field.{}", PLANE_NAMES[k]), vec![rows, cols, field.dim], &field.planes[k]);
+        outs.f32(
+            &format!("field.{}", PLANE_NAMES[k]),
+            vec![rows, cols, field.dim],
+            &field.planes[k],
+        );
     }
 
     // Field sampling.
@@ -225,11 +312,19 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
         groups.entry(t).or_default().push(i);
     }
     for (t, rows) in groups {
-        let x: Vec<f32> = rows.iter().flat_map(|&i| actions[i * ACTION_DIM..(i + 1) * ACTION_DIM].iter().copied()).collect();
+        let x: Vec<f32> = rows
+            .iter()
+            .flat_map(|&i| {
+                actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]
+                    .iter()
+                    .copied()
+            })
+            .collect();
         let mut e = vec![0.0f32; rows.len() * ACTION_DIM];
         model.denoise_eps(&field, &x, rows.len(), t as usize, &mut dws, &mut e);
         for (r, &i) in rows.iter().enumerate() {
-            eps[i * ACTION_DIM..(i + 1) * ACTION_DIM].copy_from_slice(&e[r * ACTION_DIM..(r + 1) * ACTION_DIM]);
+            eps[i * ACTION_DIM..(i + 1) * ACTION_DIM]
+                .copy_from_slice(&e[r * ACTION_DIM..(r + 1) * ACTION_DIM]);
         }
     }
     outs.f32("eps", vec![n_act, ACTION_DIM], &eps);
@@ -242,7 +337,9 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     outs.f32("collision_logit", vec![n_q], &coll);
 
     let sched = model.schedule();
-    let ab: Vec<f64> = (0..sched.train_steps()).map(|t| sched.alpha_bar(t as isize)).collect();
+    let ab: Vec<f64> = (0..sched.train_steps())
+        .map(|t| sched.alpha_bar(t as isize))
+        .collect();
     outs.f64("alphas_cumprod", vec![ab.len()], &ab);
     Ok(outs)
 }
@@ -271,7 +368,13 @@ mod tests {
         c
     }
 
-    fn put(m: &mut BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>, name: &str, dt: Dtype, shape: Vec<usize>, bytes: Vec<u8>) {
+    fn put(
+        m: &mut BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>,
+        name: &str,
+        dt: Dtype,
+        shape: Vec<usize>,
+        bytes: Vec<u8>,
+    ) {
         m.insert(name.to_string(), (dt, shape, bytes));
     }
 
@@ -287,7 +390,9 @@ mod tests {
         let model = Model::random_dense(cfg.clone(), 7).unwrap();
         model.save(&wpath).unwrap();
         let n = 20;
-        let xyz: Vec<f32> = (0..n * 3).map(|i| ((i * 37 % 19) as f32 / 9.5) - 1.0).collect();
+        let xyz: Vec<f32> = (0..n * 3)
+            .map(|i| ((i * 37 % 19) as f32 / 9.5) - 1.0)
+            .collect();
         let rgb: Vec<u8> = (0..n * 3).map(|i| (i * 53 % 256) as u8).collect();
         let lang: Vec<f32> = (0..5 * 6).map(|i| (i as f32 * 0.1).sin()).collect();
         let actions: Vec<f32> = (0..3 * 9).map(|i| (i as f32 * 0.3).cos() * 0.8).collect();
@@ -298,8 +403,20 @@ mod tests {
         put(&mut m, "lang", Dtype::F32, vec![5, 6], f32b(&lang));
         put(&mut m, "proprio", Dtype::F32, vec![10], f32b(&[0.1; 10]));
         put(&mut m, "actions", Dtype::F32, vec![3, 9], f32b(&actions));
-        put(&mut m, "timesteps", Dtype::I64, vec![3], [5i64, 17, 5].iter().flat_map(|t| t.to_le_bytes()).collect());
-        put(&mut m, "query_points", Dtype::F32, vec![2, 3], f32b(&queries));
+        put(
+            &mut m,
+            "timesteps",
+            Dtype::I64,
+            vec![3],
+            [5i64, 17, 5].iter().flat_map(|t| t.to_le_bytes()).collect(),
+        );
+        put(
+            &mut m,
+            "query_points",
+            Dtype::F32,
+            vec![2, 3],
+            f32b(&queries),
+        );
         let ipath = dir.path().join("in.safetensors");
         Outputs(m.clone()).write(&ipath).unwrap();
         let opath = dir.path().join("out.safetensors");
@@ -307,12 +424,24 @@ mod tests {
         let ob = std::fs::read(&opath).unwrap();
         let o = SafeTensors::deserialize(&ob).unwrap();
         let get = |name: &str| -> Vec<f32> {
-            o.tensor(name).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+            o.tensor(name)
+                .unwrap()
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
         };
         // The same numbers straight from the API.
         let pts: Vec<[f32; 3]> = xyz.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let cols: Vec<[u8; 3]> = rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let input = EncoderInput { xyz_norm: &pts, rgb: &cols, grid: None, lang: &lang, n_lang: 5, proprio: [0.1; 10] };
+        let input = EncoderInput {
+            xyz_norm: &pts,
+            rgb: &cols,
+            grid: None,
+            lang: &lang,
+            n_lang: 5,
+            proprio: [0.1; 10],
+        };
         let mut ws = EncoderWorkspace::new(&cfg);
         let mut field = Field::new(&cfg);
         model.encode(&input, &mut ws, &mut field).unwrap();
@@ -333,23 +462,41 @@ mod tests {
         model.head_logits(&field, &queries, 3, 2, &mut dws, &mut open, &mut coll);
         assert_eq!(get("open_logit"), open);
         assert_eq!(get("collision_logit"), coll);
-        assert_eq!(o.tensor("alphas_cumprod").unwrap().shape(), &[cfg.diffusion.train_steps]);
+        assert_eq!(
+            o.tensor("alphas_cumprod").unwrap().shape(),
+            &[cfg.diffusion.train_steps]
+        );
 
         // Bad inputs name the tensor.
         let mut bad = m.clone();
-        put(&mut bad, "timesteps", Dtype::I64, vec![3], [5i64, 100, 5].iter().flat_map(|t| t.to_le_bytes()).collect());
+        put(
+            &mut bad,
+            "timesteps",
+            Dtype::I64,
+            vec![3],
+            [5i64, 100, 5]
+                .iter()
+                .flat_map(|t| t.to_le_bytes())
+                .collect(),
+        );
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("timestep 100"), "{err}");
         let mut bad = m.clone();
         put(&mut bad, "lang", Dtype::F32, vec![5, 5], f32b(&lang[..25]));
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("\"lang\"") && err.contains("[5, 5]"), "{err}");
         let mut bad = m;
         bad.remove("proprio");
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("proprio"), "{err}");
     }
 }
