@@ -14,10 +14,13 @@
 pub mod config;
 pub mod featurize;
 pub mod field;
+pub mod forward_io;
 pub mod inspect;
 pub mod layers;
 pub mod network;
 pub mod policy;
+#[cfg(test)]
+mod reference;
 pub mod rope;
 pub mod simd;
 pub mod weights;

@@ -30,7 +30,9 @@ pub fn simd_level() -> SimdLevel {
             {
                 return SimdLevel::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 return SimdLevel::Avx2;
             }
         }
@@ -46,6 +48,7 @@ pub fn simd_level() -> SimdLevel {
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
@@ -82,7 +85,7 @@ pub fn exp_f32(x: f32) -> f32 {
     // in the low mantissa bits of `t`, so no float→int conversion is needed (that conversion
     // saturates in Rust and blocks vectorisation).
     const MAGIC: f32 = 12_582_912.0;
-    let x = x.max(-87.0).min(88.3);
+    let x = x.clamp(-87.0, 88.3);
     let t = x * LOG2E + MAGIC;
     let k = t - MAGIC;
     let r = x - k * LN2_HI - k * LN2_LO;
@@ -92,7 +95,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let y = p * r2 + r + 1.0;
     let ki = t.to_bits().wrapping_sub(0x4B40_0000);
     let scale = f32::from_bits(ki.wrapping_add(127) << 23);
@@ -162,7 +165,10 @@ mod tests {
         while x < 80.0 {
             let got = exp_f32(x) as f64;
             let want = (x as f64).exp();
-            assert!(((got - want) / want).abs() < 5e-7, "x={x} got={got} want={want}");
+            assert!(
+                ((got - want) / want).abs() < 5e-7,
+                "x={x} got={got} want={want}"
+            );
             x += 0.0137;
         }
         assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::NEG_INFINITY) < 1e-37);
@@ -174,7 +180,11 @@ mod tests {
         let mut x = -8.0f32;
         while x < 8.0 {
             let got = erf_f32(x) as f64;
-            assert!((got - erf_ref(x as f64)).abs() < 5e-7, "x={x} got={got} want={}", erf_ref(x as f64));
+            assert!(
+                (got - erf_ref(x as f64)).abs() < 5e-7,
+                "x={x} got={got} want={}",
+                erf_ref(x as f64)
+            );
             let g = gelu_f32(x) as f64;
             let gw = 0.5 * x as f64 * (1.0 + erf_ref(x as f64 / 2f64.sqrt()));
             assert!((g - gw).abs() < 1e-6 * (1.0 + gw.abs()), "gelu x={x}");
