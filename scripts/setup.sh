@@ -7,7 +7,8 @@
 #
 # Steps (each skipped when already done; stamps live in .venv/.pdfactor-stamps/):
 #   1. Debian packages (only the missing ones; `apt-get update` once, only if needed)
-#   2. .venv with CPython 3.11 (`python3`) and the pins of scripts/requirements.txt
+#   2. .venv with CPython 3.11 (`python3`) and the pins of scripts/requirements.txt and
+#      scripts/requirements-train.txt (PyTorch for the trainer and the parity tests)
 #   3. rewrite of the manylinux build paths in the ROS wheels' CMake files
 #   4. build + install of the interface package msg/ (pdfactor_msgs) into .venv, no colcon
 #   5. `cargo build --release` (separate step; skip with --no-rust)
@@ -105,14 +106,14 @@ step_venv() {
     fi
 
     local key
-    key="$(hash_files scripts/requirements.txt)-$("$VENV/bin/python" -c 'import sys; print(sys.version)' | head -1)"
+    key="$(hash_files scripts/requirements.txt scripts/requirements-train.txt)-$("$VENV/bin/python" -c 'import sys; print(sys.version)' | head -1)"
     if stamp_ok pip "$key"; then
         say "python packages: up to date"
         return
     fi
-    say "python packages: installing scripts/requirements.txt (first time ~1 min)"
+    say "python packages: installing scripts/requirements.txt + requirements-train.txt (first time ~3 min: torch)"
     run_logged "$ROOT/build/pip.log" "$VENV/bin/python" -m pip install --disable-pip-version-check \
-        --no-input -q -r "$REQS"
+        --no-input -q -r "$REQS" -r "$ROOT/scripts/requirements-train.txt"
     run_logged "$ROOT/build/pip-check.log" "$VENV/bin/python" -m pip check
     rm -f "$STAMPS/msgs"   # a reinstall may have overwritten share/ and the CMake rewrite
     stamp_write pip "$key"
