@@ -20,17 +20,24 @@ export PDFACTOR_REQUIRE_TEXT_MODEL=1
 echo "== cargo test --release"
 cargo test --release
 
-echo "== pytest tests/sim tests/train tests/ros"
 export PDFACTOR_REQUIRE_BINARY=1
+# One pytest run per suite: each directory has its own conftest.py, and test modules import
+# helpers from it by name, which only resolves unambiguously when the suites run apart.
 rc=0
-.venv/bin/python -m pytest tests/sim tests/train tests/ros -q -p no:cacheprovider "$@" || rc=$?
-if [[ $rc == 5 ]]; then
-    # pytest: "no tests collected". Only acceptable when there really are no test files.
-    if compgen -G "tests/ros/test_*.py" > /dev/null || compgen -G "tests/sim/test_*.py" > /dev/null || compgen -G "tests/train/test_*.py" > /dev/null; then
-        echo "pytest collected no tests although test files exist" >&2
-        exit 5
+for suite in tests/sim tests/train tests/ros; do
+    echo "== pytest $suite"
+    src=0
+    .venv/bin/python -m pytest "$suite" -q -p no:cacheprovider "$@" || src=$?
+    if [[ $src == 5 ]]; then
+        # pytest: "no tests collected". Only acceptable when the suite has no test files.
+        if compgen -G "$suite/test_*.py" > /dev/null; then
+            echo "pytest collected no tests in $suite although it has test files" >&2
+            src=5
+        else
+            echo "no tests in $suite"
+            src=0
+        fi
     fi
-    echo "no ROS tests in tests/ros"
-    rc=0
-fi
+    [[ $src == 0 ]] || rc=$src
+done
 exit $rc
