@@ -16,6 +16,9 @@ use crate::model::layers::{gelu_inplace, Linear};
 use crate::model::ModelError;
 use crate::multiversion;
 
+/// Largest organized image accepted (the pixel maps are dense): 64 Mpixel.
+pub const MAX_GRID_PIXELS: usize = 1 << 26;
+
 /// Rows per im2col chunk (bounds the scratch memory: CHUNK × 9·C floats).
 const CHUNK: usize = 2048;
 
@@ -119,9 +122,9 @@ impl FeaturizerKernels {
         ws: &mut FeaturizeWorkspace,
     ) -> Result<(), ModelError> {
         let (h, w) = (g.height, g.width);
-        let npix = h
-            .checked_mul(w)
-            .ok_or_else(|| ModelError::Input("organized grid too large".into()))?;
+        let npix = h.checked_mul(w).filter(|&n| n <= MAX_GRID_PIXELS).ok_or_else(|| {
+            ModelError::Input(format!("organized grid {h}x{w} exceeds {MAX_GRID_PIXELS} pixels"))
+        })?;
         if g.pixel.len() != n {
             return Err(ModelError::Input(format!(
                 "grid has {} pixel indices for {n} points",
