@@ -15,16 +15,23 @@ use crate::cloud::Grid;
 use crate::model::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Field, Model, ModelConfig};
 use crate::pose::ACTION_DIM;
 
-fn python_with_numpy() -> Option<PathBuf> {
+/// First of `$env_var`, `.venv/bin/python`, `python3` (when `fallback`) that can import `module`.
+fn python_with(module: &str, env_var: &str, fallback: bool) -> Option<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut candidates: Vec<PathBuf> = Vec::new();
-    if let Ok(p) = std::env::var("PDFACTOR_PYTHON") {
+    if let Ok(p) = std::env::var(env_var) {
         candidates.push(p.into());
     }
     candidates.push(root.join(".venv/bin/python"));
-    candidates.push("python3".into());
+    if fallback {
+        candidates.push("python3".into());
+    }
     candidates.into_iter().find(|py| {
-        Command::new(py).args(["-c", "import numpy"]).output().map(|o| o.status.success()).unwrap_or(false)
+        Command::new(py)
+            .args(["-c", &format!("import {module}")])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
     })
 }
 
@@ -48,7 +55,7 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-fn check(organized: bool, python: &Path) {
+fn check(organized: bool, python: &Path, script: &str) {
     let mut cfg = ModelConfig::micro();
     cfg.name = "reference".into();
     cfg.depth = 2;
@@ -112,28 +119,38 @@ fn check(organized: bool, python: &Path) {
     ]);
     write_st(&ipath, &tensors, meta);
     let opath = dir.path().join("out.safetensors");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/reference/numpy_forward.py");
-    let out = Command::new(python).arg(&script).arg(&wpath).arg(&ipath).arg(&opath).output().unwrap();
+    let script_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/reference").join(script);
+    let out = Command::new(python).arg(&script_path).arg(&wpath).arg(&ipath).arg(&opath).output().unwrap();
     assert!(out.status.success(), "reference failed: {}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(&opath).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     for (k, name) in ["field_hw", "field_dh", "field_wd"].iter().enumerate() {
         let d = max_abs_diff(&field.planes[k], &read_f32(&st, name));
-        assert!(d < 1e-4, "organized={organized} {name}: max abs diff {d}");
+        assert!(d < 1e-4, "{script} organized={organized} {name}: max abs diff {d}");
     }
     for (name, got) in [("eps", &eps), ("open_logit", &open), ("collision_logit", &coll)] {
         let d = max_abs_diff(got, &read_f32(&st, name));
-        eprintln!("organized={organized} {name}: max abs diff {d:.2e} (max |value| {:.2})", got.iter().fold(0f32, |a, v| a.max(v.abs())));
-        assert!(d < 1e-4, "organized={organized} {name}: max abs diff {d}");
+        eprintln!("{script} organized={organized} {name}: max abs diff {d:.2e} (max |value| {:.2})", got.iter().fold(0f32, |a, v| a.max(v.abs())));
+        assert!(d < 1e-4, "{script} organized={organized} {name}: max abs diff {d}");
     }
 }
 
 #[test]
 fn numpy_reference_agrees() {
-    let Some(py) = python_with_numpy() else {
+    let Some(py) = python_with("numpy", "PDFACTOR_PYTHON", true) else {
         eprintln!("SKIPPED numpy_reference_agrees: no python with numpy (set PDFACTOR_PYTHON)");
         return;
     };
-    check(true, &py);
-    check(false, &py);
+    check(true, &py, "numpy_forward.py");
+    check(false, &py, "numpy_forward.py");
+}
+
+#[test]
+fn torch_reference_agrees() {
+    let Some(py) = python_with("torch", "PDFACTOR_TORCH_PYTHON", false) else {
+        eprintln!("SKIPPED torch_reference_agrees: no python with torch (set PDFACTOR_TORCH_PYTHON)");
+        return;
+    };
+    check(true, &py, "torch_forward.py");
+    check(false, &py, "torch_forward.py");
 }
