@@ -122,9 +122,14 @@ impl FeaturizerKernels {
         ws: &mut FeaturizeWorkspace,
     ) -> Result<(), ModelError> {
         let (h, w) = (g.height, g.width);
-        let npix = h.checked_mul(w).filter(|&n| n <= MAX_GRID_PIXELS).ok_or_else(|| {
-            ModelError::Input(format!("organized grid {h}x{w} exceeds {MAX_GRID_PIXELS} pixels"))
-        })?;
+        let npix = h
+            .checked_mul(w)
+            .filter(|&n| n <= MAX_GRID_PIXELS)
+            .ok_or_else(|| {
+                ModelError::Input(format!(
+                    "organized grid {h}x{w} exceeds {MAX_GRID_PIXELS} pixels"
+                ))
+            })?;
         if g.pixel.len() != n {
             return Err(ModelError::Input(format!(
                 "grid has {} pixel indices for {n} points",

@@ -86,6 +86,9 @@ pub struct EncoderWorkspace {
     pub featurize: FeaturizeWorkspace,
     planes: [Vec<f32>; 3],
     patches: Vec<f32>,
+    /// Token matrix written by `embed` (kept, so `transform` can be repeated).
+    tokens: Vec<f32>,
+    /// Residual stream of `transform`.
     x: Vec<f32>,
     h: Vec<f32>,
     qkv: Vec<f32>,
@@ -115,6 +118,7 @@ impl EncoderWorkspace {
                 .plane_grids()
                 .map(|(r, c)| vec![0.0; r * c * cfg.point_dim]),
             patches: vec![0.0; nv * patch_k],
+            tokens: vec![0.0; l * w],
             x: vec![0.0; l * w],
             h: vec![0.0; l * w],
             qkv: vec![0.0; l * 3 * w],
@@ -373,13 +377,13 @@ impl Model {
         }
         let nv = row;
         self.patch
-            .forward(&ws.patches[..nv * pk], nv, &mut ws.x[..nv * w]);
+            .forward(&ws.patches[..nv * pk], nv, &mut ws.tokens[..nv * w]);
         let mut row = 0;
         for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
             let nt = (rows / p) * (cols / p);
             let emb = &self.params.plane_embed[k * w..(k + 1) * w];
             for t in row..row + nt {
-                for (x, e) in ws.x[t * w..(t + 1) * w].iter_mut().zip(emb) {
+                for (x, e) in ws.tokens[t * w..(t + 1) * w].iter_mut().zip(emb) {
                     *x += *e;
                 }
             }
@@ -390,7 +394,7 @@ impl Model {
         self.params.lang_proj.forward(
             &input.lang[..nl * cfg.lang_dim],
             nl,
-            &mut ws.x[nv * w..(nv + nl) * w],
+            &mut ws.tokens[nv * w..(nv + nl) * w],
         );
         ws.n_tokens = nv + nl;
         // Condition.
@@ -405,7 +409,8 @@ impl Model {
         Ok(())
     }
 
-    /// Steps 6–7: the transformer blocks and the field projection, into `field`.
+    /// Steps 6–7: the transformer blocks and the field projection, into `field`. Reads the
+    /// tokens of the last `embed` (left intact: calling it again gives the same field).
     pub fn transform(&self, ws: &mut EncoderWorkspace, field: &mut Field) {
         let cfg = &self.cfg;
         let (w, l) = (cfg.width, ws.n_tokens);
@@ -417,6 +422,7 @@ impl Model {
         } else {
             Par::Seq
         };
+        ws.x[..l * w].copy_from_slice(&ws.tokens[..l * w]);
         for b in &self.params.blocks {
             b.adaln.forward(&ws.silu_cond, 1, &mut ws.mods);
             let (m1, m2) = ws.mods.split_at(3 * w);
@@ -705,6 +711,8 @@ mod tests {
         let mut f2 = Field::new(&cfg);
         model.encode(&input, &mut ws, &mut f2).unwrap();
         assert_eq!(f1, f2);
+        model.transform(&mut ws, &mut f2);
+        assert_eq!(f1, f2, "transform is repeatable");
         assert!(f1.planes.iter().all(|p| p.iter().all(|v| v.is_finite())));
         assert!(f1.planes[0].iter().any(|&v| v != 0.0));
         // The instruction changes the field.
