@@ -1,1 +1,97 @@
-fn main() {}
+//! `pdfactor` command line: the ROS 2 node and the offline tools around it.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+use pdfactor::node::params::NodeParams;
+
+
+#[derive(Parser)]
+#[command(name = "pdfactor", version, about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the policy node (subscribes to clouds, instructions, joint states; publishes keyframe actions).
+    Node {
+        /// ROS 2 parameters YAML with a `pdfactor: ros__parameters:` section.
+        #[arg(long)]
+        params: PathBuf,
+    },
+    /// Parameter count per part and FLOPs of one forward pass of a model preset.
+    Inspect {
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+    },
+    /// Quick speed check of a preset with random weights (medians; one `name: value` per line).
+    Bench {
+        #[arg(long, default_value = "micro")]
+        preset: String,
+        /// Language tokens.
+        #[arg(long, default_value_t = 16)]
+        tokens: usize,
+    },
+    /// Print the node's parameters (key, type, default, meaning).
+    Params {
+        /// Print as a Markdown table (as in README).
+        #[arg(long)]
+        markdown: bool,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,rustdds=warn,ros2_client=warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Node { params } => {
+            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
+            let shutdown = Arc::new(AtomicBool::new(false));
+            let flag = shutdown.clone();
+            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+            pdfactor::ros::node::run_node(p, policy, shutdown)?;
+            Ok(())
+        }
+        Command::Inspect { preset } => {
+            let cfg = preset_config(&preset)?;
+            print!("{}", pdfactor::model::inspect_report(&cfg));
+            Ok(())
+        }
+        Command::Bench { preset, tokens } => {
+            let cfg = preset_config(&preset)?;
+            let report = pdfactor::model::quick_bench(&cfg, tokens)?;
+            print!("{report}");
+            Ok(())
+        }
+        Command::Params { markdown } => {
+            if markdown {
+                print!("{}", NodeParams::markdown_table());
+            } else {
+                for (key, ty, doc) in NodeParams::TABLE {
+                    println!("{key} ({ty}): {doc}");
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+fn preset_config(name: &str) -> Result<pdfactor::model::ModelConfig> {
+    pdfactor::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
+}
