@@ -557,8 +557,9 @@ impl AttentionScratch {
     }
 }
 
-/// Query rows per work item: a block of scores `QUERY_BLOCK × n_kv` stays in L2.
-const QUERY_BLOCK: usize = 64;
+/// Query rows per work item: a block of scores `QUERY_BLOCK × n_kv` stays in L2 (128 measured
+/// ~10% faster than 64 and 32 at tiny sizes).
+const QUERY_BLOCK: usize = 128;
 
 struct SyncPtr(*mut f32);
 // SAFETY: used only to hand disjoint output regions to worker threads (see `attention`).
