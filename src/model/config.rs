@@ -178,6 +178,31 @@ impl ModelConfig {
                 return bad(format!("{name} must be positive"));
             }
         }
+        // Sanity limits, so that a corrupt config in a weights file cannot ask for terabytes.
+        let limits = [
+            ("depth", self.depth, 256),
+            ("width", self.width, 8192),
+            ("mlp_ratio", self.mlp_ratio, 16),
+            ("patch", self.patch, 64),
+            ("point_dim", self.point_dim, 4096),
+            ("field_upsample", self.field_upsample, 64),
+            ("field_dim", self.field_dim, 8192),
+            ("denoiser_blocks", self.denoiser_blocks, 64),
+            ("denoiser_width", self.denoiser_width, 8192),
+            ("time_freq_dim", self.time_freq_dim, 8192),
+            ("max_lang_tokens", self.max_lang_tokens, 4096),
+            ("lang_dim", self.lang_dim, 8192),
+            ("plane_res", self.plane_res.into_iter().max().unwrap_or(0), 1024),
+        ];
+        for (name, v, max) in limits {
+            if v > max {
+                return bad(format!("{name} = {v} exceeds the sanity limit {max}"));
+            }
+        }
+        let field_cells: usize = self.field_grids().iter().map(|(r, c)| r * c).sum();
+        if field_cells.saturating_mul(self.field_dim) > 1 << 30 {
+            return bad(format!("field of {field_cells} cells x {} channels is too large", self.field_dim));
+        }
         if !self.width.is_multiple_of(self.heads) {
             return bad(format!(
                 "width {} is not a multiple of heads {}",
@@ -251,6 +276,9 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("multiple of heads"));
+        let mut c = ModelConfig::micro();
+        c.width = 1 << 20;
+        assert!(c.validate().unwrap_err().to_string().contains("sanity limit"));
         let j = r#"{"name":"x","depth":1}"#;
         assert!(serde_json::from_str::<ModelConfig>(j).is_err());
     }
