@@ -10,6 +10,25 @@
 //!   step.
 //! - [`policy`]: [`PdfactorPolicy`], the [`crate::policy::Policy`] implementation.
 //! - [`inspect`]: parameter/FLOP report and a quick benchmark.
+//!
+//! ```no_run
+//! use pdfactor::cloud::SceneBounds;
+//! use pdfactor::model::{Model, ModelConfig, PdfactorPolicy, PolicyConfig};
+//! # fn encoder() -> Box<dyn pdfactor::text::LanguageEncoder> { unimplemented!() }
+//! let bounds = SceneBounds::new([-0.3, -0.5, 0.6], [0.7, 0.5, 1.6]).unwrap();
+//! let mut cfg = PolicyConfig::new(bounds); // 32 candidates, 10 DDIM steps, eta 0, radius 3 cm
+//! cfg.seed = 7;
+//! // Trained weights (the model config comes from the file's metadata) ...
+//! let policy = PdfactorPolicy::from_weights_file("models/tiny.safetensors".as_ref(), encoder(), cfg.clone())?;
+//! // ... or seeded random weights for plumbing (`info().trained == false`).
+//! let random = PdfactorPolicy::new(Model::random(ModelConfig::micro(), 0)?, encoder(), cfg)?;
+//! println!("{}", pdfactor::model::inspect_report(&ModelConfig::tiny()));
+//! println!("{}", pdfactor::model::quick_bench(&ModelConfig::micro(), 16)?);
+//! # Ok::<(), pdfactor::model::ModelError>(())
+//! ```
+//!
+//! Threads: the encoder's large products and attention use rayon's global pool (all cores;
+//! `RAYON_NUM_THREADS` limits it); the denoiser and heads run on the calling thread.
 
 pub mod config;
 pub mod featurize;
