@@ -17,6 +17,8 @@ scripts/setup.sh
 source scripts/env.sh
 
 export PDFACTOR_REQUIRE_TEXT_MODEL=1
+# The Rust model's numpy and PyTorch reference-forward tests run against the project venv.
+export PDFACTOR_PYTHON="$ROOT/.venv/bin/python" PDFACTOR_TORCH_PYTHON="$ROOT/.venv/bin/python"
 echo "== cargo test --release"
 cargo test --release
 
