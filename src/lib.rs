@@ -5,6 +5,7 @@
 //! nothing of ROS; `ros` converts messages to and from these plain types at the edge.
 
 pub mod cloud;
+pub mod bag;
 pub mod diffusion;
 pub mod kinematics;
 pub mod model;
@@ -13,3 +14,4 @@ pub mod policy;
 pub mod pose;
 pub mod ros;
 pub mod text;
+pub mod train;

@@ -1,0 +1,4 @@
+//! Training data from demonstrations: keyframes (PerAct heuristic) and dataset shards.
+
+pub mod dataset;
+pub mod keyframes;
