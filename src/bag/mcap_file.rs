@@ -26,7 +26,10 @@ impl Channels {
                 self.schemas.insert(header.id, header.name.clone());
             }
             Record::Channel(c) => {
-                self.channels.insert(c.id, (c.topic.clone(), c.schema_id, c.message_encoding.clone()));
+                self.channels.insert(
+                    c.id,
+                    (c.topic.clone(), c.schema_id, c.message_encoding.clone()),
+                );
             }
             _ => {}
         }
@@ -52,7 +55,10 @@ impl Channels {
 }
 
 fn io_err(path: &Path, e: impl ToString) -> BagError {
-    BagError::Io { path: path.to_path_buf(), reason: e.to_string() }
+    BagError::Io {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
 }
 
 /// Topics of one MCAP file: from its summary section when it has one (a seek to the end, no
@@ -96,7 +102,9 @@ fn summary_channels(path: &Path) -> std::io::Result<Option<Channels>> {
     while pos + 9 <= buf.len() {
         let op = buf[pos];
         let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default()) as usize;
-        let Some(body) = buf.get(pos + 9..pos + 9 + n) else { break };
+        let Some(body) = buf.get(pos + 9..pos + 9 + n) else {
+            break;
+        };
         if let Ok(rec) = mcap::parse_record(op, body) {
             ch.take(&rec);
         }
@@ -128,7 +136,11 @@ fn walk(
     let bytes = buf.len() as u64;
     let fail = |e: BagError| (bytes, e);
     let truncated = |at: usize, reason: &str| {
-        fail(BagError::Truncated { path: path.to_path_buf(), at: Location::Offset(at as u64), reason: reason.to_string() })
+        fail(BagError::Truncated {
+            path: path.to_path_buf(),
+            at: Location::Offset(at as u64),
+            reason: reason.to_string(),
+        })
     };
     if buf.len() < MAGIC.len() {
         return Err(truncated(0, "shorter than the MCAP magic"));
@@ -142,7 +154,13 @@ fn walk(
         }));
     }
     let mut pos = 8usize;
-    let mut push = |ch: &Channels, channel_id: u16, log_time: u64, data: &[u8], at: usize, out: &mut Vec<RawMessage>| -> Result<(), BagError> {
+    let mut push = |ch: &Channels,
+                    channel_id: u16,
+                    log_time: u64,
+                    data: &[u8],
+                    at: usize,
+                    out: &mut Vec<RawMessage>|
+     -> Result<(), BagError> {
         let Some((topic, sid, _)) = ch.channels.get(&channel_id) else {
             return Err(BagError::Corrupt {
                 path: path.to_path_buf(),
@@ -165,21 +183,34 @@ fn walk(
     };
     loop {
         if pos == buf.len() {
-            return Err(truncated(pos, "file ends before the data-end/footer record"));
+            return Err(truncated(
+                pos,
+                "file ends before the data-end/footer record",
+            ));
         }
         if pos + 9 > buf.len() {
             return Err(truncated(pos, "record header cut off"));
         }
         let op = buf[pos];
         let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default());
-        let end = (pos as u64 + 9).checked_add(n).filter(|&e| e <= buf.len() as u64);
+        let end = (pos as u64 + 9)
+            .checked_add(n)
+            .filter(|&e| e <= buf.len() as u64);
         let Some(end) = end else {
-            return Err(truncated(pos, &format!("record (opcode {op:#04x}) of {n} bytes runs past the end of the file")));
+            return Err(truncated(
+                pos,
+                &format!("record (opcode {op:#04x}) of {n} bytes runs past the end of the file"),
+            ));
         };
         let end = end as usize;
         let body = &buf[pos + 9..end];
         let rec = mcap::parse_record(op, body).map_err(|e| {
-            fail(BagError::Corrupt { path: path.to_path_buf(), at: Location::Offset(pos as u64), what: "record", reason: e.to_string() })
+            fail(BagError::Corrupt {
+                path: path.to_path_buf(),
+                at: Location::Offset(pos as u64),
+                what: "record",
+                reason: e.to_string(),
+            })
         })?;
         match rec {
             Record::Schema { .. } | Record::Channel(_) => ch.take(&rec),
@@ -188,7 +219,12 @@ fn walk(
             }
             Record::Chunk { header, data } => {
                 let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| {
-                    fail(BagError::Corrupt { path: path.to_path_buf(), at: Location::Offset(pos as u64), what: "chunk", reason: e.to_string() })
+                    fail(BagError::Corrupt {
+                        path: path.to_path_buf(),
+                        at: Location::Offset(pos as u64),
+                        what: "chunk",
+                        reason: e.to_string(),
+                    })
                 })?;
                 // A chunk that fails (decompression, CRC) is dropped whole: its CRC is checked
                 // only at its end, so its earlier messages cannot be trusted either.
@@ -209,7 +245,8 @@ fn walk(
                     match r {
                         Record::Schema { .. } | Record::Channel(_) => ch.take(&r),
                         Record::Message { header, data } => {
-                            push(ch, header.channel_id, header.log_time, &data, pos, out).map_err(fail)?;
+                            push(ch, header.channel_id, header.log_time, &data, pos, out)
+                                .map_err(fail)?;
                         }
                         _ => {}
                     }

@@ -54,15 +54,39 @@ pub enum BagError {
     #[error("{path}: unsupported: {reason}")]
     Unsupported { path: PathBuf, reason: String },
     #[error("{path}: truncated at {at}: {reason}")]
-    Truncated { path: PathBuf, at: Location, reason: String },
+    Truncated {
+        path: PathBuf,
+        at: Location,
+        reason: String,
+    },
     #[error("{path}: corrupt {what} at {at}: {reason}")]
-    Corrupt { path: PathBuf, at: Location, what: &'static str, reason: String },
+    Corrupt {
+        path: PathBuf,
+        at: Location,
+        what: &'static str,
+        reason: String,
+    },
     #[error("{path}: topic '{topic}' has type {found}, not {expected}")]
-    WrongType { path: PathBuf, topic: String, expected: &'static str, found: String },
+    WrongType {
+        path: PathBuf,
+        topic: String,
+        expected: &'static str,
+        found: String,
+    },
     #[error("{path} at {at}: topic '{topic}' ({ty}): cannot decode CDR: {reason}")]
-    Decode { path: PathBuf, at: Location, topic: String, ty: String, reason: String },
+    Decode {
+        path: PathBuf,
+        at: Location,
+        topic: String,
+        ty: String,
+        reason: String,
+    },
     #[error("{path}: topic '{topic}' not in the bag (topics: {available:?})")]
-    MissingTopic { path: PathBuf, topic: String, available: Vec<String> },
+    MissingTopic {
+        path: PathBuf,
+        topic: String,
+        available: Vec<String>,
+    },
 }
 
 /// Storage plugin of a bag file.
@@ -77,14 +101,20 @@ impl Storage {
         match id {
             "mcap" => Ok(Storage::Mcap),
             "sqlite3" => Ok(Storage::Sqlite3),
-            _ => Err(BagError::UnknownStorage { path: path.to_path_buf(), id: id.to_string() }),
+            _ => Err(BagError::UnknownStorage {
+                path: path.to_path_buf(),
+                id: id.to_string(),
+            }),
         }
     }
     fn from_extension(path: &Path) -> Result<Self, BagError> {
         match path.extension().and_then(|e| e.to_str()) {
             Some("mcap") => Ok(Storage::Mcap),
             Some("db3") => Ok(Storage::Sqlite3),
-            other => Err(BagError::UnknownStorage { path: path.to_path_buf(), id: other.unwrap_or("").to_string() }),
+            other => Err(BagError::UnknownStorage {
+                path: path.to_path_buf(),
+                id: other.unwrap_or("").to_string(),
+            }),
         }
     }
 }
@@ -137,7 +167,10 @@ ros_type!(
 /// Strips the CDR encapsulation header and deserialises (little or big endian).
 pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
     if data.len() < 4 {
-        return Err(format!("payload of {} bytes has no encapsulation header", data.len()));
+        return Err(format!(
+            "payload of {} bytes has no encapsulation header",
+            data.len()
+        ));
     }
     let body = &data[4..];
     match (data[0], data[1]) {
@@ -147,7 +180,9 @@ pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
         (0, 0) | (0, 2) => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body)
             .map(|(v, _)| v)
             .map_err(|e| e.to_string()),
-        (a, b) => Err(format!("unsupported encapsulation {a:02x} {b:02x} (only plain CDR)")),
+        (a, b) => Err(format!(
+            "unsupported encapsulation {a:02x} {b:02x} (only plain CDR)"
+        )),
     }
 }
 
@@ -183,9 +218,18 @@ impl BagRead {
 impl RawMessage {
     /// Deserialises the payload as `T`, after checking that the topic carries `T::TYPE_NAME`.
     pub fn decode<T: RosType>(&self, bag: &Bag) -> Result<T, BagError> {
-        let path = bag.files.get(self.file).cloned().unwrap_or_else(|| bag.path.clone());
+        let path = bag
+            .files
+            .get(self.file)
+            .cloned()
+            .unwrap_or_else(|| bag.path.clone());
         if self.ty != T::TYPE_NAME {
-            return Err(BagError::WrongType { path, topic: self.topic.clone(), expected: T::TYPE_NAME, found: self.ty.clone() });
+            return Err(BagError::WrongType {
+                path,
+                topic: self.topic.clone(),
+                expected: T::TYPE_NAME,
+                found: self.ty.clone(),
+            });
         }
         decode_cdr::<T>(&self.data).map_err(|reason| BagError::Decode {
             path,
@@ -204,7 +248,10 @@ impl Bag {
     /// Opens a bag directory or a single `.mcap` / `.db3` file and reads its topic list.
     pub fn open(path: impl AsRef<Path>) -> Result<Bag, BagError> {
         let path = path.as_ref().to_path_buf();
-        let io = |reason: String| BagError::Io { path: path.clone(), reason };
+        let io = |reason: String| BagError::Io {
+            path: path.clone(),
+            reason,
+        };
         let meta = path.join("metadata.yaml");
         let (storage, files, mut topics) = if path.is_dir() && meta.is_file() {
             read_metadata(&path, &meta)?
@@ -219,12 +266,22 @@ impl Bag {
                 return Err(io("no metadata.yaml and no .mcap or .db3 file".into()));
             };
             let storage = Storage::from_extension(first)?;
-            if files.iter().any(|f| Storage::from_extension(f).ok() != Some(storage)) {
-                return Err(BagError::Unsupported { path: path.clone(), reason: "a mix of .mcap and .db3 files".into() });
+            if files
+                .iter()
+                .any(|f| Storage::from_extension(f).ok() != Some(storage))
+            {
+                return Err(BagError::Unsupported {
+                    path: path.clone(),
+                    reason: "a mix of .mcap and .db3 files".into(),
+                });
             }
             (storage, files, BTreeMap::new())
         } else if path.is_file() {
-            (Storage::from_extension(&path)?, vec![path.clone()], BTreeMap::new())
+            (
+                Storage::from_extension(&path)?,
+                vec![path.clone()],
+                BTreeMap::new(),
+            )
         } else {
             return Err(io("no such file or directory".into()));
         };
@@ -239,7 +296,10 @@ impl Bag {
                     Some(existing) if existing.ty != t.ty => {
                         return Err(BagError::Metadata {
                             path: f.clone(),
-                            reason: format!("topic '{}' has type {} here but {} elsewhere", t.name, t.ty, existing.ty),
+                            reason: format!(
+                                "topic '{}' has type {} here but {} elsewhere",
+                                t.name, t.ty, existing.ty
+                            ),
                         })
                     }
                     Some(_) => {}
@@ -249,7 +309,12 @@ impl Bag {
                 }
             }
         }
-        Ok(Bag { path, storage, files, topics })
+        Ok(Bag {
+            path,
+            storage,
+            files,
+            topics,
+        })
     }
 
     pub fn topics(&self) -> impl Iterator<Item = &TopicInfo> {
@@ -301,23 +366,40 @@ impl Bag {
     }
 }
 
-fn read_metadata(dir: &Path, meta: &Path) -> Result<(Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>), BagError> {
+fn read_metadata(
+    dir: &Path,
+    meta: &Path,
+) -> Result<(Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>), BagError> {
     use serde_norway::Value;
-    let err = |reason: String| BagError::Metadata { path: dir.to_path_buf(), reason };
+    let err = |reason: String| BagError::Metadata {
+        path: dir.to_path_buf(),
+        reason,
+    };
     let text = std::fs::read_to_string(meta).map_err(|e| err(e.to_string()))?;
     let doc: Value = serde_norway::from_str(&text).map_err(|e| err(e.to_string()))?;
-    let info = doc.get("rosbag2_bagfile_information").ok_or_else(|| err("no rosbag2_bagfile_information".into()))?;
-    let id = info.get("storage_identifier").and_then(Value::as_str).ok_or_else(|| err("no storage_identifier".into()))?;
+    let info = doc
+        .get("rosbag2_bagfile_information")
+        .ok_or_else(|| err("no rosbag2_bagfile_information".into()))?;
+    let id = info
+        .get("storage_identifier")
+        .and_then(Value::as_str)
+        .ok_or_else(|| err("no storage_identifier".into()))?;
     let storage = Storage::from_id(id, dir)?;
     if let Some(mode) = info.get("compression_mode").and_then(Value::as_str) {
-        if !mode.is_empty() && mode.to_ascii_lowercase() != "none" && mode.to_ascii_lowercase() != "message" {
+        if !mode.is_empty()
+            && mode.to_ascii_lowercase() != "none"
+            && mode.to_ascii_lowercase() != "message"
+        {
             return Err(BagError::Unsupported {
                 path: dir.to_path_buf(),
                 reason: format!("compression_mode '{mode}' (whole-file compression); decompress the files first"),
             });
         }
         if mode.eq_ignore_ascii_case("message") {
-            return Err(BagError::Unsupported { path: dir.to_path_buf(), reason: "per-message compression".into() });
+            return Err(BagError::Unsupported {
+                path: dir.to_path_buf(),
+                reason: "per-message compression".into(),
+            });
         }
     }
     let rel = info
@@ -326,20 +408,28 @@ fn read_metadata(dir: &Path, meta: &Path) -> Result<(Storage, Vec<PathBuf>, BTre
         .ok_or_else(|| err("no relative_file_paths".into()))?;
     let mut files = Vec::new();
     for r in rel {
-        let r = r.as_str().ok_or_else(|| err("relative_file_paths holds a non-string".into()))?;
+        let r = r
+            .as_str()
+            .ok_or_else(|| err("relative_file_paths holds a non-string".into()))?;
         files.push(dir.join(r));
     }
     if files.is_empty() {
         return Err(err("relative_file_paths is empty".into()));
     }
     let mut topics = BTreeMap::new();
-    if let Some(seq) = info.get("topics_with_message_count").and_then(Value::as_sequence) {
+    if let Some(seq) = info
+        .get("topics_with_message_count")
+        .and_then(Value::as_sequence)
+    {
         for t in seq {
             let md = t.get("topic_metadata");
             let name = md.and_then(|m| m.get("name")).and_then(Value::as_str);
             let ty = md.and_then(|m| m.get("type")).and_then(Value::as_str);
             if let (Some(name), Some(ty)) = (name, ty) {
-                let fmt = md.and_then(|m| m.get("serialization_format")).and_then(Value::as_str).unwrap_or("cdr");
+                let fmt = md
+                    .and_then(|m| m.get("serialization_format"))
+                    .and_then(Value::as_str)
+                    .unwrap_or("cdr");
                 topics.insert(
                     name.to_string(),
                     TopicInfo {

@@ -10,18 +10,39 @@ use super::{BagError, Location, RawMessage, TopicInfo};
 
 fn open(path: &Path) -> Result<Connection, BagError> {
     if !path.is_file() {
-        return Err(BagError::Io { path: path.to_path_buf(), reason: "no such file".into() });
+        return Err(BagError::Io {
+            path: path.to_path_buf(),
+            reason: "no such file".into(),
+        });
     }
-    Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX)
-        .map_err(|e| BagError::Io { path: path.to_path_buf(), reason: e.to_string() })
+    Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(|e| BagError::Io {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
 }
 
 fn corrupt(path: &Path, at: Location, e: impl ToString) -> BagError {
     let reason = e.to_string();
-    if reason.contains("malformed") || reason.contains("not a database") || reason.contains("short read") {
-        BagError::Truncated { path: path.to_path_buf(), at, reason }
+    if reason.contains("malformed")
+        || reason.contains("not a database")
+        || reason.contains("short read")
+    {
+        BagError::Truncated {
+            path: path.to_path_buf(),
+            at,
+            reason,
+        }
     } else {
-        BagError::Corrupt { path: path.to_path_buf(), at, what: "database", reason }
+        BagError::Corrupt {
+            path: path.to_path_buf(),
+            at,
+            what: "database",
+            reason,
+        }
     }
 }
 
@@ -34,7 +55,12 @@ fn topic_table(path: &Path, conn: &Connection) -> Result<HashMap<i64, TopicInfo>
         .query_map([], |r| {
             Ok((
                 r.get::<_, i64>(0)?,
-                TopicInfo { name: r.get(1)?, ty: r.get(2)?, serialization_format: r.get(3)?, message_count: None },
+                TopicInfo {
+                    name: r.get(1)?,
+                    ty: r.get(2)?,
+                    serialization_format: r.get(3)?,
+                    message_count: None,
+                },
             ))
         })
         .map_err(|e| corrupt(path, at, format!("topics table: {e}")))?;
@@ -63,24 +89,47 @@ pub(super) fn read(
     let fail = |e: BagError| (bytes, e);
     let conn = open(path).map_err(fail)?;
     let topics = topic_table(path, &conn).map_err(fail)?;
-    let wanted: Vec<i64> = topics.iter().filter(|(_, t)| keep(&t.name)).map(|(id, _)| *id).collect();
+    let wanted: Vec<i64> = topics
+        .iter()
+        .filter(|(_, t)| keep(&t.name))
+        .map(|(id, _)| *id)
+        .collect();
     if wanted.is_empty() {
         return Ok(bytes);
     }
-    let ids = wanted.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",");
+    let ids = wanted
+        .iter()
+        .map(|i| i.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
     // Row order (insertion order = time order for recorders); the caller sorts by time.
-    let sql = format!("SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN ({ids}) ORDER BY id");
+    let sql = format!(
+        "SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN ({ids}) ORDER BY id"
+    );
     let mut last = 0i64;
-    let mut stmt = conn.prepare(&sql).map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
-    let mut rows = stmt.query([]).map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
+    let mut stmt = conn
+        .prepare(&sql)
+        .map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
+    let mut rows = stmt
+        .query([])
+        .map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
     loop {
         let row = match rows.next() {
             Ok(Some(r)) => r,
             Ok(None) => break,
-            Err(e) => return Err(fail(corrupt(path, Location::Row(last), format!("after row {last}: {e}")))),
+            Err(e) => {
+                return Err(fail(corrupt(
+                    path,
+                    Location::Row(last),
+                    format!("after row {last}: {e}"),
+                )))
+            }
         };
-        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> { Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?)) };
-        let (id, topic_id, ts, data) = get().map_err(|e| fail(corrupt(path, Location::Row(last + 1), e)))?;
+        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> {
+            Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?))
+        };
+        let (id, topic_id, ts, data) =
+            get().map_err(|e| fail(corrupt(path, Location::Row(last + 1), e)))?;
         last = id;
         let Some(t) = topics.get(&topic_id) else {
             return Err(fail(BagError::Corrupt {
@@ -90,7 +139,14 @@ pub(super) fn read(
                 reason: format!("unknown topic_id {topic_id}"),
             }));
         };
-        out.push(RawMessage { topic: t.name.clone(), ty: t.ty.clone(), log_time_ns: ts, data, file, at: Location::Row(id) });
+        out.push(RawMessage {
+            topic: t.name.clone(),
+            ty: t.ty.clone(),
+            log_time_ns: ts,
+            data,
+            file,
+            at: Location::Row(id),
+        });
     }
     Ok(bytes)
 }

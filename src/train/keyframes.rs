@@ -48,7 +48,12 @@ pub struct KeyframeConfig {
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self { rest_velocity: 0.02, rest_min_s: 0.04, motion_min_s: 0.1, gripper_threshold: 0.5 }
+        Self {
+            rest_velocity: 0.02,
+            rest_min_s: 0.04,
+            motion_min_s: 0.1,
+            gripper_threshold: 0.5,
+        }
     }
 }
 
@@ -103,7 +108,11 @@ pub fn frame_speeds(frames: &[JointFrame]) -> Vec<f64> {
 
 /// Median frame period (s); 1/125 when unknown.
 pub fn median_period_s(frames: &[JointFrame]) -> f64 {
-    let mut d: Vec<i64> = frames.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|d| *d > 0).collect();
+    let mut d: Vec<i64> = frames
+        .windows(2)
+        .map(|w| w[1].t_ns - w[0].t_ns)
+        .filter(|d| *d > 0)
+        .collect();
     if d.is_empty() {
         return 1.0 / 125.0;
     }
@@ -157,7 +166,11 @@ pub fn find_keyframes(frames: &[JointFrame], cfg: &KeyframeConfig) -> Keyframes 
     let moves = motions(frames, cfg);
     let in_motion = |i: usize| moves.iter().any(|&(a, b)| a <= i && i <= b);
     let mut kf: Vec<Keyframe> = Vec::new();
-    let at = |frame: usize, reason| Keyframe { frame, t_ns: frames[frame].t_ns, reason };
+    let at = |frame: usize, reason| Keyframe {
+        frame,
+        t_ns: frames[frame].t_ns,
+        reason,
+    };
 
     // Gripper state changes that hold.
     let open = |i: usize| frames[i].gripper_open >= cfg.gripper_threshold;
@@ -197,7 +210,10 @@ pub fn find_keyframes(frames: &[JointFrame], cfg: &KeyframeConfig) -> Keyframes 
     kf.sort_by_key(|k| k.frame);
     kf.dedup_by_key(|k| k.frame);
     kf.retain(|k| k.frame > origin || (k.frame == last && last == origin));
-    Keyframes { origin, keyframes: kf }
+    Keyframes {
+        origin,
+        keyframes: kf,
+    }
 }
 
 #[cfg(test)]
@@ -216,7 +232,12 @@ mod tests {
                 let t_ns = out.len() as i64 * DT;
                 let mut qd = [0.0; 6];
                 qd[0] = v;
-                out.push(JointFrame { t_ns, q: [q0, -1.0, 1.0, 0.0, 0.0, 0.0], qd: with_velocity.then_some(qd), gripper_open: g });
+                out.push(JointFrame {
+                    t_ns,
+                    q: [q0, -1.0, 1.0, 0.0, 0.0, 0.0],
+                    qd: with_velocity.then_some(qd),
+                    gripper_open: g,
+                });
             }
         }
         out
@@ -230,11 +251,27 @@ mod tests {
     fn rest_periods_give_one_keyframe_each_at_their_end_and_the_start_is_ignored() {
         for vel in [true, false] {
             // rest 50, move 60, rest 40, move 60, rest 30
-            let f = stream(&[(50, 0.0, 1.0), (60, 0.5, 1.0), (40, 0.0, 1.0), (60, -0.5, 1.0), (30, 0.0, 1.0)], vel);
+            let f = stream(
+                &[
+                    (50, 0.0, 1.0),
+                    (60, 0.5, 1.0),
+                    (40, 0.0, 1.0),
+                    (60, -0.5, 1.0),
+                    (30, 0.0, 1.0),
+                ],
+                vel,
+            );
             let k = find_keyframes(&f, &KeyframeConfig::default());
             let lag = 0;
             assert_eq!(k.origin, 49 + lag, "velocity field: {vel}");
-            assert_eq!(frames_of(&k), vec![(149 + lag, KeyframeReason::Rest), (239, KeyframeReason::Last)], "velocity field: {vel}");
+            assert_eq!(
+                frames_of(&k),
+                vec![
+                    (149 + lag, KeyframeReason::Rest),
+                    (239, KeyframeReason::Last)
+                ],
+                "velocity field: {vel}"
+            );
         }
     }
 
@@ -242,24 +279,55 @@ mod tests {
     fn jitter_does_not_split_a_rest_and_slowdowns_do_not_make_one() {
         // A rest with 4 frames of contact jitter inside; a motion with a 2-frame dip below threshold.
         let f = stream(
-            &[(20, 0.0, 1.0), (50, 0.5, 1.0), (20, 0.0, 1.0), (4, 0.05, 1.0), (20, 0.0, 1.0), (30, 0.5, 1.0), (2, 0.01, 1.0), (30, 0.5, 1.0), (20, 0.0, 1.0)],
+            &[
+                (20, 0.0, 1.0),
+                (50, 0.5, 1.0),
+                (20, 0.0, 1.0),
+                (4, 0.05, 1.0),
+                (20, 0.0, 1.0),
+                (30, 0.5, 1.0),
+                (2, 0.01, 1.0),
+                (30, 0.5, 1.0),
+                (20, 0.0, 1.0),
+            ],
             true,
         );
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(k.origin, 19);
         // One keyframe for the jittery rest (its last frame: 20+50+20+4+20-1 = 113), none at the dip.
-        assert_eq!(frames_of(&k), vec![(113, KeyframeReason::Rest), (f.len() - 1, KeyframeReason::Last)]);
+        assert_eq!(
+            frames_of(&k),
+            vec![
+                (113, KeyframeReason::Rest),
+                (f.len() - 1, KeyframeReason::Last)
+            ]
+        );
     }
 
     #[test]
     fn gripper_change_while_moving_is_a_keyframe_at_rest_it_is_covered() {
         // Move with the gripper closing mid-motion at frame 20+30 = 50; later a close at rest.
-        let f = stream(&[(20, 0.0, 1.0), (30, 0.5, 1.0), (30, 0.5, 0.2), (40, 0.0, 0.2), (20, 0.0, 0.9), (40, 0.5, 0.9), (20, 0.0, 0.9)], true);
+        let f = stream(
+            &[
+                (20, 0.0, 1.0),
+                (30, 0.5, 1.0),
+                (30, 0.5, 0.2),
+                (40, 0.0, 0.2),
+                (20, 0.0, 0.9),
+                (40, 0.5, 0.9),
+                (20, 0.0, 0.9),
+            ],
+            true,
+        );
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(k.origin, 19);
         assert_eq!(
             frames_of(&k),
-            vec![(50, KeyframeReason::Gripper), (139, KeyframeReason::Rest), (f.len() - 1, KeyframeReason::Last)]
+            vec![
+                (50, KeyframeReason::Gripper),
+                (139, KeyframeReason::Rest),
+                (f.len() - 1, KeyframeReason::Last)
+            ]
         );
     }
 
@@ -273,22 +341,42 @@ mod tests {
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(frames_of(&k), vec![(99, KeyframeReason::Last)]);
         // The gripper closes during the initial rest: origin 0 and that rest is a keyframe.
-        let f = stream(&[(10, 0.0, 1.0), (20, 0.0, 0.0), (60, 0.5, 0.0), (20, 0.0, 0.0)], true);
+        let f = stream(
+            &[
+                (10, 0.0, 1.0),
+                (20, 0.0, 0.0),
+                (60, 0.5, 0.0),
+                (20, 0.0, 0.0),
+            ],
+            true,
+        );
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(k.origin, 0);
-        assert_eq!(frames_of(&k), vec![(29, KeyframeReason::Rest), (109, KeyframeReason::Last)]);
+        assert_eq!(
+            frames_of(&k),
+            vec![(29, KeyframeReason::Rest), (109, KeyframeReason::Last)]
+        );
     }
 
     #[test]
     fn degenerate_streams() {
-        assert_eq!(find_keyframes(&[], &KeyframeConfig::default()), Keyframes::default());
+        assert_eq!(
+            find_keyframes(&[], &KeyframeConfig::default()),
+            Keyframes::default()
+        );
         let f = stream(&[(30, 0.0, 1.0)], true);
         let k = find_keyframes(&f, &KeyframeConfig::default());
-        assert_eq!((k.origin, frames_of(&k)), (0, vec![(29, KeyframeReason::Last)]));
+        assert_eq!(
+            (k.origin, frames_of(&k)),
+            (0, vec![(29, KeyframeReason::Last)])
+        );
         // A bag that ends while moving: the last frame is still a keyframe.
         let f = stream(&[(10, 0.0, 1.0), (40, 0.5, 1.0)], true);
         let k = find_keyframes(&f, &KeyframeConfig::default());
-        assert_eq!((k.origin, frames_of(&k)), (9, vec![(49, KeyframeReason::Last)]));
+        assert_eq!(
+            (k.origin, frames_of(&k)),
+            (9, vec![(49, KeyframeReason::Last)])
+        );
         // NaN velocity counts as motion, not rest.
         let mut f = stream(&[(20, 0.0, 1.0), (20, 0.0, 1.0)], true);
         for x in f.iter_mut().skip(20) {
