@@ -4,8 +4,8 @@
 //! Core modules (`cloud`, `pose`, `model`, `diffusion`, `policy`, `kinematics`, `node`) know
 //! nothing of ROS; `ros` converts messages to and from these plain types at the edge.
 
-pub mod bag;
 pub mod cloud;
+pub mod bag;
 pub mod diffusion;
 pub mod kinematics;
 pub mod model;

@@ -9,12 +9,9 @@ use clap::{Parser, Subcommand};
 
 use pdfactor::node::params::NodeParams;
 
+
 #[derive(Parser)]
-#[command(
-    name = "pdfactor",
-    version,
-    about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells"
-)]
+#[command(name = "pdfactor", version, about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -65,10 +62,7 @@ enum Command {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,rustdds=warn,ros2_client=warn".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,rustdds=warn,ros2_client=warn".into()))
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = run(Cli::parse()) {
@@ -80,13 +74,11 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Node { params } => {
-            let p = NodeParams::load(&params, "pdfactor")
-                .with_context(|| format!("loading {}", params.display()))?;
+            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
             let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
             let shutdown = Arc::new(AtomicBool::new(false));
             let flag = shutdown.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
-                .context("installing the SIGINT/SIGTERM handler")?;
+            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
             pdfactor::ros::node::run_node(p, policy, shutdown)?;
             Ok(())
         }
@@ -101,19 +93,9 @@ fn run(cli: Cli) -> Result<()> {
             print!("{report}");
             Ok(())
         }
-        Command::Extract {
-            bags,
-            params,
-            out,
-            samples_per_shard,
-        } => {
-            let p = NodeParams::load(&params, "pdfactor")
-                .with_context(|| format!("loading {}", params.display()))?;
-            let dir = if p.text_encoder_dir.is_empty() {
-                pdfactor::text::default_minilm_dir()
-            } else {
-                Some(PathBuf::from(&p.text_encoder_dir))
-            };
+        Command::Extract { bags, params, out, samples_per_shard } => {
+            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let dir = if p.text_encoder_dir.is_empty() { pdfactor::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
             let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
             let mut enc = pdfactor::text::MiniLmEncoder::load(&dir)?;
             let mut opts = pdfactor::train::dataset::ExtractOptions::from_params(&p);
@@ -138,6 +120,5 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn preset_config(name: &str) -> Result<pdfactor::model::ModelConfig> {
-    pdfactor::model::ModelConfig::by_name(name)
-        .ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
+    pdfactor::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
 }

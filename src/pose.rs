@@ -16,14 +16,7 @@ pub const ACTION_DIM: usize = 3 + ROT6D_DIM;
 
 /// Rotation matrix → 6D (first two columns).
 pub fn rot6d_from_matrix(r: &Matrix3<f64>) -> [f64; 6] {
-    [
-        r[(0, 0)],
-        r[(1, 0)],
-        r[(2, 0)],
-        r[(0, 1)],
-        r[(1, 1)],
-        r[(2, 1)],
-    ]
+    [r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]]
 }
 
 /// 6D → rotation matrix by Gram–Schmidt. Degenerate input (zero or parallel columns)
@@ -39,11 +32,7 @@ pub fn matrix_from_rot6d(v: &[f64; 6]) -> Matrix3<f64> {
         Some(c1) => c1,
         None => {
             // b parallel to a: pick any unit vector orthogonal to c0.
-            let helper = if c0.x.abs() < 0.9 {
-                Vector3::x()
-            } else {
-                Vector3::y()
-            };
+            let helper = if c0.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
             (helper - c0 * c0.dot(&helper)).normalize()
         }
     };
@@ -88,10 +77,7 @@ pub fn unit_quat_from_xyzw(q: &[f64; 4]) -> Option<UnitQuaternion<f64>> {
 /// Translation (metres) + quaternion xyzw → isometry.
 pub fn isometry(position: [f64; 3], q_xyzw: [f64; 4]) -> Option<Isometry3<f64>> {
     let rot = unit_quat_from_xyzw(&q_xyzw)?;
-    Some(Isometry3::from_parts(
-        Translation3::new(position[0], position[1], position[2]),
-        rot,
-    ))
+    Some(Isometry3::from_parts(Translation3::new(position[0], position[1], position[2]), rot))
 }
 
 /// Geodesic angle between two rotations, radians.
@@ -107,9 +93,7 @@ mod tests {
     fn rot6d_round_trip_random_rotations() {
         let mut seed = 12345u64;
         let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         };
         for _ in 0..200 {

@@ -19,6 +19,7 @@ pub mod datatype {
     pub const UINT32: u8 = 6;
     pub const FLOAT32: u8 = 7;
     pub const FLOAT64: u8 = 8;
+
 }
 
 /// One `sensor_msgs/PointField`.
@@ -54,30 +55,14 @@ pub enum CloudError {
     MissingField(&'static str),
     #[error("field '{name}' has unsupported datatype {datatype} (x/y/z need FLOAT32 or FLOAT64; rgb/rgba FLOAT32 or UINT32; r/g/b UINT8)")]
     UnsupportedDatatype { name: String, datatype: u8 },
-    #[error(
-        "field '{name}' (offset {offset}, {size} bytes) does not fit in point_step {point_step}"
-    )]
-    FieldOutsidePoint {
-        name: String,
-        offset: u32,
-        size: usize,
-        point_step: u32,
-    },
+    #[error("field '{name}' (offset {offset}, {size} bytes) does not fit in point_step {point_step}")]
+    FieldOutsidePoint { name: String, offset: u32, size: usize, point_step: u32 },
     #[error("point_step is 0")]
     ZeroPointStep,
     #[error("row_step {row_step} is smaller than width {width} x point_step {point_step}")]
-    RowStepTooSmall {
-        row_step: u32,
-        width: u32,
-        point_step: u32,
-    },
+    RowStepTooSmall { row_step: u32, width: u32, point_step: u32 },
     #[error("data holds {got} bytes but row_step {row_step} x height {height} needs {needed}")]
-    Truncated {
-        got: usize,
-        needed: u64,
-        row_step: u32,
-        height: u32,
-    },
+    Truncated { got: usize, needed: u64, row_step: u32, height: u32 },
     #[error("no finite point in the cloud ({total} points, all NaN/inf)")]
     NoFinitePoints { total: u64 },
 }
@@ -117,33 +102,22 @@ fn coord(fields: &[FieldDesc], name: &'static str, point_step: u32) -> Result<Sc
     match f.datatype {
         datatype::FLOAT32 => Ok(Scalar::F32(check_fits(f, 4, point_step)?)),
         datatype::FLOAT64 => Ok(Scalar::F64(check_fits(f, 8, point_step)?)),
-        dt => Err(CloudError::UnsupportedDatatype {
-            name: f.name.clone(),
-            datatype: dt,
-        }),
+        dt => Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: dt }),
     }
 }
 
 fn color(fields: &[FieldDesc], point_step: u32) -> Result<Color, CloudError> {
     if let Some(f) = find(fields, "rgb").or_else(|| find(fields, "rgba")) {
         return match f.datatype {
-            datatype::FLOAT32 | datatype::UINT32 => {
-                Ok(Color::Packed(check_fits(f, 4, point_step)?))
-            }
-            dt => Err(CloudError::UnsupportedDatatype {
-                name: f.name.clone(),
-                datatype: dt,
-            }),
+            datatype::FLOAT32 | datatype::UINT32 => Ok(Color::Packed(check_fits(f, 4, point_step)?)),
+            dt => Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: dt }),
         };
     }
     match (find(fields, "r"), find(fields, "g"), find(fields, "b")) {
         (Some(r), Some(g), Some(b)) => {
             for f in [r, g, b] {
                 if f.datatype != datatype::UINT8 {
-                    return Err(CloudError::UnsupportedDatatype {
-                        name: f.name.clone(),
-                        datatype: f.datatype,
-                    });
+                    return Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: f.datatype });
                 }
             }
             Ok(Color::Separate(
@@ -188,21 +162,12 @@ fn canonical_frame(frame: &str) -> &str {
 }
 
 /// Decodes and validates a cloud that must be expressed in `expected_frame`.
-pub fn decode_point_cloud(
-    raw: &RawCloud<'_>,
-    expected_frame: &str,
-) -> Result<PointCloud, CloudError> {
+pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<PointCloud, CloudError> {
     if canonical_frame(raw.frame_id) != canonical_frame(expected_frame) {
-        return Err(CloudError::WrongFrame {
-            got: raw.frame_id.to_string(),
-            expected: expected_frame.to_string(),
-        });
+        return Err(CloudError::WrongFrame { got: raw.frame_id.to_string(), expected: expected_frame.to_string() });
     }
     if raw.width == 0 || raw.height == 0 {
-        return Err(CloudError::Empty {
-            width: raw.width,
-            height: raw.height,
-        });
+        return Err(CloudError::Empty { width: raw.width, height: raw.height });
     }
     if raw.point_step == 0 {
         return Err(CloudError::ZeroPointStep);
@@ -214,22 +179,13 @@ pub fn decode_point_cloud(
 
     let min_row = raw.width as u64 * raw.point_step as u64;
     if (raw.row_step as u64) < min_row {
-        return Err(CloudError::RowStepTooSmall {
-            row_step: raw.row_step,
-            width: raw.width,
-            point_step: raw.point_step,
-        });
+        return Err(CloudError::RowStepTooSmall { row_step: raw.row_step, width: raw.width, point_step: raw.point_step });
     }
     // The last row only needs width*point_step bytes, but REP/rclpy always send row_step*height:
     // demanding the full size catches truncation early and precisely.
     let needed = raw.row_step as u64 * raw.height as u64;
     if (raw.data.len() as u64) < needed {
-        return Err(CloudError::Truncated {
-            got: raw.data.len(),
-            needed,
-            row_step: raw.row_step,
-            height: raw.height,
-        });
+        return Err(CloudError::Truncated { got: raw.data.len(), needed, row_step: raw.row_step, height: raw.height });
     }
 
     let (w, h) = (raw.width as usize, raw.height as usize);
@@ -239,20 +195,12 @@ pub fn decode_point_cloud(
     let total = w * h;
     let mut xyz = Vec::with_capacity(total);
     let mut rgb = Vec::with_capacity(total);
-    let mut pixel = if organized {
-        Vec::with_capacity(total)
-    } else {
-        Vec::new()
-    };
+    let mut pixel = if organized { Vec::with_capacity(total) } else { Vec::new() };
 
     for row in 0..h {
         let row_bytes = &raw.data[row * rs..row * rs + w * ps];
         for (colidx, p) in row_bytes.chunks_exact(ps).enumerate() {
-            let (px, py, pz) = (
-                read_scalar(p, x, big),
-                read_scalar(p, y, big),
-                read_scalar(p, z, big),
-            );
+            let (px, py, pz) = (read_scalar(p, x, big), read_scalar(p, y, big), read_scalar(p, z, big));
             let (fx, fy, fz) = (px as f32, py as f32, pz as f32);
             // Cast first: a finite f64 beyond f32's range becomes inf and is dropped too.
             if !(fx.is_finite() && fy.is_finite() && fz.is_finite()) {
@@ -263,11 +211,7 @@ pub fn decode_point_cloud(
                 Color::None => [0, 0, 0],
                 Color::Packed(off) => {
                     let v = read_u32(p, off, big);
-                    [
-                        ((v >> 16) & 0xff) as u8,
-                        ((v >> 8) & 0xff) as u8,
-                        (v & 0xff) as u8,
-                    ]
+                    [((v >> 16) & 0xff) as u8, ((v >> 8) & 0xff) as u8, (v & 0xff) as u8]
                 }
                 Color::Separate(r, g, b) => [p[r], p[g], p[b]],
             });
@@ -277,18 +221,12 @@ pub fn decode_point_cloud(
         }
     }
     if xyz.is_empty() {
-        return Err(CloudError::NoFinitePoints {
-            total: total as u64,
-        });
+        return Err(CloudError::NoFinitePoints { total: total as u64 });
     }
     Ok(PointCloud {
         xyz,
         rgb,
-        grid: organized.then(|| Grid {
-            height: h,
-            width: w,
-            pixel,
-        }),
+        grid: organized.then(|| Grid { height: h, width: w, pixel }),
         frame_id: canonical_frame(raw.frame_id).to_string(),
         stamp_ns: raw.stamp_ns,
     })

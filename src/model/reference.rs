@@ -24,46 +24,28 @@ fn python_with_numpy() -> Option<PathBuf> {
     candidates.push(root.join(".venv/bin/python"));
     candidates.push("python3".into());
     candidates.into_iter().find(|py| {
-        Command::new(py)
-            .args(["-c", "import numpy"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
+        Command::new(py).args(["-c", "import numpy"]).output().map(|o| o.status.success()).unwrap_or(false)
     })
 }
 
 fn write_st(path: &Path, tensors: &[(&str, Vec<usize>, Vec<f32>)], meta: HashMap<String, String>) {
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect())
-        .collect();
+    let bytes: Vec<Vec<u8>> = tensors.iter().map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect()).collect();
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
         .zip(&bytes)
-        .map(|((n, s, _), b)| {
-            (
-                n.to_string(),
-                TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
-            )
-        })
+        .map(|((n, s, _), b)| (n.to_string(), TensorView::new(Dtype::F32, s.clone(), b).unwrap()))
         .collect();
     std::fs::write(path, safetensors::serialize(views, Some(meta)).unwrap()).unwrap();
 }
 
 fn read_f32(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
     let t = st.tensor(name).unwrap();
-    t.data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
+    t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
 }
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 fn check(organized: bool, python: &Path) {
@@ -88,47 +70,20 @@ fn check(organized: bool, python: &Path) {
 
     let mut rng = ChaCha8Rng::seed_from_u64(if organized { 1 } else { 2 });
     let (gh, gw) = (9, 13);
-    let pixels: Vec<u32> = (0..(gh * gw) as u32)
-        .filter(|_| rng.random_bool(0.6))
-        .collect();
+    let pixels: Vec<u32> = (0..(gh * gw) as u32).filter(|_| rng.random_bool(0.6)).collect();
     let n = pixels.len();
-    let xyz: Vec<[f32; 3]> = (0..n)
-        .map(|_| {
-            [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            ]
-        })
-        .collect();
-    let rgb: Vec<[u8; 3]> = (0..n)
-        .map(|_| [rng.random(), rng.random(), rng.random()])
-        .collect();
+    let xyz: Vec<[f32; 3]> = (0..n).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
+    let rgb: Vec<[u8; 3]> = (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
     let n_lang = 8; // more than max_lang_tokens: truncated to 6
-    let lang: Vec<f32> = (0..n_lang * cfg.lang_dim)
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
+    let lang: Vec<f32> = (0..n_lang * cfg.lang_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
     let proprio: [f32; 10] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
     let k = 5;
-    let mut x_t: Vec<f32> = (0..k * ACTION_DIM)
-        .map(|_| rng.random_range(-1.2..1.2))
-        .collect();
+    let mut x_t: Vec<f32> = (0..k * ACTION_DIM).map(|_| rng.random_range(-1.2..1.2)).collect();
     x_t[0] = 1.7; // outside the box: border padding
     let t = 37usize;
 
-    let grid = Grid {
-        height: gh,
-        width: gw,
-        pixel: pixels.clone(),
-    };
-    let input = EncoderInput {
-        xyz_norm: &xyz,
-        rgb: &rgb,
-        grid: organized.then_some(&grid),
-        lang: &lang,
-        n_lang,
-        proprio,
-    };
+    let grid = Grid { height: gh, width: gw, pixel: pixels.clone() };
+    let input = EncoderInput { xyz_norm: &xyz, rgb: &rgb, grid: organized.then_some(&grid), lang: &lang, n_lang, proprio };
     let mut ws = EncoderWorkspace::new(&cfg);
     let mut field = Field::new(&cfg);
     model.encode(&input, &mut ws, &mut field).unwrap();
@@ -141,16 +96,8 @@ fn check(organized: bool, python: &Path) {
 
     let ipath = dir.path().join("in.safetensors");
     let mut tensors = vec![
-        (
-            "xyz_norm",
-            vec![n, 3],
-            xyz.iter().flatten().copied().collect::<Vec<f32>>(),
-        ),
-        (
-            "rgb",
-            vec![n, 3],
-            rgb.iter().flatten().map(|&v| v as f32).collect(),
-        ),
+        ("xyz_norm", vec![n, 3], xyz.iter().flatten().copied().collect::<Vec<f32>>()),
+        ("rgb", vec![n, 3], rgb.iter().flatten().map(|&v| v as f32).collect()),
         ("lang", vec![n_lang, cfg.lang_dim], lang.clone()),
         ("proprio", vec![10], proprio.to_vec()),
         ("x_t", vec![k, ACTION_DIM], x_t.clone()),
@@ -166,34 +113,17 @@ fn check(organized: bool, python: &Path) {
     write_st(&ipath, &tensors, meta);
     let opath = dir.path().join("out.safetensors");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/reference/numpy_forward.py");
-    let out = Command::new(python)
-        .arg(&script)
-        .arg(&wpath)
-        .arg(&ipath)
-        .arg(&opath)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "reference failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = Command::new(python).arg(&script).arg(&wpath).arg(&ipath).arg(&opath).output().unwrap();
+    assert!(out.status.success(), "reference failed: {}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(&opath).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     for (k, name) in ["field_hw", "field_dh", "field_wd"].iter().enumerate() {
         let d = max_abs_diff(&field.planes[k], &read_f32(&st, name));
         assert!(d < 1e-4, "organized={organized} {name}: max abs diff {d}");
     }
-    for (name, got) in [
-        ("eps", &eps),
-        ("open_logit", &open),
-        ("collision_logit", &coll),
-    ] {
+    for (name, got) in [("eps", &eps), ("open_logit", &open), ("collision_logit", &coll)] {
         let d = max_abs_diff(got, &read_f32(&st, name));
-        eprintln!(
-            "organized={organized} {name}: max abs diff {d:.2e} (max |value| {:.2})",
-            got.iter().fold(0f32, |a, v| a.max(v.abs()))
-        );
+        eprintln!("organized={organized} {name}: max abs diff {d:.2e} (max |value| {:.2})", got.iter().fold(0f32, |a, v| a.max(v.abs())));
         assert!(d < 1e-4, "organized={organized} {name}: max abs diff {d}");
     }
 }

@@ -36,10 +36,7 @@ fn resolve(path: &str, params_file: &Path) -> PathBuf {
     if p.is_absolute() || p.exists() {
         return p;
     }
-    let base = params_file
-        .parent()
-        .and_then(Path::parent)
-        .unwrap_or(Path::new("."));
+    let base = params_file.parent().and_then(Path::parent).unwrap_or(Path::new("."));
     let alt = base.join(&p);
     if alt.exists() {
         alt
@@ -48,19 +45,12 @@ fn resolve(path: &str, params_file: &Path) -> PathBuf {
     }
 }
 
-pub fn build_policy(
-    params: &NodeParams,
-    params_file: &Path,
-) -> Result<Box<dyn Policy>, BuildPolicyError> {
+pub fn build_policy(params: &NodeParams, params_file: &Path) -> Result<Box<dyn Policy>, BuildPolicyError> {
     let bounds = params.scene_bounds().map_err(BuildPolicyError::Model)?;
     let mut cfg = PolicyConfig::new(bounds);
     cfg.candidates = params.policy_candidates as usize;
     cfg.seed = params.policy_seed as u64;
-    cfg.sampler = SamplerConfig {
-        steps: params.policy_steps as usize,
-        eta: params.policy_eta as f32,
-        ..SamplerConfig::default()
-    };
+    cfg.sampler = SamplerConfig { steps: params.policy_steps as usize, eta: params.policy_eta as f32, ..SamplerConfig::default() };
 
     // Check the weights before loading the (larger) text encoder, so a wrong path fails fast.
     let weights = if params.policy_weights.is_empty() {
@@ -68,9 +58,7 @@ pub fn build_policy(
     } else {
         let w = resolve(&params.policy_weights, params_file);
         if !w.is_file() {
-            return Err(BuildPolicyError::WeightsMissing {
-                path: w.display().to_string(),
-            });
+            return Err(BuildPolicyError::WeightsMissing { path: w.display().to_string() });
         }
         Some(w)
     };
@@ -80,21 +68,14 @@ pub fn build_policy(
     } else {
         resolve(&params.text_encoder_dir, params_file)
     };
-    let encoder =
-        MiniLmEncoder::load(&text_dir).map_err(|e| BuildPolicyError::TextEncoder(e.to_string()))?;
+    let encoder = MiniLmEncoder::load(&text_dir).map_err(|e| BuildPolicyError::TextEncoder(e.to_string()))?;
 
     let policy = match weights {
-        Some(w) => PdfactorPolicy::from_weights_file(&w, Box::new(encoder), cfg).map_err(|e| {
-            BuildPolicyError::Weights {
-                path: w.display().to_string(),
-                reason: e.to_string(),
-            }
-        })?,
+        Some(w) => PdfactorPolicy::from_weights_file(&w, Box::new(encoder), cfg)
+            .map_err(|e| BuildPolicyError::Weights { path: w.display().to_string(), reason: e.to_string() })?,
         None => {
-            let model_cfg = ModelConfig::by_name(&params.policy_preset)
-                .ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
-            PdfactorPolicy::random(model_cfg, params.policy_seed as u64, Box::new(encoder), cfg)
-                .map_err(|e| BuildPolicyError::Model(e.to_string()))?
+            let model_cfg = ModelConfig::by_name(&params.policy_preset).ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
+            PdfactorPolicy::random(model_cfg, params.policy_seed as u64, Box::new(encoder), cfg).map_err(|e| BuildPolicyError::Model(e.to_string()))?
         }
     };
     Ok(Box::new(policy))

@@ -29,10 +29,7 @@ pub struct Snapshot {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision {
     /// Run the policy on the latest cloud (`cloud_stamp_ns`).
-    Infer {
-        cloud_stamp_ns: i64,
-        triggered: bool,
-    },
+    Infer { cloud_stamp_ns: i64, triggered: bool },
     /// No episode is active.
     Idle(String),
     /// An episode is active but some condition is not met.
@@ -62,12 +59,7 @@ pub struct EpisodeMachine {
 }
 
 impl EpisodeMachine {
-    pub fn new(
-        auto_trigger: bool,
-        max_keyframes: u32,
-        cloud_timeout_s: f64,
-        joints_timeout_s: f64,
-    ) -> Self {
+    pub fn new(auto_trigger: bool, max_keyframes: u32, cloud_timeout_s: f64, joints_timeout_s: f64) -> Self {
         Self {
             auto_trigger,
             max_keyframes,
@@ -97,20 +89,14 @@ impl EpisodeMachine {
                     self.idle_reason.clone()
                 }
                 None => {
-                    self.idle_reason =
-                        "empty instruction received; waiting for an instruction".into();
+                    self.idle_reason = "empty instruction received; waiting for an instruction".into();
                     self.idle_reason.clone()
                 }
             };
         }
         let id = self.next_id;
         self.next_id += 1;
-        self.episode = Some(Episode {
-            id,
-            instruction: text.to_string(),
-            keyframes: 0,
-            started_s: now_s,
-        });
+        self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
         format!("episode {id} started: '{text}'")
     }
 
@@ -125,10 +111,7 @@ impl EpisodeMachine {
             return Decision::Idle(self.idle_reason.clone());
         };
         if self.max_keyframes > 0 && ep.keyframes >= self.max_keyframes {
-            let msg = format!(
-                "episode {} ended after max_keyframes = {}",
-                ep.id, self.max_keyframes
-            );
+            let msg = format!("episode {} ended after max_keyframes = {}", ep.id, self.max_keyframes);
             self.episode = None;
             self.idle_reason = msg.clone();
             return Decision::Idle(msg);
@@ -138,15 +121,10 @@ impl EpisodeMachine {
         };
         let cloud_age = s.now_s - cloud_rx;
         if cloud_age > self.cloud_timeout_s {
-            return Decision::Wait(format!(
-                "latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)",
-                self.cloud_timeout_s
-            ));
+            return Decision::Wait(format!("latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)", self.cloud_timeout_s));
         }
         if cloud_rx < ep.started_s {
-            return Decision::Wait(
-                "waiting for a point cloud received after the instruction".into(),
-            );
+            return Decision::Wait("waiting for a point cloud received after the instruction".into());
         }
         if let Some(problem) = &s.joints_problem {
             return Decision::Wait(format!("joint states unusable: {problem}"));
@@ -156,36 +134,22 @@ impl EpisodeMachine {
         };
         let js_age = s.now_s - js_rx;
         if js_age > self.joints_timeout_s {
-            return Decision::Wait(format!(
-                "joint states are stale: {js_age:.2} s old (limit {:.2} s)",
-                self.joints_timeout_s
-            ));
+            return Decision::Wait(format!("joint states are stale: {js_age:.2} s old (limit {:.2} s)", self.joints_timeout_s));
         }
         if self.trigger_pending {
-            return Decision::Infer {
-                cloud_stamp_ns: cloud_ns,
-                triggered: true,
-            };
+            return Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: true };
         }
         if !self.auto_trigger {
-            return Decision::Wait(
-                "automatic triggering is off; waiting for the trigger topic".into(),
-            );
+            return Decision::Wait("automatic triggering is off; waiting for the trigger topic".into());
         }
-        if self
-            .last_consumed_cloud_ns
-            .is_some_and(|last| cloud_ns <= last)
-        {
+        if self.last_consumed_cloud_ns.is_some_and(|last| cloud_ns <= last) {
             return Decision::Wait("waiting for a point cloud newer than the last one used".into());
         }
         if !s.at_rest {
             return Decision::Wait("waiting for the arm to come to rest".into());
         }
         match s.settled_from_ns {
-            Some(from) if cloud_ns >= from => Decision::Infer {
-                cloud_stamp_ns: cloud_ns,
-                triggered: false,
-            },
+            Some(from) if cloud_ns >= from => Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false },
             _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
         }
     }
@@ -193,10 +157,7 @@ impl EpisodeMachine {
     /// Records the outcome of an inference on the cloud stamped `cloud_stamp_ns`. A rejected
     /// cloud (undecodable, unsafe action) is consumed too, so it is not retried forever.
     pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: bool) {
-        self.last_consumed_cloud_ns = Some(
-            self.last_consumed_cloud_ns
-                .map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)),
-        );
+        self.last_consumed_cloud_ns = Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
         self.trigger_pending = false;
         if published {
             if let Some(ep) = self.episode.as_mut() {
@@ -216,14 +177,7 @@ mod tests {
     use super::*;
 
     fn ready(now: f64, cloud_ns: i64) -> Snapshot {
-        Snapshot {
-            now_s: now,
-            cloud: Some((cloud_ns, now - 0.1)),
-            joints_received_s: Some(now - 0.01),
-            joints_problem: None,
-            at_rest: true,
-            settled_from_ns: Some(0),
-        }
+        Snapshot { now_s: now, cloud: Some((cloud_ns, now - 0.1)), joints_received_s: Some(now - 0.01), joints_problem: None, at_rest: true, settled_from_ns: Some(0) }
     }
 
     #[test]
@@ -231,22 +185,10 @@ mod tests {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         assert!(matches!(m.decide(&ready(10.0, 5)), Decision::Idle(_)));
         m.on_instruction("pick up the red block", 0.0);
-        assert_eq!(
-            m.decide(&ready(10.0, 5)),
-            Decision::Infer {
-                cloud_stamp_ns: 5,
-                triggered: false
-            }
-        );
+        assert_eq!(m.decide(&ready(10.0, 5)), Decision::Infer { cloud_stamp_ns: 5, triggered: false });
         m.on_outcome(5, true);
         assert!(matches!(m.decide(&ready(10.1, 5)), Decision::Wait(r) if r.contains("newer")));
-        assert!(matches!(
-            m.decide(&ready(10.2, 6)),
-            Decision::Infer {
-                cloud_stamp_ns: 6,
-                ..
-            }
-        ));
+        assert!(matches!(m.decide(&ready(10.2, 6)), Decision::Infer { cloud_stamp_ns: 6, .. }));
         assert_eq!(m.episode().unwrap().keyframes, 1);
     }
 
@@ -254,23 +196,11 @@ mod tests {
     fn waits_for_rest_and_for_a_cloud_taken_after_settling() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.on_instruction("press the button", 0.0);
-        let moving = Snapshot {
-            at_rest: false,
-            settled_from_ns: None,
-            ..ready(1.0, 100)
-        };
+        let moving = Snapshot { at_rest: false, settled_from_ns: None, ..ready(1.0, 100) };
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("rest")));
-        let early = Snapshot {
-            settled_from_ns: Some(200),
-            ..ready(1.0, 100)
-        };
-        assert!(
-            matches!(m.decide(&early), Decision::Wait(r) if r.contains("before the arm settled"))
-        );
-        let ok = Snapshot {
-            settled_from_ns: Some(200),
-            ..ready(1.0, 250)
-        };
+        let early = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 100) };
+        assert!(matches!(m.decide(&early), Decision::Wait(r) if r.contains("before the arm settled")));
+        let ok = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 250) };
         assert!(matches!(m.decide(&ok), Decision::Infer { .. }));
     }
 
@@ -278,25 +208,11 @@ mod tests {
     fn stale_inputs_are_not_used() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.on_instruction("open the drawer", 0.0);
-        let stale_cloud = Snapshot {
-            cloud: Some((5, 0.0)),
-            ..ready(3.0, 5)
-        };
-        assert!(
-            matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud"))
-        );
-        let stale_js = Snapshot {
-            joints_received_s: Some(1.0),
-            ..ready(3.0, 5)
-        };
-        assert!(
-            matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale"))
-        );
-        let bad_js = Snapshot {
-            joints_received_s: None,
-            joints_problem: Some("lacks wrist_3_joint".into()),
-            ..ready(3.0, 5)
-        };
+        let stale_cloud = Snapshot { cloud: Some((5, 0.0)), ..ready(3.0, 5) };
+        assert!(matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud")));
+        let stale_js = Snapshot { joints_received_s: Some(1.0), ..ready(3.0, 5) };
+        assert!(matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale")));
+        let bad_js = Snapshot { joints_received_s: None, joints_problem: Some("lacks wrist_3_joint".into()), ..ready(3.0, 5) };
         assert!(matches!(m.decide(&bad_js), Decision::Wait(r) if r.contains("wrist_3_joint")));
     }
 
@@ -306,58 +222,33 @@ mod tests {
         m.on_instruction("stack the blocks", 0.0);
         m.on_outcome(1, true);
         m.on_outcome(2, true);
-        assert!(
-            matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes"))
-        );
+        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes")));
         assert!(m.episode().is_none());
         m.on_instruction("stack the blocks again", 0.0);
         assert_eq!(m.episode().unwrap().id, 2);
         assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Infer { .. }));
         m.on_instruction("   ", 0.0);
-        assert!(
-            matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction"))
-        );
+        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction")));
     }
 
     #[test]
     fn clouds_received_before_the_instruction_do_not_answer_it() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.on_instruction("pick", 10.0);
-        let old = Snapshot {
-            cloud: Some((5, 9.95)),
-            ..ready(10.0, 5)
-        };
+        let old = Snapshot { cloud: Some((5, 9.95)), ..ready(10.0, 5) };
         assert!(matches!(m.decide(&old), Decision::Wait(r) if r.contains("after the instruction")));
-        let fresh = Snapshot {
-            cloud: Some((6, 10.05)),
-            ..ready(10.1, 6)
-        };
-        assert!(matches!(
-            m.decide(&fresh),
-            Decision::Infer {
-                cloud_stamp_ns: 6,
-                ..
-            }
-        ));
+        let fresh = Snapshot { cloud: Some((6, 10.05)), ..ready(10.1, 6) };
+        assert!(matches!(m.decide(&fresh), Decision::Infer { cloud_stamp_ns: 6, .. }));
     }
 
     #[test]
     fn trigger_infers_while_moving_and_manual_mode_waits_for_it() {
         let mut m = EpisodeMachine::new(false, 0, 2.0, 0.5);
         m.on_instruction("pick", 0.0);
-        let moving = Snapshot {
-            at_rest: false,
-            ..ready(1.0, 7)
-        };
+        let moving = Snapshot { at_rest: false, ..ready(1.0, 7) };
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("trigger")));
         m.on_trigger();
-        assert_eq!(
-            m.decide(&moving),
-            Decision::Infer {
-                cloud_stamp_ns: 7,
-                triggered: true
-            }
-        );
+        assert_eq!(m.decide(&moving), Decision::Infer { cloud_stamp_ns: 7, triggered: true });
         m.on_outcome(7, false);
         assert!(matches!(m.decide(&moving), Decision::Wait(_)));
     }

@@ -33,22 +33,12 @@ pub enum ParamError {
     Io { path: String, reason: String },
     #[error("parameters file {path} is not valid YAML: {reason}")]
     Yaml { path: String, reason: String },
-    #[error(
-        "parameters file {path}: no '{node}: ros__parameters:' mapping (top-level keys: {found:?})"
-    )]
-    NoNodeSection {
-        path: String,
-        node: String,
-        found: Vec<String>,
-    },
+    #[error("parameters file {path}: no '{node}: ros__parameters:' mapping (top-level keys: {found:?})")]
+    NoNodeSection { path: String, node: String, found: Vec<String> },
     #[error("unknown parameter '{0}' (see `pdfactor params` for the list)")]
     Unknown(String),
     #[error("parameter '{key}' must be {expected}, got {got}")]
-    Type {
-        key: String,
-        expected: &'static str,
-        got: String,
-    },
+    Type { key: String, expected: &'static str, got: String },
     #[error("parameter '{key}': {reason}")]
     Invalid { key: String, reason: String },
 }
@@ -61,19 +51,13 @@ trait ParamType: Sized {
 
 fn type_err(key: &str, expected: &'static str, v: &Value) -> ParamError {
     let got = serde_norway::to_string(v).unwrap_or_else(|_| format!("{v:?}"));
-    ParamError::Type {
-        key: key.to_string(),
-        expected,
-        got: got.trim().to_string(),
-    }
+    ParamError::Type { key: key.to_string(), expected, got: got.trim().to_string() }
 }
 
 impl ParamType for String {
     const TYPE: &'static str = "string";
     fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
-        v.as_str()
-            .map(str::to_string)
-            .ok_or_else(|| type_err(key, "a string", v))
+        v.as_str().map(str::to_string).ok_or_else(|| type_err(key, "a string", v))
     }
     fn to_param(&self) -> ParamValue {
         ParamValue::String(self.clone())
@@ -115,15 +99,8 @@ impl ParamType for f64 {
 impl ParamType for Vec<f64> {
     const TYPE: &'static str = "double[]";
     fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
-        let seq = v
-            .as_sequence()
-            .ok_or_else(|| type_err(key, "a list of numbers", v))?;
-        seq.iter()
-            .map(|x| {
-                x.as_f64()
-                    .ok_or_else(|| type_err(key, "a list of numbers", v))
-            })
-            .collect()
+        let seq = v.as_sequence().ok_or_else(|| type_err(key, "a list of numbers", v))?;
+        seq.iter().map(|x| x.as_f64().ok_or_else(|| type_err(key, "a list of numbers", v))).collect()
     }
     fn to_param(&self) -> ParamValue {
         ParamValue::DoubleArray(self.clone())
@@ -203,34 +180,19 @@ impl NodeParams {
     /// Loads `node_name: ros__parameters:` from a ROS 2 parameters YAML file. Keys absent from
     /// the file keep their defaults; `/**` sections (all nodes) apply first.
     pub fn load(path: &Path, node_name: &str) -> Result<Self, ParamError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
         Self::from_yaml_str(&text, node_name, &path.display().to_string())
     }
 
     pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
-        let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml {
-            path: path.to_string(),
-            reason: e.to_string(),
-        })?;
-        let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml {
-            path: path.to_string(),
-            reason: "top level is not a mapping".into(),
-        })?;
-        let wanted = [
-            String::from("/**"),
-            node_name.to_string(),
-            format!("/{node_name}"),
-        ];
+        let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml { path: path.to_string(), reason: e.to_string() })?;
+        let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml { path: path.to_string(), reason: "top level is not a mapping".into() })?;
+        let wanted = [String::from("/**"), node_name.to_string(), format!("/{node_name}")];
         let mut params = NodeParams::default();
         let mut found_any = false;
         for name in &wanted {
             if let Some(section) = top.get(Value::String(name.clone())) {
-                let Some(rp) = section.get("ros__parameters") else {
-                    continue;
-                };
+                let Some(rp) = section.get("ros__parameters") else { continue };
                 found_any = true;
                 let mut flat = Vec::new();
                 flatten("", rp, &mut flat)?;
@@ -240,15 +202,8 @@ impl NodeParams {
             }
         }
         if !found_any {
-            let found = top
-                .keys()
-                .map(|k| k.as_str().unwrap_or("?").to_string())
-                .collect();
-            return Err(ParamError::NoNodeSection {
-                path: path.to_string(),
-                node: node_name.to_string(),
-                found,
-            });
+            let found = top.keys().map(|k| k.as_str().unwrap_or("?").to_string()).collect();
+            return Err(ParamError::NoNodeSection { path: path.to_string(), node: node_name.to_string(), found });
         }
         params.validate()?;
         Ok(params)
@@ -256,23 +211,12 @@ impl NodeParams {
 
     /// Checks ranges and cross-parameter rules.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let inv = |key: &str, reason: String| {
-            Err(ParamError::Invalid {
-                key: key.to_string(),
-                reason,
-            })
-        };
+        let inv = |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });
         if self.scene_min.len() != 3 {
-            return inv(
-                "scene.min",
-                format!("needs 3 numbers, got {}", self.scene_min.len()),
-            );
+            return inv("scene.min", format!("needs 3 numbers, got {}", self.scene_min.len()));
         }
         if self.scene_max.len() != 3 {
-            return inv(
-                "scene.max",
-                format!("needs 3 numbers, got {}", self.scene_max.len()),
-            );
+            return inv("scene.max", format!("needs 3 numbers, got {}", self.scene_max.len()));
         }
         if let Err(e) = self.scene_bounds() {
             return inv("scene.min", e);
@@ -291,45 +235,25 @@ impl NodeParams {
             }
         }
         if !(self.settle_time_s.is_finite() && self.settle_time_s >= 0.0) {
-            return inv(
-                "trigger.settle_time_s",
-                format!("must be >= 0, got {}", self.settle_time_s),
-            );
+            return inv("trigger.settle_time_s", format!("must be >= 0, got {}", self.settle_time_s));
         }
         if self.max_keyframes < 0 {
-            return inv(
-                "trigger.max_keyframes",
-                format!("must be >= 0, got {}", self.max_keyframes),
-            );
+            return inv("trigger.max_keyframes", format!("must be >= 0, got {}", self.max_keyframes));
         }
         if !(1..=1024).contains(&self.policy_candidates) {
-            return inv(
-                "policy.candidates",
-                format!("must be in 1..=1024, got {}", self.policy_candidates),
-            );
+            return inv("policy.candidates", format!("must be in 1..=1024, got {}", self.policy_candidates));
         }
         if !(1..=1000).contains(&self.policy_steps) {
-            return inv(
-                "policy.steps",
-                format!("must be in 1..=1000, got {}", self.policy_steps),
-            );
+            return inv("policy.steps", format!("must be in 1..=1000, got {}", self.policy_steps));
         }
         if !(0.0..=1.0).contains(&self.policy_eta) {
-            return inv(
-                "policy.eta",
-                format!("must be in [0, 1], got {}", self.policy_eta),
-            );
+            return inv("policy.eta", format!("must be in [0, 1], got {}", self.policy_eta));
         }
         if self.policy_weights.is_empty() && !self.policy_random_weights {
             return inv("policy.weights", "no weights file given; set policy.weights, or policy.random_weights: true for plumbing tests".into());
         }
-        if self.gripper_open_position == self.gripper_closed_position
-            && !self.gripper_joint.is_empty()
-        {
-            return inv(
-                "robot.gripper_closed_position",
-                "equals robot.gripper_open_position".into(),
-            );
+        if self.gripper_open_position == self.gripper_closed_position && !self.gripper_joint.is_empty() {
+            return inv("robot.gripper_closed_position", "equals robot.gripper_open_position".into());
         }
         Ok(())
     }
@@ -344,8 +268,7 @@ impl NodeParams {
 
     /// Gripper opening 0 (closed) ..= 1 (open) from the gripper joint position.
     pub fn gripper_opening(&self, position: f64) -> f32 {
-        let t = (position - self.gripper_closed_position)
-            / (self.gripper_open_position - self.gripper_closed_position);
+        let t = (position - self.gripper_closed_position) / (self.gripper_open_position - self.gripper_closed_position);
         t.clamp(0.0, 1.0) as f32
     }
 
@@ -368,22 +291,14 @@ impl NodeParams {
     }
 }
 
-fn flatten<'a>(
-    prefix: &str,
-    v: &'a Value,
-    out: &mut Vec<(String, &'a Value)>,
-) -> Result<(), ParamError> {
+fn flatten<'a>(prefix: &str, v: &'a Value, out: &mut Vec<(String, &'a Value)>) -> Result<(), ParamError> {
     match v {
         Value::Mapping(m) => {
             for (k, child) in m {
                 let Some(k) = k.as_str() else {
                     return Err(ParamError::Unknown(format!("{prefix}{k:?}")));
                 };
-                let key = if prefix.is_empty() {
-                    k.to_string()
-                } else {
-                    format!("{prefix}.{k}")
-                };
+                let key = if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
                 flatten(&key, child, out)?;
             }
             Ok(())
@@ -422,10 +337,7 @@ mod tests {
     fn ill_typed_key_is_named() {
         let y = OK.replace("candidates: 8", "candidates: many");
         let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
-        assert!(
-            matches!(&e, ParamError::Type { key, .. } if key == "policy.candidates"),
-            "{e}"
-        );
+        assert!(matches!(&e, ParamError::Type { key, .. } if key == "policy.candidates"), "{e}");
         let y = OK.replace("points: /cam/points", "points: 3");
         let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
         assert!(e.to_string().contains("topics.points"), "{e}");
@@ -433,8 +345,7 @@ mod tests {
 
     #[test]
     fn missing_section_and_invalid_values() {
-        let e = NodeParams::from_yaml_str("other:\n  ros__parameters: {}\n", "pdfactor", "t.yaml")
-            .unwrap_err();
+        let e = NodeParams::from_yaml_str("other:\n  ros__parameters: {}\n", "pdfactor", "t.yaml").unwrap_err();
         assert!(matches!(e, ParamError::NoNodeSection { .. }));
         let y = OK.replace("max: [1, 1, 1.5]", "max: [1, -2, 1.5]");
         assert!(NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").is_err());
@@ -453,10 +364,7 @@ mod tests {
 
     #[test]
     fn table_covers_every_value() {
-        assert_eq!(
-            NodeParams::TABLE.len(),
-            NodeParams::default().values().len()
-        );
+        assert_eq!(NodeParams::TABLE.len(), NodeParams::default().values().len());
         assert!(NodeParams::markdown_table().contains("`policy.weights`"));
     }
 }

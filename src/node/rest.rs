@@ -13,13 +13,7 @@ pub struct RestDetector {
 impl RestDetector {
     /// `threshold`: max joint speed (rad/s) that counts as still; `settle_s`: how long it must last.
     pub fn new(threshold: f64, settle_s: f64) -> Self {
-        Self {
-            threshold,
-            settle_ns: (settle_s * 1e9) as i64,
-            rest_since_ns: None,
-            last: None,
-            latest_stamp_ns: None,
-        }
+        Self { threshold, settle_ns: (settle_s * 1e9) as i64, rest_since_ns: None, last: None, latest_stamp_ns: None }
     }
 
     /// Feeds one joint sample (arm joints, plus the gripper joint when there is one: a closing
@@ -38,9 +32,7 @@ impl RestDetector {
             None => match &self.last {
                 Some((t0, q0)) if stamp_ns > *t0 && q0.len() == q.len() => {
                     let dt = (stamp_ns - *t0) as f64 * 1e-9;
-                    q.iter()
-                        .zip(q0.iter())
-                        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs() / dt))
+                    q.iter().zip(q0.iter()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs() / dt))
                 }
                 // First sample or same stamp: no evidence of motion yet.
                 _ => 0.0,

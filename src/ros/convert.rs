@@ -2,19 +2,14 @@
 
 use crate::cloud::{decode_point_cloud, CloudError, FieldDesc, PointCloud, RawCloud};
 
-use super::msgs::{Point, PointCloud2, Pose, Quaternion};
+use super::msgs::{PointCloud2, Pose, Quaternion, Point};
 
 /// Decodes a `sensor_msgs/PointCloud2` that must be in `base_frame`.
 pub fn cloud_from_msg(msg: &PointCloud2, base_frame: &str) -> Result<PointCloud, CloudError> {
     let fields: Vec<FieldDesc> = msg
         .fields
         .iter()
-        .map(|f| FieldDesc {
-            name: f.name.clone(),
-            offset: f.offset,
-            datatype: f.datatype,
-            count: f.count,
-        })
+        .map(|f| FieldDesc { name: f.name.clone(), offset: f.offset, datatype: f.datatype, count: f.count })
         .collect();
     let raw = RawCloud {
         frame_id: &msg.header.frame_id,
@@ -33,16 +28,7 @@ pub fn cloud_from_msg(msg: &PointCloud2, base_frame: &str) -> Result<PointCloud,
 /// Position (m) + quaternion xyzw → geometry_msgs/Pose.
 pub fn pose_msg(position: [f64; 3], q_xyzw: [f64; 4]) -> Pose {
     Pose {
-        position: Point {
-            x: position[0],
-            y: position[1],
-            z: position[2],
-        },
-        orientation: Quaternion {
-            x: q_xyzw[0],
-            y: q_xyzw[1],
-            z: q_xyzw[2],
-            w: q_xyzw[3],
-        },
+        position: Point { x: position[0], y: position[1], z: position[2] },
+        orientation: Quaternion { x: q_xyzw[0], y: q_xyzw[1], z: q_xyzw[2], w: q_xyzw[3] },
     }
 }

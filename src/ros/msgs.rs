@@ -18,10 +18,7 @@ pub struct Time {
 
 impl Time {
     pub fn from_nanos(ns: i64) -> Self {
-        Self {
-            sec: ns.div_euclid(1_000_000_000) as i32,
-            nanosec: ns.rem_euclid(1_000_000_000) as u32,
-        }
+        Self { sec: ns.div_euclid(1_000_000_000) as i32, nanosec: ns.rem_euclid(1_000_000_000) as u32 }
     }
     pub fn to_nanos(self) -> i64 {
         self.sec as i64 * 1_000_000_000 + self.nanosec as i64
@@ -91,12 +88,7 @@ pub struct Quaternion {
 
 impl Default for Quaternion {
     fn default() -> Self {
-        Self {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
+        Self { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
     }
 }
 
@@ -255,25 +247,7 @@ pub struct PolicyStatus {
 }
 
 ros_message!(
-    Time,
-    Duration,
-    Header,
-    StringMsg,
-    Empty,
-    ColorRGBA,
-    Point,
-    Vector3,
-    Quaternion,
-    Pose,
-    PoseStamped,
-    PointField,
-    PointCloud2,
-    JointState,
-    CompressedImage,
-    UvCoordinate,
-    MeshFile,
-    Marker,
-    MarkerArray,
-    KeyframeAction,
-    PolicyStatus,
+    Time, Duration, Header, StringMsg, Empty, ColorRGBA, Point, Vector3, Quaternion, Pose, PoseStamped,
+    PointField, PointCloud2, JointState, CompressedImage, UvCoordinate, MeshFile, Marker, MarkerArray,
+    KeyframeAction, PolicyStatus,
 );
