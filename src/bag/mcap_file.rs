@@ -26,10 +26,8 @@ impl Channels {
                 self.schemas.insert(header.id, header.name.clone());
             }
             Record::Channel(c) => {
-                self.channels.insert(
-                    c.id,
-                    (c.topic.clone(), c.schema_id, c.message_encoding.clone()),
-                );
+                self.channels
+                    .insert(c.id, (c.topic.clone(), c.schema_id, c.message_encoding.clone()));
             }
             _ => {}
         }
@@ -115,12 +113,7 @@ fn summary_channels(path: &Path) -> std::io::Result<Option<Channels>> {
 
 /// Reads the messages of the kept topics. Ok(bytes) or Err((bytes, fault)); messages before a
 /// fault are pushed.
-pub(super) fn read(
-    path: &Path,
-    file: usize,
-    keep: &dyn Fn(&str) -> bool,
-    out: &mut Vec<RawMessage>,
-) -> Result<u64, (u64, BagError)> {
+pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &mut Vec<RawMessage>) -> Result<u64, (u64, BagError)> {
     let mut ch = Channels::default();
     walk(path, file, &mut |t| keep(t), out, &mut ch)
 }
@@ -154,48 +147,38 @@ fn walk(
         }));
     }
     let mut pos = 8usize;
-    let mut push = |ch: &Channels,
-                    channel_id: u16,
-                    log_time: u64,
-                    data: &[u8],
-                    at: usize,
-                    out: &mut Vec<RawMessage>|
-     -> Result<(), BagError> {
-        let Some((topic, sid, _)) = ch.channels.get(&channel_id) else {
-            return Err(BagError::Corrupt {
-                path: path.to_path_buf(),
-                at: Location::Offset(at as u64),
-                what: "message",
-                reason: format!("unknown channel {channel_id}"),
-            });
+    let mut push =
+        |ch: &Channels, channel_id: u16, log_time: u64, data: &[u8], at: usize, out: &mut Vec<RawMessage>| -> Result<(), BagError> {
+            let Some((topic, sid, _)) = ch.channels.get(&channel_id) else {
+                return Err(BagError::Corrupt {
+                    path: path.to_path_buf(),
+                    at: Location::Offset(at as u64),
+                    what: "message",
+                    reason: format!("unknown channel {channel_id}"),
+                });
+            };
+            if keep(topic) {
+                out.push(RawMessage {
+                    topic: topic.clone(),
+                    ty: ch.type_of(*sid),
+                    log_time_ns: log_time as i64,
+                    data: data.to_vec(),
+                    file,
+                    at: Location::Offset(at as u64),
+                });
+            }
+            Ok(())
         };
-        if keep(topic) {
-            out.push(RawMessage {
-                topic: topic.clone(),
-                ty: ch.type_of(*sid),
-                log_time_ns: log_time as i64,
-                data: data.to_vec(),
-                file,
-                at: Location::Offset(at as u64),
-            });
-        }
-        Ok(())
-    };
     loop {
         if pos == buf.len() {
-            return Err(truncated(
-                pos,
-                "file ends before the data-end/footer record",
-            ));
+            return Err(truncated(pos, "file ends before the data-end/footer record"));
         }
         if pos + 9 > buf.len() {
             return Err(truncated(pos, "record header cut off"));
         }
         let op = buf[pos];
         let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default());
-        let end = (pos as u64 + 9)
-            .checked_add(n)
-            .filter(|&e| e <= buf.len() as u64);
+        let end = (pos as u64 + 9).checked_add(n).filter(|&e| e <= buf.len() as u64);
         let Some(end) = end else {
             return Err(truncated(
                 pos,
@@ -245,8 +228,7 @@ fn walk(
                     match r {
                         Record::Schema { .. } | Record::Channel(_) => ch.take(&r),
                         Record::Message { header, data } => {
-                            push(ch, header.channel_id, header.log_time, &data, pos, out)
-                                .map_err(fail)?;
+                            push(ch, header.channel_id, header.log_time, &data, pos, out).map_err(fail)?;
                         }
                         _ => {}
                     }

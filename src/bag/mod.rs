@@ -54,11 +54,7 @@ pub enum BagError {
     #[error("{path}: unsupported: {reason}")]
     Unsupported { path: PathBuf, reason: String },
     #[error("{path}: truncated at {at}: {reason}")]
-    Truncated {
-        path: PathBuf,
-        at: Location,
-        reason: String,
-    },
+    Truncated { path: PathBuf, at: Location, reason: String },
     #[error("{path}: corrupt {what} at {at}: {reason}")]
     Corrupt {
         path: PathBuf,
@@ -167,10 +163,7 @@ ros_type!(
 /// Strips the CDR encapsulation header and deserialises (little or big endian).
 pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
     if data.len() < 4 {
-        return Err(format!(
-            "payload of {} bytes has no encapsulation header",
-            data.len()
-        ));
+        return Err(format!("payload of {} bytes has no encapsulation header", data.len()));
     }
     let body = &data[4..];
     match (data[0], data[1]) {
@@ -180,9 +173,7 @@ pub fn decode_cdr<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
         (0, 0) | (0, 2) => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body)
             .map(|(v, _)| v)
             .map_err(|e| e.to_string()),
-        (a, b) => Err(format!(
-            "unsupported encapsulation {a:02x} {b:02x} (only plain CDR)"
-        )),
+        (a, b) => Err(format!("unsupported encapsulation {a:02x} {b:02x} (only plain CDR)")),
     }
 }
 
@@ -218,11 +209,7 @@ impl BagRead {
 impl RawMessage {
     /// Deserialises the payload as `T`, after checking that the topic carries `T::TYPE_NAME`.
     pub fn decode<T: RosType>(&self, bag: &Bag) -> Result<T, BagError> {
-        let path = bag
-            .files
-            .get(self.file)
-            .cloned()
-            .unwrap_or_else(|| bag.path.clone());
+        let path = bag.files.get(self.file).cloned().unwrap_or_else(|| bag.path.clone());
         if self.ty != T::TYPE_NAME {
             return Err(BagError::WrongType {
                 path,
@@ -266,10 +253,7 @@ impl Bag {
                 return Err(io("no metadata.yaml and no .mcap or .db3 file".into()));
             };
             let storage = Storage::from_extension(first)?;
-            if files
-                .iter()
-                .any(|f| Storage::from_extension(f).ok() != Some(storage))
-            {
+            if files.iter().any(|f| Storage::from_extension(f).ok() != Some(storage)) {
                 return Err(BagError::Unsupported {
                     path: path.clone(),
                     reason: "a mix of .mcap and .db3 files".into(),
@@ -277,11 +261,7 @@ impl Bag {
             }
             (storage, files, BTreeMap::new())
         } else if path.is_file() {
-            (
-                Storage::from_extension(&path)?,
-                vec![path.clone()],
-                BTreeMap::new(),
-            )
+            (Storage::from_extension(&path)?, vec![path.clone()], BTreeMap::new())
         } else {
             return Err(io("no such file or directory".into()));
         };
@@ -296,10 +276,7 @@ impl Bag {
                     Some(existing) if existing.ty != t.ty => {
                         return Err(BagError::Metadata {
                             path: f.clone(),
-                            reason: format!(
-                                "topic '{}' has type {} here but {} elsewhere",
-                                t.name, t.ty, existing.ty
-                            ),
+                            reason: format!("topic '{}' has type {} here but {} elsewhere", t.name, t.ty, existing.ty),
                         })
                     }
                     Some(_) => {}
@@ -366,10 +343,7 @@ impl Bag {
     }
 }
 
-fn read_metadata(
-    dir: &Path,
-    meta: &Path,
-) -> Result<(Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>), BagError> {
+fn read_metadata(dir: &Path, meta: &Path) -> Result<(Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>), BagError> {
     use serde_norway::Value;
     let err = |reason: String| BagError::Metadata {
         path: dir.to_path_buf(),
@@ -386,10 +360,7 @@ fn read_metadata(
         .ok_or_else(|| err("no storage_identifier".into()))?;
     let storage = Storage::from_id(id, dir)?;
     if let Some(mode) = info.get("compression_mode").and_then(Value::as_str) {
-        if !mode.is_empty()
-            && mode.to_ascii_lowercase() != "none"
-            && mode.to_ascii_lowercase() != "message"
-        {
+        if !mode.is_empty() && mode.to_ascii_lowercase() != "none" && mode.to_ascii_lowercase() != "message" {
             return Err(BagError::Unsupported {
                 path: dir.to_path_buf(),
                 reason: format!("compression_mode '{mode}' (whole-file compression); decompress the files first"),
@@ -408,19 +379,14 @@ fn read_metadata(
         .ok_or_else(|| err("no relative_file_paths".into()))?;
     let mut files = Vec::new();
     for r in rel {
-        let r = r
-            .as_str()
-            .ok_or_else(|| err("relative_file_paths holds a non-string".into()))?;
+        let r = r.as_str().ok_or_else(|| err("relative_file_paths holds a non-string".into()))?;
         files.push(dir.join(r));
     }
     if files.is_empty() {
         return Err(err("relative_file_paths is empty".into()));
     }
     let mut topics = BTreeMap::new();
-    if let Some(seq) = info
-        .get("topics_with_message_count")
-        .and_then(Value::as_sequence)
-    {
+    if let Some(seq) = info.get("topics_with_message_count").and_then(Value::as_sequence) {
         for t in seq {
             let md = t.get("topic_metadata");
             let name = md.and_then(|m| m.get("name")).and_then(Value::as_str);

@@ -15,11 +15,7 @@ fn open(path: &Path) -> Result<Connection, BagError> {
             reason: "no such file".into(),
         });
     }
-    Connection::open_with_flags(
-        path,
-        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
-    )
-    .map_err(|e| BagError::Io {
+    Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX).map_err(|e| BagError::Io {
         path: path.to_path_buf(),
         reason: e.to_string(),
     })
@@ -27,10 +23,7 @@ fn open(path: &Path) -> Result<Connection, BagError> {
 
 fn corrupt(path: &Path, at: Location, e: impl ToString) -> BagError {
     let reason = e.to_string();
-    if reason.contains("malformed")
-        || reason.contains("not a database")
-        || reason.contains("short read")
-    {
+    if reason.contains("malformed") || reason.contains("not a database") || reason.contains("short read") {
         BagError::Truncated {
             path: path.to_path_buf(),
             at,
@@ -79,57 +72,29 @@ pub(super) fn topics(path: &Path) -> Result<Vec<TopicInfo>, BagError> {
     Ok(v)
 }
 
-pub(super) fn read(
-    path: &Path,
-    file: usize,
-    keep: &dyn Fn(&str) -> bool,
-    out: &mut Vec<RawMessage>,
-) -> Result<u64, (u64, BagError)> {
+pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &mut Vec<RawMessage>) -> Result<u64, (u64, BagError)> {
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
     let fail = |e: BagError| (bytes, e);
     let conn = open(path).map_err(fail)?;
     let topics = topic_table(path, &conn).map_err(fail)?;
-    let wanted: Vec<i64> = topics
-        .iter()
-        .filter(|(_, t)| keep(&t.name))
-        .map(|(id, _)| *id)
-        .collect();
+    let wanted: Vec<i64> = topics.iter().filter(|(_, t)| keep(&t.name)).map(|(id, _)| *id).collect();
     if wanted.is_empty() {
         return Ok(bytes);
     }
-    let ids = wanted
-        .iter()
-        .map(|i| i.to_string())
-        .collect::<Vec<_>>()
-        .join(",");
+    let ids = wanted.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",");
     // Row order (insertion order = time order for recorders); the caller sorts by time.
-    let sql = format!(
-        "SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN ({ids}) ORDER BY id"
-    );
+    let sql = format!("SELECT id, topic_id, timestamp, data FROM messages WHERE topic_id IN ({ids}) ORDER BY id");
     let mut last = 0i64;
-    let mut stmt = conn
-        .prepare(&sql)
-        .map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
-    let mut rows = stmt
-        .query([])
-        .map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
+    let mut stmt = conn.prepare(&sql).map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
+    let mut rows = stmt.query([]).map_err(|e| fail(corrupt(path, Location::Row(last), e)))?;
     loop {
         let row = match rows.next() {
             Ok(Some(r)) => r,
             Ok(None) => break,
-            Err(e) => {
-                return Err(fail(corrupt(
-                    path,
-                    Location::Row(last),
-                    format!("after row {last}: {e}"),
-                )))
-            }
+            Err(e) => return Err(fail(corrupt(path, Location::Row(last), format!("after row {last}: {e}")))),
         };
-        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> {
-            Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?))
-        };
-        let (id, topic_id, ts, data) =
-            get().map_err(|e| fail(corrupt(path, Location::Row(last + 1), e)))?;
+        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> { Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?)) };
+        let (id, topic_id, ts, data) = get().map_err(|e| fail(corrupt(path, Location::Row(last + 1), e)))?;
         last = id;
         let Some(t) = topics.get(&topic_id) else {
             return Err(fail(BagError::Corrupt {

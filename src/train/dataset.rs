@@ -73,9 +73,7 @@ pub enum ExtractError {
     Bag(#[from] BagError),
     #[error("{path}: {reason}")]
     Io { path: PathBuf, reason: String },
-    #[error(
-        "no rosbag2 bags under {0} (a bag is a directory with metadata.yaml, or a .mcap/.db3 file)"
-    )]
+    #[error("no rosbag2 bags under {0} (a bag is a directory with metadata.yaml, or a .mcap/.db3 file)")]
     NoBags(PathBuf),
     #[error("parameters: {0}")]
     Params(String),
@@ -152,20 +150,14 @@ impl ExtractReport {
 
     /// Human-readable per-episode table.
     pub fn table(&self) -> String {
-        let mut s = String::from(
-            "episode                          kf  expert  matched  samples  tcp-err\n",
-        );
+        let mut s = String::from("episode                          kf  expert  matched  samples  tcp-err\n");
         for e in &self.episodes {
             if let Some(err) = &e.error {
                 s.push_str(&format!("{:<32} SKIPPED: {err}\n", e.bag));
                 continue;
             }
-            let ex = e
-                .expert_keyframes
-                .map_or("-".to_string(), |n| n.to_string());
-            let err = e
-                .matched_position_error_m
-                .map_or("-".to_string(), |m| format!("{:.1} mm", m * 1e3));
+            let ex = e.expert_keyframes.map_or("-".to_string(), |n| n.to_string());
+            let err = e.matched_position_error_m.map_or("-".to_string(), |m| format!("{:.1} mm", m * 1e3));
             s.push_str(&format!(
                 "{:<32} {:>3} {:>7} {:>8} {:>8}  {err}\n",
                 e.bag,
@@ -198,9 +190,7 @@ impl ExtractReport {
 
 /// The bags under `dir`: `dir` itself when it is a bag, else its entries that are bags, sorted.
 pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
-    let is_bag_file = |p: &Path| {
-        p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("mcap" | "db3"))
-    };
+    let is_bag_file = |p: &Path| p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("mcap" | "db3"));
     if dir.join("metadata.yaml").is_file() || is_bag_file(dir) {
         return Ok(vec![dir.to_path_buf()]);
     }
@@ -281,12 +271,8 @@ fn episode(
     *bytes += read.bytes;
     let msgs = read.into_result()?;
 
-    let (mut js, mut clouds, mut instr, mut expert): (
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-    ) = Default::default();
+    let (mut js, mut clouds, mut instr, mut expert): (Vec<&RawMessage>, Vec<&RawMessage>, Vec<&RawMessage>, Vec<&RawMessage>) =
+        Default::default();
     for m in &msgs {
         if m.topic == p.topic_joint_states {
             js.push(m);
@@ -321,12 +307,7 @@ fn episode(
         let gripper_open = if p.gripper_joint.is_empty() {
             1.0
         } else {
-            match s
-                .name
-                .iter()
-                .position(|n| n == &p.gripper_joint)
-                .and_then(|k| s.position.get(k))
-            {
+            match s.name.iter().position(|n| n == &p.gripper_joint).and_then(|k| s.position.get(k)) {
                 Some(x) if x.is_finite() => p.gripper_opening(*x),
                 _ => frames.last().map_or(1.0, |f: &JointFrame| f.gripper_open),
             }
@@ -343,11 +324,7 @@ fn episode(
     if frames.len() < 2 {
         return Err(ep_err(
             bag_path,
-            format!(
-                "{} usable joint states on {}",
-                frames.len(),
-                p.topic_joint_states
-            ),
+            format!("{} usable joint states on {}", frames.len(), p.topic_joint_states),
         ));
     }
     if clouds.is_empty() {
@@ -361,10 +338,7 @@ fn episode(
         .filter(|(_, s)| !s.trim().is_empty())
         .collect();
     if instructions.is_empty() {
-        return Err(ep_err(
-            bag_path,
-            format!("no instruction on {}", p.topic_instruction),
-        ));
+        return Err(ep_err(bag_path, format!("no instruction on {}", p.topic_instruction)));
     }
     let experts: Vec<(i64, KeyframeAction)> = expert
         .iter()
@@ -393,14 +367,9 @@ fn episode(
             if let Some((i, k)) = best {
                 used[i] = true;
                 matched_expert[i] = Some(j);
-                let tcp = ctx
-                    .kin
-                    .tcp_in_base_link(&frames[k.frame].q)
-                    .translation
-                    .vector;
+                let tcp = ctx.kin.tcp_in_base_link(&frames[k.frame].q).translation.vector;
                 let e = &experts[j].1.pose.position;
-                err_sum +=
-                    ((tcp.x - e.x).powi(2) + (tcp.y - e.y).powi(2) + (tcp.z - e.z).powi(2)).sqrt();
+                err_sum += ((tcp.x - e.x).powi(2) + (tcp.y - e.y).powi(2) + (tcp.z - e.z).powi(2)).sqrt();
                 report.matched += 1;
             }
         }
@@ -425,17 +394,12 @@ fn episode(
     let mut decoded: HashMap<usize, (crate::cloud::PointCloud, [i32; 2])> = HashMap::new();
     let mut samples = Vec::with_capacity(keyframes.len());
     for (k, target) in keyframes.iter().enumerate() {
-        let obs_frame = if k == 0 {
-            origin
-        } else {
-            keyframes[k - 1].frame
-        };
+        let obs_frame = if k == 0 { origin } else { keyframes[k - 1].frame };
         let t_obs = frames[obs_frame].t_ns;
         let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
         if !decoded.contains_key(&ci) {
             let msg: PointCloud2 = clouds[ci].decode(&bag)?;
-            let cloud = cloud_from_msg(&msg, &p.base_frame)
-                .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
+            let cloud = cloud_from_msg(&msg, &p.base_frame).map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
             let hw = [msg.height as i32, msg.width as i32];
             decoded.insert(ci, (cloud.crop(&ctx.bounds), hw));
         }
@@ -494,19 +458,11 @@ fn episode(
     Ok(samples)
 }
 
-fn le<T: Copy, const N: usize>(
-    v: impl IntoIterator<Item = T>,
-    f: impl Fn(T) -> [u8; N],
-) -> Vec<u8> {
+fn le<T: Copy, const N: usize>(v: impl IntoIterator<Item = T>, f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
     v.into_iter().flat_map(f).collect()
 }
 
-fn write_shard(
-    path: &Path,
-    samples: &[Sample],
-    lang_dim: usize,
-    bounds: &SceneBounds,
-) -> Result<(), ExtractError> {
+fn write_shard(path: &Path, samples: &[Sample], lang_dim: usize, bounds: &SceneBounds) -> Result<(), ExtractError> {
     let s = samples.len();
     let p: usize = samples.iter().map(|x| x.xyz.len()).sum();
     let t: usize = samples.iter().map(|x| x.lang_tokens).sum();
@@ -523,10 +479,7 @@ fn write_shard(
         (
             Dtype::F32,
             vec![p, 3],
-            le(
-                samples.iter().flat_map(|x| x.xyz.iter().flatten().copied()),
-                f32le,
-            ),
+            le(samples.iter().flat_map(|x| x.xyz.iter().flatten().copied()), f32le),
         ),
     );
     tensors.insert(
@@ -534,10 +487,7 @@ fn write_shard(
         (
             Dtype::U8,
             vec![p, 3],
-            samples
-                .iter()
-                .flat_map(|x| x.rgb.iter().flatten().copied())
-                .collect(),
+            samples.iter().flat_map(|x| x.rgb.iter().flatten().copied()).collect(),
         ),
     );
     tensors.insert(
@@ -545,23 +495,13 @@ fn write_shard(
         (
             Dtype::I32,
             vec![p],
-            le(
-                samples.iter().flat_map(|x| x.pixel.iter().copied()),
-                i32::to_le_bytes,
-            ),
+            le(samples.iter().flat_map(|x| x.pixel.iter().copied()), i32::to_le_bytes),
         ),
     );
-    tensors.insert(
-        "cloud_offsets",
-        (Dtype::I64, vec![s + 1], le(cloud_off, i64::to_le_bytes)),
-    );
+    tensors.insert("cloud_offsets", (Dtype::I64, vec![s + 1], le(cloud_off, i64::to_le_bytes)));
     tensors.insert(
         "grid_hw",
-        (
-            Dtype::I32,
-            vec![s, 2],
-            le(samples.iter().flat_map(|x| x.grid_hw), i32::to_le_bytes),
-        ),
+        (Dtype::I32, vec![s, 2], le(samples.iter().flat_map(|x| x.grid_hw), i32::to_le_bytes)),
     );
     tensors.insert(
         "lang",
@@ -571,73 +511,38 @@ fn write_shard(
             le(samples.iter().flat_map(|x| x.lang.iter().copied()), f32le),
         ),
     );
-    tensors.insert(
-        "lang_offsets",
-        (Dtype::I64, vec![s + 1], le(lang_off, i64::to_le_bytes)),
-    );
+    tensors.insert("lang_offsets", (Dtype::I64, vec![s + 1], le(lang_off, i64::to_le_bytes)));
     tensors.insert(
         "proprio",
-        (
-            Dtype::F32,
-            vec![s, 10],
-            le(samples.iter().flat_map(|x| x.proprio), f32le),
-        ),
+        (Dtype::F32, vec![s, 10], le(samples.iter().flat_map(|x| x.proprio), f32le)),
     );
     tensors.insert(
         "target_action",
-        (
-            Dtype::F32,
-            vec![s, 9],
-            le(samples.iter().flat_map(|x| x.action), f32le),
-        ),
+        (Dtype::F32, vec![s, 9], le(samples.iter().flat_map(|x| x.action), f32le)),
     );
     tensors.insert(
         "target_position",
-        (
-            Dtype::F32,
-            vec![s, 3],
-            le(samples.iter().flat_map(|x| x.position), f32le),
-        ),
+        (Dtype::F32, vec![s, 3], le(samples.iter().flat_map(|x| x.position), f32le)),
     );
     tensors.insert(
         "target_gripper_open",
-        (
-            Dtype::F32,
-            vec![s],
-            le(samples.iter().map(|x| x.gripper_open), f32le),
-        ),
+        (Dtype::F32, vec![s], le(samples.iter().map(|x| x.gripper_open), f32le)),
     );
     tensors.insert(
         "target_collision",
-        (
-            Dtype::F32,
-            vec![s],
-            le(samples.iter().map(|x| x.collision), f32le),
-        ),
+        (Dtype::F32, vec![s], le(samples.iter().map(|x| x.collision), f32le)),
     );
     tensors.insert(
         "episode",
-        (
-            Dtype::I32,
-            vec![s],
-            le(samples.iter().map(|x| x.episode), i32::to_le_bytes),
-        ),
+        (Dtype::I32, vec![s], le(samples.iter().map(|x| x.episode), i32::to_le_bytes)),
     );
     tensors.insert(
         "keyframe",
-        (
-            Dtype::I32,
-            vec![s],
-            le(samples.iter().map(|x| x.keyframe), i32::to_le_bytes),
-        ),
+        (Dtype::I32, vec![s], le(samples.iter().map(|x| x.keyframe), i32::to_le_bytes)),
     );
     tensors.insert(
         "cloud_stamp_ns",
-        (
-            Dtype::I64,
-            vec![s],
-            le(samples.iter().map(|x| x.stamp_ns), i64::to_le_bytes),
-        ),
+        (Dtype::I64, vec![s], le(samples.iter().map(|x| x.stamp_ns), i64::to_le_bytes)),
     );
     let werr = |reason: String| ExtractError::Write {
         path: path.to_path_buf(),
@@ -688,10 +593,7 @@ pub fn extract(
     let mut shards: Vec<(String, usize)> = Vec::new();
     let mut bytes = 0u64;
     let mut total = 0usize;
-    let flush = |pending: &mut Vec<Sample>,
-                 shards: &mut Vec<(String, usize)>,
-                 all: bool|
-     -> Result<(), ExtractError> {
+    let flush = |pending: &mut Vec<Sample>, shards: &mut Vec<(String, usize)>, all: bool| -> Result<(), ExtractError> {
         while pending.len() >= per_shard || (all && !pending.is_empty()) {
             let n = pending.len().min(per_shard);
             let chunk: Vec<Sample> = pending.drain(..n).collect();
@@ -702,10 +604,9 @@ pub fn extract(
         Ok(())
     };
     for (i, b) in list.iter().enumerate() {
-        let name = b.file_name().map_or_else(
-            || b.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
+        let name = b
+            .file_name()
+            .map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned());
         let mut rep = EpisodeReport {
             bag: name,
             ..EpisodeReport::default()
@@ -729,19 +630,14 @@ pub fn extract(
         .filter(|e| e.error.is_none())
         .filter_map(|e| e.expert_keyframes)
         .sum();
-    let matched: usize = episodes
-        .iter()
-        .filter(|e| e.error.is_none())
-        .map(|e| e.matched)
-        .sum();
+    let matched: usize = episodes.iter().filter(|e| e.error.is_none()).map(|e| e.matched).sum();
     let any_expert = episodes.iter().any(|e| e.expert_keyframes.is_some());
     let report = ExtractReport {
         samples: total,
         shards: shards.iter().map(|s| s.0.clone()).collect(),
         expert_keyframes,
         matched,
-        match_rate: (any_expert && expert_keyframes > 0)
-            .then(|| matched as f64 / expert_keyframes as f64),
+        match_rate: (any_expert && expert_keyframes > 0).then(|| matched as f64 / expert_keyframes as f64),
         bytes_read: bytes,
         seconds: start.elapsed().as_secs_f64(),
         episodes,

@@ -108,11 +108,7 @@ pub fn frame_speeds(frames: &[JointFrame]) -> Vec<f64> {
 
 /// Median frame period (s); 1/125 when unknown.
 pub fn median_period_s(frames: &[JointFrame]) -> f64 {
-    let mut d: Vec<i64> = frames
-        .windows(2)
-        .map(|w| w[1].t_ns - w[0].t_ns)
-        .filter(|d| *d > 0)
-        .collect();
+    let mut d: Vec<i64> = frames.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|d| *d > 0).collect();
     if d.is_empty() {
         return 1.0 / 125.0;
     }
@@ -210,10 +206,7 @@ pub fn find_keyframes(frames: &[JointFrame], cfg: &KeyframeConfig) -> Keyframes 
     kf.sort_by_key(|k| k.frame);
     kf.dedup_by_key(|k| k.frame);
     kf.retain(|k| k.frame > origin || (k.frame == last && last == origin));
-    Keyframes {
-        origin,
-        keyframes: kf,
-    }
+    Keyframes { origin, keyframes: kf }
 }
 
 #[cfg(test)]
@@ -252,13 +245,7 @@ mod tests {
         for vel in [true, false] {
             // rest 50, move 60, rest 40, move 60, rest 30
             let f = stream(
-                &[
-                    (50, 0.0, 1.0),
-                    (60, 0.5, 1.0),
-                    (40, 0.0, 1.0),
-                    (60, -0.5, 1.0),
-                    (30, 0.0, 1.0),
-                ],
+                &[(50, 0.0, 1.0), (60, 0.5, 1.0), (40, 0.0, 1.0), (60, -0.5, 1.0), (30, 0.0, 1.0)],
                 vel,
             );
             let k = find_keyframes(&f, &KeyframeConfig::default());
@@ -266,10 +253,7 @@ mod tests {
             assert_eq!(k.origin, 49 + lag, "velocity field: {vel}");
             assert_eq!(
                 frames_of(&k),
-                vec![
-                    (149 + lag, KeyframeReason::Rest),
-                    (239, KeyframeReason::Last)
-                ],
+                vec![(149 + lag, KeyframeReason::Rest), (239, KeyframeReason::Last)],
                 "velocity field: {vel}"
             );
         }
@@ -297,10 +281,7 @@ mod tests {
         // One keyframe for the jittery rest (its last frame: 20+50+20+4+20-1 = 113), none at the dip.
         assert_eq!(
             frames_of(&k),
-            vec![
-                (113, KeyframeReason::Rest),
-                (f.len() - 1, KeyframeReason::Last)
-            ]
+            vec![(113, KeyframeReason::Rest), (f.len() - 1, KeyframeReason::Last)]
         );
     }
 
@@ -341,42 +322,22 @@ mod tests {
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(frames_of(&k), vec![(99, KeyframeReason::Last)]);
         // The gripper closes during the initial rest: origin 0 and that rest is a keyframe.
-        let f = stream(
-            &[
-                (10, 0.0, 1.0),
-                (20, 0.0, 0.0),
-                (60, 0.5, 0.0),
-                (20, 0.0, 0.0),
-            ],
-            true,
-        );
+        let f = stream(&[(10, 0.0, 1.0), (20, 0.0, 0.0), (60, 0.5, 0.0), (20, 0.0, 0.0)], true);
         let k = find_keyframes(&f, &KeyframeConfig::default());
         assert_eq!(k.origin, 0);
-        assert_eq!(
-            frames_of(&k),
-            vec![(29, KeyframeReason::Rest), (109, KeyframeReason::Last)]
-        );
+        assert_eq!(frames_of(&k), vec![(29, KeyframeReason::Rest), (109, KeyframeReason::Last)]);
     }
 
     #[test]
     fn degenerate_streams() {
-        assert_eq!(
-            find_keyframes(&[], &KeyframeConfig::default()),
-            Keyframes::default()
-        );
+        assert_eq!(find_keyframes(&[], &KeyframeConfig::default()), Keyframes::default());
         let f = stream(&[(30, 0.0, 1.0)], true);
         let k = find_keyframes(&f, &KeyframeConfig::default());
-        assert_eq!(
-            (k.origin, frames_of(&k)),
-            (0, vec![(29, KeyframeReason::Last)])
-        );
+        assert_eq!((k.origin, frames_of(&k)), (0, vec![(29, KeyframeReason::Last)]));
         // A bag that ends while moving: the last frame is still a keyframe.
         let f = stream(&[(10, 0.0, 1.0), (40, 0.5, 1.0)], true);
         let k = find_keyframes(&f, &KeyframeConfig::default());
-        assert_eq!(
-            (k.origin, frames_of(&k)),
-            (9, vec![(49, KeyframeReason::Last)])
-        );
+        assert_eq!((k.origin, frames_of(&k)), (9, vec![(49, KeyframeReason::Last)]));
         // NaN velocity counts as motion, not rest.
         let mut f = stream(&[(20, 0.0, 1.0), (20, 0.0, 1.0)], true);
         for x in f.iter_mut().skip(20) {
