@@ -188,7 +188,8 @@ impl ExtractReport {
     }
 }
 
-/// The bags under `dir`: `dir` itself when it is a bag, else its entries that are bags, sorted.
+/// The bags under `dir`: `dir` itself when it is a bag, else its entries that are bags (a
+/// directory with metadata.yaml or with .mcap/.db3 files, or such a file), sorted.
 pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
     let is_bag_file = |p: &Path| p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("mcap" | "db3"));
     if dir.join("metadata.yaml").is_file() || is_bag_file(dir) {
@@ -200,7 +201,11 @@ pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
     })?;
     let mut out: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("metadata.yaml").is_file() || is_bag_file(p))
+        .filter(|p| {
+            p.join("metadata.yaml").is_file()
+                || is_bag_file(p)
+                || (p.is_dir() && std::fs::read_dir(p).is_ok_and(|mut rd| rd.any(|e| e.is_ok_and(|e| is_bag_file(&e.path())))))
+        })
         .collect();
     out.sort();
     if out.is_empty() {
