@@ -343,7 +343,9 @@ impl Bag {
     }
 }
 
-fn read_metadata(dir: &Path, meta: &Path) -> Result<(Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>), BagError> {
+type BagLayout = (Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>);
+
+fn read_metadata(dir: &Path, meta: &Path) -> Result<BagLayout, BagError> {
     use serde_norway::Value;
     let err = |reason: String| BagError::Metadata {
         path: dir.to_path_buf(),
@@ -360,7 +362,7 @@ fn read_metadata(dir: &Path, meta: &Path) -> Result<(Storage, Vec<PathBuf>, BTre
         .ok_or_else(|| err("no storage_identifier".into()))?;
     let storage = Storage::from_id(id, dir)?;
     if let Some(mode) = info.get("compression_mode").and_then(Value::as_str) {
-        if !mode.is_empty() && mode.to_ascii_lowercase() != "none" && mode.to_ascii_lowercase() != "message" {
+        if !mode.is_empty() && !mode.eq_ignore_ascii_case("none") && !mode.eq_ignore_ascii_case("message") {
             return Err(BagError::Unsupported {
                 path: dir.to_path_buf(),
                 reason: format!("compression_mode '{mode}' (whole-file compression); decompress the files first"),

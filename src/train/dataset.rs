@@ -4,7 +4,8 @@
 //! episode's samples are `(observation at o_k) → (state at keyframe k)` for every keyframe k,
 //! where `o_0` is the episode origin (the robot at rest before it first moves) and
 //! `o_k = keyframe k-1`, so n keyframes give n samples and the last keyframe is only a target.
-//! The observation is the latest `/points` cloud logged at or before `o_k` (decoded by the
+//! The observation is the latest `/points` cloud logged at or before `o_k` (else the
+//! bag's first; decoded by the
 //! node's `cloud_from_msg`, cropped to the scene bounds), the latest instruction at or before it
 //! (else the bag's first), proprioception from the node's forward kinematics of the joints at
 //! `o_k` plus the gripper opening, and the node's text encoder's token features. The target is
@@ -402,11 +403,11 @@ fn episode(
         let obs_frame = if k == 0 { origin } else { keyframes[k - 1].frame };
         let t_obs = frames[obs_frame].t_ns;
         let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
-        if !decoded.contains_key(&ci) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(ci) {
             let msg: PointCloud2 = clouds[ci].decode(&bag)?;
             let cloud = cloud_from_msg(&msg, &p.base_frame).map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
             let hw = [msg.height as i32, msg.width as i32];
-            decoded.insert(ci, (cloud.crop(&ctx.bounds), hw));
+            slot.insert((cloud.crop(&ctx.bounds), hw));
         }
         let (cloud, grid_hw) = &decoded[&ci];
         let ii = latest_at_or_before(&instr_times, t_obs).unwrap_or(0);

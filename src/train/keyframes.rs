@@ -188,7 +188,7 @@ pub fn find_keyframes(frames: &[JointFrame], cfg: &KeyframeConfig) -> Keyframes 
         Some(s) => s - 1,
     };
     if let Some(s) = first_motion {
-        if s > 0 && changes.iter().any(|&c| c <= s - 1) {
+        if s > 0 && changes.iter().any(|&c| c < s) {
             // The gripper acted before the arm moved: that rest is a keyframe of its own.
             kf.push(at(s - 1, KeyframeReason::Rest));
             origin = 0;
