@@ -412,3 +412,37 @@ fn read_metadata(dir: &Path, meta: &Path) -> Result<BagLayout, BagError> {
     }
     Ok((storage, files, topics))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cdr_header_is_checked_and_both_byte_orders_decode() {
+        // std_msgs/String "hi": length 3 (incl. NUL), then the bytes.
+        let le = [0u8, 1, 0, 0, 3, 0, 0, 0, b'h', b'i', 0];
+        assert_eq!(decode_cdr::<msgs::StringMsg>(&le).unwrap().data, "hi");
+        let be = [0u8, 0, 0, 0, 0, 0, 0, 3, b'h', b'i', 0];
+        assert_eq!(decode_cdr::<msgs::StringMsg>(&be).unwrap().data, "hi");
+        assert!(decode_cdr::<msgs::StringMsg>(&le[..3]).unwrap_err().contains("encapsulation"));
+        let xcdr2 = [0u8, 7, 0, 0, 3, 0, 0, 0, b'h', b'i', 0];
+        assert!(decode_cdr::<msgs::StringMsg>(&xcdr2).unwrap_err().contains("unsupported"));
+        // A length running past the payload is an error, not a panic.
+        let cut = [0u8, 1, 0, 0, 200, 0, 0, 0, b'h'];
+        assert!(decode_cdr::<msgs::StringMsg>(&cut).is_err());
+    }
+
+    #[test]
+    fn missing_paths_and_unknown_extensions_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(matches!(Bag::open(dir.path().join("nope")), Err(BagError::Io { .. })));
+        assert!(matches!(Bag::open(dir.path()), Err(BagError::Io { .. })), "empty dir");
+        let f = dir.path().join("x.bag");
+        std::fs::write(&f, b"ROSBAG V2.0").unwrap();
+        assert!(matches!(Bag::open(&f), Err(BagError::UnknownStorage { .. })));
+        let m = dir.path().join("x.mcap");
+        std::fs::write(&m, b"not an mcap file at all").unwrap();
+        let r = Bag::open(&m).unwrap().read(None);
+        assert!(matches!(&r.errors[..], [BagError::Corrupt { at: Location::Offset(0), .. }]), "{:?}", r.errors);
+    }
+}
