@@ -38,6 +38,20 @@ enum Command {
         #[arg(long, default_value_t = 16)]
         tokens: usize,
     },
+    /// Demonstration bags → keyframe training samples (safetensors shards + manifest.json).
+    Extract {
+        /// A rosbag2 bag, or a directory of bags (one episode each).
+        #[arg(long)]
+        bags: PathBuf,
+        /// The node's parameters file (topics, frames, bounds, robot, gripper mapping).
+        #[arg(long)]
+        params: PathBuf,
+        /// Output dataset directory.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 64)]
+        samples_per_shard: usize,
+    },
     /// Print the node's parameters (key, type, default, meaning).
     Params {
         /// Print as a Markdown table (as in README).
@@ -77,6 +91,19 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = preset_config(&preset)?;
             let report = pdfactor::model::quick_bench(&cfg, tokens)?;
             print!("{report}");
+            Ok(())
+        }
+        Command::Extract { bags, params, out, samples_per_shard } => {
+            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let dir = if p.text_encoder_dir.is_empty() { pdfactor::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
+            let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
+            let mut enc = pdfactor::text::MiniLmEncoder::load(&dir)?;
+            let mut opts = pdfactor::train::dataset::ExtractOptions::from_params(&p);
+            opts.samples_per_shard = samples_per_shard;
+            opts.params_file = Some(params.clone());
+            let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, &mut enc)?;
+            print!("{}", report.table());
+            println!("dataset: {}", out.join("manifest.json").display());
             Ok(())
         }
         Command::Params { markdown } => {
