@@ -12,4 +12,5 @@ pub mod node;
 pub mod policy;
 pub mod pose;
 pub mod ros;
+pub mod safety;
 pub mod text;
