@@ -174,6 +174,13 @@ params! {
     policy_eta: f64 = 0.0; "policy.eta"; "DDIM eta (0 = deterministic given the initial noise, 1 = DDPM-like).";
     text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the sentence-transformers text encoder ('' = the one shipped in the project venv).";
     publish_candidates: bool = true; "markers.candidates"; "Publish every sampled candidate as a marker.";
+    safety_check_reach: bool = true; "safety.check_reach"; "Refuse targets no IK solution within the joint limits reaches (nearest to the current joints).";
+    safety_max_step_m: f64 = 0.75; "safety.max_step_m"; "Refuse targets farther than this from the current TCP (m).";
+    safety_max_step_deg: f64 = 150.0; "safety.max_step_deg"; "Refuse targets rotated more than this from the current TCP (degrees; 180 = no limit).";
+    safety_check_collision: bool = true; "safety.check_collision"; "Refuse targets where the gripper (box model) reaches below scene.min z or comes within the margin of a cloud point.";
+    safety_collision_margin_m: f64 = 0.005; "safety.collision_margin_m"; "Clearance required between the gripper boxes and the scene cloud (m).";
+    safety_grasp_radius_m: f64 = 0.04; "safety.grasp_radius_m"; "Cloud points within this radius of the target TCP are the object to grasp, not obstacles (m).";
+    safety_self_filter_m: f64 = 0.02; "safety.self_filter_m"; "Cloud points within this distance of the gripper at its current pose are the gripper itself (m).";
 }
 
 impl NodeParams {
@@ -207,6 +214,20 @@ impl NodeParams {
         }
         params.validate()?;
         Ok(params)
+    }
+
+    /// The safety checks' configuration (`safety.*`).
+    pub fn safety_config(&self) -> crate::safety::SafetyConfig {
+        crate::safety::SafetyConfig {
+            check_reach: self.safety_check_reach,
+            max_step_m: self.safety_max_step_m,
+            max_step_rad: self.safety_max_step_deg.to_radians(),
+            check_collision: self.safety_check_collision,
+            collision_margin_m: self.safety_collision_margin_m,
+            grasp_radius_m: self.safety_grasp_radius_m,
+            self_filter_m: self.safety_self_filter_m,
+            ..crate::safety::SafetyConfig::default()
+        }
     }
 
     /// Checks ranges and cross-parameter rules.
@@ -248,6 +269,20 @@ impl NodeParams {
         }
         if !(0.0..=1.0).contains(&self.policy_eta) {
             return inv("policy.eta", format!("must be in [0, 1], got {}", self.policy_eta));
+        }
+        for (key, v) in [
+            ("safety.max_step_m", self.safety_max_step_m),
+            ("safety.max_step_deg", self.safety_max_step_deg),
+            ("safety.collision_margin_m", self.safety_collision_margin_m),
+            ("safety.grasp_radius_m", self.safety_grasp_radius_m),
+            ("safety.self_filter_m", self.safety_self_filter_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return inv(key, format!("must be a finite number >= 0, got {v}"));
+            }
+        }
+        if self.safety_max_step_m == 0.0 || self.safety_max_step_deg == 0.0 {
+            return inv("safety.max_step_m", "a zero step limit refuses every action".into());
         }
         if self.policy_weights.is_empty() && !self.policy_random_weights {
             return inv("policy.weights", "no weights file given; set policy.weights, or policy.random_weights: true for plumbing tests".into());

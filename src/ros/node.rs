@@ -21,7 +21,7 @@ use crate::kinematics::ur::{arm_joints, UrKinematics, UrModel, UR_JOINT_NAMES};
 use crate::node::episode::{Decision, EpisodeMachine, Snapshot};
 use crate::node::params::{NodeParams, ParamValue as PV};
 use crate::node::rest::RestDetector;
-use crate::node::safety::first_safe;
+use crate::node::safety::first_safe_checked;
 use crate::policy::{Observation, Policy, Proprioception};
 
 use super::convert::{cloud_from_msg, pose_msg};
@@ -349,6 +349,7 @@ struct Worker {
     machine: EpisodeMachine,
     kinematics: UrKinematics,
     bounds: crate::cloud::SceneBounds,
+    safety: crate::safety::SafetyConfig,
     started: Instant,
     sequence: u64,
     status: PolicyStatus,
@@ -372,6 +373,7 @@ impl Worker {
             machine: EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s),
             kinematics: UrKinematics::new(model, params.tcp_offset_z),
             bounds,
+            safety: params.safety_config(),
             params,
             policy,
             out,
@@ -493,16 +495,19 @@ impl Worker {
             }
         };
         let t_safety = Instant::now();
-        let chosen = match first_safe(&proposal.candidates, &self.bounds) {
-            Ok((idx, c)) => (idx, c.clone()),
+        let checker = crate::safety::Checker::new(&self.safety, self.bounds, &self.kinematics, joints.q, &cloud.xyz);
+        let chosen = match first_safe_checked(&proposal.candidates, &checker) {
+            Ok(ch) => (ch.index, ch.candidate.clone(), ch.best_refusal),
             Err(refusal) => {
                 self.status.latency_encode_ms = proposal.timing.encode_ms;
                 self.status.latency_sample_ms = proposal.timing.sample_ms;
-                self.publish_status(State::Rejected, &format!("no safe candidate: best one refused: {refusal}"), None, true);
+                let (n, check) = (proposal.candidates.len(), refusal.check());
+                self.publish_status(State::Rejected, &format!("no safe candidate among {n}: best one failed the {check} check: {refusal}"), None, true);
                 return false;
             }
         };
-        let (idx, c) = chosen;
+        drop(checker);
+        let (idx, c, best_refusal) = chosen;
         let safety_ms = t_safety.elapsed().as_secs_f32() * 1e3;
         let (gripper_open, collision) = if idx == 0 { (proposal.gripper_open, proposal.collision_avoidance) } else { (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5) };
         self.sequence += 1;
@@ -537,7 +542,11 @@ impl Worker {
         self.status.latency_safety_ms = safety_ms;
         self.status.latency_total_ms = total_ms;
         self.status.last_action_sequence = self.sequence;
-        let fallback = if idx == 0 { String::new() } else { format!(" (candidate {idx}: better ones failed safety checks)") };
+        let fallback = match (idx, &best_refusal) {
+            (0, _) => String::new(),
+            (_, Some(r)) => format!(" (candidate {idx}: better ones failed safety checks; the best failed the {} check: {r})", r.check()),
+            (_, None) => format!(" (candidate {idx}: better ones failed safety checks)"),
+        };
         let reason = format!(
             "action {} for episode {} keyframe {}: ({:.3}, {:.3}, {:.3}) gripper {} confidence {:.2}{}",
             self.sequence, episode.id, episode.keyframes, c.position[0], c.position[1], c.position[2],
