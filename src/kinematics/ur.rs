@@ -66,6 +66,19 @@ impl UrDh {
         }
         t
     }
+
+    /// Every DH frame in the controller's `base` frame: `frames[0]` = base, `frames[i]` = frame i
+    /// after joint i (`frames[6]` = flange).
+    pub fn frames_in_base(&self, q: &[f64; 6]) -> [Isometry3<f64>; 7] {
+        let mut out = [Isometry3::identity(); 7];
+        for i in 0..6 {
+            let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i]);
+            let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.alpha[i]);
+            out[i + 1] = out[i] * Isometry3::from_parts(Translation3::new(0.0, 0.0, self.d[i]), rz)
+                * Isometry3::from_parts(Translation3::new(self.a[i], 0.0, 0.0), rx);
+        }
+        out
+    }
 }
 
 /// Forward kinematics to the TCP in `base_link`.
@@ -79,6 +92,11 @@ pub struct UrKinematics {
 impl UrKinematics {
     pub fn new(model: UrModel, tcp_offset_z: f64) -> Self {
         Self { dh: UrDh::of(model), tcp_offset_z }
+    }
+
+    /// The controller's `base` frame in `base_link` (Rz(π)).
+    pub fn base_link_from_base() -> Isometry3<f64> {
+        Isometry3::rotation(Vector3::z() * PI)
     }
 
     pub fn tcp_in_base_link(&self, q: &[f64; 6]) -> Isometry3<f64> {
@@ -161,6 +179,19 @@ mod tests {
             let p = dh.flange_in_base(&q).translation.vector;
             assert!((p - Vector3::new(x, y, z)).norm() < 1e-9, "q {q:?}: {p:?} vs {x} {y} {z}");
         }
+    }
+
+    #[test]
+    fn dh_frames_end_at_the_flange() {
+        let dh = UrDh::of(UrModel::Ur5e);
+        let q = [0.3, -1.2, 1.4, -1.8, -1.5708, 0.5];
+        let f = dh.frames_in_base(&q);
+        assert_eq!(f[0], Isometry3::identity());
+        let flange = dh.flange_in_base(&q);
+        assert!((f[6].translation.vector - flange.translation.vector).norm() < 1e-12);
+        assert!(f[6].rotation.angle_to(&flange.rotation) < 1e-12);
+        // Shoulder frame origin at d1 on the base axis, whatever q.
+        assert!((f[1].translation.vector - Vector3::new(0.0, 0.0, dh.d[0])).norm() < 1e-12);
     }
 
     #[test]

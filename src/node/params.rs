@@ -178,9 +178,9 @@ params! {
     safety_max_step_m: f64 = 0.75; "safety.max_step_m"; "Refuse targets farther than this from the current TCP (m).";
     safety_max_step_deg: f64 = 150.0; "safety.max_step_deg"; "Refuse targets rotated more than this from the current TCP (degrees; 180 = no limit).";
     safety_check_collision: bool = true; "safety.check_collision"; "Refuse targets where the gripper (box model) reaches below scene.min z or comes within the margin of a cloud point.";
-    safety_collision_margin_m: f64 = 0.005; "safety.collision_margin_m"; "Clearance required between the gripper boxes and the scene cloud (m).";
+    safety_collision_margin_m: f64 = 0.0; "safety.collision_margin_m"; "A cloud point collides when closer than this to the gripper boxes (m; 0 = inside them, > 0 demands clearance, < 0 tolerates penetration, at least -0.01).";
     safety_grasp_radius_m: f64 = 0.04; "safety.grasp_radius_m"; "Cloud points within this radius of the target TCP are the object to grasp, not obstacles (m).";
-    safety_self_filter_m: f64 = 0.02; "safety.self_filter_m"; "Cloud points within this distance of the gripper at its current pose are the gripper itself (m).";
+    safety_self_filter_m: f64 = 0.01; "safety.self_filter_m"; "Cloud points within this distance of the gripper boxes or arm-link capsules at the current joints are the robot itself (m).";
 }
 
 impl NodeParams {
@@ -273,13 +273,15 @@ impl NodeParams {
         for (key, v) in [
             ("safety.max_step_m", self.safety_max_step_m),
             ("safety.max_step_deg", self.safety_max_step_deg),
-            ("safety.collision_margin_m", self.safety_collision_margin_m),
             ("safety.grasp_radius_m", self.safety_grasp_radius_m),
             ("safety.self_filter_m", self.safety_self_filter_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return inv(key, format!("must be a finite number >= 0, got {v}"));
             }
+        }
+        if !(self.safety_collision_margin_m.is_finite() && self.safety_collision_margin_m >= -0.01) {
+            return inv("safety.collision_margin_m", format!("must be a finite number >= -0.01, got {}", self.safety_collision_margin_m));
         }
         if self.safety_max_step_m == 0.0 || self.safety_max_step_deg == 0.0 {
             return inv("safety.max_step_m", "a zero step limit refuses every action".into());

@@ -83,6 +83,45 @@ impl GripperModel {
     }
 }
 
+/// Capsules (segment ends in `base_link`, radius) around the UR arm's links at joints `q`,
+/// built on the DH frames: base column, shoulder, upper arm (offset along the shoulder-lift
+/// axis by ≈ d4, where the real links sit), elbow, forearm and the three wrist links. Radii
+/// enclose the UR5/UR5e link tubes; used to drop the arm's own points from the cloud.
+pub fn arm_capsules(kin: &crate::kinematics::ur::UrKinematics, q: &[f64; 6]) -> Vec<(Point3<f64>, Point3<f64>, f64)> {
+    let bl = crate::kinematics::ur::UrKinematics::base_link_from_base();
+    let f = kin.dh.frames_in_base(q);
+    let o = |i: usize| bl * Point3::from(f[i].translation.vector);
+    let z1 = bl * (f[1].rotation * Vector3::z());
+    let lateral = z1 * (kin.dh.d[3] + 0.005);
+    vec![
+        (o(0), o(1), 0.08),
+        (o(1), o(1) + lateral, 0.075),
+        (o(1) + lateral, o(2) + lateral, 0.075),
+        (o(2) + lateral, o(2), 0.065),
+        (o(2), o(3), 0.06),
+        (o(3), o(4), 0.055),
+        (o(4), o(5), 0.055),
+        (o(5), o(6), 0.055),
+    ]
+}
+
+fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let ab = b - a;
+    let t = if ab.norm_squared() > 0.0 { ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+    (p - (a + ab * t)).norm()
+}
+
+/// What the robot's own points in the cloud are, at its current pose.
+#[derive(Debug, Clone)]
+pub struct SelfFilter {
+    pub tcp: Isometry3<f64>,
+    pub arm: Vec<(Point3<f64>, Point3<f64>, f64)>,
+    /// Extra distance around the gripper boxes and arm capsules (m).
+    pub padding: f64,
+    /// Points within this radius of the current TCP are what it holds (m).
+    pub grasp_radius: f64,
+}
+
 /// A cloud point that the gripper at the target would hit.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Contact {
@@ -101,23 +140,27 @@ pub struct Obstacles {
 }
 
 impl Obstacles {
-    /// Indexes the finite points of `xyz` except those the robot itself accounts for: points
-    /// within `self_padding` of the gripper model at `current_tcp` (the gripper seen by the
-    /// camera) or within `grasp_radius` of the current TCP (what it holds). `None` for
-    /// `current_tcp` keeps every point.
-    pub fn new(xyz: &[[f32; 3]], gripper: &GripperModel, current_tcp: Option<&Isometry3<f64>>, self_padding: f64, grasp_radius: f64) -> Self {
+    /// Indexes the finite points of `xyz` except those the robot itself accounts for (with a
+    /// `SelfFilter`): points within its padding of the gripper model at the current TCP or of
+    /// the arm capsules (the robot seen by the camera), or within its grasp radius of the
+    /// current TCP (what it holds). `None` keeps every point.
+    pub fn new(xyz: &[[f32; 3]], gripper: &GripperModel, filter: Option<&SelfFilter>) -> Self {
         let cell = 0.05;
         let cuboids = gripper.cuboids(0.0);
-        let inv = current_tcp.map(|t| t.inverse());
+        let inv = filter.map(|f| f.tcp.inverse());
         let mut grid: HashMap<[i32; 3], Vec<[f32; 3]>> = HashMap::new();
         let mut len = 0;
         for p in xyz {
             if !p.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            if let Some(inv) = &inv {
-                let local = inv * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                if local.coords.norm() < grasp_radius || gripper.distance_local(&cuboids, &local).0 < self_padding {
+            if let (Some(inv), Some(f)) = (&inv, filter) {
+                let w = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                let local = inv * w;
+                if local.coords.norm() < f.grasp_radius
+                    || gripper.distance_local(&cuboids, &local).0 < f.padding
+                    || f.arm.iter().any(|(a, b, r)| segment_distance(&w, a, b) < r + f.padding)
+                {
                     continue;
                 }
             }
@@ -191,13 +234,13 @@ mod tests {
         let tcp = down([0.5, 0.0, 0.2]);
         // Tool x stays world x under Rx(π): right finger spans world x 0.5425..0.5745.
         let inside = [[0.56f32, 0.0, 0.2]];
-        let o = Obstacles::new(&inside, &g, None, 0.0, 0.0);
+        let o = Obstacles::new(&inside, &g, None);
         let c = o.first_contact(&g, &tcp, 0.005, 0.03).expect("point inside the right finger");
         assert_eq!(c.part, "right finger");
         assert!(c.distance_m < 0.0);
         // 8 mm beyond the finger's outer face: clear with a 5 mm margin, hit with 10 mm.
         let near = [[0.5745f32 + 0.008, 0.0, 0.2]];
-        let o = Obstacles::new(&near, &g, None, 0.0, 0.0);
+        let o = Obstacles::new(&near, &g, None);
         assert!(o.first_contact(&g, &tcp, 0.005, 0.03).is_none());
         assert!(o.first_contact(&g, &tcp, 0.010, 0.03).is_some());
     }
@@ -215,12 +258,12 @@ mod tests {
                 }
             }
         }
-        let o = Obstacles::new(&cube, &g, None, 0.0, 0.0);
+        let o = Obstacles::new(&cube, &g, None);
         assert!(o.first_contact(&g, &tcp, 0.005, 0.04).is_none());
         // A 7.8 cm wide object: its faces are 3.5 mm from the finger pads, inside the margin,
         // and only the grasp-region exclusion makes the grasp acceptable.
         let wide = [[0.5 - 0.039f32, 0.0, 0.1], [0.5 + 0.039f32, 0.0, 0.1]];
-        let o_wide = Obstacles::new(&wide, &g, None, 0.0, 0.0);
+        let o_wide = Obstacles::new(&wide, &g, None);
         assert!(o_wide.first_contact(&g, &tcp, 0.005, 0.04).is_none());
         let c = o_wide.first_contact(&g, &tcp, 0.005, 0.0).expect("without the exclusion the pads touch it");
         assert!(c.part.ends_with("finger"), "{c:?}");
@@ -236,12 +279,38 @@ mod tests {
         let cur = down([0.5, 0.0, 0.3]);
         // Points on the current gripper's boxes (the camera sees the robot).
         let pts: Vec<[f32; 3]> = g.corners(&cur).map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect();
-        let all = Obstacles::new(&pts, &g, None, 0.0, 0.0);
+        let all = Obstacles::new(&pts, &g, None);
         assert_eq!(all.len(), pts.len());
-        let filtered = Obstacles::new(&pts, &g, Some(&cur), 0.01, 0.03);
+        let f = SelfFilter { tcp: cur, arm: vec![], padding: 0.01, grasp_radius: 0.03 };
+        let filtered = Obstacles::new(&pts, &g, Some(&f));
         assert_eq!(filtered.len(), 0);
         // Staying put is then not a collision with itself.
         assert!(filtered.first_contact(&g, &cur, 0.005, 0.03).is_none());
         assert!(all.first_contact(&g, &cur, 0.005, 0.03).is_some());
+    }
+
+    #[test]
+    fn arm_capsules_cover_the_arm_and_filter_its_points_only() {
+        use crate::kinematics::ur::{UrKinematics, UrModel};
+        let k = UrKinematics::new(UrModel::Ur5e, 0.152);
+        let q = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+        let caps = arm_capsules(&k, &q);
+        // Consecutive capsules join, and the last ends at the flange.
+        for w in caps.windows(2) {
+            assert!((w[0].1 - w[1].0).norm() < 1e-12);
+        }
+        let flange = k.tcp_in_base_link(&q) * Point3::new(0.0, 0.0, -0.152);
+        assert!((caps.last().unwrap().1 - flange).norm() < 1e-9);
+        // At home the upper arm stands up from the shoulder: a point 0.3 m up the shoulder
+        // column (offset by the lateral link offset) is the arm; a point 0.3 m in front is not.
+        let g = GripperModel::robotiq_2f85();
+        let tcp = k.tcp_in_base_link(&q);
+        let f = SelfFilter { tcp, arm: caps.clone(), padding: 0.02, grasp_radius: 0.04 };
+        let up = caps[2].0 + (caps[2].1 - caps[2].0) * 0.5;
+        let pts = [[up.x as f32, up.y as f32, up.z as f32], [0.8, -0.3, 0.1]];
+        let o = Obstacles::new(&pts, &g, Some(&f));
+        assert_eq!(o.len(), 1);
+        // The kept point is inside the palm of a gripper 10 cm above it.
+        assert_eq!(o.first_contact(&g, &Isometry3::translation(0.8, -0.3, 0.2), 0.0, 0.0).map(|c| c.part), Some("palm"));
     }
 }

@@ -9,7 +9,7 @@
 //! 5. the gripper at the target reaches below the table (`table`: z of the scene minimum);
 //! 6. the gripper at the target comes closer than the margin to a scene-cloud point
 //!    (`collision`), ignoring points near the TCP's grasp region (the object to grasp) and the
-//!    points of the robot's own gripper at its current pose.
+//!    points of the robot itself at its current pose (gripper boxes and arm-link capsules).
 
 pub mod collision;
 
@@ -22,7 +22,7 @@ use crate::cloud::SceneBounds;
 use crate::kinematics::ik::{IkError, JointLimits};
 use crate::kinematics::ur::UrKinematics;
 
-pub use collision::{Contact, GripperBox, GripperModel, Obstacles};
+pub use collision::{Contact, GripperBox, GripperModel, Obstacles, SelfFilter};
 
 /// Thresholds and switches of the checks.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,12 +36,15 @@ pub struct SafetyConfig {
     pub max_step_rad: f64,
     /// Check the gripper against the table plane and the scene cloud.
     pub check_collision: bool,
-    /// Clearance required between the gripper boxes and every cloud point (m).
+    /// A cloud point collides when its distance to a gripper box is below this (m): 0 = only
+    /// points inside the boxes (which enclose the real gripper geometry); > 0 demands clearance;
+    /// < 0 tolerates that much penetration (sensor noise). The simulated expert grasps with
+    /// its finger 0.5 mm from a drawer front, so a positive default would refuse it.
     pub collision_margin_m: f64,
     /// Cloud points within this radius of the target TCP are the object to grasp (m).
     pub grasp_radius_m: f64,
-    /// Cloud points within this distance of the gripper at its current pose are the gripper
-    /// itself and are dropped (m).
+    /// Cloud points within this distance of the gripper or arm at the current joints are the
+    /// robot itself and are dropped (m).
     pub self_filter_m: f64,
     pub gripper: GripperModel,
 }
@@ -54,9 +57,9 @@ impl Default for SafetyConfig {
             max_step_m: 0.75,
             max_step_rad: 2.62,
             check_collision: true,
-            collision_margin_m: 0.005,
+            collision_margin_m: 0.0,
             grasp_radius_m: 0.04,
-            self_filter_m: 0.02,
+            self_filter_m: 0.01,
             gripper: GripperModel::robotiq_2f85(),
         }
     }
@@ -149,9 +152,15 @@ impl<'a> Checker<'a> {
                     return Err(Refusal::BelowTable { part: cfg.gripper.boxes[i / 8].name, z: c.z, table_z });
                 }
             }
-            let obstacles = self
-                .obstacles
-                .get_or_init(|| Obstacles::new(self.cloud, &cfg.gripper, Some(&self.current_tcp), cfg.self_filter_m, cfg.grasp_radius_m));
+            let obstacles = self.obstacles.get_or_init(|| {
+                let filter = SelfFilter {
+                    tcp: self.current_tcp,
+                    arm: collision::arm_capsules(self.kinematics, &self.current_q),
+                    padding: cfg.self_filter_m,
+                    grasp_radius: cfg.grasp_radius_m,
+                };
+                Obstacles::new(self.cloud, &cfg.gripper, Some(&filter))
+            });
             if let Some(contact) = obstacles.first_contact(&cfg.gripper, &target, cfg.collision_margin_m, cfg.grasp_radius_m) {
                 return Err(Refusal::Collision { contact, margin_m: cfg.collision_margin_m });
             }
