@@ -52,6 +52,7 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
     let kin = UrKinematics::new(UrModel::Ur5e, doc["tcp_offset_z"].as_f64().unwrap());
     assert_eq!(kin.tcp_offset_z, params.tcp_offset_z, "sim.yaml and the sim disagree on the TCP");
     let mut n = 0;
+    let mut worst_ms = 0.0f64;
     let mut failures = Vec::new();
     for ep in doc["episodes"].as_array().unwrap() {
         let task = ep["task"].as_str().unwrap();
@@ -64,7 +65,10 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
             let cloud: Vec<[f32; 3]> = kf["cloud"].as_array().unwrap().iter().map(|v| arr::<3>(v).map(|x| x as f32)).collect();
             assert!(cloud.len() > 1000, "{task}/{name}: cloud too small");
             let c = Checker::new(&cfg, bounds, &kin, q, &cloud);
-            if let Err(r) = c.check(p, o) {
+            let t0 = std::time::Instant::now();
+            let first = c.check(p, o);
+            worst_ms = worst_ms.max(t0.elapsed().as_secs_f64() * 1e3);
+            if let Err(r) = first {
                 failures.push(format!("{task}/{name}: {} check: {r}", r.check()));
             }
             // The same target 3 cm into the table: the fingertips reach below the table top
@@ -76,5 +80,6 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
         }
     }
     assert!(n >= 15, "only {n} keyframes");
+    eprintln!("{n} expert keyframes checked; slowest first check (cloud indexing included) {worst_ms:.2} ms");
     assert!(failures.is_empty(), "expert keyframes refused by the default checks:\n{}", failures.join("\n"));
 }

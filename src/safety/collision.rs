@@ -47,6 +47,11 @@ impl GripperModel {
         }
     }
 
+    /// Largest distance from the TCP to any point of the model (m).
+    pub fn reach(&self) -> f64 {
+        self.corners(&Isometry3::identity()).map(|c| c.coords.norm()).fold(0.0, f64::max)
+    }
+
     /// World-frame corners of every box at TCP pose `tcp`.
     pub fn corners(&self, tcp: &Isometry3<f64>) -> impl Iterator<Item = Point3<f64>> + '_ {
         let tcp = *tcp;
@@ -243,6 +248,8 @@ mod tests {
         let o = Obstacles::new(&near, &g, None);
         assert!(o.first_contact(&g, &tcp, 0.005, 0.03).is_none());
         assert!(o.first_contact(&g, &tcp, 0.010, 0.03).is_some());
+        // The palm's far corner: |(0.0425, 0.0375, 0.152)|.
+        assert!((g.reach() - (0.0425f64.powi(2) + 0.0375f64.powi(2) + 0.152f64.powi(2)).sqrt()).abs() < 1e-12);
     }
 
     #[test]

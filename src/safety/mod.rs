@@ -159,7 +159,16 @@ impl<'a> Checker<'a> {
                     padding: cfg.self_filter_m,
                     grasp_radius: cfg.grasp_radius_m,
                 };
-                Obstacles::new(self.cloud, &cfg.gripper, Some(&filter))
+                // Only points a gripper at a target inside the bounds can reach matter.
+                let reach = cfg.gripper.reach() + cfg.collision_margin_m.max(0.0);
+                let (lo, hi) = (self.bounds.min, self.bounds.max);
+                let near: Vec<[f32; 3]> = self
+                    .cloud
+                    .iter()
+                    .filter(|p| (0..3).all(|a| (p[a] as f64) >= lo[a] as f64 - reach && (p[a] as f64) <= hi[a] as f64 + reach))
+                    .copied()
+                    .collect();
+                Obstacles::new(&near, &cfg.gripper, Some(&filter))
             });
             if let Some(contact) = obstacles.first_contact(&cfg.gripper, &target, cfg.collision_margin_m, cfg.grasp_radius_m) {
                 return Err(Refusal::Collision { contact, margin_m: cfg.collision_margin_m });
