@@ -69,6 +69,7 @@ impl UrDh {
 
     /// Every DH frame in the controller's `base` frame: `frames[0]` = base, `frames[i]` = frame i
     /// after joint i (`frames[6]` = flange).
+    #[allow(clippy::needless_range_loop)] // i indexes q, d, a, alpha and out together
     pub fn frames_in_base(&self, q: &[f64; 6]) -> [Isometry3<f64>; 7] {
         let mut out = [Isometry3::identity(); 7];
         for i in 0..6 {
@@ -184,7 +185,7 @@ mod tests {
     #[test]
     fn dh_frames_end_at_the_flange() {
         let dh = UrDh::of(UrModel::Ur5e);
-        let q = [0.3, -1.2, 1.4, -1.8, -1.5708, 0.5];
+        let q = [0.3, -1.2, 1.4, -1.8, -FRAC_PI_2, 0.5];
         let f = dh.frames_in_base(&q);
         assert_eq!(f[0], Isometry3::identity());
         let flange = dh.flange_in_base(&q);
@@ -198,7 +199,7 @@ mod tests {
     fn tcp_offset_is_along_flange_z() {
         let k0 = UrKinematics::new(UrModel::Ur5e, 0.0);
         let k = UrKinematics::new(UrModel::Ur5e, 0.15);
-        let q = [0.3, -1.2, 1.4, -1.8, -1.5708, 0.5];
+        let q = [0.3, -1.2, 1.4, -1.8, -FRAC_PI_2, 0.5];
         let f = k0.tcp_in_base_link(&q);
         let t = k.tcp_in_base_link(&q);
         let z_axis = f.rotation * Vector3::z();

@@ -67,6 +67,7 @@ pub fn first_safe_checked<'a>(candidates: &'a [Candidate], checker: &Checker<'_>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::FRAC_PI_2;
 
     fn cand(p: [f64; 3], q: [f64; 4]) -> Candidate {
         Candidate { position: p, orientation_xyzw: q, gripper_open_prob: 1.0, collision_prob: 0.0, density: 1.0 }
@@ -92,10 +93,9 @@ mod tests {
         use crate::safety::SafetyConfig;
         use nalgebra::{Rotation3, Vector3};
         let k = UrKinematics::new(UrModel::Ur5e, 0.152);
-        let home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+        let home = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
         let down = quat_xyzw_from_rotation(&Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
-        let mut cfg = SafetyConfig::default();
-        cfg.max_step_m = 0.5;
+        let cfg = SafetyConfig { max_step_m: 0.5, ..SafetyConfig::default() };
         let b = SceneBounds::new([-2.0, -2.0, -0.05], [2.0, 2.0, 1.5]).unwrap();
         let obstacle: Vec<[f32; 3]> = (0..20).map(|i| [0.6, 0.0, 0.05 + i as f32 * 0.005]).collect();
         let checker = Checker::new(&cfg, b, &k, home, &obstacle);

@@ -226,7 +226,7 @@ impl Obstacles {
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
-    use std::f64::consts::PI;
+    use std::f64::consts::{FRAC_PI_2, PI};
 
     /// TCP at `p`, approach (tool z) pointing straight down.
     fn down(p: [f64; 3]) -> Isometry3<f64> {
@@ -300,7 +300,7 @@ mod tests {
     fn arm_capsules_cover_the_arm_and_filter_its_points_only() {
         use crate::kinematics::ur::{UrKinematics, UrModel};
         let k = UrKinematics::new(UrModel::Ur5e, 0.152);
-        let q = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+        let q = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
         let caps = arm_capsules(&k, &q);
         // Consecutive capsules join, and the last ends at the flange.
         for w in caps.windows(2) {

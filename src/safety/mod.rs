@@ -184,9 +184,9 @@ mod tests {
     use crate::kinematics::ur::UrModel;
     use crate::pose::quat_xyzw_from_rotation;
     use nalgebra::{Rotation3, Vector3};
-    use std::f64::consts::PI;
+    use std::f64::consts::{FRAC_PI_2, PI};
 
-    const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
+    const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
 
     fn setup() -> (SafetyConfig, SceneBounds, UrKinematics) {
         (SafetyConfig::default(), SceneBounds::new([0.2, -0.5, -0.05], [1.0, 0.5, 0.6]).unwrap(), UrKinematics::new(UrModel::Ur5e, 0.152))
