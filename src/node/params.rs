@@ -178,7 +178,7 @@ params! {
     safety_max_step_m: f64 = 0.75; "safety.max_step_m"; "Refuse targets farther than this from the current TCP (m).";
     safety_max_step_deg: f64 = 150.0; "safety.max_step_deg"; "Refuse targets rotated more than this from the current TCP (degrees; 180 = no limit).";
     safety_check_collision: bool = true; "safety.check_collision"; "Refuse targets where the gripper (box model) reaches below scene.min z or comes within the margin of a cloud point.";
-    safety_collision_margin_m: f64 = 0.0; "safety.collision_margin_m"; "A cloud point collides when closer than this to the gripper boxes (m; 0 = inside them, > 0 demands clearance, < 0 tolerates penetration, at least -0.01).";
+    safety_collision_margin_m: f64 = -0.003; "safety.collision_margin_m"; "A cloud point collides when closer than this to the gripper boxes (m; 0 = inside them, > 0 demands clearance, < 0 tolerates penetration, at least -0.01).";
     safety_grasp_radius_m: f64 = 0.04; "safety.grasp_radius_m"; "Cloud points within this radius of the target TCP are the object to grasp, not obstacles (m).";
     safety_self_filter_m: f64 = 0.01; "safety.self_filter_m"; "Cloud points within this distance of the gripper boxes or arm-link capsules at the current joints are the robot itself (m).";
 }

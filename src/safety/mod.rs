@@ -36,10 +36,12 @@ pub struct SafetyConfig {
     pub max_step_rad: f64,
     /// Check the gripper against the table plane and the scene cloud.
     pub check_collision: bool,
-    /// A cloud point collides when its distance to a gripper box is below this (m): 0 = only
-    /// points inside the boxes (which enclose the real gripper geometry); > 0 demands clearance;
-    /// < 0 tolerates that much penetration (sensor noise). The simulated expert grasps with
-    /// its finger 0.5 mm from a drawer front, so a positive default would refuse it.
+    /// A cloud point collides when its signed distance to a gripper box is below this (m):
+    /// 0 = only points inside the boxes (which enclose the real gripper geometry); > 0 demands
+    /// clearance; < 0 tolerates that much penetration. Default −3 mm, for depth noise: the
+    /// simulated expert grasps a drawer handle with a finger 0.5 mm from the drawer front, and
+    /// with Kinect-like noise (σ ≈ 1–2 mm) those points land up to ~1 mm inside the finger box
+    /// (tests/kinematics_sim_safety.rs).
     pub collision_margin_m: f64,
     /// Cloud points within this radius of the target TCP are the object to grasp (m).
     pub grasp_radius_m: f64,
@@ -57,7 +59,7 @@ impl Default for SafetyConfig {
             max_step_m: 0.75,
             max_step_rad: 2.62,
             check_collision: true,
-            collision_margin_m: 0.0,
+            collision_margin_m: -0.003,
             grasp_radius_m: 0.04,
             self_filter_m: 0.01,
             gripper: GripperModel::robotiq_2f85(),

@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 TASKS = ("pick_place_bowl", "stack_blocks", "press_button", "open_drawer", "pick_any_block")
 
 
-def dump(tasks, seed: int) -> dict:
+def dump(tasks, seed: int, noise: bool = False) -> dict:
     from sim import cloud as C
     from sim.expert import run_episode
     from sim.kinematics import TCP_OFFSET_Z
@@ -41,7 +41,7 @@ def dump(tasks, seed: int) -> dict:
         rows = []
 
         def on_keyframe(w, i, kf):
-            xyz, _ = C.capture(w, w.config.cameras, C.DepthNoise(), rng)
+            xyz, _ = C.capture(w, w.config.cameras, C.DepthNoise(enabled=noise), rng)
             pts = xyz.reshape(-1, 3)
             pts = pts[np.isfinite(pts).all(axis=1)]
             rows.append({
@@ -63,9 +63,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout (sim/cloud.py)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
-    Path(a.out).write_text(json.dumps(dump(a.tasks.split(","), a.seed)))
+    Path(a.out).write_text(json.dumps(dump(a.tasks.split(","), a.seed, a.noise)))
 
 
 if __name__ == "__main__":
