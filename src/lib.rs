@@ -13,5 +13,6 @@ pub mod node;
 pub mod policy;
 pub mod pose;
 pub mod ros;
+pub mod safety;
 pub mod text;
 pub mod train;
