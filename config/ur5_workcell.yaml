@@ -12,7 +12,7 @@ pdfactor:
       max: [1.0, 0.5, 0.6]
     robot:
       model: ur5
-      tcp_offset_z: 0.15           # Robotiq 2F-85 pad centre from tool0; measure yours
+      tcp_offset_z: 0.152          # Robotiq 2F-85 pad midpoint from tool0 (the collision boxes assume it); measure yours
       gripper_joint: finger_joint
       gripper_open_position: 0.0
       gripper_closed_position: 0.8

@@ -154,7 +154,7 @@ params! {
     scene_min: Vec<f64> = vec![0.2, -0.5, -0.05]; "scene.min"; "Scene box minimum corner in base_frame (m); points outside are dropped and actions outside rejected.";
     scene_max: Vec<f64> = vec![1.0, 0.5, 0.6]; "scene.max"; "Scene box maximum corner in base_frame (m).";
     robot_model: String = s("ur5e"); "robot.model"; "Arm kinematics for proprioception: ur5 or ur5e.";
-    tcp_offset_z: f64 = 0.1493; "robot.tcp_offset_z"; "TCP (between the finger pads) offset from tool0 along its z axis (m).";
+    tcp_offset_z: f64 = 0.152; "robot.tcp_offset_z"; "TCP (between the finger pads) offset from tool0 along its z axis (m).";
     gripper_joint: String = s("finger_joint"); "robot.gripper_joint"; "Gripper joint name in joint_states ('' = none: gripper assumed open).";
     gripper_open_position: f64 = 0.0; "robot.gripper_open_position"; "Gripper joint position when fully open.";
     gripper_closed_position: f64 = 0.8; "robot.gripper_closed_position"; "Gripper joint position when fully closed.";
