@@ -1,42 +1,11 @@
-//! Checks every proposed keyframe must pass before the node publishes it. `check_candidate`
-//! and `first_safe` are the checks that need nothing but the proposal and the scene box;
-//! `first_safe_checked` runs the full set of `crate::safety` (bounds, reach, step, table,
-//! collision) against the robot's current joints and the scene cloud.
+//! Picks the candidate the node publishes: the best one that passes every check of
+//! `crate::safety` (pose, bounds, reach, step, table, collision) against the robot's current
+//! joints and the scene cloud.
 
-use crate::cloud::SceneBounds;
 use crate::policy::Candidate;
 use crate::safety::Checker;
 
 pub use crate::safety::Refusal;
-
-pub fn check_candidate(c: &Candidate, bounds: &SceneBounds) -> Result<(), Refusal> {
-    if !(c.position.iter().all(|v| v.is_finite()) && c.orientation_xyzw.iter().all(|v| v.is_finite())) {
-        return Err(Refusal::NonFinite);
-    }
-    if !bounds.contains_f64(&c.position) {
-        return Err(Refusal::OutsideBounds(c.position));
-    }
-    let n = c.orientation_xyzw.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if (n - 1.0).abs() > 1e-3 {
-        return Err(Refusal::NotUnitQuaternion(n));
-    }
-    Ok(())
-}
-
-/// The first candidate (best first) that passes every check, with its index, or the
-/// refusal of the best one when none passes.
-pub fn first_safe<'a>(candidates: &'a [Candidate], bounds: &SceneBounds) -> Result<(usize, &'a Candidate), Refusal> {
-    let mut first_refusal = None;
-    for (i, c) in candidates.iter().enumerate() {
-        match check_candidate(c, bounds) {
-            Ok(()) => return Ok((i, c)),
-            Err(r) => {
-                first_refusal.get_or_insert(r);
-            }
-        }
-    }
-    Err(first_refusal.unwrap_or(Refusal::NonFinite))
-}
 
 /// A candidate that passed every check of `crate::safety`.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,6 +36,7 @@ pub fn first_safe_checked<'a>(candidates: &'a [Candidate], checker: &Checker<'_>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cloud::SceneBounds;
     use std::f64::consts::FRAC_PI_2;
 
     fn cand(p: [f64; 3], q: [f64; 4]) -> Candidate {
@@ -74,16 +44,23 @@ mod tests {
     }
 
     #[test]
-    fn refuses_unsafe_and_falls_back() {
+    fn refuses_bad_poses_and_falls_back() {
+        use crate::kinematics::ur::{UrKinematics, UrModel};
+        use crate::safety::SafetyConfig;
+        // Pose and bounds checks only: reach and collision off.
+        let cfg = SafetyConfig { check_reach: false, check_collision: false, max_step_m: f64::INFINITY, max_step_rad: 4.0, ..SafetyConfig::default() };
+        let k = UrKinematics::new(UrModel::Ur5e, 0.152);
         let b = SceneBounds::new([0.0, -0.5, 0.0], [1.0, 0.5, 0.5]).unwrap();
+        let checker = Checker::new(&cfg, b, &k, [0.0; 6], &[]);
         let id = [0.0, 0.0, 0.0, 1.0];
-        assert_eq!(check_candidate(&cand([0.5, 0.0, 0.1], id), &b), Ok(()));
-        assert!(matches!(check_candidate(&cand([1.5, 0.0, 0.1], id), &b), Err(Refusal::OutsideBounds(_))));
-        assert_eq!(check_candidate(&cand([f64::NAN, 0.0, 0.1], id), &b), Err(Refusal::NonFinite));
-        assert!(matches!(check_candidate(&cand([0.5, 0.0, 0.1], [0.0, 0.0, 0.0, 2.0]), &b), Err(Refusal::NotUnitQuaternion(_))));
+        let check = |c: &Candidate| checker.check(c.position, c.orientation_xyzw).map(|_| ());
+        assert_eq!(check(&cand([0.5, 0.0, 0.1], id)), Ok(()));
+        assert!(matches!(check(&cand([1.5, 0.0, 0.1], id)), Err(Refusal::OutsideBounds(_))));
+        assert_eq!(check(&cand([f64::NAN, 0.0, 0.1], id)), Err(Refusal::NonFinite));
+        assert!(matches!(check(&cand([0.5, 0.0, 0.1], [0.0, 0.0, 0.0, 2.0])), Err(Refusal::NotUnitQuaternion(_))));
         let list = [cand([2.0, 0.0, 0.0], id), cand([0.5, 0.0, 0.1], id)];
-        assert_eq!(first_safe(&list, &b).unwrap().0, 1);
-        assert!(matches!(first_safe(&list[..1], &b), Err(Refusal::OutsideBounds(_))));
+        assert_eq!(first_safe_checked(&list, &checker).unwrap().index, 1);
+        assert!(matches!(first_safe_checked(&list[..1], &checker), Err(Refusal::OutsideBounds(_))));
     }
 
     #[test]
