@@ -16,13 +16,13 @@ scripts/setup.sh
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 
-export PDFACTOR_REQUIRE_TEXT_MODEL=1
+# In this script nothing may skip for want of a built binary, the venv or the text model.
+export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1
 # The Rust model's numpy and PyTorch reference-forward tests run against the project venv.
 export PDFACTOR_PYTHON="$ROOT/.venv/bin/python" PDFACTOR_TORCH_PYTHON="$ROOT/.venv/bin/python"
 echo "== cargo test --release"
 cargo test --release
 
-export PDFACTOR_REQUIRE_BINARY=1
 # One pytest run per suite: each directory has its own conftest.py, and test modules import
 # helpers from it by name, which only resolves unambiguously when the suites run apart.
 rc=0
