@@ -1,0 +1,351 @@
+"""Train PDFactor on keyframes extracted by ``pdfactor extract`` and export weights for the node.
+
+    .venv/bin/python -m pdfactor_train.train --data DATASET --out runs/micro \\
+        [--val VAL_DATASET | --val-fraction 0.1] --preset micro --steps 6000 --export models/micro.safetensors
+
+(run with ``PYTHONPATH=scripts``.) What it does, per step: a batch of keyframes (drawn with
+replacement by a seeded generator), the SE(3) augmentation of :mod:`.data`, one encoder pass, the
+DDPM loss at ``K`` noise levels plus the BCE heads (:mod:`.loss`), AdamW with linear warm-up and
+cosine decay, gradient clipping. Every ``--eval-every`` steps: held-out keyframes are sampled as
+the node samples them (DDIM, densest of ``--val-candidates``) and translation error (cm), rotation
+error (deg), gripper and collision accuracy are printed and logged.
+
+Outputs under ``--out``: ``metrics.csv`` (every step), ``val.csv`` (each evaluation),
+``loss.png`` (curves), ``checkpoint.pt`` (model, optimiser, schedule, every RNG; written
+atomically every ``--ckpt-every`` steps and at the end), ``args.json``. ``--resume`` continues
+from ``checkpoint.pt`` and reproduces the uninterrupted run's loss curve (same device and thread
+count). ``--export`` writes the final weights in the Rust layout (src/model/weights.rs).
+
+Multi-GPU: launch with ``torchrun --nproc-per-node N -m pdfactor_train.train ...``; each rank
+draws its own batches (seed + rank), gradients are averaged by DDP, rank 0 logs and saves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import ModelConfig
+from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes
+from .export import export_safetensors
+from .loss import LossWeights, Targets, batch_loss
+from .model import PDFactor
+from .plot import plot_curves
+from .sample import ddim_sample, density, rot6d_to_matrix, rotation_error_deg
+from .schedule import alphas_cumprod
+
+CKPT = "checkpoint.pt"
+
+
+def lr_factor(step: int, warmup: int, total: int, floor: float) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine from 1 to ``floor`` at ``total``."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    span = max(1, total - warmup)
+    p = min(1.0, (step - warmup) / span)
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="dataset directory written by `pdfactor extract`")
+    ap.add_argument("--val", help="held-out dataset directory (default: --val-fraction of --data's episodes)")
+    ap.add_argument("--val-fraction", type=float, default=0.1, help="episodes per task held out when --val is not given")
+    ap.add_argument("--out", required=True, help="run directory (metrics, checkpoint, plots)")
+    ap.add_argument("--preset", default="micro", help="micro, tiny, small or base")
+    ap.add_argument("--config", help="model config JSON instead of --preset")
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--k", type=int, default=8, help="noise levels per keyframe (one encoder pass)")
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr-floor", type=float, default=0.02, help="final LR as a fraction of --lr")
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--weight-decay", type=float, default=0.01)
+    ap.add_argument("--grad-clip", type=float, default=1.0)
+    ap.add_argument("--w-pose", type=float, default=1.0)
+    ap.add_argument("--w-open", type=float, default=1.0)
+    ap.add_argument("--w-collision", type=float, default=1.0)
+    ap.add_argument("--aug-shift", type=float, default=0.125, help="translation augmentation, ± metres per axis")
+    ap.add_argument("--aug-shift-z", type=float, default=0.04, help="vertical translation augmentation, ± metres")
+    ap.add_argument("--aug-yaw", type=float, default=45.0, help="yaw augmentation, ± degrees")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--eval-every", type=int, default=500)
+    ap.add_argument("--val-candidates", type=int, default=32)
+    ap.add_argument("--val-steps", type=int, default=10, help="DDIM steps in validation")
+    ap.add_argument("--ckpt-every", type=int, default=250)
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    ap.add_argument("--stop-after", type=int, help="stop (with a checkpoint) after this many steps of this invocation")
+    ap.add_argument("--time-limit-min", type=float, help="stop (with a checkpoint and export) after this many minutes")
+    ap.add_argument("--export", help="write the final weights here (safetensors, Rust layout)")
+    ap.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = all cores)")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+class Trainer:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.main = self.rank == 0
+        self.out = Path(args.out)
+        if args.threads > 0:
+            torch.set_num_threads(args.threads)
+        self.device = self._device(args.device)
+        if self.world > 1:
+            backend = "nccl" if self.device.type == "cuda" else "gloo"
+            torch.distributed.init_process_group(backend)
+
+        cfg = ModelConfig.from_json(Path(args.config).read_text()) if args.config else ModelConfig.by_name(args.preset)
+        if args.val:
+            self.train_ds = KeyframeDataset(args.data)
+            self.val_ds = KeyframeDataset(args.val)
+        else:
+            probe = KeyframeDataset(args.data)
+            train_eps, val_eps = split_episodes(probe.episode_names, args.val_fraction, args.seed)
+            self.train_ds = KeyframeDataset(args.data, train_eps)
+            self.val_ds = KeyframeDataset(args.data, val_eps) if val_eps else None
+        if self.val_ds is not None and not (np.allclose(self.val_ds.scene_min, self.train_ds.scene_min)
+                                            and np.allclose(self.val_ds.scene_max, self.train_ds.scene_max)):
+            raise ValueError("training and validation datasets were extracted with different scene bounds")
+        if self.train_ds.manifest["lang_dim"] != cfg.lang_dim:
+            raise ValueError(f"dataset language features are {self.train_ds.manifest['lang_dim']} wide, "
+                             f"the model expects {cfg.lang_dim}")
+
+        torch.manual_seed(args.seed)
+        self.model = PDFactor(cfg)
+        self.model.reset_parameters(generator=torch.Generator().manual_seed(args.seed))
+        self.model.to(self.device)
+        self.net: nn.Module = self.model
+        if self.world > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = nn.parallel.DistributedDataParallel(TrainLoss(self.model), device_ids=ids)
+        decay, no_decay = [], []
+        for n, p in self.model.named_parameters():
+            (no_decay if p.dim() < 2 or n == "plane_embed" else decay).append(p)
+        self.opt = torch.optim.AdamW([{"params": decay, "weight_decay": args.weight_decay},
+                                      {"params": no_decay, "weight_decay": 0.0}], lr=args.lr)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, lambda s: lr_factor(s, args.warmup, args.steps, args.lr_floor))
+        self.rng = np.random.default_rng([args.seed, self.rank])
+        self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
+        self.ab = alphas_cumprod(cfg.diffusion)
+        self.aug = Augment(args.aug_shift, args.aug_yaw, args.aug_shift_z)
+        self.weights = LossWeights(args.w_pose, args.w_open, args.w_collision)
+        self.step = 0
+        self.elapsed_s = 0.0
+
+    @staticmethod
+    def _device(name: str) -> torch.device:
+        if name == "auto":
+            if torch.cuda.is_available():
+                return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            return torch.device("cpu")
+        return torch.device(name)
+
+    # ---- checkpoints ---------------------------------------------------------------------------
+    def save_checkpoint(self) -> None:
+        if not self.main:
+            return
+        state = {
+            "step": self.step, "elapsed_s": self.elapsed_s, "model": self.model.state_dict(),
+            "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
+            "rng": self.rng.bit_generator.state, "gen": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(), "config": self.model.cfg.to_json(), "args": vars(self.args),
+        }
+        tmp = self.out / (CKPT + ".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.out / CKPT)
+
+    def load_checkpoint(self) -> None:
+        path = self.out / CKPT
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume: {path} does not exist")
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        if state["config"] != self.model.cfg.to_json():
+            raise ValueError(f"{path}: checkpoint was trained with another model config")
+        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw"):
+            if state["args"].get(key) != getattr(self.args, key):
+                raise ValueError(f"{path}: --{key.replace('_', '-')} was {state['args'].get(key)!r} in the "
+                                 f"checkpointed run, now {getattr(self.args, key)!r}")
+        self.model.load_state_dict(state["model"])
+        self.opt.load_state_dict(state["opt"])
+        self.sched.load_state_dict(state["sched"])
+        self.rng.bit_generator.state = state["rng"]
+        self.gen.set_state(state["gen"])
+        torch.set_rng_state(state["torch_rng"])
+        self.step = state["step"]
+        self.elapsed_s = state["elapsed_s"]
+
+    # ---- one step ---------------------------------------------------------------------------
+    def next_batch(self):
+        idx = self.rng.integers(0, len(self.train_ds), size=self.args.batch)
+        samples = [augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng) for i in idx]
+        return collate(self.train_ds, samples).to(self.device)
+
+    def train_step(self) -> dict[str, float]:
+        self.net.train()
+        b = self.next_batch()
+        targets = Targets(b.action, b.open, b.collision)
+        out = self._loss(b, targets)
+        self.opt.zero_grad(set_to_none=True)
+        out.total.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.args.grad_clip)
+        self.opt.step()
+        self.sched.step()
+        return {"loss": out.total.item(), "pose": out.pose.item(), "open": out.open.item(),
+                "collision": out.collision.item(), "grad_norm": float(gnorm)}
+
+    def _loss(self, b, targets):
+        if self.world > 1:
+            # DDP hooks the module's forward; route the whole loss through it.
+            return self.net(b, targets, self.args.k, self.weights, self.gen, self.ab)
+        return batch_loss(self.model, b.cloud, b.lang, b.proprio, targets, self.args.k, lang_len=b.lang_len,
+                          weights=self.weights, generator=self.gen, ab=self.ab)
+
+    # ---- validation -------------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Samples every held-out keyframe as the node would and scores the densest candidate."""
+        ds = self.val_ds
+        self.model.eval()
+        gen = torch.Generator().manual_seed(12345)
+        scale = torch.from_numpy((ds.scene_max - ds.scene_min) * 0.5).to(self.device)
+        lo = torch.from_numpy(ds.scene_min).to(self.device)
+        te, re, oa, ca = [], [], [], []
+        for start in range(0, len(ds), 16):
+            b = collate(ds, ds.samples[start:start + 16]).to(self.device)
+            enc = self.model.encode(b.cloud, b.lang, b.proprio, lang_len=b.lang_len)
+            x = ddim_sample(self.model, enc.field, self.args.val_candidates, self.args.val_steps, generator=gen)
+            pos = lo + (x[..., :3] + 1.0) * scale  # metres
+            best = density(pos, 0.03).argmax(dim=1)
+            pick = x[torch.arange(x.shape[0]), best]
+            p_m = lo + (pick[:, :3] + 1.0) * scale
+            te.append((p_m - b.target_position).norm(dim=-1) * 100.0)
+            re.append(rotation_error_deg(rot6d_to_matrix(pick[:, 3:]), rot6d_to_matrix(b.action[:, 3:])))
+            z = self.model.sample_field(enc.field, pick[:, None, :3])[:, 0]
+            lo_open, lo_coll = self.model.heads(z)
+            oa.append(((lo_open > 0).float() == b.open).float())
+            ca.append(((lo_coll > 0).float() == b.collision).float())
+        te, re = torch.cat(te), torch.cat(re)
+        return {"trans_cm_mean": te.mean().item(), "trans_cm_median": te.median().item(),
+                "trans_within_2cm": (te < 2.0).float().mean().item(),
+                "rot_deg_mean": re.mean().item(), "rot_deg_median": re.median().item(),
+                "open_acc": torch.cat(oa).mean().item(), "collision_acc": torch.cat(ca).mean().item(),
+                "samples": int(te.numel())}
+
+    # ---- loop -------------------------------------------------------------------------------
+    def run(self) -> None:
+        a = self.args
+        if self.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        if a.resume:
+            self.load_checkpoint()
+        elif self.main and (self.out / CKPT).exists():
+            raise FileExistsError(f"{self.out / CKPT} exists: pass --resume to continue, or another --out")
+        if self.main:
+            (self.out / "args.json").write_text(json.dumps(vars(a), indent=2))
+            n = sum(p.numel() for p in self.model.parameters())
+            print(f"model {self.model.cfg.name}: {n / 1e6:.2f} M parameters on {self.device}; "
+                  f"{len(self.train_ds)} training keyframes"
+                  + (f", {len(self.val_ds)} held out" if self.val_ds else ""), flush=True)
+        mode = "a" if a.resume else "w"
+        mfile = open(self.out / "metrics.csv", mode, newline="") if self.main else None
+        vfile = open(self.out / "val.csv", mode, newline="") if self.main else None
+        mw = csv.writer(mfile) if mfile else None
+        vw = None
+        if mw and not a.resume:
+            mw.writerow(["step", "lr", "loss", "pose", "open", "collision", "grad_norm", "elapsed_s"])
+        bar = None
+        if self.main and not a.no_progress:
+            from tqdm import tqdm
+            bar = tqdm(total=a.steps, initial=self.step, dynamic_ncols=True, file=sys.stdout)
+        start_step, t0, t_prev = self.step, time.monotonic(), self.elapsed_s
+        ema = None
+        stopped = "steps"
+        while self.step < a.steps:
+            lr = self.opt.param_groups[0]["lr"]
+            m = self.train_step()
+            self.step += 1
+            self.elapsed_s = t_prev + time.monotonic() - t0
+            ema = m["loss"] if ema is None else 0.98 * ema + 0.02 * m["loss"]
+            if mw:
+                mw.writerow([self.step, f"{lr:.6g}", *(f"{m[k]:.6f}" for k in ("loss", "pose", "open", "collision",
+                                                                                  "grad_norm")),
+                             f"{self.elapsed_s:.1f}"])
+            if bar:
+                bar.set_postfix(loss=f"{ema:.4f}", pose=f"{m['pose']:.4f}", lr=f"{lr:.2e}", refresh=False)
+                bar.update(1)
+            last = self.step == a.steps
+            if self.val_ds is not None and self.main and (self.step % a.eval_every == 0 or last):
+                v = self.validate()
+                if vw is None:
+                    vw = csv.DictWriter(vfile, fieldnames=["step", *v.keys()])
+                    if not a.resume:
+                        vw.writeheader()
+                vw.writerow({"step": self.step, **v})
+                vfile.flush()
+                msg = (f"step {self.step}: val trans {v['trans_cm_mean']:.2f} cm (median {v['trans_cm_median']:.2f}, "
+                       f"<2 cm {100 * v['trans_within_2cm']:.0f}%), rot {v['rot_deg_mean']:.1f}° "
+                       f"(median {v['rot_deg_median']:.1f}), open acc {100 * v['open_acc']:.0f}%, "
+                       f"collision acc {100 * v['collision_acc']:.0f}%")
+                (bar.write if bar else print)(msg)
+            if self.main and (self.step % a.ckpt_every == 0 or last):
+                mfile.flush()
+                self.save_checkpoint()
+                plot_curves(self.out / "metrics.csv", self.out / "val.csv", self.out / "loss.png")
+            if a.stop_after is not None and self.step - start_step >= a.stop_after:
+                stopped = "stop-after"
+                break
+            if a.time_limit_min is not None and (time.monotonic() - t0) / 60.0 >= a.time_limit_min:
+                stopped = "time-limit"
+                break
+        if bar:
+            bar.close()
+        if self.main:
+            mfile.close()
+            vfile.close()
+            self.save_checkpoint()
+            plot_curves(self.out / "metrics.csv", self.out / "val.csv", self.out / "loss.png")
+            print(f"stopped ({stopped}) at step {self.step}/{a.steps} after {self.elapsed_s / 60:.1f} min "
+                  f"of training", flush=True)
+            if a.export and stopped != "stop-after":
+                export_safetensors(self.model, a.export)
+                print(f"exported {a.export}", flush=True)
+        if self.world > 1:
+            torch.distributed.destroy_process_group()
+
+
+class TrainLoss(nn.Module):
+    """The training loss as a module's forward, so DDP can hook it (PDFactor itself has no
+    single forward: encode, denoise and heads are called separately)."""
+
+    def __init__(self, model: PDFactor):
+        super().__init__()
+        self.model = model
+
+    def forward(self, b, targets, k, weights, generator, ab):
+        return batch_loss(self.model, b.cloud, b.lang, b.proprio, targets, k, lang_len=b.lang_len,
+                          weights=weights, generator=generator, ab=ab)
+
+
+def main(argv: Optional[list[str]] = None) -> None:
+    args = parse_args(argv)
+    Trainer(args).run()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+"""The training loop on a real extracted dataset: sim demonstrations recorded by
+scripts/record_demos.py, turned into shards by the release `pdfactor extract`, loaded, augmented,
+trained on, checkpointed and resumed, exported for the Rust loader."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO, _unavailable
+from pdfactor_train.config import DiffusionConfig, ModelConfig
+from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
+from pdfactor_train.export import load_safetensors
+from pdfactor_train.sample import density, linspace_timesteps, rot6d_to_matrix, rotation_error_deg
+from pdfactor_train.train import lr_factor, main as train_main
+
+PY = sys.executable
+
+
+def small_config() -> ModelConfig:
+    """Small enough for seconds per run; lang_dim 384 as the real text encoder's features."""
+    c = ModelConfig(
+        name="test", depth=1, width=32, heads=1, mlp_ratio=2, plane_res=[8, 8, 8], patch=4,
+        point_dim=8, field_upsample=2, field_dim=16, denoiser_blocks=1, denoiser_width=16,
+        time_freq_dim=16, max_lang_tokens=8, lang_dim=384, rope_theta=10000.0, ln_eps=1e-6,
+        diffusion=DiffusionConfig(train_steps=20),
+    )
+    c.validate()
+    return c
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    binary = REPO / "target" / "release" / "pdfactor"
+    if not binary.exists():
+        _unavailable(f"{binary} not built")
+    root = tmp_path_factory.mktemp("ds")
+    for task in ("pick_place_bowl", "press_button"):
+        subprocess.run([PY, str(REPO / "scripts" / "record_demos.py"), "--task", task, "--episodes", "2",
+                        "--seed", "7", "--out", str(root / "bags")], check=True, capture_output=True)
+    r = subprocess.run([str(binary), "extract", "--bags", str(root / "bags"), "--params",
+                        str(REPO / "config" / "sim.yaml"), "--out", str(root / "ds"), "--samples-per-shard", "4"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return root / "ds"
+
+
+def test_dataset_matches_manifest(dataset):
+    ds = KeyframeDataset(dataset)
+    m = json.loads((dataset / "manifest.json").read_text())
+    assert len(ds) == m["samples"] > 4  # more than one shard was read
+    assert len(m["shards"]) > 1
+    for s in ds.samples:
+        assert s.xyz.shape[0] == s.rgb.shape[0] == s.pixel.shape[0] > 1000
+        assert ds.inside(s.xyz).all()
+        assert s.grid_hw == (96, 128) and (s.pixel >= 0).all() and s.pixel.max() < 96 * 128
+        assert s.lang.shape[1] == 384 and s.lang.shape[0] >= 3
+        assert ds.inside(s.target_position)
+    b = collate(ds, ds.samples[:3])
+    # the batch's target translation is the shard's normalised one, i.e. the Rust normalisation
+    from safetensors.numpy import load_file
+    shard = load_file(str(dataset / m["shards"][0]["file"]))
+    np.testing.assert_allclose(b.action.numpy(), shard["target_action"][:3], atol=1e-6)
+    assert b.cloud.grid_hw == (96, 128) and b.cloud.batch_size == 3
+    assert int(b.cloud.batch.max()) == 2
+
+
+def test_episode_filter_and_split(dataset):
+    ds = KeyframeDataset(dataset)
+    train, val = split_episodes(ds.episode_names, 0.5, seed=0)
+    assert not train & val and train | val == set(ds.episode_names)
+    # stratified: one of the two episodes of each task is held out
+    assert sorted(n.rsplit("_", 1)[0] for n in val) == ["pick_place_bowl", "press_button"]
+    sub = KeyframeDataset(dataset, val)
+    assert {sub.episode_names[s.episode] for s in sub.samples} == val
+    with pytest.raises(ValueError, match="no samples"):
+        KeyframeDataset(dataset, {"nope"})
+
+
+def test_augmentation_is_one_rigid_motion(dataset):
+    """Cloud, TCP and target move together: distances between them and the TCP→target rotation
+    are unchanged, every kept point is inside the box, and the motion is within the ranges."""
+    ds = KeyframeDataset(dataset)
+    rng = np.random.default_rng(3)
+    aug = Augment(shift_m=0.125, yaw_deg=45.0, shift_z_m=0.04)
+    moved = 0
+    for s in ds.samples:
+        a = augment_sample(ds, s, aug, rng)
+        assert ds.inside(a.xyz).all() and ds.inside(a.target_position)
+        tcp0, tcp1 = ds.denormalize(s.proprio[:3]), ds.denormalize(a.proprio[:3])
+        assert abs(np.linalg.norm(tcp0 - s.target_position) - np.linalg.norm(tcp1 - a.target_position)) < 1e-5
+        r0 = rot6d_to_matrix(torch.tensor(s.proprio[3:9])).T @ rot6d_to_matrix(torch.tensor(s.target_rot6d))
+        r1 = rot6d_to_matrix(torch.tensor(a.proprio[3:9])).T @ rot6d_to_matrix(torch.tensor(a.target_rot6d))
+        assert torch.allclose(r0, r1, atol=1e-5)
+        # the nearest cloud point to the target keeps its distance unless it was cropped away
+        d0 = np.linalg.norm(s.xyz - s.target_position, axis=1).min()
+        d1 = np.linalg.norm(a.xyz - a.target_position, axis=1).min()
+        assert d1 >= d0 - 1e-5
+        # recover the motion from the TCP: yaw from the rotation, shift within range
+        rot = (rot6d_to_matrix(torch.tensor(a.proprio[3:9])) @ rot6d_to_matrix(torch.tensor(s.proprio[3:9])).T).numpy()
+        yaw = math.degrees(math.atan2(rot[1, 0], rot[0, 0]))
+        assert abs(yaw) <= 45.0 + 1e-3 and abs(rot[2, 2] - 1.0) < 1e-5
+        centre = 0.5 * (ds.scene_min + ds.scene_max)
+        shift = tcp1 - ((tcp0 - centre) @ rz(math.radians(yaw)).T + centre)
+        assert np.all(np.abs(shift) <= np.array([0.125, 0.125, 0.04]) + 1e-4)
+        moved += np.abs(shift).max() > 1e-3
+        assert a.lang is s.lang and a.target_open == s.target_open
+    assert moved >= len(ds.samples) - 1
+    off = augment_sample(ds, ds.samples[0], Augment(0.0, 0.0, 0.0), rng)
+    assert off is ds.samples[0]
+
+
+def test_lr_schedule():
+    f = [lr_factor(s, 10, 100, 0.1) for s in range(100)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert all(b >= a for a, b in zip(f[:10], f[1:10]))
+    assert all(b <= a + 1e-12 for a, b in zip(f[10:], f[11:]))
+    assert lr_factor(100, 10, 100, 0.1) == pytest.approx(0.1)
+    assert lr_factor(55, 10, 100, 0.1) == pytest.approx(0.1 + 0.9 * 0.5)
+
+
+def test_sampling_helpers():
+    assert linspace_timesteps(100, 10) == [99, 88, 77, 66, 55, 44, 33, 22, 11, 0]
+    assert linspace_timesteps(100, 1) == [99]
+    a = torch.tensor(rz(math.radians(30.0)))
+    eye = torch.eye(3)
+    assert rotation_error_deg(a, eye).item() == pytest.approx(30.0, abs=1e-3)
+    assert torch.allclose(rot6d_to_matrix(torch.cat([a[:, 0], a[:, 1]])), a, atol=1e-6)
+    pts = torch.tensor([[[0.0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [1.0, 0, 0]]])
+    d = density(pts, 0.015)
+    assert d.argmax().item() == 1 and d[0, 3].item() == pytest.approx(0.25)
+
+
+def _run(dataset: Path, out: Path, cfg: Path, *extra: str) -> None:
+    train_main(["--data", str(dataset), "--val-fraction", "0.5", "--out", str(out), "--config", str(cfg),
+                "--steps", "6", "--batch", "3", "--k", "2", "--warmup", "2", "--eval-every", "3",
+                "--ckpt-every", "2", "--val-candidates", "4", "--val-steps", "2", "--threads", "1",
+                "--no-progress", *extra])
+
+
+def _losses(out: Path) -> list[list[str]]:
+    with open(out / "metrics.csv") as f:
+        return [[r["step"], r["loss"], r["pose"], r["lr"]] for r in csv.DictReader(f)]
+
+
+def test_train_resume_export(dataset, tmp_path):
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    _run(dataset, whole, cfg, "--export", str(tmp_path / "whole.safetensors"))
+    _run(dataset, split, cfg, "--stop-after", "3")
+    assert len(_losses(split)) == 3 and not (tmp_path / "split.safetensors").exists()
+    _run(dataset, split, cfg, "--resume", "--export", str(tmp_path / "split.safetensors"))
+    # the resumed run continues the same curve: same batches, noise, augmentation and optimiser
+    assert _losses(split) == _losses(whole)
+    a, b = load_safetensors(tmp_path / "whole.safetensors"), load_safetensors(tmp_path / "split.safetensors")
+    for (n, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), n
+    # training moved the weights away from the seeded initialisation
+    init = type(a)(small_config())
+    init.reset_parameters(generator=torch.Generator().manual_seed(0))
+    assert not torch.equal(init.state_dict()["lang_proj.weight"], a.state_dict()["lang_proj.weight"])
+    with open(whole / "val.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows] == ["3", "6"]
+    for r in rows:
+        assert 0.0 <= float(r["open_acc"]) <= 1.0 and float(r["trans_cm_mean"]) >= 0.0
+    png = (whole / "loss.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 2000
+
+
+def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    out = tmp_path / "run"
+    _run(dataset, out, cfg, "--stop-after", "2")
+    with pytest.raises(FileExistsError, match="--resume"):
+        _run(dataset, out, cfg)
+    with pytest.raises(ValueError, match="--lr"):
+        _run(dataset, out, cfg, "--resume", "--lr", "1e-2")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        _run(dataset, tmp_path / "fresh", cfg, "--resume")
