@@ -13,7 +13,9 @@ as a ROS node that behaves like it (sanity reference for the whole path).
 An episode ends on success, after ``--max-keyframes`` actions (default: the task's), or after
 ``--timeout`` seconds of sim time. Prints a per-task table (success rate, mean over tasks,
 keyframes per episode, policy latency median/p90 = cloud publication → action received by the
-robot) and writes the same as JSON.
+robot) and writes the same as JSON. With ``--policy node``, on tasks with several valid answers
+(pick_any_block) it also records the candidates the node samples for the first action (from its
+marker topic) and reports how often they cover every answer.
 """
 from __future__ import annotations
 
@@ -78,10 +80,57 @@ class PolicyProcess:
         self.log.close()
 
 
-def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict):
+#: A candidate "covers" an answer of a multi-answer task when it lies this close to the answer
+#: object horizontally (metres; blocks are 4 cm wide).
+COVER_RADIUS_M = 0.04
+
+
+class CandidateRecorder:
+    """Keeps the sampled candidates the node publishes as markers (the SPHERE_LIST of
+    src/ros/markers.rs) with their arrival time, to check that a diffusion policy's samples cover
+    every valid answer of a multi-answer task."""
+
+    def __init__(self, context, topic: str = "/pdfactor/markers"):
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        self.sphere_list = Marker.SPHERE_LIST
+        self.node = context_node(context, "evaluate_candidates")
+        self.frames = []  # (wall time, [N, 3] candidate positions)
+        self.node.create_subscription(MarkerArray, topic, self._on_markers, 10)
+
+    def _on_markers(self, msg):
+        for m in msg.markers:
+            if m.type == self.sphere_list and m.points:
+                self.frames.append((time.time(), np.array([[p.x, p.y, p.z] for p in m.points])))
+        del self.frames[:-200]
+
+    def first_after(self, wall: float):
+        return next((pts for t, pts in self.frames if t >= wall), None)
+
+
+def context_node(context, name: str):
+    import rclpy
+
+    return rclpy.create_node(name, context=context)
+
+
+def coverage(candidates, answers) -> dict:
+    """Per answer (object position), how many candidates are within COVER_RADIUS_M of it (xy)."""
+    near = [int((np.linalg.norm(candidates[:, :2] - np.asarray(a)[None, :2], axis=1) < COVER_RADIUS_M).sum())
+            for a in answers]
+    return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
+
+
+def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict,
+                recorder=None):
     w = cell.world
     ep = cell.reset(seed, publish_instruction=False)
     first_result = len(cell.robot.results)
+    answers = None
+    if recorder is not None and len(ep.get("targets", ())) > 1:
+        with w.lock:
+            answers = [w.body_pose(b)[0].copy() for b in ep["targets"]]
+    wall_start = time.time()
     if expert is not None:
         with w.lock:
             plan = w.task.expert(w)
@@ -125,7 +174,12 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
         wall = cloud_walls.get(r["stamp_ns"])
         if wall is not None:
             lat.append((r["received_wall"] - wall) * 1e3)
+    extra = {}
+    if answers is not None:
+        first = recorder.first_after(wall_start)
+        extra["coverage"] = coverage(first, answers) if first is not None else None
     return {
+        **extra,
         "seed": seed,
         "instruction": ep["instruction"],
         "success": bool(success),
@@ -169,6 +223,10 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
 
             cell.camera.listeners.append(remember)
             expert = None
+            recorder = None
+            if policy == "node":
+                recorder = CandidateRecorder(context)
+                cell.add_node(recorder.node)
             if policy == "expert":
                 from sim.expert_node import ExpertPolicyNode
 
@@ -182,7 +240,7 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
                 for e in range(episodes):
                     s = seed * 100003 + ti * 1009 + e
                     r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
-                                    cloud_walls=cloud_walls)
+                                    cloud_walls=cloud_walls, recorder=recorder)
                     rows.append(r)
                     progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} kf {r['keyframes']:2d} "
                              f"{r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
@@ -190,6 +248,8 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
                 cell.stop()
                 if expert is not None:
                     expert.destroy()
+                if recorder is not None:
+                    recorder.node.destroy_node()
             lat = [x for r in rows for x in r["latency_ms"]]
             report["tasks"][task] = {
                 "episodes": len(rows),
@@ -199,6 +259,10 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
                 "latency_ms_p90": percentile(lat, 90),
                 "episodes_detail": rows,
             }
+            cov = [r["coverage"] for r in rows if "coverage" in r]
+            if cov:
+                # First action of each episode of a multi-answer task: do the candidates cover every answer?
+                report["tasks"][task]["candidates_cover_all_answers"] = float(np.mean([bool(c and c["covers_all"]) for c in cov]))
     finally:
         if proc is not None:
             proc.stop()
@@ -215,6 +279,11 @@ def format_table(report) -> str:
         lines.append(f"{name:18s} {t['success_rate'] * 100:7.1f}% {t['keyframes_per_episode']:6.2f} "
                      f"{fmt(t['latency_ms_median'])} {fmt(t['latency_ms_p90'])}")
     lines.append(f"{'mean':18s} {report['mean_success_rate'] * 100:7.1f}%")
+    for name, t in report["tasks"].items():
+        if "candidates_cover_all_answers" in t:
+            lines.append(f"{name}: the first action's candidates cover every valid answer in "
+                         f"{t['candidates_cover_all_answers'] * 100:.0f}% of episodes "
+                         f"(a candidate within {COVER_RADIUS_M * 100:.0f} cm of each answer object)")
     return "\n".join(lines)
 
 
