@@ -132,7 +132,9 @@ class Trainer:
         self.net: nn.Module = self.model
         if self.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
-            self.net = nn.parallel.DistributedDataParallel(TrainLoss(self.model), device_ids=ids)
+            # Organized clouds leave the per-point MLP unused (and unorganized ones the convs).
+            self.net = nn.parallel.DistributedDataParallel(TrainLoss(self.model), device_ids=ids,
+                                                           find_unused_parameters=True)
         decay, no_decay = [], []
         for n, p in self.model.named_parameters():
             (no_decay if p.dim() < 2 or n == "plane_embed" else decay).append(p)

@@ -188,3 +188,22 @@ def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
         _run(dataset, out, cfg, "--resume", "--lr", "1e-2")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         _run(dataset, tmp_path / "fresh", cfg, "--resume")
+
+
+def test_ddp_two_processes_on_cpu(dataset, tmp_path):
+    """`torchrun --nproc-per-node 2` (gloo on CPU): both ranks train in step, rank 0 logs,
+    checkpoints and exports weights the loader accepts."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    out = tmp_path / "ddp"
+    env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
+    r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+                        "-m", "pdfactor_train.train", "--data", str(dataset), "--val-fraction", "0.5",
+                        "--out", str(out), "--config", str(cfg), "--steps", "4", "--batch", "2", "--k", "2",
+                        "--eval-every", "4", "--val-candidates", "4", "--val-steps", "2", "--threads", "1",
+                        "--no-progress", "--export", str(tmp_path / "ddp.safetensors")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.count("stopped (steps) at step 4/4") == 1  # rank 0 only
+    assert len(_losses(out)) == 4
+    load_safetensors(tmp_path / "ddp.safetensors")
