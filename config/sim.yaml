@@ -20,10 +20,9 @@ pdfactor:
       cloud_s: 2.0
       joint_states_s: 0.5
     policy:
-      # Until trained weights are shipped under models/, the node runs seeded random weights
-      # and marks every action untrained (the simulated robot refuses to execute those).
-      preset: micro
-      random_weights: true
+      # Trained on 20 scripted-expert demonstrations per task in this cell: models/README.md.
+      # The scene box above must stay the one the training data was extracted with.
+      weights: models/micro.safetensors
       seed: 0
       candidates: 32
       steps: 10

@@ -305,6 +305,7 @@ def main(argv=None):
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
+    ap.add_argument("--log-dir", default=str(ROOT / "out" / "eval"), help="where the node's log goes (--policy node)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
 
@@ -318,7 +319,7 @@ def main(argv=None):
         rep = evaluate(ctx, a.tasks, a.episodes, a.seed, policy=a.policy, params=a.params,
                        realtime_factor=a.realtime_factor or 1.0, timeout_s=a.timeout, max_keyframes=a.max_keyframes,
                        camera_rate_hz=a.camera_rate, width=a.width, height=a.height, noise=a.noise,
-                       binary=Path(a.binary), domain_id=domain, node_args=tuple(a.node_arg),
+                       binary=Path(a.binary), log_dir=Path(a.log_dir), domain_id=domain, node_args=tuple(a.node_arg),
                        progress=(lambda *_: None) if a.quiet else print)
     finally:
         ctx.try_shutdown()

@@ -1,7 +1,8 @@
 """Loss curves as a PNG, drawn with Pillow (already in the venv; no plotting stack needed).
 
 Left panel: training loss and its pose term per step (log scale, moving average of 50 steps).
-Right panel: validation translation error (cm, mean) and rotation error (deg / 10) per evaluation.
+Right panel: validation translation error (cm, mean and median) and rotation error (deg / 10, mean)
+per evaluation.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def _panel(draw: ImageDraw.ImageDraw, x0: int, title: str, series: list[tuple[st
             draw.line(line, fill=color, width=2)
         elif line:
             draw.ellipse([line[0][0] - 2, line[0][1] - 2, line[0][0] + 2, line[0][1] + 2], fill=color)
-        draw.text((box[2] - 150, box[1] + 6 + 14 * i), name, fill=color)
+        draw.text((box[2] - 170, box[1] + 6 + 14 * i), name, fill=color)
     lab = (lambda v: f"{10 ** v:.3g}") if log else (lambda v: f"{v:.3g}")
     draw.text((x0 + 2, box[1]), lab(ymax), fill=(0, 0, 0))
     draw.text((x0 + 2, box[3] - 10), lab(ymin), fill=(0, 0, 0))
@@ -78,7 +79,8 @@ def plot_curves(metrics_csv: Path, val_csv: Path, out_png: Path) -> None:
     ], log=True)
     vs = [float(r["step"]) for r in v]
     _panel(d, W, "validation", [
-        ("translation cm", vs, [float(r["trans_cm_mean"]) for r in v], (30, 140, 30)),
+        ("translation cm (mean)", vs, [float(r["trans_cm_mean"]) for r in v], (30, 140, 30)),
+        ("translation cm (median)", vs, [float(r["trans_cm_median"]) for r in v], (120, 200, 60)),
         ("rotation deg / 10", vs, [float(r["rot_deg_mean"]) / 10.0 for r in v], (140, 30, 140)),
     ], log=False)
     tmp = Path(out_png).with_suffix(".tmp.png")

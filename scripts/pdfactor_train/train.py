@@ -39,7 +39,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes
-from .export import export_safetensors
+from .export import export_safetensors, load_safetensors
 from .loss import LossWeights, Targets, batch_loss
 from .model import PDFactor
 from .plot import plot_curves
@@ -86,6 +86,8 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--val-steps", type=int, default=10, help="DDIM steps in validation")
     ap.add_argument("--ckpt-every", type=int, default=250)
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    ap.add_argument("--init", help="start from these weights (safetensors, e.g. an earlier run's export) with a fresh "
+                                   "optimiser and schedule, instead of the seeded initialisation")
     ap.add_argument("--stop-after", type=int, help="stop (with a checkpoint) after this many steps of this invocation")
     ap.add_argument("--time-limit-min", type=float, help="stop (with a checkpoint and export) after this many minutes")
     ap.add_argument("--export", help="write the final weights here (safetensors, Rust layout)")
@@ -128,6 +130,11 @@ class Trainer:
         torch.manual_seed(args.seed)
         self.model = PDFactor(cfg)
         self.model.reset_parameters(generator=torch.Generator().manual_seed(args.seed))
+        if args.init:
+            init = load_safetensors(args.init)
+            if init.cfg.to_json() != cfg.to_json():
+                raise ValueError(f"--init {args.init}: its model config differs from this run's")
+            self.model.load_state_dict(init.state_dict())
         self.model.to(self.device)
         self.net: nn.Module = self.model
         if self.world > 1:
@@ -179,7 +186,7 @@ class Trainer:
         state = torch.load(path, map_location=self.device, weights_only=False)
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
-        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw"):
+        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init"):
             if state["args"].get(key) != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {state['args'].get(key)!r} in the "
                                  f"checkpointed run, now {getattr(self.args, key)!r}")

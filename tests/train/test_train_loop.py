@@ -175,6 +175,16 @@ def test_train_resume_export(dataset, tmp_path):
         assert 0.0 <= float(r["open_acc"]) <= 1.0 and float(r["trans_cm_mean"]) >= 0.0
     png = (whole / "loss.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 2000
+    # --init starts from exported weights (with lr 0 they come back out unchanged)
+    _run(dataset, tmp_path / "init", cfg, "--init", str(tmp_path / "whole.safetensors"), "--lr", "0",
+         "--export", str(tmp_path / "init.safetensors"))
+    c = load_safetensors(tmp_path / "init.safetensors")
+    for (n, x), (_, y) in zip(a.state_dict().items(), c.state_dict().items()):
+        assert torch.equal(x, y), n
+    other = tmp_path / "other.json"
+    other.write_text(ModelConfig.micro().to_json())
+    with pytest.raises(ValueError, match="--init"):
+        _run(dataset, tmp_path / "init2", other, "--init", str(tmp_path / "whole.safetensors"))
 
 
 def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
