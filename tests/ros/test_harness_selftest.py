@@ -257,7 +257,7 @@ def test_rgb_packing_matches_pcl():
 
 @pytest.mark.timeout(60)
 def test_mock_cli_prints_actions(second_context, ros_domain_id):
-    """`ros_harness.py mock --count 2` (what run_demo.sh runs) prints each action, exits 0,
+    """`ros_harness.py mock --count 2` (a scene for a node without the sim) prints each action, exits 0,
     and feeds the node's inputs while it runs."""
     env = dict(os.environ, **ENV_SH, ROS_DOMAIN_ID=str(ros_domain_id))
     proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "ros_harness.py"), "mock",
