@@ -12,6 +12,7 @@ pub mod model;
 pub mod node;
 pub mod policy;
 pub mod pose;
+pub mod replay;
 pub mod ros;
 pub mod safety;
 pub mod text;

@@ -52,6 +52,38 @@ enum Command {
         #[arg(long, default_value_t = 64)]
         samples_per_shard: usize,
     },
+    /// Run the node's decision logic and policy over a recorded bag in bag time; compare with its demonstration.
+    Replay {
+        /// A rosbag2 bag (directory, .mcap or .db3).
+        #[arg(long)]
+        bag: PathBuf,
+        /// The node's parameters file (topics, policy, triggers, staleness, safety).
+        #[arg(long)]
+        params: PathBuf,
+        /// New bag directory for the actions, statuses and target poses (MCAP).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the report as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Publish a bag's topics onto ROS 2 at the recorded rate.
+    Play {
+        #[arg(long)]
+        bag: PathBuf,
+        /// Speed factor (0.25 = four times slower).
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// Start over at the end until interrupted.
+        #[arg(long = "loop")]
+        repeat: bool,
+        /// Topics to publish (default: all).
+        #[arg(long, num_args = 1..)]
+        topics: Vec<String>,
+        /// Wait up to this long for subscribers on every topic before starting (s).
+        #[arg(long, default_value_t = 3.0)]
+        wait_s: f64,
+    },
     /// Print the node's parameters (key, type, default, meaning).
     Params {
         /// Print as a Markdown table (as in README).
@@ -104,6 +136,29 @@ fn run(cli: Cli) -> Result<()> {
             let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, &mut enc)?;
             print!("{}", report.table());
             println!("dataset: {}", out.join("manifest.json").display());
+            Ok(())
+        }
+        Command::Replay { bag, params, out, json } => {
+            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
+            let report = pdfactor::replay::replay(&p, policy, &bag, out.as_deref()).with_context(|| format!("replaying {}", bag.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            if let Some(f) = report.faults.first() {
+                anyhow::bail!("the bag has faults ({} in all); the messages before them were replayed: {f}", report.faults.len());
+            }
+            Ok(())
+        }
+        Command::Play { bag, rate, repeat, topics, wait_s } => {
+            let shutdown = Arc::new(AtomicBool::new(false));
+            let flag = shutdown.clone();
+            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+            let opts = pdfactor::ros::play::PlayOptions { rate, repeat, topics, wait_for_subscribers_s: wait_s };
+            let stats = pdfactor::ros::play::play(&bag, &opts, &shutdown).with_context(|| format!("playing {}", bag.display()))?;
+            println!("published {} messages ({} loop(s), {:.2} s of bag) in {:.2} s", stats.messages, stats.loops, stats.bag_seconds, stats.wall_seconds);
             Ok(())
         }
         Command::Params { markdown } => {

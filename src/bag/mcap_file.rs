@@ -114,129 +114,195 @@ fn summary_channels(path: &Path) -> std::io::Result<Option<Channels>> {
 /// Reads the messages of the kept topics. Ok(bytes) or Err((bytes, fault)); messages before a
 /// fault are pushed.
 pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &mut Vec<RawMessage>) -> Result<u64, (u64, BagError)> {
-    let mut ch = Channels::default();
-    walk(path, file, &mut |t| keep(t), out, &mut ch)
+    let mut src = McapSource::open(path, file).map_err(|e| (0, e))?;
+    loop {
+        match src.next(&mut |t| keep(t)) {
+            Ok(Some(m)) => out.push(m),
+            Ok(None) => return Ok(src.bytes()),
+            Err(e) => return Err((src.bytes(), e)),
+        }
+    }
 }
 
-fn walk(
-    path: &Path,
-    file: usize,
-    keep: &mut dyn FnMut(&str) -> bool,
-    out: &mut Vec<RawMessage>,
-    ch: &mut Channels,
-) -> Result<u64, (u64, BagError)> {
-    let buf = std::fs::read(path).map_err(|e| (0, io_err(path, e)))?;
-    let bytes = buf.len() as u64;
-    let fail = |e: BagError| (bytes, e);
-    let truncated = |at: usize, reason: &str| {
-        fail(BagError::Truncated {
-            path: path.to_path_buf(),
-            at: Location::Offset(at as u64),
-            reason: reason.to_string(),
-        })
+fn walk(path: &Path, file: usize, keep: &mut dyn FnMut(&str) -> bool, out: &mut Vec<RawMessage>, ch: &mut Channels) -> Result<u64, (u64, BagError)> {
+    let mut src = McapSource::open(path, file).map_err(|e| (0, e))?;
+    let r = loop {
+        match src.next(keep) {
+            Ok(Some(m)) => out.push(m),
+            Ok(None) => break Ok(src.bytes()),
+            Err(e) => break Err((src.bytes(), e)),
+        }
     };
-    if buf.len() < MAGIC.len() {
-        return Err(truncated(0, "shorter than the MCAP magic"));
-    }
-    if &buf[..8] != MAGIC {
-        return Err(fail(BagError::Corrupt {
+    *ch = std::mem::take(&mut src.ch);
+    r
+}
+
+/// One MCAP file read record by record through a buffered reader (memory: one record or one
+/// decompressed chunk at a time). Messages of a chunk come out sorted by log time.
+pub(super) struct McapSource {
+    path: std::path::PathBuf,
+    file: usize,
+    reader: std::io::BufReader<std::fs::File>,
+    len: u64,
+    pos: u64,
+    body: Vec<u8>,
+    ch: Channels,
+    pending: std::collections::VecDeque<RawMessage>,
+    state: SourceState,
+}
+
+#[derive(PartialEq)]
+enum SourceState {
+    Start,
+    Records,
+    Done,
+}
+
+impl McapSource {
+    pub(super) fn open(path: &Path, file: usize) -> Result<McapSource, BagError> {
+        let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+        let len = f.metadata().map_err(|e| io_err(path, e))?.len();
+        Ok(McapSource {
             path: path.to_path_buf(),
-            at: Location::Offset(0),
-            what: "header",
-            reason: "not an MCAP file (bad magic)".into(),
-        }));
+            file,
+            reader: std::io::BufReader::with_capacity(1 << 20, f),
+            len,
+            pos: 0,
+            body: Vec::new(),
+            ch: Channels::default(),
+            pending: Default::default(),
+            state: SourceState::Start,
+        })
     }
-    let mut pos = 8usize;
-    let mut push =
-        |ch: &Channels, channel_id: u16, log_time: u64, data: &[u8], at: usize, out: &mut Vec<RawMessage>| -> Result<(), BagError> {
-            let Some((topic, sid, _)) = ch.channels.get(&channel_id) else {
-                return Err(BagError::Corrupt {
-                    path: path.to_path_buf(),
-                    at: Location::Offset(at as u64),
-                    what: "message",
-                    reason: format!("unknown channel {channel_id}"),
-                });
-            };
-            if keep(topic) {
-                out.push(RawMessage {
-                    topic: topic.clone(),
-                    ty: ch.type_of(*sid),
-                    log_time_ns: log_time as i64,
-                    data: data.to_vec(),
-                    file,
-                    at: Location::Offset(at as u64),
-                });
+
+    /// Size of the file (what a full read covers).
+    pub(super) fn bytes(&self) -> u64 {
+        self.len
+    }
+
+    fn truncated(&mut self, at: u64, reason: &str) -> BagError {
+        self.state = SourceState::Done;
+        BagError::Truncated { path: self.path.clone(), at: Location::Offset(at), reason: reason.to_string() }
+    }
+
+    fn corrupt(&mut self, at: u64, what: &'static str, reason: String) -> BagError {
+        self.state = SourceState::Done;
+        BagError::Corrupt { path: self.path.clone(), at: Location::Offset(at), what, reason }
+    }
+
+    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8], at: u64, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+        let Some((topic, sid, _)) = self.ch.channels.get(&channel_id) else {
+            return Err(self.corrupt(at, "message", format!("unknown channel {channel_id}")));
+        };
+        if !keep(topic) {
+            return Ok(None);
+        }
+        Ok(Some(RawMessage {
+            topic: topic.clone(),
+            ty: self.ch.type_of(*sid),
+            log_time_ns: log_time as i64,
+            data: data.to_vec(),
+            file: self.file,
+            at: Location::Offset(at),
+        }))
+    }
+
+    /// The next kept message, None at the end of the data section, or the fault that stops the
+    /// file (after which it returns None).
+    pub(super) fn next(&mut self, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+        loop {
+            if let Some(m) = self.pending.pop_front() {
+                return Ok(Some(m));
             }
-            Ok(())
-        };
-    loop {
-        if pos == buf.len() {
-            return Err(truncated(pos, "file ends before the data-end/footer record"));
+            match self.state {
+                SourceState::Done => return Ok(None),
+                SourceState::Start => {
+                    if self.len < MAGIC.len() as u64 {
+                        return Err(self.truncated(0, "shorter than the MCAP magic"));
+                    }
+                    let mut magic = [0u8; 8];
+                    if let Err(e) = self.reader.read_exact(&mut magic) {
+                        self.state = SourceState::Done;
+                        return Err(io_err(&self.path, e));
+                    }
+                    if &magic != MAGIC {
+                        return Err(self.corrupt(0, "header", "not an MCAP file (bad magic)".into()));
+                    }
+                    self.pos = 8;
+                    self.state = SourceState::Records;
+                }
+                SourceState::Records => {
+                    let pos = self.pos;
+                    if pos == self.len {
+                        return Err(self.truncated(pos, "file ends before the data-end/footer record"));
+                    }
+                    if pos + 9 > self.len {
+                        return Err(self.truncated(pos, "record header cut off"));
+                    }
+                    let mut head = [0u8; 9];
+                    if let Err(e) = self.reader.read_exact(&mut head) {
+                        self.state = SourceState::Done;
+                        return Err(io_err(&self.path, e));
+                    }
+                    let op = head[0];
+                    let n = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+                    let Some(end) = (pos + 9).checked_add(n).filter(|&e| e <= self.len) else {
+                        return Err(self.truncated(pos, &format!("record (opcode {op:#04x}) of {n} bytes runs past the end of the file")));
+                    };
+                    let mut body = std::mem::take(&mut self.body);
+                    body.resize(n as usize, 0);
+                    if let Err(e) = self.reader.read_exact(&mut body) {
+                        self.state = SourceState::Done;
+                        return Err(io_err(&self.path, e));
+                    }
+                    self.pos = end;
+                    let r = self.record(op, &body, pos, keep);
+                    self.body = body;
+                    if let Some(m) = r? {
+                        return Ok(Some(m));
+                    }
+                }
+            }
         }
-        if pos + 9 > buf.len() {
-            return Err(truncated(pos, "record header cut off"));
-        }
-        let op = buf[pos];
-        let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default());
-        let end = (pos as u64 + 9).checked_add(n).filter(|&e| e <= buf.len() as u64);
-        let Some(end) = end else {
-            return Err(truncated(
-                pos,
-                &format!("record (opcode {op:#04x}) of {n} bytes runs past the end of the file"),
-            ));
+    }
+
+    fn record(&mut self, op: u8, body: &[u8], pos: u64, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+        let rec = match mcap::parse_record(op, body) {
+            Ok(r) => r,
+            Err(e) => return Err(self.corrupt(pos, "record", e.to_string())),
         };
-        let end = end as usize;
-        let body = &buf[pos + 9..end];
-        let rec = mcap::parse_record(op, body).map_err(|e| {
-            fail(BagError::Corrupt {
-                path: path.to_path_buf(),
-                at: Location::Offset(pos as u64),
-                what: "record",
-                reason: e.to_string(),
-            })
-        })?;
         match rec {
-            Record::Schema { .. } | Record::Channel(_) => ch.take(&rec),
-            Record::Message { header, data } => {
-                push(ch, header.channel_id, header.log_time, &data, pos, out).map_err(fail)?;
-            }
+            Record::Schema { .. } | Record::Channel(_) => self.ch.take(&rec),
+            Record::Message { header, data } => return self.message(header.channel_id, header.log_time, &data, pos, keep),
             Record::Chunk { header, data } => {
-                let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| {
-                    fail(BagError::Corrupt {
-                        path: path.to_path_buf(),
-                        at: Location::Offset(pos as u64),
-                        what: "chunk",
-                        reason: e.to_string(),
-                    })
-                })?;
+                let reader = match mcap::read::ChunkReader::new(header, &data) {
+                    Ok(r) => r,
+                    Err(e) => return Err(self.corrupt(pos, "chunk", e.to_string())),
+                };
                 // A chunk that fails (decompression, CRC) is dropped whole: its CRC is checked
                 // only at its end, so its earlier messages cannot be trusted either.
-                let before = out.len();
+                let mut got = Vec::new();
                 for r in reader {
                     let r = match r {
                         Ok(r) => r,
-                        Err(e) => {
-                            out.truncate(before);
-                            return Err(fail(BagError::Corrupt {
-                                path: path.to_path_buf(),
-                                at: Location::Offset(pos as u64),
-                                what: "chunk",
-                                reason: e.to_string(),
-                            }));
-                        }
+                        Err(e) => return Err(self.corrupt(pos, "chunk", e.to_string())),
                     };
                     match r {
-                        Record::Schema { .. } | Record::Channel(_) => ch.take(&r),
+                        Record::Schema { .. } | Record::Channel(_) => self.ch.take(&r),
                         Record::Message { header, data } => {
-                            push(ch, header.channel_id, header.log_time, &data, pos, out).map_err(fail)?;
+                            if let Some(m) = self.message(header.channel_id, header.log_time, &data, pos, keep)? {
+                                got.push(m);
+                            }
                         }
                         _ => {}
                     }
                 }
+                got.sort_by_key(|m| m.log_time_ns);
+                self.pending.extend(got);
             }
-            Record::DataEnd(_) | Record::Footer(_) => return Ok(bytes),
+            Record::DataEnd(_) | Record::Footer(_) => self.state = SourceState::Done,
             _ => {}
         }
-        pos = end;
+        Ok(None)
     }
 }

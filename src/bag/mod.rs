@@ -10,11 +10,20 @@
 //! deserialises a payload into one of the node's message structs after checking the topic's
 //! type ([`RosType`]).
 //!
-//! The selected messages of one bag are held in memory (an episode is tens of MB); the MCAP file
-//! is read whole, then walked record by record so that errors can name a byte offset.
+//! [`Bag::read`] holds the selected messages in memory (an episode is tens of MB);
+//! [`Bag::stream`] yields them one at a time in the same order (one record, MCAP chunk or batch
+//! of sqlite rows per file in memory), for bags of any size. Files are read record by record
+//! through a buffer so that errors can name a byte offset. [`BagWriter`] writes rosbag2 MCAP
+//! bags (metadata.yaml + .mcap with full `ros2msg` schemas).
 
 mod mcap_file;
+mod schemas;
 mod sqlite_file;
+mod stream;
+pub mod writer;
+
+pub use stream::MessageStream;
+pub use writer::{BagWriter, TopicId};
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -319,6 +328,12 @@ impl Bag {
                 found: t.ty.clone(),
             }),
         }
+    }
+
+    /// Streams the messages of `topics` (all when `None`) from every file, merged in log-time
+    /// order, without holding the bag in memory.
+    pub fn stream(&self, topics: TopicFilter<'_>) -> MessageStream {
+        MessageStream::new(self, topics)
     }
 
     /// Reads the messages of `topics` (all when `None`) from every file, in log-time order.

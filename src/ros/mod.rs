@@ -1,6 +1,9 @@
 //! ROS 2 wiring (ros2-client): message structs, conversions to the core types, and the node.
 
 pub mod convert;
+pub mod core;
+pub mod inputs;
 pub mod markers;
 pub mod msgs;
 pub mod node;
+pub mod play;

@@ -17,16 +17,14 @@ use ros2_client::{
 use thiserror::Error;
 use tracing::{info, warn};
 
-use crate::kinematics::ur::{arm_joints, UrKinematics, UrModel, UR_JOINT_NAMES};
-use crate::node::episode::{Decision, EpisodeMachine, Snapshot};
 use crate::node::params::{NodeParams, ParamValue as PV};
-use crate::node::rest::RestDetector;
-use crate::node::safety::first_safe_checked;
-use crate::policy::{Observation, Policy, Proprioception};
+use crate::policy::Policy;
 
-use super::convert::{cloud_from_msg, pose_msg};
-use super::markers::proposal_markers;
-use super::msgs::{Empty, Header, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, StringMsg, Time};
+use super::core::{Inputs, NodeCore};
+use super::inputs::JointTracker;
+use super::msgs::{Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, StringMsg, Time};
+
+pub use super::core::State;
 
 #[derive(Debug, Error)]
 pub enum NodeError {
@@ -36,46 +34,12 @@ pub enum NodeError {
     TopicName { name: String, reason: String },
 }
 
-/// PolicyStatus.state values (msg/msg/PolicyStatus.msg).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum State {
-    Idle = 0,
-    WaitingForInputs = 1,
-    Inferring = 2,
-    ActionPublished = 3,
-    Rejected = 4,
-    Error = 5,
-}
-
-impl State {
-    pub fn name(self) -> &'static str {
-        match self {
-            State::Idle => "idle",
-            State::WaitingForInputs => "waiting_for_inputs",
-            State::Inferring => "inferring",
-            State::ActionPublished => "action_published",
-            State::Rejected => "rejected",
-            State::Error => "error",
-        }
-    }
-}
-
-/// Joint-derived robot state, computed on arrival.
-#[derive(Debug, Clone)]
-struct JointSample {
-    q: [f64; 6],
-    received: Instant,
-}
-
-#[derive(Default)]
 struct Inbox {
-    cloud: Option<(Arc<PointCloud2>, Instant)>,
+    /// Latest cloud and its receipt time (s since the node started).
+    cloud: Option<(Arc<PointCloud2>, f64)>,
     cloud_clock_reset: bool,
-    joints: Option<JointSample>,
-    joints_problem: Option<String>,
-    gripper_opening: Option<f32>,
-    rest: Option<RestDetector>,
-    instructions: VecDeque<(String, Instant)>,
+    joints: JointTracker,
+    instructions: VecDeque<(String, f64)>,
     triggers: u32,
     changed: bool,
 }
@@ -83,9 +47,15 @@ struct Inbox {
 struct Shared {
     inbox: Mutex<Inbox>,
     wake: Condvar,
+    /// The node's clock: every time the core sees is seconds since this instant.
+    started: Instant,
 }
 
 impl Shared {
+    fn now_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
     fn with<R>(&self, f: impl FnOnce(&mut Inbox) -> R) -> R {
         // A poisoned lock only means another thread panicked mid-update; the data is plain
         // values, still usable.
@@ -209,8 +179,9 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
     };
 
     let shared = Arc::new(Shared {
-        inbox: Mutex::new(Inbox { rest: Some(RestDetector::new(params.rest_velocity, params.settle_time_s)), ..Inbox::default() }),
+        inbox: Mutex::new(Inbox { cloud: None, cloud_clock_reset: false, joints: JointTracker::new(&params), instructions: VecDeque::new(), triggers: 0, changed: false }),
         wake: Condvar::new(),
+        started: Instant::now(),
     });
 
     let spinner = node.spinner().map_err(|e| setup("spinner", &e))?;
@@ -236,8 +207,9 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
                             let stamp = msg.header.stamp.to_nanos();
                             let reset = last_stamp.is_some_and(|l| stamp < l);
                             last_stamp = Some(stamp);
+                            let now = s.now_s();
                             s.with(|i| {
-                                i.cloud = Some((Arc::new(msg), Instant::now()));
+                                i.cloud = Some((Arc::new(msg), now));
                                 i.cloud_clock_reset |= reset;
                             });
                         }
@@ -251,12 +223,15 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
                 let mut stream = std::pin::pin!(sub_instr.async_stream());
                 while let Some(r) = stream.next().await {
                     match r {
-                        Ok((msg, _)) => s.with(|i| {
-                            if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
-                                i.instructions.pop_front();
-                            }
-                            i.instructions.push_back((msg.data, Instant::now()));
-                        }),
+                        Ok((msg, _)) => {
+                            let now = s.now_s();
+                            s.with(|i| {
+                                if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
+                                    i.instructions.pop_front();
+                                }
+                                i.instructions.push_back((msg.data, now));
+                            })
+                        }
                         Err(e) => warn!("instruction: {e:?}"),
                     }
                 }
@@ -277,7 +252,10 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
                 let mut stream = std::pin::pin!(sub_joints.async_stream());
                 while let Some(r) = stream.next().await {
                     match r {
-                        Ok((msg, _)) => s.with(|i| on_joint_state(i, &msg, &rx_params)),
+                        Ok((msg, _)) => {
+                            let now = s.now_s();
+                            s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
+                        }
                         Err(e) => warn!("joint_states: {e:?}"),
                     }
                 }
@@ -289,290 +267,67 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
     let _ = dds_thread;
 
     info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
-    let mut worker = Worker::new(params, policy, outputs, domain_id)?;
+    let mut worker = Worker::new(params, policy, outputs)?;
     worker.run(&shared, &shutdown);
     drop(node);
     Ok(())
 }
 
-/// Joint states are parsed on arrival (cheap) so every sample feeds the rest detector.
-fn on_joint_state(i: &mut Inbox, msg: &JointState, params: &NodeParams) {
-    let now = Instant::now();
-    if !params.gripper_joint.is_empty() {
-        if let Some(k) = msg.name.iter().position(|n| n == &params.gripper_joint) {
-            if let Some(p) = msg.position.get(k).filter(|p| p.is_finite()) {
-                i.gripper_opening = Some(params.gripper_opening(*p));
-            }
-        }
+impl super::core::Outputs for Outputs {
+    fn action(&mut self, action: &KeyframeAction) -> Result<(), String> {
+        self.action.publish(action.clone()).map_err(|e| format!("{e:?}"))
     }
-    // A gripper driver publishing only its own joint is not a problem for the arm.
-    let has_arm_joint = msg.name.iter().any(|n| UR_JOINT_NAMES.contains(&n.as_str()));
-    if !has_arm_joint && msg.name.iter().any(|n| n == &params.gripper_joint) {
-        return;
+    fn target_pose(&mut self, pose: &PoseStamped) {
+        let _ = self.target_pose.publish(pose.clone());
     }
-    match arm_joints(&msg.name, &msg.position) {
-        Ok(q) => {
-            let by_name = msg.velocity.len() == msg.name.len();
-            let arm_vel = if by_name { arm_joints(&msg.name, &msg.velocity).ok() } else { None };
-            // The gripper joint counts for rest too: a keyframe that only closes the gripper
-            // leaves the arm still while the fingers move.
-            let gripper_idx = msg.name.iter().position(|n| !params.gripper_joint.is_empty() && n == &params.gripper_joint);
-            let mut positions = q.to_vec();
-            let mut velocities = arm_vel.map(|v| v.to_vec());
-            if let Some(k) = gripper_idx.filter(|k| msg.position.get(*k).is_some_and(|p| p.is_finite())) {
-                positions.push(msg.position[k]);
-                velocities = match (velocities, by_name) {
-                    (Some(mut v), true) => {
-                        v.push(msg.velocity[k]);
-                        Some(v)
-                    }
-                    _ => None,
-                };
-            }
-            let stamp = msg.header.stamp.to_nanos();
-            if let Some(r) = i.rest.as_mut() {
-                r.update(stamp, &positions, velocities.as_deref());
-            }
-            i.joints = Some(JointSample { q, received: now });
-            i.joints_problem = None;
-        }
-        Err(e) => {
-            i.joints_problem = Some(e.to_string());
+    fn markers(&mut self, markers: &MarkerArray) {
+        let _ = self.markers.publish(markers.clone());
+    }
+    fn status(&mut self, status: &PolicyStatus) {
+        if let Err(e) = self.status.publish(status.clone()) {
+            warn!("status publish failed: {e:?}");
         }
     }
 }
 
+/// Takes what the DDS thread stored and lets the core decide, in the node's clock.
 struct Worker {
-    params: NodeParams,
-    policy: Box<dyn Policy>,
+    core: NodeCore,
     out: Outputs,
-    machine: EpisodeMachine,
-    kinematics: UrKinematics,
-    bounds: crate::cloud::SceneBounds,
-    safety: crate::safety::SafetyConfig,
-    started: Instant,
-    sequence: u64,
-    status: PolicyStatus,
-    last_status_at: Instant,
-    last_reason: String,
-    untrained: bool,
 }
 
 impl Worker {
-    fn new(params: NodeParams, policy: Box<dyn Policy>, out: Outputs, domain_id: u16) -> Result<Self, NodeError> {
-        let model: UrModel = params.robot_model.parse().map_err(NodeError::Setup)?;
-        let bounds = params.scene_bounds().map_err(NodeError::Setup)?;
-        let info = policy.info();
-        let untrained = !info.trained;
-        if untrained {
-            warn!("UNTRAINED POLICY: {} runs seeded random weights; its actions are for plumbing tests only", info.description);
-        }
-        let status = PolicyStatus { policy: info.description.clone(), untrained, cloud_age_s: -1.0, joint_state_age_s: -1.0, instruction_age_s: -1.0, ..PolicyStatus::default() };
-        info!(domain_id, policy = %info.description, "worker ready");
-        Ok(Self {
-            machine: EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s),
-            kinematics: UrKinematics::new(model, params.tcp_offset_z),
-            bounds,
-            safety: params.safety_config(),
-            params,
-            policy,
-            out,
-            started: Instant::now(),
-            sequence: 0,
-            status,
-            last_status_at: Instant::now() - StdDuration::from_secs(3600),
-            last_reason: String::new(),
-            untrained,
-        })
-    }
-
-    fn secs(&self, t: Instant) -> f64 {
-        t.duration_since(self.started).as_secs_f64()
+    fn new(params: NodeParams, policy: Box<dyn Policy>, out: Outputs) -> Result<Self, NodeError> {
+        let core = NodeCore::new(params, policy).map_err(NodeError::Setup)?;
+        info!(policy = %core.policy_description(), "worker ready");
+        Ok(Self { core, out })
     }
 
     fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
-        let period = StdDuration::from_secs_f64(1.0 / self.params.status_rate_hz);
-        let mut last_instruction_at: Option<Instant> = None;
         while !shutdown.load(Ordering::SeqCst) {
             // Take what arrived; the lock is held only for copies.
-            let (instructions, triggers, cloud, joints, problem, gripper, at_rest, settled_from, reset) = {
+            let (instructions, triggers, cloud, joints, reset) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
                 if !g.changed {
                     let (ng, _) = shared.wake.wait_timeout(g, StdDuration::from_millis(50)).unwrap_or_else(|e| e.into_inner());
                     g = ng;
                 }
                 g.changed = false;
-                let rest = g.rest.as_ref();
-                let at_rest = rest.is_some_and(|r| r.at_rest());
-                let settled = rest.and_then(|r| r.settled_from_ns());
                 let reset = std::mem::take(&mut g.cloud_clock_reset);
-                (
-                    std::mem::take(&mut g.instructions),
-                    std::mem::take(&mut g.triggers),
-                    g.cloud.clone(),
-                    g.joints.clone(),
-                    g.joints_problem.clone(),
-                    g.gripper_opening,
-                    at_rest,
-                    settled,
-                    reset,
-                )
+                (std::mem::take(&mut g.instructions), std::mem::take(&mut g.triggers), g.cloud.clone(), g.joints.clone(), reset)
             };
             if reset {
-                self.machine.on_cloud_clock_reset();
+                self.core.on_cloud_clock_reset();
             }
             for (text, at) in instructions {
-                let line = self.machine.on_instruction(&text, self.secs(at));
-                info!("{line}");
-                last_instruction_at = Some(at);
-                if text.trim().is_empty() {
-                    // Say it once as a transition, with the reason.
-                    self.publish_status(State::Idle, &line, None, true);
-                }
+                self.core.on_instruction(&text, at, wall_time(), &mut self.out);
             }
             for _ in 0..triggers {
-                self.machine.on_trigger();
+                self.core.on_trigger();
             }
-            let now = Instant::now();
-            self.status.cloud_age_s = cloud.as_ref().map_or(-1.0, |(_, t)| now.duration_since(*t).as_secs_f32());
-            self.status.joint_state_age_s = joints.as_ref().map_or(-1.0, |j| now.duration_since(j.received).as_secs_f32());
-            self.status.instruction_age_s = last_instruction_at.map_or(-1.0, |t| now.duration_since(t).as_secs_f32());
-            self.status.robot_at_rest = at_rest;
-            let snap = Snapshot {
-                now_s: self.secs(now),
-                cloud: cloud.as_ref().map(|(m, t)| (m.header.stamp.to_nanos(), self.secs(*t))),
-                joints_received_s: if problem.is_some() { None } else { joints.as_ref().map(|j| self.secs(j.received)) },
-                joints_problem: problem,
-                at_rest,
-                settled_from_ns: settled_from,
-            };
-            match self.machine.decide(&snap) {
-                Decision::Infer { cloud_stamp_ns, triggered } => {
-                    let (Some((msg, received)), Some(j)) = (cloud, joints) else { continue };
-                    let published = self.infer(&msg, received, &j, gripper.unwrap_or(1.0), triggered);
-                    self.machine.on_outcome(cloud_stamp_ns, published);
-                }
-                Decision::Idle(reason) => {
-                    let periodic = self.last_status_at.elapsed() >= period;
-                    let changed = reason != self.last_reason;
-                    if periodic || changed {
-                        self.publish_status(State::Idle, &reason, None, changed);
-                    }
-                }
-                Decision::Wait(reason) => {
-                    let periodic = self.last_status_at.elapsed() >= period;
-                    let changed = reason != self.last_reason;
-                    if periodic || changed {
-                        self.publish_status(State::WaitingForInputs, &reason, None, changed);
-                    }
-                }
-            }
+            let inputs = Inputs { now_s: shared.now_s(), stamp: wall_time(), cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)), joints: &joints };
+            self.core.tick(&inputs, &mut self.out);
         }
         info!("shutting down");
-    }
-
-    /// Decodes, runs the policy, checks and publishes. Returns whether an action went out.
-    fn infer(&mut self, msg: &PointCloud2, received: Instant, joints: &JointSample, gripper: f32, triggered: bool) -> bool {
-        let t0 = Instant::now();
-        let cloud = match cloud_from_msg(msg, &self.params.base_frame) {
-            Ok(c) => c,
-            Err(e) => {
-                self.publish_status(State::Rejected, &format!("point cloud rejected: {e}"), None, true);
-                return false;
-            }
-        };
-        let decode_ms = t0.elapsed().as_secs_f32() * 1e3;
-        self.status.latency_decode_ms = decode_ms;
-        self.publish_status(State::Inferring, if triggered { "inferring (triggered)" } else { "inferring" }, None, false);
-        let proprio = Proprioception { tcp_in_base: self.kinematics.tcp_in_base_link(&joints.q), gripper_open: gripper };
-        let Some(episode) = self.machine.episode().cloned() else { return false };
-        let obs = Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
-        let proposal = match self.policy.act(&obs) {
-            Ok(p) => p,
-            Err(e) => {
-                self.publish_status(State::Rejected, &format!("policy: {e}"), None, true);
-                return false;
-            }
-        };
-        let t_safety = Instant::now();
-        let checker = crate::safety::Checker::new(&self.safety, self.bounds, &self.kinematics, joints.q, &cloud.xyz);
-        let chosen = match first_safe_checked(&proposal.candidates, &checker) {
-            Ok(ch) => (ch.index, ch.candidate.clone(), ch.best_refusal),
-            Err(refusal) => {
-                self.status.latency_encode_ms = proposal.timing.encode_ms;
-                self.status.latency_sample_ms = proposal.timing.sample_ms;
-                let (n, check) = (proposal.candidates.len(), refusal.check());
-                self.publish_status(State::Rejected, &format!("no safe candidate among {n}: best one failed the {check} check: {refusal}"), None, true);
-                return false;
-            }
-        };
-        drop(checker);
-        let (idx, c, best_refusal) = chosen;
-        let safety_ms = t_safety.elapsed().as_secs_f32() * 1e3;
-        let (gripper_open, collision) = if idx == 0 { (proposal.gripper_open, proposal.collision_avoidance) } else { (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5) };
-        self.sequence += 1;
-        let header = Header { stamp: msg.header.stamp, frame_id: self.params.base_frame.clone() };
-        let action = KeyframeAction {
-            header: header.clone(),
-            pose: pose_msg(c.position, c.orientation_xyzw),
-            gripper_open,
-            collision_avoidance: collision,
-            confidence: if idx == 0 { proposal.confidence } else { c.density },
-            instruction: episode.instruction.clone(),
-            episode_id: episode.id,
-            keyframe_index: episode.keyframes,
-            sequence: self.sequence,
-            untrained: self.untrained,
-        };
-        let mut shown = proposal.clone();
-        if idx != 0 {
-            shown.chosen = c.clone();
-            shown.gripper_open = gripper_open;
-            shown.collision_avoidance = collision;
-        }
-        if let Err(e) = self.out.action.publish(action) {
-            self.publish_status(State::Error, &format!("publishing the action failed: {e:?}"), None, true);
-            return false;
-        }
-        let total_ms = received.elapsed().as_secs_f32() * 1e3;
-        let _ = self.out.target_pose.publish(PoseStamped { header: header.clone(), pose: pose_msg(c.position, c.orientation_xyzw) });
-        let _ = self.out.markers.publish(proposal_markers(&header, &shown, self.params.publish_candidates));
-        self.status.latency_encode_ms = proposal.timing.encode_ms + proposal.timing.prepare_ms;
-        self.status.latency_sample_ms = proposal.timing.sample_ms;
-        self.status.latency_safety_ms = safety_ms;
-        self.status.latency_total_ms = total_ms;
-        self.status.last_action_sequence = self.sequence;
-        let fallback = match (idx, &best_refusal) {
-            (0, _) => String::new(),
-            (_, Some(r)) => format!(" (candidate {idx}: better ones failed safety checks; the best failed the {} check: {r})", r.check()),
-            (_, None) => format!(" (candidate {idx}: better ones failed safety checks)"),
-        };
-        let reason = format!(
-            "action {} for episode {} keyframe {}: ({:.3}, {:.3}, {:.3}) gripper {} confidence {:.2}{}",
-            self.sequence, episode.id, episode.keyframes, c.position[0], c.position[1], c.position[2],
-            if gripper_open { "open" } else { "closed" }, proposal.confidence, fallback
-        );
-        info!(total_ms, "{reason}");
-        self.publish_status(State::ActionPublished, &reason, Some(episode.keyframes + 1), true);
-        true
-    }
-
-    fn publish_status(&mut self, state: State, reason: &str, keyframes: Option<u32>, log_change: bool) {
-        if log_change && reason != self.last_reason && matches!(state, State::Rejected | State::Error) {
-            warn!("{}: {reason}", state.name());
-        }
-        let ep = self.machine.episode();
-        self.status.header = Header { stamp: wall_time(), frame_id: self.params.base_frame.clone() };
-        self.status.state = state as u8;
-        self.status.state_name = state.name().to_string();
-        self.status.reason = if self.untrained { format!("[UNTRAINED] {reason}") } else { reason.to_string() };
-        self.status.instruction = ep.map(|e| e.instruction.clone()).unwrap_or_default();
-        self.status.episode_id = ep.map_or(0, |e| e.id);
-        self.status.keyframes_in_episode = keyframes.unwrap_or_else(|| ep.map_or(0, |e| e.keyframes));
-        if let Err(e) = self.out.status.publish(self.status.clone()) {
-            warn!("status publish failed: {e:?}");
-        }
-        self.last_status_at = Instant::now();
-        self.last_reason = reason.to_string();
     }
 }

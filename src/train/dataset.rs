@@ -215,6 +215,35 @@ pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
     Ok(out)
 }
 
+/// A demonstration frame from a joint state logged at `t_ns`: the six UR joints (by name; None
+/// when the message lacks them), their velocities when given for every joint, and the gripper
+/// opening (`prev`'s when this message has no usable gripper joint; open without a gripper).
+pub fn joint_frame(s: &JointState, t_ns: i64, p: &NodeParams, prev: Option<&JointFrame>) -> Option<JointFrame> {
+    let q = arm_joints(&s.name, &s.position).ok()?;
+    let qd = if s.velocity.len() == s.name.len() {
+        let mut v = [0.0; 6];
+        let mut ok = true;
+        for (j, want) in UR_JOINT_NAMES.iter().enumerate() {
+            match s.name.iter().position(|n| n == want) {
+                Some(k) => v[j] = s.velocity[k],
+                None => ok = false,
+            }
+        }
+        ok.then_some(v)
+    } else {
+        None
+    };
+    let gripper_open = if p.gripper_joint.is_empty() {
+        1.0
+    } else {
+        match s.name.iter().position(|n| n == &p.gripper_joint).and_then(|k| s.position.get(k)) {
+            Some(x) if x.is_finite() => p.gripper_opening(*x),
+            _ => prev.map_or(1.0, |f| f.gripper_open),
+        }
+    };
+    Some(JointFrame { t_ns, q, qd, gripper_open })
+}
+
 /// One training sample before it is packed into a shard.
 struct Sample {
     xyz: Vec<[f32; 3]>,
@@ -291,39 +320,12 @@ fn episode(
         }
     }
     // Joint states → frames (messages without the arm joints, e.g. a gripper driver's own, are skipped).
-    let mut frames = Vec::with_capacity(js.len());
+    let mut frames: Vec<JointFrame> = Vec::with_capacity(js.len());
     for m in &js {
         let s: JointState = m.decode(&bag)?;
-        let Ok(q) = arm_joints(&s.name, &s.position) else {
-            continue;
-        };
-        let qd = if s.velocity.len() == s.name.len() {
-            let mut v = [0.0; 6];
-            let mut ok = true;
-            for (j, want) in UR_JOINT_NAMES.iter().enumerate() {
-                match s.name.iter().position(|n| n == want) {
-                    Some(k) => v[j] = s.velocity[k],
-                    None => ok = false,
-                }
-            }
-            ok.then_some(v)
-        } else {
-            None
-        };
-        let gripper_open = if p.gripper_joint.is_empty() {
-            1.0
-        } else {
-            match s.name.iter().position(|n| n == &p.gripper_joint).and_then(|k| s.position.get(k)) {
-                Some(x) if x.is_finite() => p.gripper_opening(*x),
-                _ => frames.last().map_or(1.0, |f: &JointFrame| f.gripper_open),
-            }
-        };
-        frames.push(JointFrame {
-            t_ns: m.log_time_ns,
-            q,
-            qd,
-            gripper_open,
-        });
+        if let Some(f) = joint_frame(&s, m.log_time_ns, p, frames.last()) {
+            frames.push(f);
+        }
     }
     report.joint_states = frames.len();
     report.clouds = clouds.len();
