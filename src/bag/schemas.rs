@@ -10,6 +10,13 @@ const POSE: (&str, &str) = ("geometry_msgs/Pose", "geometry_msgs/Point position\
 const POINT: (&str, &str) = ("geometry_msgs/Point", "float64 x\nfloat64 y\nfloat64 z\n");
 const QUATERNION: (&str, &str) = ("geometry_msgs/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n");
 
+const POINT_FIELD: (&str, &str) = (
+    "sensor_msgs/PointField",
+    "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\nuint8 INT32=5\nuint8 UINT32=6\nuint8 FLOAT32=7\nuint8 FLOAT64=8\nstring name\nuint32 offset\nuint8 datatype\nuint32 count\n",
+);
+const POINT_CLOUD2: &str = "std_msgs/Header header\nuint32 height\nuint32 width\nsensor_msgs/PointField[] fields\nbool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n";
+const JOINT_STATE: &str = "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n";
+
 const KEYFRAME_ACTION_MSG: &str = include_str!("../../msg/msg/KeyframeAction.msg");
 const POLICY_STATUS_MSG: &str = include_str!("../../msg/msg/PolicyStatus.msg");
 
@@ -46,6 +53,9 @@ pub fn definition(ty: &str) -> Option<String> {
         "pdfactor_msgs/msg/PolicyStatus" => with_deps(POLICY_STATUS_MSG, &[HEADER, TIME]),
         "geometry_msgs/msg/PoseStamped" => with_deps("std_msgs/Header header\ngeometry_msgs/Pose pose\n", &[HEADER, TIME, POSE, POINT, QUATERNION]),
         "std_msgs/msg/String" => "string data\n".to_string(),
+        "std_msgs/msg/Empty" => String::new(),
+        "sensor_msgs/msg/PointCloud2" => with_deps(POINT_CLOUD2, &[HEADER, TIME, POINT_FIELD]),
+        "sensor_msgs/msg/JointState" => with_deps(JOINT_STATE, &[HEADER, TIME]),
         _ => return None,
     })
 }

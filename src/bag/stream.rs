@@ -97,3 +97,60 @@ impl Iterator for MessageStream {
         m.map(Ok)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::bag::{Bag, BagError, BagWriter};
+    use crate::ros::msgs::StringMsg;
+
+    /// Two MCAP files with interleaved times in one directory (no metadata.yaml).
+    fn two_files(dir: &std::path::Path) -> std::path::PathBuf {
+        let bag = dir.join("bag");
+        std::fs::create_dir(&bag).unwrap();
+        for (k, name) in ["a", "b"].iter().enumerate() {
+            let d = dir.join(name);
+            let mut w = BagWriter::create(&d).unwrap();
+            let t = w.add_topic::<StringMsg>(if k == 0 { "/even" } else { "/odd" }).unwrap();
+            for i in 0..50i64 {
+                let ns = 1_000 + (2 * i + k as i64) * 10;
+                w.write(t, ns, &StringMsg { data: format!("{ns}") }).unwrap();
+            }
+            w.finish().unwrap();
+            std::fs::rename(d.join(format!("{name}_0.mcap")), bag.join(format!("{name}.mcap"))).unwrap();
+        }
+        bag
+    }
+
+    #[test]
+    fn merges_files_in_time_order_and_filters_topics() {
+        let tmp = tempfile::tempdir().unwrap();
+        let bag = Bag::open(two_files(tmp.path())).unwrap();
+        let times: Vec<i64> = bag.stream(None).map(|m| m.unwrap().log_time_ns).collect();
+        assert_eq!(times.len(), 100);
+        assert!(times.windows(2).all(|w| w[0] < w[1]), "{times:?}");
+        let read: Vec<i64> = bag.read(None).into_result().unwrap().iter().map(|m| m.log_time_ns).collect();
+        assert_eq!(read, times);
+        let odd: Vec<String> = bag.stream(Some(&["/odd"])).map(|m| m.unwrap().decode::<StringMsg>(&bag).unwrap().data).collect();
+        assert_eq!(odd.len(), 50);
+        assert_eq!(odd[0], "1010");
+        let mut s = bag.stream(Some(&["/odd"]));
+        s.by_ref().for_each(drop);
+        assert_eq!(s.bytes_read(), bag.files.iter().map(|f| std::fs::metadata(f).unwrap().len()).sum::<u64>());
+    }
+
+    #[test]
+    fn a_fault_ends_its_file_once_and_the_other_file_goes_on() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = two_files(tmp.path());
+        let a = dir.join("a.mcap");
+        let data = std::fs::read(&a).unwrap();
+        std::fs::write(&a, &data[..data.len() / 2]).unwrap();
+        let bag = Bag::open(&dir).unwrap();
+        let items: Vec<_> = bag.stream(None).collect();
+        let faults: Vec<&BagError> = items.iter().filter_map(|r| r.as_ref().err()).collect();
+        assert_eq!(faults.len(), 1, "{faults:?}");
+        assert!(faults[0].to_string().contains("a.mcap: truncated at offset"), "{}", faults[0]);
+        let odd = items.iter().filter_map(|r| r.as_ref().ok()).filter(|m| m.topic == "/odd").count();
+        assert_eq!(odd, 50, "the intact file is read to its end");
+    }
+}

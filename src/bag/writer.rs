@@ -38,8 +38,15 @@ fn werr(path: &Path, e: impl ToString) -> BagError {
 }
 
 impl BagWriter {
-    /// Creates the bag directory `dir` (it must not exist yet) and its `.mcap` file.
+    /// Creates the bag directory `dir` (it must not exist yet) and its `.mcap` file, with zstd
+    /// chunks.
     pub fn create(dir: impl AsRef<Path>) -> Result<BagWriter, BagError> {
+        Self::create_with(dir, Some(mcap::Compression::Zstd))
+    }
+
+    /// As [`BagWriter::create`], with the chunk compression given (None = uncompressed chunks,
+    /// what `ros2 bag record` writes by default).
+    pub fn create_with(dir: impl AsRef<Path>, compression: Option<mcap::Compression>) -> Result<BagWriter, BagError> {
         let dir = dir.as_ref().to_path_buf();
         if dir.exists() {
             return Err(werr(&dir, "already exists; choose a new output bag directory"));
@@ -52,7 +59,7 @@ impl BagWriter {
         let mcap = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("pdfactor ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(compression)
             .create(BufWriter::new(f))
             .map_err(|e| werr(&path, e))?;
         Ok(BagWriter { dir, file_name, mcap: Some(mcap), topics: BTreeMap::new(), sequence: 0, first_ns: None, last_ns: None })
