@@ -3,6 +3,8 @@
 //! Threads: one runs the ros2-client spinner and the subscription streams, which only store
 //! the newest input of each kind (the cloud slot holds one cloud: no queue can grow); one
 //! worker makes the decisions, runs inference and publishes. Inference never blocks DDS.
+//! The decisions themselves are [`super::core::NodeCore`]'s, in the node's clock (seconds since
+//! start); `replay` runs the same core in bag time.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -6,9 +6,12 @@ a trained model.
   `rosbags` reads back, building the types from the bag's own schemas, with as many actions as
   the report counts;
 - the same recording gives the same actions offline (replay) and live (`pdfactor node` fed by
-  `pdfactor play`): played at half speed, every decision of the live node sees the cloud the
-  replay's decision saw (clouds are 200 ms apart in the bag, an inference takes tens of ms), so
-  actions are compared per keyframe: same observation cloud (header stamp), same pose (1 mm /
+  `pdfactor play`). The live node keeps only the newest cloud, so it skips a cloud that arrives
+  while it is still inferring, and the policy's noise stream then shifts for every later action.
+  Played at 0.15× (consecutive clouds at rest, 200 ms apart in the bag, arrive 1.33 s apart; an
+  inference takes 20–30 ms on a quiet machine and up to ~1.2 s measured on a 2-core machine under
+  a training job and a test suite), every live decision sees the cloud the replay's decision saw,
+  so actions are compared per keyframe: same observation cloud (header stamp), same pose (1 mm /
   1e-3 in the quaternion: the live node's latest joint state can differ from the bag-time one by
   a sample, at rest), same flags.
 - corrupt bags give an error naming the file and the offset.
@@ -138,7 +141,7 @@ def test_replay_refuses_corrupt_and_mistyped_bags(demo_bag, tmp_path):
     assert r.returncode != 0 and "no such file or directory" in r.stderr
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 def test_live_node_fed_by_play_gives_the_replay_actions(demo_bag, harness, pdfactor_node, ros_domain_id, tmp_path):
     params = _params(tmp_path)
     r = _replay(demo_bag, params, tmp_path / "offline", json_out=True)
@@ -149,11 +152,11 @@ def test_live_node_fed_by_play_gives_the_replay_actions(demo_bag, harness, pdfac
     node = pdfactor_node(params)
     node.wait_for_log("pdfactor node up", timeout=60)
     play = subprocess.run(
-        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "0.5", "--topics", "/points", "/joint_states", "/instruction"],
-        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), capture_output=True, text=True, timeout=120)
+        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "0.15", "--topics", "/points", "/joint_states", "/instruction"],
+        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), capture_output=True, text=True, timeout=150)
     assert play.returncode == 0, play.stderr[-4000:]
     assert "published 1082 messages" in play.stdout, play.stdout
-    live = harness.recorder.wait_for_count("action", len(offline), timeout=15)
+    harness.recorder.wait_for(lambda rec: len(rec.actions) >= len(offline), timeout=15)
     node.assert_alive()
     live = sorted(harness.recorder.actions, key=_key)
     assert [_key(a) for a in live] == [_key(a) for a in offline], (
@@ -165,3 +168,56 @@ def test_live_node_fed_by_play_gives_the_replay_actions(demo_bag, harness, pdfac
         lq, oq = lv.pose.orientation, off.pose.orientation
         assert [lq.x, lq.y, lq.z, lq.w] == pytest.approx([oq.x, oq.y, oq.z, oq.w], abs=1e-3)
         assert (lv.gripper_open, lv.collision_avoidance) == (off.gripper_open, off.collision_avoidance)
+
+
+@pytest.mark.timeout(90)
+def test_play_loops_filters_topics_and_passes_custom_types_through(demo_bag, harness, ros_domain_id):
+    """--loop repeats the bag, --topics selects, and a custom type (pdfactor_msgs/KeyframeAction
+    on /expert/keyframe, passed through as recorded CDR) reaches rclpy intact."""
+    _require_binary()
+    import signal
+    import threading
+    import time
+
+    from pdfactor_msgs.msg import KeyframeAction
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    got: dict[str, list] = {"expert": [], "instruction": [], "joints": []}
+    lock = threading.Lock()
+
+    def keep(kind):
+        def cb(msg):
+            with lock:
+                got[kind].append(msg)
+        return cb
+
+    qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    harness.node.create_subscription(KeyframeAction, "/expert/keyframe", keep("expert"), qos)
+    harness.node.create_subscription(String, "/instruction", keep("instruction"), qos)
+    from sensor_msgs.msg import JointState
+    harness.node.create_subscription(JointState, "/joint_states", keep("joints"), qos)
+    play = subprocess.Popen(
+        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "20", "--loop", "--topics", "/expert/keyframe", "/instruction"],
+        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline:
+            with lock:
+                if len(got["expert"]) >= 12:
+                    break
+            time.sleep(0.05)
+    finally:
+        play.send_signal(signal.SIGINT)
+        out, err = play.communicate(timeout=20)
+    assert play.returncode == 0, err[-3000:]
+    assert "loop(s)" in out, out
+    with lock:
+        assert len(got["expert"]) >= 12, f"{len(got['expert'])} expert keyframes received; play said: {out}"
+        assert got["joints"] == [], "a topic outside --topics was published"
+        assert len(got["instruction"]) >= 2, "the instruction repeats with every loop"
+        assert got["instruction"][0].data.startswith("pick up")
+        indices = [k.keyframe_index for k in got["expert"]]
+    assert indices[:5] == [0, 1, 2, 3, 4], indices
+    assert all(k.pose.orientation.w ** 2 + k.pose.orientation.x ** 2 + k.pose.orientation.y ** 2 + k.pose.orientation.z ** 2
+               == pytest.approx(1.0, abs=1e-6) for k in got["expert"])
