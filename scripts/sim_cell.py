@@ -4,6 +4,7 @@
     source scripts/env.sh
     .venv/bin/python scripts/sim_cell.py --task pick_place_bowl --seed 3 [--rate 5] [--width 128 --height 96]
         [--cameras front,left] [--noise] [--no-direct] [--allow-untrained] [--episode-every 60]
+        [--obstacle X,Y,Z,HX,HY,HZ ...]
 
 Both nodes share one MuJoCo world (the camera must see what the robot does), so they run in one
 process: ``fake_camera`` publishes /points, ``fake_robot`` publishes /joint_states, /instruction,
@@ -46,6 +47,8 @@ def main(argv=None):
     ap.add_argument("--realtime-factor", type=float, default=1.0)
     ap.add_argument("--episode-every", type=float, default=0.0, help="new episode every N sim seconds (0 = never)")
     ap.add_argument("--reset-on-success", action="store_true")
+    ap.add_argument("--obstacle", action="append", default=[], metavar="X,Y,Z,HX,HY,HZ",
+                    help="static box obstacle (centre and half sizes in base_link, m); repeatable")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after N wall seconds (0 = run until Ctrl-C)")
     a = ap.parse_args(argv)
 
@@ -53,13 +56,22 @@ def main(argv=None):
 
     from sim.cell import SimCell, camera_specs
     from sim.cloud import DepthNoise
+    from sim.world import Obstacle
+
+    obstacles = []
+    for i, text in enumerate(a.obstacle):
+        v = [float(x) for x in text.split(",")]
+        if len(v) != 6 or min(v[3:]) <= 0:
+            ap.error(f"--obstacle {text!r}: need X,Y,Z,HX,HY,HZ with positive half sizes")
+        obstacles.append(Obstacle(f"box{i}", tuple(v[:3]), tuple(v[3:])))
 
     os.environ.setdefault("ROS_DISTRO", "jazzy")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     cell = SimCell(ctx, a.task, cameras=camera_specs(a.cameras.split(","), a.width, a.height), camera_rate_hz=a.rate,
                    js_rate_hz=a.js_rate, noise=DepthNoise(enabled=a.noise, dropout=a.dropout), direct_mode=not a.no_direct,
-                   allow_untrained=a.allow_untrained, realtime_factor=a.realtime_factor, seed=a.seed)
+                   allow_untrained=a.allow_untrained, realtime_factor=a.realtime_factor, seed=a.seed,
+                   obstacles=obstacles)
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))

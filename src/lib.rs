@@ -6,6 +6,7 @@
 
 pub mod cloud;
 pub mod bag;
+pub mod bridge;
 pub mod diffusion;
 pub mod kinematics;
 pub mod model;

@@ -25,6 +25,12 @@ enum Command {
         #[arg(long)]
         params: PathBuf,
     },
+    /// Run the planner bridge (keyframe actions -> checked, planned joint trajectories + gripper commands).
+    Bridge {
+        /// ROS 2 parameters YAML with a `pdfactor_bridge: ros__parameters:` section.
+        #[arg(long)]
+        params: PathBuf,
+    },
     /// Parameter count per part and FLOPs of one forward pass of a model preset.
     Inspect {
         #[arg(long, default_value = "tiny")]
@@ -57,6 +63,9 @@ enum Command {
         /// Print as a Markdown table (as in README).
         #[arg(long)]
         markdown: bool,
+        /// The bridge's parameters instead of the node's.
+        #[arg(long)]
+        bridge: bool,
     },
 }
 
@@ -80,6 +89,14 @@ fn run(cli: Cli) -> Result<()> {
             let flag = shutdown.clone();
             ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
             pdfactor::ros::node::run_node(p, policy, shutdown)?;
+            Ok(())
+        }
+        Command::Bridge { params } => {
+            let p = pdfactor::bridge::params::BridgeParams::load(&params, "pdfactor_bridge").with_context(|| format!("loading {}", params.display()))?;
+            let shutdown = Arc::new(AtomicBool::new(false));
+            let flag = shutdown.clone();
+            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+            pdfactor::ros::bridge_node::run_bridge(p, shutdown)?;
             Ok(())
         }
         Command::Inspect { preset } => {
@@ -106,7 +123,18 @@ fn run(cli: Cli) -> Result<()> {
             println!("dataset: {}", out.join("manifest.json").display());
             Ok(())
         }
-        Command::Params { markdown } => {
+        Command::Params { markdown, bridge: true } => {
+            use pdfactor::bridge::params::BridgeParams;
+            if markdown {
+                print!("{}", BridgeParams::markdown_table());
+            } else {
+                for (key, ty, doc) in BridgeParams::TABLE {
+                    println!("{key} ({ty}): {doc}");
+                }
+            }
+            Ok(())
+        }
+        Command::Params { markdown, bridge: false } => {
             if markdown {
                 print!("{}", NodeParams::markdown_table());
             } else {

@@ -2,7 +2,7 @@
 process, a sim-loop thread that steps physics paced against the wall clock, and an rclpy
 executor thread for the subscriptions.
 
-    cell = SimCell(context, "pick_place_bowl")
+    cell = SimCell(context, "pick_place_bowl")   # task None: an empty table (planner tests)
     cell.start()
     cell.reset(seed=3)          # new episode; publishes /instruction
     ...
@@ -36,9 +36,9 @@ class SimCell:
 
     def __init__(self, context, task: str, cameras=None, camera_rate_hz: float = 5.0, js_rate_hz: float = 125.0,
                  noise: DepthNoise | None = None, direct_mode: bool = True, allow_untrained: bool = False,
-                 realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0):
+                 realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=()):
         self.context = context
-        self.world = World(make_task(task), WorldConfig(cameras=cameras or camera_specs()))
+        self.world = World(make_task(task) if task else None, WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
         self.clock = SimClock()
         self.camera = CameraNode(context, self.world, self.clock, rate_hz=camera_rate_hz, noise=noise, seed=seed)
         self.robot = RobotNode(context, self.world, self.clock, js_rate_hz=js_rate_hz, direct_mode=direct_mode,
@@ -102,7 +102,7 @@ class SimCell:
                 raise TimeoutError("sim loop did not reset the world")
         if self.loop_error:
             raise RuntimeError("sim loop died") from self.loop_error
-        if publish_instruction:
+        if publish_instruction and "instruction" in self.episode:
             self.robot.publish_instruction(self.episode["instruction"])
         return self.episode
 

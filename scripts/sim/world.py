@@ -38,6 +38,7 @@ _DH_PATCH = {
 }
 
 GRIPPER_PREFIX = "gripper/"
+ARM_BODIES = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
 GRIPPER_CTRL_MAX = 255.0  # the Menagerie 2F-85 actuator's ctrl range 0..255 maps to 0..0.8 rad
 
 
@@ -65,10 +66,20 @@ def _xyaxes(pos, lookat):
 
 
 @dataclass
+class Obstacle:
+    """A static box in the world (base_link): seen by the cameras, collides with the robot."""
+    name: str
+    center: tuple
+    half_size: tuple
+    rgba: tuple = (0.55, 0.55, 0.6, 1.0)
+
+
+@dataclass
 class WorldConfig:
     cameras: list = field(default_factory=lambda: [FRONT_CAMERA])
     timestep: float = 0.002
     decimate: bool = True
+    obstacles: list = field(default_factory=list)  # Obstacle boxes added to the scene
 
 
 def build_robot_spec(decimate: bool = True) -> mujoco.MjSpec:
@@ -177,6 +188,13 @@ class World:
             ex = spec.add_exclude()
             ex.bodyname1 = "table"
             ex.bodyname2 = b
+        for ob in self.config.obstacles:
+            g = wb.add_geom()
+            g.name = "obstacle/" + ob.name
+            g.type = mujoco.mjtGeom.mjGEOM_BOX
+            g.pos = list(ob.center)
+            g.size = list(ob.half_size)
+            g.rgba = list(ob.rgba)
         light = wb.add_light()
         light.name = "top"
         light.pos = [0.4, 0.0, 2.0]
@@ -273,6 +291,28 @@ class World:
                     else:
                         right = True
         return left, right
+
+    def obstacle_contacts(self, name: str) -> list:
+        """Names of the bodies touching obstacle `name` now (MuJoCo contacts)."""
+        gid = self.model.geom("obstacle/" + name).id
+        out = []
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if gid in (c.geom1, c.geom2):
+                other = c.geom2 if c.geom1 == gid else c.geom1
+                out.append(self.model.body(self.model.geom_bodyid[other]).name)
+        return out
+
+    def robot_obstacle_distance(self, name: str, distmax: float = 0.5) -> float:
+        """Smallest distance between obstacle `name` and any collision geom of the arm or
+        gripper now (m, capped at distmax; negative = penetration), via mj_geomDistance."""
+        gid = self.model.geom("obstacle/" + name).id
+        if not hasattr(self, "_robot_geoms"):
+            m = self.model
+            robot_bodies = {i for i in range(m.nbody) if m.body(i).name in ARM_BODIES or i in self.gripper_bodies}
+            self._robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies and (m.geom_contype[g] or m.geom_conaffinity[g])]
+        fromto = np.zeros(6)
+        return min((mujoco.mj_geomDistance(self.model, self.data, gid, g, distmax, fromto) for g in self._robot_geoms), default=distmax)
 
     # ------------------------------------------------------------------ kinematics
     def fk_tcp(self, q) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,6 @@
 //! Robot kinematics: forward kinematics from joint states (TCP pose in the base frame) and
-//! closed-form inverse kinematics (`ik`).
+//! closed-form inverse kinematics (`ik`); robot descriptions from URDF (`urdf`).
 
 pub mod ik;
 pub mod ur;
+pub mod urdf;

@@ -43,7 +43,7 @@ pub enum ParamError {
     Invalid { key: String, reason: String },
 }
 
-trait ParamType: Sized {
+pub(crate) trait ParamType: Sized {
     const TYPE: &'static str;
     fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError>;
     fn to_param(&self) -> ParamValue;
@@ -107,17 +107,20 @@ impl ParamType for Vec<f64> {
     }
 }
 
+/// Defines a parameter struct from a table of `field: type = default; "key"; "doc";` rows
+/// (`params! { struct Name; rows }`; without `struct Name;` it defines `NodeParams`): the
+/// struct, `Default`, `TABLE` (key, type, doc), `set(key, yaml)` and `values()`.
 macro_rules! params {
-    ($( $field:ident : $ty:ty = $default:expr ; $key:literal ; $doc:literal ; )*) => {
-        /// All node parameters. See the table in `params!` below (and README) for meanings.
+    (struct $name:ident; $( $field:ident : $ty:ty = $default:expr ; $key:literal ; $doc:literal ; )*) => {
+        /// All parameters of this node. See its `params!` table (and README) for meanings.
         #[derive(Debug, Clone, PartialEq)]
-        pub struct NodeParams { $( #[doc = $doc] pub $field: $ty, )* }
+        pub struct $name { $( #[doc = $doc] pub $field: $ty, )* }
 
-        impl Default for NodeParams {
+        impl Default for $name {
             fn default() -> Self { Self { $( $field: $default, )* } }
         }
 
-        impl NodeParams {
+        impl $name {
             /// (key, type, documentation) of every parameter.
             pub const TABLE: &'static [(&'static str, &'static str, &'static str)] =
                 &[ $( ($key, <$ty as ParamType>::TYPE, $doc), )* ];
@@ -135,9 +138,11 @@ macro_rules! params {
             }
         }
     };
+    ($($rows:tt)*) => { params! { struct NodeParams; $($rows)* } };
 }
+pub(crate) use params;
 
-fn s(v: &str) -> String {
+pub(crate) fn s(v: &str) -> String {
     v.to_string()
 }
 
@@ -311,24 +316,28 @@ impl NodeParams {
 
     /// The parameter table as Markdown, for the README.
     pub fn markdown_table() -> String {
-        let defaults = NodeParams::default().values();
-        let mut out = String::from("| parameter | type | default | meaning |\n|---|---|---|---|\n");
-        for ((key, ty, doc), (_, v)) in Self::TABLE.iter().zip(defaults) {
-            let d = match v {
-                ParamValue::Bool(b) => b.to_string(),
-                ParamValue::Integer(i) => i.to_string(),
-                ParamValue::Double(x) => format!("{x}"),
-                ParamValue::String(s) if s.is_empty() => "''".into(),
-                ParamValue::String(s) => s,
-                ParamValue::DoubleArray(a) => format!("{a:?}"),
-            };
-            out.push_str(&format!("| `{key}` | {ty} | `{d}` | {doc} |\n"));
-        }
-        out
+        markdown_rows(Self::TABLE, NodeParams::default().values())
     }
 }
 
-fn flatten<'a>(prefix: &str, v: &'a Value, out: &mut Vec<(String, &'a Value)>) -> Result<(), ParamError> {
+/// A parameter table (key, type, doc) with its default values as Markdown.
+pub(crate) fn markdown_rows(table: &[(&str, &str, &str)], defaults: Vec<(&'static str, ParamValue)>) -> String {
+    let mut out = String::from("| parameter | type | default | meaning |\n|---|---|---|---|\n");
+    for ((key, ty, doc), (_, v)) in table.iter().zip(defaults) {
+        let d = match v {
+            ParamValue::Bool(b) => b.to_string(),
+            ParamValue::Integer(i) => i.to_string(),
+            ParamValue::Double(x) => format!("{x}"),
+            ParamValue::String(s) if s.is_empty() => "''".into(),
+            ParamValue::String(s) => s,
+            ParamValue::DoubleArray(a) => format!("{a:?}"),
+        };
+        out.push_str(&format!("| `{key}` | {ty} | `{d}` | {doc} |\n"));
+    }
+    out
+}
+
+pub(crate) fn flatten<'a>(prefix: &str, v: &'a Value, out: &mut Vec<(String, &'a Value)>) -> Result<(), ParamError> {
     match v {
         Value::Mapping(m) => {
             for (k, child) in m {

@@ -1,5 +1,7 @@
 //! ROS 2 wiring (ros2-client): message structs, conversions to the core types, and the node.
 
+pub mod bridge_msgs;
+pub mod bridge_node;
 pub mod convert;
 pub mod markers;
 pub mod msgs;

@@ -1,0 +1,377 @@
+//! `pdfactor bridge`: DDS wiring around `bridge::BridgeCore`.
+//!
+//! Threads as in the node: the DDS thread runs the spinner and stores the newest joint state
+//! and cloud and queues actions; the worker takes one action at a time through
+//! check → plan → time → publish the JointTrajectory → wait for arrival (joint states within
+//! the goal tolerance) → gripper command, publishing a JSON status (std_msgs/String) at each
+//! step: `planning`, `executing`, `gripper`, `done`, or `failed` with the reason, plus `idle`
+//! once a second while nothing happens.
+
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration as StdDuration, Instant};
+
+use futures::StreamExt;
+use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+use ros2_client::{Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile};
+use serde_json::json;
+use thiserror::Error;
+use tracing::{info, warn};
+
+use crate::bridge::params::BridgeParams;
+use crate::bridge::scene::RobotShapes;
+use crate::bridge::timing::MotionLimits;
+use crate::bridge::{BridgeCore, Execution, Target};
+use crate::kinematics::ur::{arm_joints, UrKinematics, UrModel, UR_JOINT_NAMES};
+use crate::kinematics::urdf::UrdfModel;
+
+use super::bridge_msgs::{duration_from_secs, Float64, JointTrajectory, JointTrajectoryPoint};
+use super::convert::cloud_from_msg;
+use super::msgs::{Header, JointState, KeyframeAction, PointCloud2, StringMsg};
+
+#[derive(Debug, Error)]
+pub enum BridgeNodeError {
+    #[error("ROS setup: {0}")]
+    Setup(String),
+    #[error("bad topic name '{name}': {reason}")]
+    TopicName { name: String, reason: String },
+    #[error("robot description: {0}")]
+    Urdf(#[from] crate::kinematics::urdf::UrdfError),
+}
+
+/// Actions kept while one executes; older ones are dropped.
+const MAX_QUEUED_ACTIONS: usize = 4;
+
+#[derive(Default)]
+struct Inbox {
+    joints: Option<([f64; 6], Option<f64>, Instant)>,
+    cloud: Option<(Arc<PointCloud2>, Instant)>,
+    actions: VecDeque<KeyframeAction>,
+}
+
+struct Shared {
+    inbox: Mutex<Inbox>,
+    wake: Condvar,
+}
+
+impl Shared {
+    fn with<R>(&self, f: impl FnOnce(&mut Inbox) -> R) -> R {
+        let mut g = self.inbox.lock().unwrap_or_else(|e| e.into_inner());
+        let r = f(&mut g);
+        drop(g);
+        self.wake.notify_one();
+        r
+    }
+}
+
+fn topic_name(s: &str) -> Result<Name, BridgeNodeError> {
+    Name::parse(s).map_err(|e| BridgeNodeError::TopicName { name: s.to_string(), reason: format!("{e:?}") })
+}
+
+fn sensor_qos() -> QosProfile {
+    QosProfile::subscription_default().reliability(Reliability::BestEffort).durability(Durability::Volatile).history(History::KeepLast { depth: 1 })
+}
+
+fn reliable_qos(depth: usize) -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::Reliable { when_full: WhenFull::Wait(StdDuration::from_millis(100)) })
+        .history(History::KeepLast { depth })
+}
+
+fn domain_id_from_env() -> Result<u16, BridgeNodeError> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Ok(s) if !s.trim().is_empty() => s
+            .trim()
+            .parse::<u16>()
+            .ok()
+            .filter(|d| *d <= 232)
+            .ok_or_else(|| BridgeNodeError::Setup(format!("ROS_DOMAIN_ID '{s}' is not an integer in 0..=232"))),
+        _ => Ok(0),
+    }
+}
+
+/// Builds the ROS-free core from the parameters (loads the URDF).
+pub fn build_core(p: &BridgeParams) -> Result<BridgeCore, BridgeNodeError> {
+    let model: UrModel = p.robot_model.parse().map_err(BridgeNodeError::Setup)?;
+    let urdf = UrdfModel::from_file(Path::new(&p.robot_urdf))?;
+    let kinematics = UrKinematics::new(model, p.tcp_offset_z);
+    // The URDF's tcp frame must be the TCP the checks and IK use.
+    let q = [0.3, -1.2, 1.4, -1.8, -1.5, 0.5];
+    let (dt, dr) = crate::kinematics::ik::pose_error(&urdf.frame_pose("tcp", &q)?, &kinematics.tcp_in_base_link(&q));
+    if dt > 1e-6 || dr > 1e-6 {
+        return Err(BridgeNodeError::Setup(format!(
+            "{}: its tcp frame disagrees with robot.model {} + robot.tcp_offset_z {} by {:.1} mm / {:.3}°",
+            p.robot_urdf, p.robot_model, p.tcp_offset_z, dt * 1e3, dr.to_degrees()
+        )));
+    }
+    let mut safety = p.safety_config();
+    safety.limits = urdf.limits;
+    let planner = p.planner_config(urdf.limits);
+    Ok(BridgeCore {
+        kinematics,
+        robot: RobotShapes::new(urdf),
+        safety,
+        bounds: p.scene_bounds().map_err(BridgeNodeError::Setup)?,
+        scene: p.scene_config(),
+        planner,
+        limits: MotionLimits::ur(p.velocity_scale, p.acceleration),
+        sample_period_s: p.sample_period_s,
+    })
+}
+
+/// Runs the bridge until `shutdown` becomes true.
+pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(), BridgeNodeError> {
+    let core = build_core(&params)?;
+    let domain_id = domain_id_from_env()?;
+    let setup = |what: &str, e: &dyn std::fmt::Debug| BridgeNodeError::Setup(format!("{what}: {e:?}"));
+    let context = Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(|e| setup("context", &e))?;
+    let node_name = NodeName::new("/", "pdfactor_bridge").map_err(|e| setup("node name", &e))?;
+    let mut node = context.new_node(node_name, NodeOptions::new().enable_rosout(true)).map_err(|e| setup("node", &e))?;
+    macro_rules! topic {
+        ($name:expr, $pkg:literal, $ty:literal, $qos:expr) => {
+            node.create_topic(&topic_name($name)?, MessageTypeName::new($pkg, $ty), &$qos).map_err(|e| setup(&format!("topic {}", $name), &e))?
+        };
+    }
+    let t_action = topic!(&params.topic_action, "pdfactor_msgs", "KeyframeAction", reliable_qos(10));
+    let t_joints = topic!(&params.topic_joint_states, "sensor_msgs", "JointState", sensor_qos());
+    let t_points = topic!(&params.topic_points, "sensor_msgs", "PointCloud2", sensor_qos());
+    let t_traj = topic!(&params.topic_trajectory, "trajectory_msgs", "JointTrajectory", reliable_qos(10));
+    let t_grip = topic!(&params.topic_gripper_command, "std_msgs", "Float64", reliable_qos(10));
+    let t_status = topic!(&params.topic_status, "std_msgs", "String", reliable_qos(10));
+    let sub_action = node.create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10))).map_err(|e| setup("action", &e))?;
+    let sub_joints = node.create_subscription::<JointState>(&t_joints, Some(sensor_qos())).map_err(|e| setup("joint_states", &e))?;
+    let sub_points = node.create_subscription::<PointCloud2>(&t_points, Some(sensor_qos())).map_err(|e| setup("points", &e))?;
+    let out = Outputs {
+        trajectory: node.create_publisher(&t_traj, Some(reliable_qos(10))).map_err(|e| setup("trajectory", &e))?,
+        gripper: node.create_publisher(&t_grip, Some(reliable_qos(10))).map_err(|e| setup("gripper", &e))?,
+        status: node.create_publisher(&t_status, Some(reliable_qos(10))).map_err(|e| setup("status", &e))?,
+    };
+    let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), wake: Condvar::new() });
+    let spinner = node.spinner().map_err(|e| setup("spinner", &e))?;
+    let rx = shared.clone();
+    let gripper_joint = params.gripper_joint.clone();
+    std::thread::Builder::new()
+        .name("bridge-dds".into())
+        .spawn(move || {
+            let ex = smol::LocalExecutor::new();
+            ex.spawn(async move {
+                if let Err(e) = spinner.spin().await {
+                    warn!("spinner stopped: {e:?}");
+                }
+            })
+            .detach();
+            let s = rx.clone();
+            ex.spawn(async move {
+                let mut stream = std::pin::pin!(sub_action.async_stream());
+                while let Some(r) = stream.next().await {
+                    match r {
+                        Ok((msg, _)) => s.with(|i| {
+                            if i.actions.len() >= MAX_QUEUED_ACTIONS {
+                                i.actions.pop_front();
+                            }
+                            i.actions.push_back(msg);
+                        }),
+                        Err(e) => warn!("action: {e:?}"),
+                    }
+                }
+            })
+            .detach();
+            let s = rx.clone();
+            ex.spawn(async move {
+                let mut stream = std::pin::pin!(sub_joints.async_stream());
+                while let Some(r) = stream.next().await {
+                    let Ok((msg, _)) = r else { continue };
+                    let finger = msg.name.iter().position(|n| !gripper_joint.is_empty() && n == &gripper_joint).and_then(|k| msg.position.get(k).copied()).filter(|v| v.is_finite());
+                    if let Ok(q) = arm_joints(&msg.name, &msg.position) {
+                        s.with(|i| i.joints = Some((q, finger, Instant::now())));
+                    }
+                }
+            })
+            .detach();
+            let s = rx.clone();
+            ex.spawn(async move {
+                let mut stream = std::pin::pin!(sub_points.async_stream());
+                while let Some(r) = stream.next().await {
+                    if let Ok((msg, _)) = r {
+                        s.with(|i| i.cloud = Some((Arc::new(msg), Instant::now())));
+                    }
+                }
+            })
+            .detach();
+            smol::block_on(ex.run(futures::future::pending::<()>()));
+        })
+        .map_err(|e| setup("dds thread", &e))?;
+    info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {}", params.topic_action, params.topic_trajectory);
+    let mut worker = Worker { params, core, out, last_idle: Instant::now() - StdDuration::from_secs(10) };
+    worker.run(&shared, &shutdown);
+    drop(node);
+    Ok(())
+}
+
+struct Outputs {
+    trajectory: Publisher<JointTrajectory>,
+    gripper: Publisher<Float64>,
+    status: Publisher<StringMsg>,
+}
+
+struct Worker {
+    params: BridgeParams,
+    core: BridgeCore,
+    out: Outputs,
+    last_idle: Instant,
+}
+
+/// Why an action ended without `done`: (reason class, message).
+type Failure = (String, String);
+
+impl Worker {
+    fn status(&self, state: &str, sequence: u64, fields: serde_json::Value) {
+        let mut v = json!({ "state": state, "sequence": sequence });
+        if let (Some(obj), serde_json::Value::Object(extra)) = (v.as_object_mut(), fields) {
+            obj.extend(extra);
+        }
+        if let Err(e) = self.out.status.publish(StringMsg { data: v.to_string() }) {
+            warn!("status publish failed: {e:?}");
+        }
+    }
+
+    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
+        while !shutdown.load(Ordering::SeqCst) {
+            let action = {
+                let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
+                if g.actions.is_empty() {
+                    g = shared.wake.wait_timeout(g, StdDuration::from_millis(100)).unwrap_or_else(|e| e.into_inner()).0;
+                }
+                g.actions.pop_front()
+            };
+            let Some(action) = action else {
+                if self.last_idle.elapsed() >= StdDuration::from_secs(1) {
+                    self.status("idle", 0, json!({ "reason": "waiting for actions" }));
+                    self.last_idle = Instant::now();
+                }
+                continue;
+            };
+            let seq = action.sequence;
+            match self.execute(&action, shared, shutdown) {
+                Ok(done) => {
+                    info!(sequence = seq, "done: {done}");
+                    self.status("done", seq, done);
+                }
+                Err((class, reason)) => {
+                    warn!(sequence = seq, "failed ({class}): {reason}");
+                    self.status("failed", seq, json!({ "check": class, "reason": reason }));
+                }
+            }
+            self.last_idle = Instant::now();
+        }
+        info!("shutting down");
+    }
+
+    fn execute(&mut self, a: &KeyframeAction, shared: &Shared, shutdown: &AtomicBool) -> Result<serde_json::Value, Failure> {
+        let seq = a.sequence;
+        let fail = |class: &str, reason: String| -> Failure { (class.to_string(), reason) };
+        if a.untrained && !self.params.execute_untrained {
+            return Err(fail("untrained", "the action comes from an untrained policy (execution.execute_untrained is false)".into()));
+        }
+        if a.header.frame_id != self.params.base_frame {
+            return Err(fail("frame", format!("action frame '{}' is not {}", a.header.frame_id, self.params.base_frame)));
+        }
+        let (joints, cloud) = shared.with(|i| (i.joints, i.cloud.clone()));
+        let joint_timeout = StdDuration::from_secs_f64(self.params.joint_states_timeout_s);
+        let Some((q_now, finger, _)) = joints.filter(|(_, _, t)| t.elapsed() <= joint_timeout) else {
+            return Err(fail("joint_states", "no fresh joint states".into()));
+        };
+        let cloud_timeout = StdDuration::from_secs_f64(self.params.cloud_timeout_s);
+        let xyz = match cloud.filter(|(_, t)| t.elapsed() <= cloud_timeout) {
+            Some((msg, _)) => cloud_from_msg(&msg, &self.params.base_frame).map_err(|e| fail("cloud", format!("point cloud rejected: {e}")))?.xyz,
+            None if self.params.safety_check_collision || a.collision_avoidance => {
+                return Err(fail("cloud", "no fresh point cloud for the collision checks".into()));
+            }
+            None => Vec::new(),
+        };
+        let p = &a.pose;
+        let target = Target {
+            position: [p.position.x, p.position.y, p.position.z],
+            orientation_xyzw: [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
+            gripper_open: a.gripper_open,
+            collision_avoidance: a.collision_avoidance,
+        };
+        self.status("planning", seq, json!({ "reason": format!("collision_avoidance {}", a.collision_avoidance) }));
+        let t_plan = Instant::now();
+        let ex = self.core.prepare(&target, &q_now, &xyz).map_err(|e| (e.class(), e.to_string()))?;
+        let planning_ms = t_plan.elapsed().as_secs_f64() * 1e3;
+        let duration = ex.trajectory.last().map_or(0.0, |p| p.t);
+        let info = json!({
+            "method": ex.path.method.name(), "waypoints": ex.path.waypoints.len(), "planning_ms": planning_ms,
+            "path_planning_ms": ex.path.planning_time.as_secs_f64() * 1e3, "duration_s": duration, "obstacles": ex.obstacles,
+            "rrt_iterations": ex.path.rrt.map(|(s, _)| s.iterations), "goal_q": ex.goal_q.to_vec(),
+        });
+        if ex.trajectory.len() > 1 {
+            self.out.trajectory.publish(trajectory_msg(&ex)).map_err(|e| fail("publish", format!("trajectory publish failed: {e:?}")))?;
+            self.status("executing", seq, info.clone());
+            self.wait_arrival(&ex, duration, shared, shutdown)?;
+        }
+        let command = if a.gripper_open { self.params.gripper_open_position } else { self.params.gripper_closed_position };
+        self.out.gripper.publish(Float64 { data: command }).map_err(|e| fail("publish", format!("gripper publish failed: {e:?}")))?;
+        let changes = finger.is_none_or(|f| (f - command).abs() > 0.05 * (self.params.gripper_closed_position - self.params.gripper_open_position).abs());
+        if changes && self.params.gripper_time_s > 0.0 {
+            self.status("gripper", seq, json!({ "reason": if a.gripper_open { "opening" } else { "closing" } }));
+            let end = Instant::now() + StdDuration::from_secs_f64(self.params.gripper_time_s);
+            while Instant::now() < end && !shutdown.load(Ordering::SeqCst) {
+                std::thread::sleep(StdDuration::from_millis(20));
+            }
+        }
+        // Tracking error of the arm at the end, against the commanded TCP.
+        let q_end = shared.with(|i| i.joints.map(|j| j.0)).unwrap_or(ex.goal_q);
+        let reached = self.core.kinematics.tcp_in_base_link(&q_end);
+        let want = crate::pose::isometry(target.position, target.orientation_xyzw).unwrap_or(reached);
+        let (dt, dr) = crate::kinematics::ik::pose_error(&reached, &want);
+        let mut done = info;
+        if let Some(o) = done.as_object_mut() {
+            o.insert("tcp_error_mm".into(), json!(dt * 1e3));
+            o.insert("tcp_error_deg".into(), json!(dr.to_degrees()));
+            o.insert("gripper_command".into(), json!(command));
+        }
+        Ok(done)
+    }
+
+    fn wait_arrival(&self, ex: &Execution, duration: f64, shared: &Shared, shutdown: &AtomicBool) -> Result<(), Failure> {
+        let start = Instant::now();
+        let deadline = start + StdDuration::from_secs_f64(duration + self.params.arrival_timeout_s);
+        let tol = self.params.goal_tolerance_rad;
+        loop {
+            if shutdown.load(Ordering::SeqCst) {
+                return Err(("shutdown".into(), "shut down while executing".into()));
+            }
+            let latest = shared.with(|i| i.joints.filter(|j| j.2 > start).map(|j| j.0));
+            if let Some(q) = latest {
+                let err = (0..6).map(|k| (q[k] - ex.goal_q[k]).abs()).fold(0.0, f64::max);
+                if err <= tol {
+                    return Ok(());
+                }
+                if Instant::now() > deadline {
+                    return Err(("arrival".into(), format!("not at the goal {:.1} s after the trajectory's {duration:.1} s: largest joint error {err:.4} rad", self.params.arrival_timeout_s)));
+                }
+            } else if Instant::now() > deadline {
+                return Err(("arrival".into(), "no joint states while executing".into()));
+            }
+            std::thread::sleep(StdDuration::from_millis(10));
+        }
+    }
+}
+
+/// The trajectory as trajectory_msgs/JointTrajectory (joints by name; stamp 0 = start now).
+fn trajectory_msg(ex: &Execution) -> JointTrajectory {
+    JointTrajectory {
+        header: Header::default(),
+        joint_names: UR_JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        points: ex
+            .trajectory
+            .iter()
+            .skip(1) // the first point is where the arm is now, at t = 0
+            .map(|p| JointTrajectoryPoint { positions: p.q.to_vec(), velocities: p.qd.to_vec(), accelerations: vec![], effort: vec![], time_from_start: duration_from_secs(p.t) })
+            .collect(),
+    }
+}
