@@ -84,15 +84,16 @@ def arm(m: dict) -> str:
     out = link("base_link")
     out += link("base_link_inertia", cyl((0, 0, d1 / 2 - 0.01), (0, 0, 0), 0.075, d1 - 0.02))
     out += link("shoulder_link", cyl((0, 0, 0), (0, 0, 0), 0.065, 0.15))
-    # Upper arm: shoulder housing along the lift axis (z), the tube along -x at z = up, the
-    # elbow housing along z at x = a2.
+    # Upper arm: shoulder housing along the lift axis (z, -0.02 .. up + 0.07: its cap sticks
+    # out past the tube), the tube along -x at z = up, the elbow housing along z at x = a2.
     out += link("upper_arm_link",
-                cyl((0, 0, up / 2), (0, 0, 0), 0.062, up + 0.03)
+                cyl((0, 0, (up + 0.05) / 2), (0, 0, 0), 0.062, up + 0.09)
                 + cyl((a2 / 2, 0, up), (0, HALF, 0), 0.055, -a2 - 0.12)
-                + cyl((a2, 0, (up + fore) / 2), (0, 0, 0), 0.055, up - fore + 0.09))
+                + cyl((a2, 0, (up + fore + 0.02) / 2), (0, 0, 0), 0.055, up - fore + 0.12))
     out += link("forearm_link", cyl((a3 / 2, 0, fore), (0, HALF, 0), 0.042, -a3 - 0.09))
-    out += link("wrist_1_link", cyl((0, 0, 0), (0, 0, 0), 0.042, 0.11))
-    out += link("wrist_2_link", cyl((0, 0, 0), (0, 0, 0), 0.042, 0.11))
+    # wrist_1's housing runs along its axis from the forearm tube (z = -d4) out past the joint.
+    out += link("wrist_1_link", cyl((0, 0, (-d4 - 0.05 + 0.055) / 2), (0, 0, 0), 0.045, d4 + 0.105))
+    out += link("wrist_2_link", cyl((0, 0, 0), (0, 0, 0), 0.046, 0.12))
     out += link("wrist_3_link", cyl((0, 0, -0.02), (0, 0, 0), 0.042, 0.04))
     out += link("flange") + link("tool0") + link("base")
     out += joint("base_link-base_link_inertia", "fixed", "base_link", "base_link_inertia", rpy=(0, 0, PI))

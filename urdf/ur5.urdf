@@ -19,16 +19,16 @@
   </link>
   <link name="upper_arm_link">
     <collision>
-      <origin xyz="0 0 0.067925" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.062" length="0.16585"/></geometry>
+      <origin xyz="0 0 0.09292500000000001" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.062" length="0.22585"/></geometry>
     </collision>
     <collision>
       <origin xyz="-0.2125 0 0.13585" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.055" length="0.305"/></geometry>
     </collision>
     <collision>
-      <origin xyz="-0.425 0 0.07617499999999999" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.055" length="0.20934999999999998"/></geometry>
+      <origin xyz="-0.425 0 0.08617499999999999" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.055" length="0.23935"/></geometry>
     </collision>
   </link>
   <link name="forearm_link">
@@ -39,14 +39,14 @@
   </link>
   <link name="wrist_1_link">
     <collision>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.042" length="0.11"/></geometry>
+      <origin xyz="0 0 -0.05207500000000001" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.21415"/></geometry>
     </collision>
   </link>
   <link name="wrist_2_link">
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.042" length="0.11"/></geometry>
+      <geometry><cylinder radius="0.046" length="0.12"/></geometry>
     </collision>
   </link>
   <link name="wrist_3_link">

@@ -38,7 +38,7 @@ params! {
     clearance_m: f64 = 0.015; "planner.clearance_m"; "Robot collision geometry must stay this far from every obstacle point along the path (m).";
     target_radius_m: f64 = 0.06; "planner.target_radius_m"; "Cloud points within this radius of the target TCP are the target object, not obstacles (m).";
     grasp_radius_m: f64 = 0.04; "planner.grasp_radius_m"; "Cloud points within this radius of the current TCP are what the gripper holds (m).";
-    self_filter_m: f64 = 0.02; "planner.self_filter_m"; "Cloud points within this distance of the robot's collision geometry at the current joints are the robot (m).";
+    self_filter_m: f64 = 0.03; "planner.self_filter_m"; "Cloud points within this distance of the robot's collision geometry at the current joints are the robot (m).";
     check_step_rad: f64 = 0.01; "planner.check_step_rad"; "Collision checks along a joint segment every this much of the largest joint motion (rad).";
     rrt_step_rad: f64 = 0.15; "planner.rrt_step_rad"; "RRT-Connect extension step (rad, max norm).";
     sample_margin_rad: f64 = 1.2; "planner.sample_margin_rad"; "RRT-Connect samples the joint box around start and goal widened by this (rad).";
@@ -52,6 +52,7 @@ params! {
     goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
     arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
     gripper_time_s: f64 = 1.0; "execution.gripper_time_s"; "Time given to the gripper after a command that changes its state (s).";
+    cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
     execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
     joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states older than this are not used (s).";
     cloud_timeout_s: f64 = 2.0; "staleness.cloud_s"; "A cloud older than this is not used (s); without a fresh cloud, actions needing collision checks are refused.";
@@ -123,6 +124,7 @@ impl BridgeParams {
             ("planner.self_filter_m", self.self_filter_m),
             ("planner.sample_margin_rad", self.sample_margin_rad),
             ("execution.gripper_time_s", self.gripper_time_s),
+            ("execution.cloud_settle_s", self.cloud_settle_s),
             ("safety.grasp_radius_m", self.safety_grasp_radius_m),
             ("safety.self_filter_m", self.safety_self_filter_m),
         ] {

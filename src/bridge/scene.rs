@@ -44,7 +44,7 @@ pub struct SceneConfig {
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { table_z: 0.0, table_band_m: 0.01, clearance_m: 0.01, target_radius_m: 0.06, grasp_radius_m: 0.04, self_filter_m: 0.02 }
+        Self { table_z: 0.0, table_band_m: 0.01, clearance_m: 0.015, target_radius_m: 0.06, grasp_radius_m: 0.04, self_filter_m: 0.03 }
     }
 }
 

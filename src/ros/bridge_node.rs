@@ -204,7 +204,7 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         })
         .map_err(|e| setup("dds thread", &e))?;
     info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {}", params.topic_action, params.topic_trajectory);
-    let mut worker = Worker { params, core, out, last_idle: Instant::now() - StdDuration::from_secs(10) };
+    let mut worker = Worker { params, core, out, last_idle: Instant::now() - StdDuration::from_secs(10), last_motion_end: None };
     worker.run(&shared, &shutdown);
     drop(node);
     Ok(())
@@ -221,6 +221,8 @@ struct Worker {
     core: BridgeCore,
     out: Outputs,
     last_idle: Instant,
+    /// When the last trajectory (or gripper motion) ended.
+    last_motion_end: Option<Instant>,
 }
 
 /// Why an action ended without `done`: (reason class, message).
@@ -278,14 +280,14 @@ impl Worker {
         if a.header.frame_id != self.params.base_frame {
             return Err(fail("frame", format!("action frame '{}' is not {}", a.header.frame_id, self.params.base_frame)));
         }
-        let (joints, cloud) = shared.with(|i| (i.joints, i.cloud.clone()));
+        let cloud = self.settled_cloud(shared, shutdown);
+        let joints = shared.with(|i| i.joints);
         let joint_timeout = StdDuration::from_secs_f64(self.params.joint_states_timeout_s);
         let Some((q_now, finger, _)) = joints.filter(|(_, _, t)| t.elapsed() <= joint_timeout) else {
             return Err(fail("joint_states", "no fresh joint states".into()));
         };
-        let cloud_timeout = StdDuration::from_secs_f64(self.params.cloud_timeout_s);
-        let xyz = match cloud.filter(|(_, t)| t.elapsed() <= cloud_timeout) {
-            Some((msg, _)) => cloud_from_msg(&msg, &self.params.base_frame).map_err(|e| fail("cloud", format!("point cloud rejected: {e}")))?.xyz,
+        let xyz = match cloud {
+            Some(msg) => cloud_from_msg(&msg, &self.params.base_frame).map_err(|e| fail("cloud", format!("point cloud rejected: {e}")))?.xyz,
             None if self.params.safety_check_collision || a.collision_avoidance => {
                 return Err(fail("cloud", "no fresh point cloud for the collision checks".into()));
             }
@@ -311,7 +313,10 @@ impl Worker {
         if ex.trajectory.len() > 1 {
             self.out.trajectory.publish(trajectory_msg(&ex)).map_err(|e| fail("publish", format!("trajectory publish failed: {e:?}")))?;
             self.status("executing", seq, info.clone());
-            self.wait_arrival(&ex, duration, shared, shutdown)?;
+            self.last_motion_end = Some(Instant::now());
+            let arrived = self.wait_arrival(&ex, duration, shared, shutdown);
+            self.last_motion_end = Some(Instant::now());
+            arrived?;
         }
         let command = if a.gripper_open { self.params.gripper_open_position } else { self.params.gripper_closed_position };
         self.out.gripper.publish(Float64 { data: command }).map_err(|e| fail("publish", format!("gripper publish failed: {e:?}")))?;
@@ -322,6 +327,7 @@ impl Worker {
             while Instant::now() < end && !shutdown.load(Ordering::SeqCst) {
                 std::thread::sleep(StdDuration::from_millis(20));
             }
+            self.last_motion_end = Some(Instant::now());
         }
         // Tracking error of the arm at the end, against the commanded TCP.
         let q_end = shared.with(|i| i.joints.map(|j| j.0)).unwrap_or(ex.goal_q);
@@ -335,6 +341,26 @@ impl Worker {
             o.insert("gripper_command".into(), json!(command));
         }
         Ok(done)
+    }
+
+    /// The newest cloud that is fresh and was received at least `cloud_settle_s` after the
+    /// last motion ended, waiting up to `staleness.cloud_s` for one.
+    fn settled_cloud(&self, shared: &Shared, shutdown: &AtomicBool) -> Option<Arc<PointCloud2>> {
+        let timeout = StdDuration::from_secs_f64(self.params.cloud_timeout_s);
+        let not_before = self.last_motion_end.map(|t| t + StdDuration::from_secs_f64(self.params.cloud_settle_s));
+        let give_up = Instant::now() + timeout;
+        loop {
+            let c = shared.with(|i| i.cloud.clone());
+            if let Some((msg, at)) = c {
+                if at.elapsed() <= timeout && not_before.is_none_or(|nb| at >= nb) {
+                    return Some(msg);
+                }
+            }
+            if Instant::now() > give_up || shutdown.load(Ordering::SeqCst) {
+                return None;
+            }
+            std::thread::sleep(StdDuration::from_millis(10));
+        }
     }
 
     fn wait_arrival(&self, ex: &Execution, duration: f64, shared: &Shared, shutdown: &AtomicBool) -> Result<(), Failure> {

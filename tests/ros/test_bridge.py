@@ -1,0 +1,261 @@
+"""`pdfactor bridge` (release binary) in the loop of the simulated cell, over real rclpy/FastDDS.
+
+The cell runs in this process without direct action execution (as `sim_cell.py --no-direct`),
+on an empty table (no task objects), with the front and left cameras so a box obstacle is seen
+from two sides. The test publishes pdfactor_msgs/KeyframeAction on /pdfactor/action, reads the
+bridge's JSON status, records everything on the trajectory topic, and checks the simulated arm
+in MuJoCo: TCP pose after `done`, and contacts / distance between the robot and the obstacle at
+every sim chunk (8 ms) while it moves.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+from sim import kinematics as K
+from sim.cell import SimCell, camera_specs
+from sim.world import Obstacle
+
+from conftest import BINARY, ENV_SH, ROOT, NodeProcess
+
+REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
+PARAMS = ROOT / "config" / "sim_bridge.yaml"
+# A wall between the home TCP (y = +0.133) and targets at y = -0.25: x 0.35..0.65, y -0.09..-0.03,
+# z 0..0.30 (same as the Rust planner test).
+WALL = Obstacle("wall", (0.50, -0.06, 0.15), (0.15, 0.03, 0.15))
+HOME_TCP = K.tcp_in_base_link(K.HOME_Q)
+DOWN_XYZW = K.quat_xyzw_from_matrix(HOME_TCP[:3, :3])
+
+
+def yawed(q_xyzw, yaw):
+    """Rotate an orientation by `yaw` about base_link z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    x, y, z, w = q_xyzw
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    return K.quat_xyzw_from_matrix(rz @ R)
+
+
+def quat_angle_deg(a, b):
+    d = abs(float(np.dot(np.asarray(a), np.asarray(b))))
+    return math.degrees(2 * math.acos(min(1.0, d)))
+
+
+class Client:
+    """Publishes actions, collects bridge statuses and every trajectory on the controller topic."""
+
+    def __init__(self, context):
+        from pdfactor_msgs.msg import KeyframeAction
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.KeyframeAction = KeyframeAction
+        self.node = Node("bridge_test_client", context=context)
+        self.lock = threading.Lock()
+        self.statuses, self.trajectories = [], []
+        self.node.create_subscription(String, "/pdfactor/bridge_status", self._on_status, REL)
+        self.node.create_subscription(JointTrajectory, TRAJ_TOPIC, self._on_traj, REL)
+        self.pub = self.node.create_publisher(KeyframeAction, "/pdfactor/action", REL)
+        self.sequence = 0
+
+    def _on_status(self, m):
+        with self.lock:
+            self.statuses.append(json.loads(m.data))
+
+    def _on_traj(self, m):
+        with self.lock:
+            self.trajectories.append(m)
+
+    def send(self, position, orientation_xyzw, gripper_open=True, collision_avoidance=False, frame="base_link") -> int:
+        self.sequence += 1
+        a = self.KeyframeAction()
+        a.header.frame_id = frame
+        a.pose.position.x, a.pose.position.y, a.pose.position.z = (float(v) for v in position)
+        o = a.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in orientation_xyzw)
+        a.gripper_open = gripper_open
+        a.collision_avoidance = collision_avoidance
+        a.confidence = 1.0
+        a.sequence = self.sequence
+        a.untrained = False
+        self.pub.publish(a)
+        return self.sequence
+
+    def wait(self, pred, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                r = pred(self)
+            if r:
+                return r
+            time.sleep(0.02)
+        return None
+
+    def outcome(self, seq, timeout=40.0):
+        """The bridge's final status (done/failed) for action `seq`."""
+        def final(c):
+            for s in c.statuses:
+                if s.get("sequence") == seq and s["state"] in ("done", "failed"):
+                    return s
+            return None
+        s = self.wait(final, timeout)
+        assert s is not None, f"no final status for action {seq} in {timeout} s; statuses: {self.statuses[-5:]}"
+        return s
+
+
+class ObstacleMonitor:
+    """Runs in the sim thread after every chunk: contacts with and distance to the obstacle."""
+
+    def __init__(self, name):
+        self.name, self.contacts, self.min_distance = name, [], math.inf
+
+    def __call__(self, w):
+        touching = [b for b in w.obstacle_contacts(self.name) if not b.startswith("table")]
+        if touching:
+            self.contacts.append((w.time, touching))
+        self.min_distance = min(self.min_distance, w.robot_obstacle_distance(self.name))
+
+
+@pytest.fixture
+def bridge_env(request, rclpy_context, ros_domain_id, tmp_path):
+    """Factory: (cell, client, bridge process) for the given obstacles and params file."""
+    started = []
+
+    def start(obstacles=(), params: Path = PARAMS, monitor=None):
+        if not BINARY.exists():
+            msg = f"{BINARY} not built (cargo build --release)"
+            if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
+                pytest.fail(msg)
+            pytest.skip(msg)
+        cell = SimCell(rclpy_context, None, cameras=camera_specs(["front", "left"]), direct_mode=False,
+                       obstacles=list(obstacles), seed=1)
+        if monitor is not None:
+            cell.on_chunk.append(monitor)
+        client = Client(rclpy_context)
+        cell.add_node(client.node)
+        cell.start()
+        cell.reset(seed=1, publish_instruction=False)
+        env = dict(os.environ)
+        env.update(ENV_SH)
+        env["ROS_DOMAIN_ID"] = str(ros_domain_id)
+        proc = NodeProcess([str(BINARY), "bridge", "--params", str(params)], env, tmp_path / f"bridge_{len(started)}.log")
+        started.append((cell, proc))
+        request.node._pdfactor_nodes = [p for _, p in started]
+        # Up when its idle status arrives (its subscriptions are then matched soon after).
+        assert client.wait(lambda c: any(s["state"] == "idle" for s in c.statuses), 20), f"no bridge status:\n{proc.log_text()}"
+        time.sleep(1.0)  # joint states and a cloud reach the bridge
+        return cell, client, proc
+
+    yield start
+    for cell, proc in started:
+        proc.stop()
+        cell.stop()
+
+
+def tcp_now(cell):
+    with cell.world.lock:
+        p, q = cell.world.tcp_pose_xyzw()
+    return np.asarray(p), np.asarray(q)
+
+
+@pytest.mark.timeout(240)
+def test_bridge_moves_the_simulated_arm_to_commanded_targets(bridge_env):
+    cell, client, proc = bridge_env()
+    targets = [
+        ((0.55, -0.10, 0.20), DOWN_XYZW, True, False),
+        ((0.40, 0.20, 0.15), yawed(DOWN_XYZW, math.radians(40)), False, True),
+        ((0.60, 0.05, 0.30), yawed(DOWN_XYZW, math.radians(-30)), True, False),
+    ]
+    errors = []
+    for pos, quat, grip_open, avoid in targets:
+        seq = client.send(pos, quat, gripper_open=grip_open, collision_avoidance=avoid)
+        s = client.outcome(seq)
+        assert s["state"] == "done", f"action {seq}: {s}\n{proc.log_text()[-3000:]}"
+        time.sleep(0.3)
+        p, q = tcp_now(cell)
+        dt_mm = 1e3 * float(np.linalg.norm(p - np.asarray(pos)))
+        dr_deg = quat_angle_deg(q, quat)
+        errors.append((dt_mm, dr_deg, s["planning_ms"], s["duration_s"]))
+        assert dt_mm <= 5.0 and dr_deg <= 2.0, f"target {pos}: TCP off by {dt_mm:.2f} mm / {dr_deg:.2f} deg ({s})"
+        with cell.world.lock:
+            finger = cell.world.finger_q()
+        assert (finger < 0.1) if grip_open else (finger > 0.3), f"gripper {'open' if grip_open else 'closed'} expected, finger_joint {finger:.3f}"
+    assert len(client.trajectories) == len(targets)
+    traj = client.trajectories[0]
+    assert list(traj.joint_names) == list(K.ARM_JOINTS)
+    times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
+    assert all(b > a for a, b in zip(times, times[1:]))
+    print("tracking (mm, deg, planning ms, duration s):", [tuple(round(v, 3) for v in e) for e in errors])
+
+
+@pytest.mark.timeout(240)
+def test_with_an_obstacle_the_path_goes_around_it_and_never_touches_it(bridge_env):
+    mon = ObstacleMonitor(WALL.name)
+    cell, client, proc = bridge_env(obstacles=[WALL], monitor=mon)
+    goal = (0.49, -0.25, 0.15)
+    # Without collision avoidance the straight joint path would go through the wall: refused,
+    # and nothing is sent to the controller.
+    seq = client.send(goal, DOWN_XYZW, collision_avoidance=False)
+    s = client.outcome(seq)
+    assert s["state"] == "failed" and s["check"] == "plan:path_collision", s
+    assert client.trajectories == []
+    # With it: RRT-Connect around the wall.
+    seq = client.send(goal, DOWN_XYZW, collision_avoidance=True)
+    s = client.outcome(seq, timeout=60)
+    assert s["state"] == "done", f"{s}\n{proc.log_text()[-3000:]}"
+    assert s["method"] == "rrt_connect" and s["obstacles"] > 100, s
+    time.sleep(0.3)
+    p, q = tcp_now(cell)
+    dt_mm = 1e3 * float(np.linalg.norm(p - np.asarray(goal)))
+    assert dt_mm <= 5.0 and quat_angle_deg(q, DOWN_XYZW) <= 2.0, (dt_mm, s)
+    assert mon.contacts == [], f"the robot touched the wall: {mon.contacts[:5]}"
+    assert mon.min_distance > 0.0, mon.min_distance
+    print(f"around the wall: planning {s['planning_ms']:.0f} ms, {s['waypoints']} waypoints, "
+          f"{s['duration_s']:.2f} s, min robot-wall distance {1e3 * mon.min_distance:.1f} mm, TCP error {dt_mm:.2f} mm")
+
+
+@pytest.mark.timeout(240)
+def test_unsafe_actions_never_reach_the_trajectory_topic(bridge_env, tmp_path):
+    # Workspace box extended to x 1.6 so that a reachable-looking target can be out of reach,
+    # and a 0.5 m step limit.
+    params = tmp_path / "bridge.yaml"
+    params.write_text(PARAMS.read_text().replace("max: [1.0, 0.5, 0.6]", "max: [1.6, 0.5, 0.6]")
+                      + "    safety:\n      max_step_m: 0.5\n")
+    cell, client, proc = bridge_env(obstacles=[WALL], params=params)
+    cases = {
+        "safety:bounds": ((1.8, 0.0, 0.3), DOWN_XYZW),
+        "safety:reach": ((1.5, 0.0, 0.3), DOWN_XYZW),
+        "safety:collision": ((0.50, -0.06, 0.15), DOWN_XYZW),   # inside the wall
+        "safety:step": ((0.45, -0.40, 0.30), DOWN_XYZW),        # 0.54 m from the home TCP
+        "safety:table": ((0.45, 0.10, -0.045), DOWN_XYZW),      # fingertips below scene.min z
+        "safety:pose": ((0.45, 0.10, 0.30), (0.0, 0.0, 0.0, 2.0)),
+        "frame": ((0.45, 0.10, 0.30), DOWN_XYZW),
+    }
+    for check, (pos, quat) in cases.items():
+        seq = client.send(pos, quat, collision_avoidance=True, frame="tool0" if check == "frame" else "base_link")
+        s = client.outcome(seq)
+        assert s["state"] == "failed" and s["check"] == check, (check, s)
+        assert not any(x["sequence"] == seq and x["state"] == "executing" for x in client.statuses)
+    time.sleep(0.5)
+    assert client.trajectories == [], f"{len(client.trajectories)} trajectories reached the controller"
+    with cell.world.lock:
+        assert np.abs(cell.world.arm_q() - K.HOME_Q).max() < 0.01, "the arm moved"
+    # Control: a safe action does reach it (the subscription works).
+    seq = client.send((0.45, 0.20, 0.30), DOWN_XYZW)
+    assert client.outcome(seq)["state"] == "done"
+    assert len(client.trajectories) == 1
