@@ -18,3 +18,5 @@ pdfactor_bridge:
     motion:
       velocity_scale: 0.5
       acceleration: 2.0
+    execution:
+      arrival_timeout_s: 20.0    # the sim may run slower than real time on a loaded machine

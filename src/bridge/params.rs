@@ -51,7 +51,7 @@ params! {
     sample_period_s: f64 = 0.05; "motion.sample_period_s"; "Trajectory point spacing (s).";
     goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
     arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
-    gripper_time_s: f64 = 1.0; "execution.gripper_time_s"; "Time given to the gripper after a command that changes its state (s).";
+    gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
     cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
     execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
     joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states older than this are not used (s).";

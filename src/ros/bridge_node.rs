@@ -323,10 +323,7 @@ impl Worker {
         let changes = finger.is_none_or(|f| (f - command).abs() > 0.05 * (self.params.gripper_closed_position - self.params.gripper_open_position).abs());
         if changes && self.params.gripper_time_s > 0.0 {
             self.status("gripper", seq, json!({ "reason": if a.gripper_open { "opening" } else { "closing" } }));
-            let end = Instant::now() + StdDuration::from_secs_f64(self.params.gripper_time_s);
-            while Instant::now() < end && !shutdown.load(Ordering::SeqCst) {
-                std::thread::sleep(StdDuration::from_millis(20));
-            }
+            self.wait_gripper(command, shared, shutdown);
             self.last_motion_end = Some(Instant::now());
         }
         // Tracking error of the arm at the end, against the commanded TCP.
@@ -360,6 +357,32 @@ impl Worker {
                 return None;
             }
             std::thread::sleep(StdDuration::from_millis(10));
+        }
+    }
+
+    /// Waits until the gripper joint reaches `command`, or stops moving for `GRIPPER_STALL`
+    /// (closed on an object), or without gripper feedback for `execution.gripper_time_s`
+    /// (also the upper bound).
+    fn wait_gripper(&self, command: f64, shared: &Shared, shutdown: &AtomicBool) {
+        const GRIPPER_STALL: StdDuration = StdDuration::from_millis(300);
+        let start = Instant::now();
+        let end = start + StdDuration::from_secs_f64(self.params.gripper_time_s);
+        let range = (self.params.gripper_closed_position - self.params.gripper_open_position).abs();
+        let mut last: Option<(f64, Instant)> = None;
+        while Instant::now() < end && !shutdown.load(Ordering::SeqCst) {
+            std::thread::sleep(StdDuration::from_millis(20));
+            let Some(f) = shared.with(|i| i.joints.filter(|j| j.2 > start).and_then(|j| j.1)) else { continue };
+            if (f - command).abs() <= 0.02 * range {
+                return;
+            }
+            match last {
+                Some((p, since)) if (f - p).abs() <= 1e-3 * range => {
+                    if since.elapsed() >= GRIPPER_STALL && start.elapsed() >= GRIPPER_STALL {
+                        return;
+                    }
+                }
+                _ => last = Some((f, Instant::now())),
+            }
         }
     }
 

@@ -196,10 +196,21 @@ def test_bridge_moves_the_simulated_arm_to_commanded_targets(bridge_env):
             finger = cell.world.finger_q()
         assert (finger < 0.1) if grip_open else (finger > 0.3), f"gripper {'open' if grip_open else 'closed'} expected, finger_joint {finger:.3f}"
     assert len(client.trajectories) == len(targets)
-    traj = client.trajectories[0]
-    assert list(traj.joint_names) == list(K.ARM_JOINTS)
-    times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
-    assert all(b > a for a, b in zip(times, times[1:]))
+    # Every trajectory: joints by name, increasing times, within motion.velocity_scale (0.5) of
+    # the UR's 180 deg/s (finite differences of the positions, from the arm's start), and ending
+    # at the IK goal the status reports.
+    done = [s for s in client.statuses if s["state"] == "done"]
+    vmax = 0.5 * math.pi
+    for traj, s in zip(client.trajectories, done):
+        assert list(traj.joint_names) == list(K.ARM_JOINTS)
+        times = [0.0] + [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
+        assert all(b > a for a, b in zip(times, times[1:]))
+        q = np.array([[np.nan] * 6] + [list(p.positions) for p in traj.points])
+        fd = np.abs(np.diff(q[1:], axis=0)) / np.diff(times[1:])[:, None]
+        assert fd.max() <= vmax * 1.001, fd.max()
+        assert np.abs(np.array(traj.points[-1].velocities)).max() == 0.0
+        assert np.allclose(traj.points[-1].positions, s["goal_q"], atol=1e-12)
+        assert abs(times[-1] - s["duration_s"]) < 1e-6
     print("tracking (mm, deg, planning ms, duration s):", [tuple(round(v, 3) for v in e) for e in errors])
 
 
