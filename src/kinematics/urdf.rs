@@ -104,6 +104,11 @@ impl UrdfModel {
 
     fn from_robot(robot: &urdf_rs::Robot) -> Result<Self, UrdfError> {
         let link_names: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
+        for (i, n) in link_names.iter().enumerate() {
+            if link_names[..i].contains(n) {
+                return Err(UrdfError::Invalid(format!("link '{n}' is defined twice")));
+            }
+        }
         let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
         for j in &robot.joints {
             if !link_names.contains(&j.child.link.as_str()) || !link_names.contains(&j.parent.link.as_str()) {
@@ -160,7 +165,7 @@ impl UrdfModel {
         }
         let mut collisions = Vec::new();
         for l in &robot.links {
-            let li = index[&l.name];
+            let li = *index.get(&l.name).ok_or_else(|| UrdfError::Invalid(format!("link '{}' is not connected to the root", l.name)))?;
             for c in &l.collision {
                 let shape = match &c.geometry {
                     urdf_rs::Geometry::Box { size } => GeomShape::Box { half_extents: [size.0[0] / 2.0, size.0[1] / 2.0, size.0[2] / 2.0] },
@@ -321,5 +326,6 @@ mod tests {
         let prismatic = "<robot name='x'><link name='a'/><link name='b'/><joint name='p' type='prismatic'><parent link='a'/><child link='b'/><limit lower='0' upper='1' effort='1' velocity='1'/></joint></robot>";
         assert!(UrdfModel::from_urdf_str(prismatic).unwrap_err().to_string().contains("unsupported"));
         assert!(UrdfModel::from_urdf_str("not xml").is_err());
+        assert!(UrdfModel::from_urdf_str("<robot name='x'><link name='a'/><link name='a'/></robot>").unwrap_err().to_string().contains("twice"));
     }
 }
