@@ -57,6 +57,7 @@ struct Profile {
 }
 
 impl Profile {
+    #[allow(clippy::needless_range_loop)] // k indexes delta and both limit arrays
     fn new(delta: &[f64; 6], lim: &MotionLimits) -> Option<Self> {
         let mut v = f64::INFINITY;
         let mut a = f64::INFINITY;

@@ -141,7 +141,8 @@ impl UrdfModel {
                             return Err(UrdfError::Invalid(format!("joint '{}' appears twice", j.name)));
                         }
                         let a = Vector3::from(j.axis.xyz.0);
-                        if !(a.norm() > 1e-9) {
+                        let n = a.norm();
+                        if n.is_nan() || n <= 1e-9 {
                             return Err(UrdfError::Invalid(format!("joint '{}' has a zero axis", j.name)));
                         }
                         if j.joint_type == urdf_rs::JointType::Revolute && j.limit.lower.is_finite() && j.limit.upper.is_finite() {
