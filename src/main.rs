@@ -97,11 +97,11 @@ fn run(cli: Cli) -> Result<()> {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
             let dir = if p.text_encoder_dir.is_empty() { pdfactor::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
             let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
-            let mut enc = pdfactor::text::MiniLmEncoder::load(&dir)?;
+            let mut enc = pdfactor::text::load_encoder(&dir)?;
             let mut opts = pdfactor::train::dataset::ExtractOptions::from_params(&p);
             opts.samples_per_shard = samples_per_shard;
             opts.params_file = Some(params.clone());
-            let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, &mut enc)?;
+            let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, enc.as_mut())?;
             print!("{}", report.table());
             println!("dataset: {}", out.join("manifest.json").display());
             Ok(())

@@ -19,7 +19,7 @@ use rayon::prelude::*;
 
 pub use faer::Par;
 
-use crate::model::simd::{exp_f32, gelu_f32, silu_f32};
+use crate::model::simd::{exp_f32, gelu_f32, quick_gelu_f32, silu_f32};
 use crate::multiversion;
 
 /// Element counts above which the element-wise kernels split their rows over the rayon pool.
@@ -279,6 +279,14 @@ multiversion! {
 }
 
 multiversion! {
+    fn quick_gelu_slice(x: &mut [f32]) {
+        for v in x.iter_mut() {
+            *v = quick_gelu_f32(*v);
+        }
+    }
+}
+
+multiversion! {
     fn silu_slice(x: &mut [f32]) {
         for v in x.iter_mut() {
             *v = silu_f32(*v);
@@ -297,6 +305,11 @@ multiversion! {
 /// Exact GELU in place (torch `nn.GELU()`).
 pub fn gelu_inplace(x: &mut [f32]) {
     for_row_blocks(x, 1, |_, c| gelu_slice(c));
+}
+
+/// QuickGELU in place, `x · sigmoid(1.702 x)` (OpenAI CLIP's `quick_gelu`).
+pub fn quick_gelu_inplace(x: &mut [f32]) {
+    for_row_blocks(x, 1, |_, c| quick_gelu_slice(c));
 }
 
 /// SiLU in place.
@@ -422,6 +435,43 @@ pub fn layer_norm(
     out.par_chunks_mut(per)
         .zip(x.par_chunks(per))
         .for_each(|(o, xi)| layer_norm_rows(xi, o, dim, weight, bias, eps));
+}
+
+multiversion! {
+    fn add_layer_norm_rows(x: &mut [f32], delta: &[f32], dim: usize, weight: &[f32], bias: &[f32], eps: f32) {
+        for (xr, dr) in x.chunks_exact_mut(dim).zip(delta.chunks_exact(dim)) {
+            for i in 0..dim {
+                xr[i] += dr[i];
+            }
+            let (mean, rstd) = row_stats(xr, eps);
+            for i in 0..dim {
+                xr[i] = (xr[i] - mean) * rstd * weight[i] + bias[i];
+            }
+        }
+    }
+}
+
+/// Post-norm residual in place: `x = LayerNorm(x + delta)` over rows of `dim`, with affine
+/// `weight`/`bias` (BERT's `LayerNorm(hidden + sublayer(hidden))`).
+pub fn add_layer_norm(
+    x: &mut [f32],
+    delta: &[f32],
+    dim: usize,
+    weight: &[f32],
+    bias: &[f32],
+    eps: f32,
+) {
+    let delta = &delta[..x.len()];
+    let (weight, bias) = (&weight[..dim], &bias[..dim]);
+    if par_threads(x.len()) <= 1 {
+        add_layer_norm_rows(x, delta, dim, weight, bias, eps);
+        return;
+    }
+    let rows = x.len() / dim;
+    let per = rows.div_ceil(rayon::current_num_threads()) * dim;
+    x.par_chunks_mut(per)
+        .zip(delta.par_chunks(per))
+        .for_each(|(xi, di)| add_layer_norm_rows(xi, di, dim, weight, bias, eps));
 }
 
 /// adaLN modulation for [`layer_norm_modulate`]: `y = LN(x) · (1 + scale) + shift`.
@@ -566,13 +616,23 @@ struct SyncPtr(*mut f32);
 unsafe impl Sync for SyncPtr {}
 unsafe impl Send for SyncPtr {}
 
-/// Multi-head scaled dot-product attention (no causal mask):
-/// `out[i, h·hd..(h+1)·hd] = Σ_j softmax_j(q_i·k_j / sqrt(hd) + key_bias[j]) v_j` per head `h`,
-/// for `n_q` query rows and `n_kv` key/value rows, each row holding `heads × head_dim`
-/// numbers head after head (torch's `x.view(n, heads, hd)`). `key_bias` (length `n_kv`) is
-/// added to the scores, e.g. 0 / −∞ (or −1e4 as BERT) for a padding mask. `out` is dense
-/// `[n_q × heads·head_dim]`. Work is split over (head, query block) items; with
-/// `Par::Rayon` the items are spread over the pool.
+/// Which keys each query may see in [`attention_masked`].
+#[derive(Debug, Clone, Copy)]
+pub enum AttentionMask<'a> {
+    /// Every query sees every key.
+    None,
+    /// `bias[j]` (length `n_kv`) is added to every query's score for key `j`, e.g. 0 / −∞ (or
+    /// −1e4 as BERT) for padded keys.
+    KeyBias(&'a [f32]),
+    /// Causal (autoregressive, as CLIP's text transformer): the queries are the last `n_q` of
+    /// the `n_kv` positions, and query `i` sees keys `0 ..= i + (n_kv − n_q)` only. Masked keys
+    /// get a weight of exactly 0 (they are left out of the softmax, not given a large negative
+    /// score).
+    Causal,
+}
+
+/// Multi-head scaled dot-product attention without a mask, or with a key bias:
+/// [`attention_masked`] with [`AttentionMask::None`] or [`AttentionMask::KeyBias`].
 #[allow(clippy::too_many_arguments)]
 pub fn attention(
     q: StridedRows<'_>,
@@ -587,11 +647,47 @@ pub fn attention(
     scratch: &mut AttentionScratch,
     par: Par,
 ) {
+    let mask = match key_bias {
+        Some(b) => AttentionMask::KeyBias(b),
+        None => AttentionMask::None,
+    };
+    attention_masked(q, k, v, n_q, n_kv, heads, head_dim, mask, out, scratch, par);
+}
+
+/// Multi-head scaled dot-product attention:
+/// `out[i, h·hd..(h+1)·hd] = Σ_j softmax_j(q_i·k_j / sqrt(hd) [+ mask]) v_j` per head `h`,
+/// for `n_q` query rows and `n_kv` key/value rows, each row holding `heads × head_dim`
+/// numbers head after head (torch's `x.view(n, heads, hd)`); see [`AttentionMask`] for the
+/// masks. `out` is dense `[n_q × heads·head_dim]`. Work is split over (head, query block)
+/// items; with `Par::Rayon` the items are spread over the pool. Panics (programming errors)
+/// if `out` is too small or a causal mask has fewer keys than queries.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_masked(
+    q: StridedRows<'_>,
+    k: StridedRows<'_>,
+    v: StridedRows<'_>,
+    n_q: usize,
+    n_kv: usize,
+    heads: usize,
+    head_dim: usize,
+    mask: AttentionMask<'_>,
+    out: &mut [f32],
+    scratch: &mut AttentionScratch,
+    par: Par,
+) {
     let width = heads * head_dim;
     assert!(out.len() >= n_q * width, "attention: output too small");
     if n_q == 0 || n_kv == 0 {
         return;
     }
+    // Keys visible to query row `i` (0-based among the queries) under a causal mask.
+    let causal_offset = match mask {
+        AttentionMask::Causal => {
+            assert!(n_kv >= n_q, "causal attention: {n_kv} keys < {n_q} queries");
+            Some(n_kv - n_q)
+        }
+        _ => None,
+    };
     let threads = match par {
         Par::Seq => 1,
         Par::Rayon(t) => t.get(),
@@ -613,11 +709,13 @@ pub fn attention(
             let b = item % blocks;
             let q0 = b * QUERY_BLOCK;
             let rows = QUERY_BLOCK.min(n_q - q0);
-            let scores = &mut s[..rows * n_kv];
+            // Keys any row of this block may see (all, unless causal).
+            let kv = causal_offset.map_or(n_kv, |off| (q0 + rows + off).min(n_kv));
+            let scores = &mut s[..rows * kv];
             // scores = scale · Q_blk · K_hᵀ
             gemm_strided(
                 scores,
-                n_kv,
+                kv,
                 &q.data[q0 * q.stride + h * head_dim..],
                 q.stride,
                 Op::N,
@@ -625,17 +723,31 @@ pub fn attention(
                 k.stride,
                 Op::T,
                 rows,
-                n_kv,
+                kv,
                 head_dim,
                 scale,
                 false,
                 Par::Seq,
             );
-            if let Some(bias) = key_bias {
-                add_bias_to_rows(scores, n_kv, &bias[..n_kv]);
-            }
-            for row in scores.chunks_exact_mut(n_kv) {
-                softmax_row(row);
+            match (mask, causal_offset) {
+                (AttentionMask::KeyBias(bias), _) => {
+                    add_bias_to_rows(scores, kv, &bias[..kv]);
+                    for row in scores.chunks_exact_mut(kv) {
+                        softmax_row(row);
+                    }
+                }
+                (_, Some(off)) => {
+                    for (r, row) in scores.chunks_exact_mut(kv).enumerate() {
+                        let visible = (q0 + r + off + 1).min(kv);
+                        softmax_row(&mut row[..visible]);
+                        row[visible..].fill(0.0);
+                    }
+                }
+                _ => {
+                    for row in scores.chunks_exact_mut(kv) {
+                        softmax_row(row);
+                    }
+                }
             }
             // out[q0.., h·hd..] = P · V_h
             // SAFETY: item (h, b) writes only rows q0..q0+rows, columns h·hd..(h+1)·hd of
@@ -650,10 +762,10 @@ pub fn attention(
                     1isize,
                 )
             };
-            let lhs = MatRef::from_row_major_slice(&*scores, rows, n_kv);
+            let lhs = MatRef::from_row_major_slice(&*scores, rows, kv);
             let rhs = MatRef::from_row_major_slice_with_stride(
                 &v.data[h * head_dim..],
-                n_kv,
+                kv,
                 head_dim,
                 v.stride,
             );
@@ -895,6 +1007,122 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Causal attention against f64 loops that attend only to keys `j <= i + (n_kv - n_q)`,
+    /// for self-attention (n_q = n_kv, several query blocks) and for the last `n_q` queries.
+    #[test]
+    fn causal_attention_matches_naive() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for &(n_kv, n_q, heads, hd, par) in &[
+            (9, 9, 2, 4, Par::Seq),
+            (300, 300, 2, 8, Par::rayon(2)),
+            (40, 13, 3, 5, Par::rayon(2)),
+        ] {
+            let w = heads * hd;
+            let qkv: Vec<f32> = rand_vec(&mut rng, n_kv * 3 * w)
+                .iter()
+                .map(|v| v * 2.0)
+                .collect();
+            let off = n_kv - n_q;
+            let mut want = vec![0.0f32; n_q * w];
+            for h in 0..heads {
+                for i in 0..n_q {
+                    let qi = off + i;
+                    let visible = qi + 1;
+                    let s: Vec<f64> = (0..visible)
+                        .map(|j| {
+                            (0..hd)
+                                .map(|t| {
+                                    qkv[qi * 3 * w + h * hd + t] as f64
+                                        * qkv[j * 3 * w + w + h * hd + t] as f64
+                                })
+                                .sum::<f64>()
+                                / (hd as f64).sqrt()
+                        })
+                        .collect();
+                    let m = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                    let z: f64 = s.iter().map(|v| (v - m).exp()).sum();
+                    for t in 0..hd {
+                        want[i * w + h * hd + t] = (0..visible)
+                            .map(|j| {
+                                (s[j] - m).exp() / z * qkv[j * 3 * w + 2 * w + h * hd + t] as f64
+                            })
+                            .sum::<f64>() as f32;
+                    }
+                }
+            }
+            let mut out = vec![f32::NAN; n_q * w];
+            let mut scratch = AttentionScratch::new();
+            attention_masked(
+                StridedRows {
+                    data: &qkv[off * 3 * w..],
+                    stride: 3 * w,
+                },
+                StridedRows {
+                    data: &qkv[w..],
+                    stride: 3 * w,
+                },
+                StridedRows {
+                    data: &qkv[2 * w..],
+                    stride: 3 * w,
+                },
+                n_q,
+                n_kv,
+                heads,
+                hd,
+                AttentionMask::Causal,
+                &mut out,
+                &mut scratch,
+                par,
+            );
+            let worst = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "n_kv {n_kv} n_q {n_q}: max abs diff {worst}");
+            // The first query of a self-attention sees only itself: its output is its value.
+            if off == 0 {
+                for t in 0..w {
+                    assert!((out[t] - qkv[2 * w + t]).abs() < 1e-6);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn add_layer_norm_equals_add_then_layer_norm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for &(n, dim) in &[(3, 37), (400, 384)] {
+            let x = rand_vec(&mut rng, n * dim);
+            let d: Vec<f32> = rand_vec(&mut rng, n * dim).iter().map(|v| v * 5.0).collect();
+            let w = rand_vec(&mut rng, dim);
+            let b = rand_vec(&mut rng, dim);
+            let sum: Vec<f32> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
+            let mut want = vec![0.0; n * dim];
+            layer_norm(&sum, &mut want, dim, Some(&w), Some(&b), 1e-12);
+            let mut got = x.clone();
+            add_layer_norm(&mut got, &d, dim, &w, &b, 1e-12);
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn quick_gelu_is_x_sigmoid_1702x() {
+        let xs: Vec<f32> = (-400..=400).map(|i| i as f32 * 0.05).collect();
+        let mut y = xs.clone();
+        quick_gelu_inplace(&mut y);
+        for (&x, &g) in xs.iter().zip(&y) {
+            let want = x as f64 / (1.0 + (-1.702 * x as f64).exp());
+            assert!((g as f64 - want).abs() < 1e-6 * (1.0 + want.abs()), "x {x}: {g} vs {want}");
+        }
+        // Differs from the exact GELU (the two are not interchangeable).
+        let mut e = xs.clone();
+        gelu_inplace(&mut e);
+        assert!(y.iter().zip(&e).any(|(a, b)| (a - b).abs() > 1e-2));
     }
 
     #[test]

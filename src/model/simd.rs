@@ -122,6 +122,12 @@ pub fn gelu_f32(x: f32) -> f32 {
     0.5 * x * (1.0 + erf_f32(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
+/// QuickGELU (OpenAI CLIP): `x · sigmoid(1.702 x)`.
+#[inline(always)]
+pub fn quick_gelu_f32(x: f32) -> f32 {
+    x / (1.0 + exp_f32(-1.702 * x))
+}
+
 /// SiLU / swish: `x · sigmoid(x)`.
 #[inline(always)]
 pub fn silu_f32(x: f32) -> f32 {

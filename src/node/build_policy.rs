@@ -8,7 +8,7 @@ use thiserror::Error;
 use crate::diffusion::SamplerConfig;
 use crate::model::{ModelConfig, PdfactorPolicy, PolicyConfig};
 use crate::policy::Policy;
-use crate::text::{default_minilm_dir, MiniLmEncoder};
+use crate::text::{default_minilm_dir, load_encoder};
 
 use super::params::NodeParams;
 
@@ -68,14 +68,14 @@ pub fn build_policy(params: &NodeParams, params_file: &Path) -> Result<Box<dyn P
     } else {
         resolve(&params.text_encoder_dir, params_file)
     };
-    let encoder = MiniLmEncoder::load(&text_dir).map_err(|e| BuildPolicyError::TextEncoder(e.to_string()))?;
+    let encoder = load_encoder(&text_dir).map_err(|e| BuildPolicyError::TextEncoder(e.to_string()))?;
 
     let policy = match weights {
-        Some(w) => PdfactorPolicy::from_weights_file(&w, Box::new(encoder), cfg)
+        Some(w) => PdfactorPolicy::from_weights_file(&w, encoder, cfg)
             .map_err(|e| BuildPolicyError::Weights { path: w.display().to_string(), reason: e.to_string() })?,
         None => {
             let model_cfg = ModelConfig::by_name(&params.policy_preset).ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
-            PdfactorPolicy::random(model_cfg, params.policy_seed as u64, Box::new(encoder), cfg).map_err(|e| BuildPolicyError::Model(e.to_string()))?
+            PdfactorPolicy::random(model_cfg, params.policy_seed as u64, encoder, cfg).map_err(|e| BuildPolicyError::Model(e.to_string()))?
         }
     };
     Ok(Box::new(policy))

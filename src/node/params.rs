@@ -172,7 +172,7 @@ params! {
     policy_candidates: i64 = 32; "policy.candidates"; "Candidates sampled in parallel per decision (the densest mode is chosen).";
     policy_steps: i64 = 10; "policy.steps"; "Few-step diffusion sampling steps.";
     policy_eta: f64 = 0.0; "policy.eta"; "DDIM eta (0 = deterministic given the initial noise, 1 = DDPM-like).";
-    text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the sentence-transformers text encoder ('' = the one shipped in the project venv).";
+    text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the frozen text encoder, family read from its config.json: a sentence-transformers BERT (model_type bert) or a Hugging Face CLIP text model (model_type clip_text_model, or clip with text_config) ('' = all-MiniLM-L6-v2 shipped in the project venv).";
     publish_candidates: bool = true; "markers.candidates"; "Publish every sampled candidate as a marker.";
     safety_check_reach: bool = true; "safety.check_reach"; "Refuse targets no IK solution within the joint limits reaches (nearest to the current joints).";
     safety_max_step_m: f64 = 0.75; "safety.max_step_m"; "Refuse targets farther than this from the current TCP (m).";

@@ -1,23 +1,38 @@
 //! Frozen pretrained text encoders that turn an instruction into per-token features.
 //!
 //! The policy only sees the [`LanguageEncoder`] trait; implementations load their weights from
-//! a local directory (no network access at run time).
+//! a local directory (no network access at run time): [`MiniLmEncoder`] (BERT,
+//! sentence-transformers; all-MiniLM-L6-v2 by default) and [`ClipTextEncoder`] (Hugging Face
+//! CLIP text model). [`load_encoder`] picks one from the directory's `config.json`. Both run on
+//! the policy network's layers (`crate::model::layers`).
 
 use thiserror::Error;
 
 pub mod bert;
+pub mod cache;
+pub mod clip;
+pub mod clip_encoder;
+pub mod files;
+pub mod load;
 pub mod minilm;
+pub mod tensors;
 
+pub use clip_encoder::ClipTextEncoder;
+pub use load::{detect_family, load_encoder, EncoderFamily};
 pub use minilm::{default_minilm_dir, MiniLmEncoder, TEXT_ENCODER_DIR_ENV};
 
 /// Per-token features of one instruction: `n_tokens` rows of `dim` numbers, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TokenFeatures {
+    /// Number of tokens (rows).
     pub n_tokens: usize,
+    /// Width of each row.
     pub dim: usize,
+    /// `n_tokens × dim` numbers, row-major.
     pub data: Vec<f32>,
 }
 
+/// Errors of loading or running a text encoder; each names the file, tensor or field at fault.
 #[derive(Debug, Error)]
 pub enum TextError {
     #[error("text encoder directory {path}: {reason}")]

@@ -10,7 +10,6 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
 use super::*;
-use crate::text::bert::erf;
 use crate::text::bert::BertConfig;
 
 const WORDS: &[&str] = &[
@@ -347,23 +346,6 @@ fn erf64(x: f64) -> f64 {
 }
 
 #[test]
-fn erf_matches_series() {
-    let mut worst = 0.0f64;
-    let mut x = -7.0f32;
-    while x <= 7.0 {
-        let e = (erf(x) as f64 - erf64(x as f64)).abs();
-        worst = worst.max(e);
-        x += 0.0007;
-    }
-    eprintln!("max |erf - erf64| = {worst:e}");
-    assert!(worst < 5e-7, "max |erf - erf64| = {worst}");
-    assert_eq!(erf(0.0), 0.0);
-    assert_eq!(erf(f32::INFINITY), 1.0);
-    assert_eq!(erf(f32::NEG_INFINITY), -1.0);
-    assert!(erf(f32::NAN).is_nan());
-}
-
-#[test]
 fn forward_matches_naive_reference() {
     let t = tiny_dir();
     let mut enc = MiniLmEncoder::load(t.dir.path()).unwrap();
@@ -633,65 +615,4 @@ fn finds_package_in_venv() {
     );
     assert_eq!(model_name(&model), "all-MiniLM-L6-v2");
     assert_eq!(find_in_venv(&root.path().join("missing")), None);
-}
-
-/// `linear` and `attention` against plain loops (odd sizes; the attention output is written
-/// through strided views, which is where a layout mistake would show).
-#[test]
-fn linear_and_attention_match_loops() {
-    use crate::text::bert::{attention, linear, transpose};
-    let (n, i, o) = (3, 4, 5);
-    let x: Vec<f32> = (0..n * i).map(|v| v as f32 * 0.1).collect();
-    let w: Vec<f32> = (0..o * i).map(|v| (v as f32 * 0.37).sin()).collect();
-    let b: Vec<f32> = (0..o).map(|v| v as f32).collect();
-    let mut out = vec![0.0; n * o];
-    // w in PyTorch layout [o, i]; linear takes it transposed.
-    linear(
-        &x,
-        &transpose(&w, o, i),
-        Some(&b),
-        &mut out,
-        n,
-        i,
-        o,
-        faer::Par::Seq,
-    );
-    for r in 0..n {
-        for c in 0..o {
-            let e: f32 = b[c] + (0..i).map(|k| x[r * i + k] * w[c * i + k]).sum::<f32>();
-            assert!((out[r * o + c] - e).abs() < 1e-5, "linear [{r},{c}]");
-        }
-    }
-    let (heads, hd) = (2, 3);
-    let dim = heads * hd;
-    let n = 5;
-    let qkv: Vec<f32> = (0..n * 3 * dim).map(|v| (v as f32 * 0.7).cos()).collect();
-    let mut ctx = vec![0.0; n * dim];
-    let mut sc = vec![0.0; n * n];
-    attention(&qkv, &mut ctx, &mut sc, n, heads, hd, faer::Par::Seq);
-    let s3 = 3 * dim;
-    for h in 0..heads {
-        for a in 0..n {
-            let s: Vec<f32> = (0..n)
-                .map(|j| {
-                    (0..hd)
-                        .map(|d| qkv[a * s3 + h * hd + d] * qkv[j * s3 + dim + h * hd + d])
-                        .sum::<f32>()
-                        / (hd as f32).sqrt()
-                })
-                .collect();
-            let m = s.iter().cloned().fold(f32::MIN, f32::max);
-            let e: Vec<f32> = s.iter().map(|v| (v - m).exp()).collect();
-            let z: f32 = e.iter().sum();
-            for d in 0..hd {
-                let r: f32 = (0..n)
-                    .map(|j| e[j] / z * qkv[j * s3 + 2 * dim + h * hd + d])
-                    .sum();
-                assert!(
-                    (ctx[a * dim + h * hd + d] - r).abs() < 1e-5,
-                    "attention h{h} t{a} d{d}"
-                );
-            }
-        }
-    }
 }
