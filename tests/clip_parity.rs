@@ -13,7 +13,10 @@ use pdfactor::text::{detect_family, load_encoder, EncoderFamily, LanguageEncoder
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
-const TOL: f32 = 1e-4;
+/// The issue asks for 1e-4; the reference is float64 and the Rust forward f32, and measured
+/// diffs are ~2e-6, so a tighter bound is used: at 1e-4 a halved-subnormal bug in the f16
+/// reader (3e-5 off) went through.
+const TOL: f32 = 2e-5;
 const DIRS: [&str; 2] = ["clip_tiny", "clip_tiny_full_f16"];
 
 fn fixtures() -> PathBuf {
@@ -201,7 +204,7 @@ fn clip_config_and_tensor_errors_are_clear() {
         },
         |_| {},
     );
-    let e = load_encoder(d.path()).unwrap_err();
+    let e = load_encoder(d.path()).err().expect("load should fail");
     assert!(e.to_string().contains("text_config"), "{e}");
     // Heads that do not divide the width.
     let d = copy_dir("clip_tiny", |c| c["num_attention_heads"] = 5.into(), |_| {});

@@ -81,14 +81,14 @@ mod tests {
     fn unknown_family_error_names_the_file() {
         let d = tempfile::tempdir().unwrap();
         std::fs::write(d.path().join("config.json"), r#"{"model_type": "roberta"}"#).unwrap();
-        let e = load_encoder(d.path()).unwrap_err();
+        let e = load_encoder(d.path()).err().expect("load should fail");
         let s = e.to_string();
         assert!(s.contains("config.json") && s.contains("roberta"), "{s}");
-        let e = load_encoder(&d.path().join("missing")).unwrap_err();
+        let e = load_encoder(&d.path().join("missing")).err().expect("load should fail");
         assert!(e.to_string().contains("does not exist"), "{e}");
         std::fs::remove_file(d.path().join("config.json")).unwrap();
         assert!(matches!(
-            load_encoder(d.path()).unwrap_err(),
+            load_encoder(d.path()).err().expect("load should fail"),
             TextError::MissingFile { .. }
         ));
     }

@@ -155,15 +155,9 @@ pub fn f16_to_f32(h: u16) -> f32 {
     let bits = match exp {
         0 if mant == 0 => sign,
         0 => {
-            // subnormal: normalise
-            let mut e: i32 = -1;
-            let mut m = mant;
-            while m & 0x400 == 0 {
-                m <<= 1;
-                e -= 1;
-            }
-            let exp32 = (127 - 15 + 1 + e) as u32;
-            sign | (exp32 << 23) | ((m & 0x3ff) << 13)
+            // subnormal: mant · 2⁻²⁴, exact in f32
+            let v = mant as f32 * (1.0 / 16_777_216.0);
+            return if sign != 0 { -v } else { v };
         }
         0x1f => sign | 0x7f80_0000 | (mant << 13),
         _ => sign | ((exp + 127 - 15) << 23) | (mant << 13),
