@@ -73,7 +73,11 @@ fn clip_matches_torch_reference() {
         let mut enc = ClipTextEncoder::load(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         let mut boxed = load_encoder(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(enc.dim(), 32);
-        assert!(boxed.describe().contains("CLIP text model"), "{}", boxed.describe());
+        assert!(
+            boxed.describe().contains("CLIP text model"),
+            "{}",
+            boxed.describe()
+        );
         let hf = meta.get(&format!("{name}.hf_max_abs_diff"));
         let mut worst = 0.0f32;
         for (i, text) in texts.iter().enumerate() {
@@ -120,7 +124,9 @@ fn clip_tokenization_and_eos_cut() {
     // Normalizer: case and whitespace do not matter.
     assert_eq!(enc.tokenize("  OPEN   the\tDrawer ").unwrap(), a);
     // Cut after the first end of text.
-    let b = enc.tokenize("open the drawer <|endoftext|> and close").unwrap();
+    let b = enc
+        .tokenize("open the drawer <|endoftext|> and close")
+        .unwrap();
     assert_eq!(b, a);
     // Truncated to the 16 positions, end of text kept.
     let long = enc.tokenize(&"pick up the red block ".repeat(8)).unwrap();
@@ -152,7 +158,10 @@ fn clip_later_tokens_change_no_earlier_feature() {
         let before = max_abs_diff(&g.data[..(n - 2) * 32], &full.data[..(n - 2) * 32]);
         assert!(before < 1e-5, "{name}: earlier rows changed by {before}");
         let at = max_abs_diff(&g.data[(n - 2) * 32..], &full.data[(n - 2) * 32..]);
-        assert!(at > 1e-2, "{name}: the changed token's own row moved only {at}");
+        assert!(
+            at > 1e-2,
+            "{name}: the changed token's own row moved only {at}"
+        );
     }
 }
 
@@ -164,7 +173,11 @@ fn copy_dir(
 ) -> tempfile::TempDir {
     let src = fixtures().join(name);
     let tmp = tempfile::tempdir().unwrap();
-    std::fs::copy(src.join("tokenizer.json"), tmp.path().join("tokenizer.json")).unwrap();
+    std::fs::copy(
+        src.join("tokenizer.json"),
+        tmp.path().join("tokenizer.json"),
+    )
+    .unwrap();
     let mut cfg: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(src.join("config.json")).unwrap()).unwrap();
     config(&mut cfg);
@@ -232,7 +245,10 @@ fn clip_config_and_tensor_errors_are_clear() {
     );
     let e = ClipTextEncoder::load(d.path()).unwrap_err();
     assert!(matches!(e, TextError::BadTensor { .. }), "{e}");
-    assert!(e.to_string().contains("position_embedding") && e.to_string().contains("[8, 32]"), "{e}");
+    assert!(
+        e.to_string().contains("position_embedding") && e.to_string().contains("[8, 32]"),
+        "{e}"
+    );
     // Names without the `text_model.` prefix load and give the same features.
     let d = copy_dir(
         "clip_tiny",
@@ -245,12 +261,21 @@ fn clip_config_and_tensor_errors_are_clear() {
     );
     let mut a = ClipTextEncoder::load(d.path()).unwrap();
     let mut b = ClipTextEncoder::load(&fixtures().join("clip_tiny")).unwrap();
-    assert_eq!(a.encode("press the green button").unwrap(), b.encode("press the green button").unwrap());
+    assert_eq!(
+        a.encode("press the green button").unwrap(),
+        b.encode("press the green button").unwrap()
+    );
     // Empty instruction, out-of-vocabulary id, too many tokens.
     assert!(matches!(a.encode(" "), Err(TextError::Empty)));
-    assert!(matches!(a.forward_ids(&[0, 100_000]), Err(TextError::Tokenizer(_))));
+    assert!(matches!(
+        a.forward_ids(&[0, 100_000]),
+        Err(TextError::Tokenizer(_))
+    ));
     assert!(matches!(
         a.forward_ids(&[0; 17]),
-        Err(TextError::TooLong { tokens: 17, max: 16 })
+        Err(TextError::TooLong {
+            tokens: 17,
+            max: 16
+        })
     ));
 }

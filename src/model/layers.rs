@@ -1096,7 +1096,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         for &(n, dim) in &[(3, 37), (400, 384)] {
             let x = rand_vec(&mut rng, n * dim);
-            let d: Vec<f32> = rand_vec(&mut rng, n * dim).iter().map(|v| v * 5.0).collect();
+            let d: Vec<f32> = rand_vec(&mut rng, n * dim)
+                .iter()
+                .map(|v| v * 5.0)
+                .collect();
             let w = rand_vec(&mut rng, dim);
             let b = rand_vec(&mut rng, dim);
             let sum: Vec<f32> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
@@ -1117,7 +1120,10 @@ mod tests {
         quick_gelu_inplace(&mut y);
         for (&x, &g) in xs.iter().zip(&y) {
             let want = x as f64 / (1.0 + (-1.702 * x as f64).exp());
-            assert!((g as f64 - want).abs() < 1e-6 * (1.0 + want.abs()), "x {x}: {g} vs {want}");
+            assert!(
+                (g as f64 - want).abs() < 1e-6 * (1.0 + want.abs()),
+                "x {x}: {g} vs {want}"
+            );
         }
         // Differs from the exact GELU (the two are not interchangeable).
         let mut e = xs.clone();

@@ -6,8 +6,7 @@
 //! `[3·hidden, hidden]` layer.
 
 use crate::model::layers::{
-    add_layer_norm, attention, gelu_inplace, layer_norm, AttentionScratch, Linear, Par,
-    StridedRows,
+    add_layer_norm, attention, gelu_inplace, layer_norm, AttentionScratch, Linear, Par, StridedRows,
 };
 use serde::Deserialize;
 
@@ -344,7 +343,11 @@ impl BertModel {
 
 /// Checks a token sequence against a model's vocabulary and position table: non-empty, at
 /// most `max_positions` long, every id below `vocab_size`.
-pub(crate) fn check_ids(ids: &[u32], vocab_size: usize, max_positions: usize) -> Result<(), TextError> {
+pub(crate) fn check_ids(
+    ids: &[u32],
+    vocab_size: usize,
+    max_positions: usize,
+) -> Result<(), TextError> {
     if ids.is_empty() {
         return Err(TextError::Empty);
     }

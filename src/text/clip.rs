@@ -108,12 +108,10 @@ impl ClipTextConfig {
                 .filter_map(|k| v.get(*k))
                 .find(|t| t.is_object())
                 .ok_or("model_type \"clip\" without a text_config object")?,
-            other => {
-                return Err(format!(
-                    "model_type {} is not a CLIP text model (expected \"clip_text_model\" or \"clip\")",
-                    other.map_or("(none)".to_string(), |t| format!("{t:?}"))
-                ))
-            }
+            other => return Err(format!(
+                "model_type {} is not a CLIP text model (expected \"clip_text_model\" or \"clip\")",
+                other.map_or("(none)".to_string(), |t| format!("{t:?}"))
+            )),
         };
         let c: Self = serde_json::from_value(text.clone()).map_err(|e| e.to_string())?;
         c.validate()?;
@@ -397,21 +395,32 @@ mod tests {
         let c = ClipTextConfig::from_config_json(&flat).unwrap();
         assert_eq!((c.hidden_size, c.head_dim(), c.eos_token_id), (64, 16, 9));
         // transformers' defaults for what is not given.
-        assert_eq!((c.vocab_size, c.max_position_embeddings, c.num_hidden_layers), (49408, 77, 12));
+        assert_eq!(
+            (c.vocab_size, c.max_position_embeddings, c.num_hidden_layers),
+            (49408, 77, 12)
+        );
         assert_eq!(c.activation(), Ok(ClipActivation::QuickGelu));
         assert_eq!(c.layer_norm_eps, 1e-5);
         let nested = json!({"model_type": "clip", "text_config": {"hidden_act": "gelu"},
                             "vision_config": {"hidden_size": 768}});
         let c = ClipTextConfig::from_config_json(&nested).unwrap();
-        assert_eq!((c.hidden_size, c.activation()), (512, Ok(ClipActivation::Gelu)));
+        assert_eq!(
+            (c.hidden_size, c.activation()),
+            (512, Ok(ClipActivation::Gelu))
+        );
         let legacy = json!({"model_type": "clip", "text_config": null,
                             "text_config_dict": {"hidden_size": 256, "num_attention_heads": 4}});
-        assert_eq!(ClipTextConfig::from_config_json(&legacy).unwrap().hidden_size, 256);
+        assert_eq!(
+            ClipTextConfig::from_config_json(&legacy)
+                .unwrap()
+                .hidden_size,
+            256
+        );
         let e = ClipTextConfig::from_config_json(&json!({"model_type": "bert"})).unwrap_err();
         assert!(e.contains("\"bert\""), "{e}");
         let e = ClipTextConfig::from_config_json(&json!({"model_type": "clip_text_model",
                                                          "hidden_act": "gelu_new"}))
-            .unwrap_err();
+        .unwrap_err();
         assert!(e.contains("gelu_new"), "{e}");
     }
 

@@ -31,9 +31,11 @@ impl EncoderFamily {
                 )),
             },
             Some(other) => Err(format!("model_type is {other}, not a string")),
-            None => Err("no model_type: cannot tell which text encoder this is (supported: \
+            None => Err(
+                "no model_type: cannot tell which text encoder this is (supported: \
                          \"bert\", \"clip_text_model\", \"clip\")"
-                .into()),
+                    .into(),
+            ),
         }
     }
 }
@@ -70,10 +72,15 @@ mod tests {
             f(json!({"model_type": "clip_text_model"})),
             Ok(EncoderFamily::ClipText)
         );
-        assert_eq!(f(json!({"model_type": "clip"})), Ok(EncoderFamily::ClipText));
+        assert_eq!(
+            f(json!({"model_type": "clip"})),
+            Ok(EncoderFamily::ClipText)
+        );
         let e = f(json!({"model_type": "t5"})).unwrap_err();
         assert!(e.contains("\"t5\"") && e.contains("clip_text_model"), "{e}");
-        assert!(f(json!({"hidden_size": 8})).unwrap_err().contains("no model_type"));
+        assert!(f(json!({"hidden_size": 8}))
+            .unwrap_err()
+            .contains("no model_type"));
         assert!(f(json!({"model_type": 3})).is_err());
     }
 
@@ -84,7 +91,9 @@ mod tests {
         let e = load_encoder(d.path()).err().expect("load should fail");
         let s = e.to_string();
         assert!(s.contains("config.json") && s.contains("roberta"), "{s}");
-        let e = load_encoder(&d.path().join("missing")).err().expect("load should fail");
+        let e = load_encoder(&d.path().join("missing"))
+            .err()
+            .expect("load should fail");
         assert!(e.to_string().contains("does not exist"), "{e}");
         std::fs::remove_file(d.path().join("config.json")).unwrap();
         assert!(matches!(
