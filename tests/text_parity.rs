@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use pdfactor::text::minilm::mean_pool_normalize;
-use pdfactor::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
+use pdfactor::text::{
+    default_minilm_dir, detect_family, load_encoder, EncoderFamily, LanguageEncoder, MiniLmEncoder,
+};
 use safetensors::{Dtype, SafeTensors};
 
 const TOL: f32 = 1e-4;
@@ -130,6 +132,17 @@ fn minilm_matches_sentence_transformers() {
         "max abs diff: per-token {worst_tok:.2e}, pooled {worst_pool:.2e} (tolerance {TOL:e})"
     );
     assert_eq!(enc.cached(), texts.len());
+
+    // The family detection the node uses picks BERT for this directory, with the same features.
+    assert_eq!(detect_family(&dir).expect("family"), EncoderFamily::Bert);
+    let mut boxed = load_encoder(&dir).expect("load_encoder");
+    assert_eq!(boxed.dim(), 384);
+    for text in &texts {
+        assert_eq!(
+            boxed.encode(text).expect("encode"),
+            enc.encode(text).expect("encode")
+        );
+    }
 }
 
 #[test]
