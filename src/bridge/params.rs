@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde_norway::Value;
 
-use crate::node::params::{flatten, markdown_rows, params, s, ParamError, ParamType, ParamValue};
+use crate::node::params::{for_each_param, markdown_rows, params, s, ParamError, ParamType, ParamValue};
 
 params! {
     struct BridgeParams;
@@ -66,23 +66,8 @@ impl BridgeParams {
     }
 
     pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
-        let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml { path: path.to_string(), reason: e.to_string() })?;
-        let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml { path: path.to_string(), reason: "top level is not a mapping".into() })?;
         let mut params = Self::default();
-        let mut found_any = false;
-        for name in [String::from("/**"), node_name.to_string(), format!("/{node_name}")] {
-            let Some(rp) = top.get(Value::String(name)).and_then(|s| s.get("ros__parameters")) else { continue };
-            found_any = true;
-            let mut flat = Vec::new();
-            flatten("", rp, &mut flat)?;
-            for (k, v) in flat {
-                params.set(&k, v)?;
-            }
-        }
-        if !found_any {
-            let found = top.keys().map(|k| k.as_str().unwrap_or("?").to_string()).collect();
-            return Err(ParamError::NoNodeSection { path: path.to_string(), node: node_name.to_string(), found });
-        }
+        for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
         params.validate()?;
         Ok(params)
     }

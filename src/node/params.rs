@@ -197,26 +197,8 @@ impl NodeParams {
     }
 
     pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
-        let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml { path: path.to_string(), reason: e.to_string() })?;
-        let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml { path: path.to_string(), reason: "top level is not a mapping".into() })?;
-        let wanted = [String::from("/**"), node_name.to_string(), format!("/{node_name}")];
         let mut params = NodeParams::default();
-        let mut found_any = false;
-        for name in &wanted {
-            if let Some(section) = top.get(Value::String(name.clone())) {
-                let Some(rp) = section.get("ros__parameters") else { continue };
-                found_any = true;
-                let mut flat = Vec::new();
-                flatten("", rp, &mut flat)?;
-                for (k, v) in flat {
-                    params.set(&k, v)?;
-                }
-            }
-        }
-        if !found_any {
-            let found = top.keys().map(|k| k.as_str().unwrap_or("?").to_string()).collect();
-            return Err(ParamError::NoNodeSection { path: path.to_string(), node: node_name.to_string(), found });
-        }
+        for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
         params.validate()?;
         Ok(params)
     }
@@ -335,6 +317,34 @@ pub(crate) fn markdown_rows(table: &[(&str, &str, &str)], defaults: Vec<(&'stati
         out.push_str(&format!("| `{key}` | {ty} | `{d}` | {doc} |\n"));
     }
     out
+}
+
+/// Calls `set(dotted_key, value)` for every entry under `ros__parameters` of the `/**`,
+/// `node_name` and `/node_name` sections of a ROS 2 parameters file, in that order (so a node's
+/// own section overrides `/**`). No such section is an error listing the sections found.
+pub(crate) fn for_each_param(
+    text: &str,
+    node_name: &str,
+    path: &str,
+    mut set: impl FnMut(&str, &Value) -> Result<(), ParamError>,
+) -> Result<(), ParamError> {
+    let doc: Value = serde_norway::from_str(text).map_err(|e| ParamError::Yaml { path: path.to_string(), reason: e.to_string() })?;
+    let top = doc.as_mapping().ok_or_else(|| ParamError::Yaml { path: path.to_string(), reason: "top level is not a mapping".into() })?;
+    let mut found_any = false;
+    for name in [String::from("/**"), node_name.to_string(), format!("/{node_name}")] {
+        let Some(rp) = top.get(Value::String(name)).and_then(|section| section.get("ros__parameters")) else { continue };
+        found_any = true;
+        let mut flat = Vec::new();
+        flatten("", rp, &mut flat)?;
+        for (k, v) in flat {
+            set(&k, v)?;
+        }
+    }
+    if !found_any {
+        let found = top.keys().map(|k| k.as_str().unwrap_or("?").to_string()).collect();
+        return Err(ParamError::NoNodeSection { path: path.to_string(), node: node_name.to_string(), found });
+    }
+    Ok(())
 }
 
 pub(crate) fn flatten<'a>(prefix: &str, v: &'a Value, out: &mut Vec<(String, &'a Value)>) -> Result<(), ParamError> {
