@@ -95,17 +95,19 @@ class CandidateRecorder:
 
         self.sphere_list = Marker.SPHERE_LIST
         self.node = context_node(context, "evaluate_candidates")
-        self.frames = []  # (wall time, [N, 3] candidate positions)
+        self.frames = []  # (header stamp ns = the observation cloud's, [N, 3] candidate positions)
         self.node.create_subscription(MarkerArray, topic, self._on_markers, 10)
 
     def _on_markers(self, msg):
         for m in msg.markers:
             if m.type == self.sphere_list and m.points:
-                self.frames.append((time.time(), np.array([[p.x, p.y, p.z] for p in m.points])))
+                stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                self.frames.append((stamp, np.array([[p.x, p.y, p.z] for p in m.points])))
         del self.frames[:-200]
 
-    def first_after(self, wall: float):
-        return next((pts for t, pts in self.frames if t >= wall), None)
+    def first_after(self, stamp_ns: int):
+        """Candidates of the first decision on a cloud taken at or after ``stamp_ns``."""
+        return next((pts for t, pts in self.frames if t >= stamp_ns), None)
 
 
 def context_node(context, name: str):
@@ -130,7 +132,7 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
     if recorder is not None and len(ep.get("targets", ())) > 1:
         with w.lock:
             answers = [w.body_pose(b)[0].copy() for b in ep["targets"]]
-    wall_start = time.time()
+            start_ns = cell.clock.ros_ns(w.time)
     if expert is not None:
         with w.lock:
             plan = w.task.expert(w)
@@ -176,7 +178,7 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
             lat.append((r["received_wall"] - wall) * 1e3)
     extra = {}
     if answers is not None:
-        first = recorder.first_after(wall_start)
+        first = recorder.first_after(start_ns)
         extra["coverage"] = coverage(first, answers) if first is not None else None
     return {
         **extra,
