@@ -271,6 +271,10 @@ class Trainer:
             print(f"model {self.model.cfg.name}: {n / 1e6:.2f} M parameters on {self.device}; "
                   f"{len(self.train_ds)} training keyframes"
                   + (f", {len(self.val_ds)} held out" if self.val_ds else ""), flush=True)
+        if a.resume and self.main:
+            # Rows logged after the checkpoint (a crash between checkpoints) are redone: drop them.
+            for name in ("metrics.csv", "val.csv"):
+                truncate_log(self.out / name, self.step)
         mode = "a" if a.resume else "w"
         mfile = open(self.out / "metrics.csv", mode, newline="") if self.main else None
         vfile = open(self.out / "val.csv", mode, newline="") if self.main else None
@@ -336,6 +340,21 @@ class Trainer:
                 print(f"exported {a.export}", flush=True)
         if self.world > 1:
             torch.distributed.destroy_process_group()
+
+
+def truncate_log(path: Path, last_step: int) -> None:
+    """Keeps the header and the rows of ``path`` (a CSV with a ``step`` column) up to ``last_step``."""
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= last_step]
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+    os.replace(tmp, path)
 
 
 class TrainLoss(nn.Module):

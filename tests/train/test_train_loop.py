@@ -158,6 +158,9 @@ def test_train_resume_export(dataset, tmp_path):
     _run(dataset, whole, cfg, "--export", str(tmp_path / "whole.safetensors"))
     _run(dataset, split, cfg, "--stop-after", "3")
     assert len(_losses(split)) == 3 and not (tmp_path / "split.safetensors").exists()
+    # a crash after the checkpoint left rows of steps that will be redone: resume drops them
+    with open(split / "metrics.csv", "a") as f:
+        f.write("4,0.1,9.9,9.9,9.9,9.9,9.9,1.0\n")
     _run(dataset, split, cfg, "--resume", "--export", str(tmp_path / "split.safetensors"))
     # the resumed run continues the same curve: same batches, noise, augmentation and optimiser
     assert _losses(split) == _losses(whole)
