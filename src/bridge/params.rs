@@ -3,11 +3,10 @@
 //! `robot.*` and `safety.*` keys mean what they mean for the node (the bridge re-runs the
 //! node's safety checks before executing); `planner.*`, `motion.*` and `execution.*` are its own.
 
-use std::path::Path;
 
 use serde_norway::Value;
 
-use crate::node::params::{for_each_param, markdown_rows, params, s, ParamError, ParamType, ParamValue};
+use crate::node::params::{markdown_rows, params, s, ParamError, ParamType, ParamValue};
 
 params! {
     struct BridgeParams;
@@ -59,19 +58,6 @@ params! {
 }
 
 impl BridgeParams {
-    /// Loads `node_name: ros__parameters:` (and `/**`) from a ROS 2 parameters YAML file.
-    pub fn load(path: &Path, node_name: &str) -> Result<Self, ParamError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
-        Self::from_yaml_str(&text, node_name, &path.display().to_string())
-    }
-
-    pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
-        let mut params = Self::default();
-        for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
-        params.validate()?;
-        Ok(params)
-    }
-
     /// Checks ranges.
     pub fn validate(&self) -> Result<(), ParamError> {
         let inv = |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });

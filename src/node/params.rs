@@ -12,7 +12,6 @@
 //! ```
 //! Nested mappings flatten to dotted keys (`topics.points`), as `ros2 param` shows them.
 
-use std::path::Path;
 
 use serde_norway::Value;
 use thiserror::Error;
@@ -109,7 +108,9 @@ impl ParamType for Vec<f64> {
 
 /// Defines a parameter struct from a table of `field: type = default; "key"; "doc";` rows
 /// (`params! { struct Name; rows }`; without `struct Name;` it defines `NodeParams`): the
-/// struct, `Default`, `TABLE` (key, type, doc), `set(key, yaml)` and `values()`.
+/// struct, `Default`, `TABLE` (key, type, doc), `set(key, yaml)`, `values()` and the loaders
+/// `load(path, node)` / `from_yaml_str(text, node, path)` (which end with the struct's own
+/// `validate()`).
 macro_rules! params {
     (struct $name:ident; $( $field:ident : $ty:ty = $default:expr ; $key:literal ; $doc:literal ; )*) => {
         /// All parameters of this node. See its `params!` table (and README) for meanings.
@@ -135,6 +136,22 @@ macro_rules! params {
             /// Every parameter with its current value, in table order.
             pub fn values(&self) -> Vec<(&'static str, ParamValue)> {
                 vec![ $( ($key, self.$field.to_param()), )* ]
+            }
+
+            /// Loads `node_name: ros__parameters:` from a ROS 2 parameters YAML file. Keys absent
+            /// from the file keep their defaults; `/**` sections (all nodes) apply first.
+            pub fn load(path: &std::path::Path, node_name: &str) -> Result<Self, ParamError> {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+                Self::from_yaml_str(&text, node_name, &path.display().to_string())
+            }
+
+            /// As [`Self::load`], from the file's text (`path` names it in errors).
+            pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
+                let mut params = Self::default();
+                $crate::node::params::for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
+                params.validate()?;
+                Ok(params)
             }
         }
     };
@@ -189,20 +206,6 @@ params! {
 }
 
 impl NodeParams {
-    /// Loads `node_name: ros__parameters:` from a ROS 2 parameters YAML file. Keys absent from
-    /// the file keep their defaults; `/**` sections (all nodes) apply first.
-    pub fn load(path: &Path, node_name: &str) -> Result<Self, ParamError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
-        Self::from_yaml_str(&text, node_name, &path.display().to_string())
-    }
-
-    pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
-        let mut params = NodeParams::default();
-        for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
-        params.validate()?;
-        Ok(params)
-    }
-
     /// The safety checks' configuration (`safety.*`).
     pub fn safety_config(&self) -> crate::safety::SafetyConfig {
         crate::safety::SafetyConfig {
