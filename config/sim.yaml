@@ -8,6 +8,7 @@ pdfactor:
       max: [1.0, 0.5, 0.6]
     robot:
       model: ur5e
+      urdf: urdf/ur5e_2f85.urdf    # proprioception FK from its tcp link (checked against model + tcp_offset_z)
       tcp_offset_z: 0.152        # pad midpoint, measured in the MuJoCo model
       gripper_joint: finger_joint
       gripper_open_position: 0.0

@@ -12,6 +12,7 @@ pdfactor:
       max: [1.0, 0.5, 0.6]
     robot:
       model: ur5
+      urdf: urdf/ur5.urdf          # proprioception FK from its tcp link (must match model + tcp_offset_z)
       tcp_offset_z: 0.152          # Robotiq 2F-85 pad midpoint from tool0 (the collision boxes assume it); measure yours
       gripper_joint: finger_joint
       gripper_open_position: 0.0

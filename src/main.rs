@@ -57,6 +57,10 @@ enum Command {
         out: PathBuf,
         #[arg(long, default_value_t = 64)]
         samples_per_shard: usize,
+        /// Also draw one PNG per episode into this directory: joint speed over time with the
+        /// keyframes marked (green rest, red gripper, black last; magenta: the expert's).
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Run the node's decision logic and policy over a recorded bag in bag time; compare with its demonstration.
     Replay {
@@ -142,7 +146,7 @@ fn run(cli: Cli) -> Result<()> {
             print!("{report}");
             Ok(())
         }
-        Command::Extract { bags, params, out, samples_per_shard } => {
+        Command::Extract { bags, params, out, samples_per_shard, plot } => {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
             let dir = if p.text_encoder_dir.is_empty() { pdfactor::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
             let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
@@ -150,9 +154,14 @@ fn run(cli: Cli) -> Result<()> {
             let mut opts = pdfactor::train::dataset::ExtractOptions::from_params(&p);
             opts.samples_per_shard = samples_per_shard;
             opts.params_file = Some(params.clone());
+            opts.plot_dir = plot.clone();
             let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, enc.as_mut())?;
             print!("{}", report.table());
             println!("dataset: {}", out.join("manifest.json").display());
+            if let Some(dir) = plot {
+                let n = report.episodes.iter().filter(|e| e.plot.is_some()).count();
+                println!("keyframe plots: {n} PNGs in {}", dir.display());
+            }
             Ok(())
         }
         Command::Replay { bag, params, out, json } => {

@@ -70,6 +70,7 @@ fn extract_two_sim_episodes() {
     let mut enc = MiniLmEncoder::load(&default_minilm_dir().unwrap()).unwrap();
     let mut opts = ExtractOptions::from_params(&params);
     opts.samples_per_shard = 4; // several shards, one partial
+    opts.plot_dir = Some(dir.path().join("plots"));
     let out = dir.path().join("ds");
     let report = extract(&bags, &params, &out, &opts, &mut enc).unwrap();
     eprint!("{}", report.table());
@@ -93,6 +94,15 @@ fn extract_two_sim_episodes() {
         assert_eq!(e.samples, flags.len(), "{}: one sample per expert keyframe", e.bag);
         assert!(e.matched_position_error_m.unwrap() < 0.01, "{}: TCP {:?} m from the expert's poses", e.bag, e.matched_position_error_m);
     }
+
+    // --plot: one PNG per readable episode (named for its bag), none for the broken one.
+    for e in &report.episodes[..2] {
+        let png = PathBuf::from(e.plot.as_deref().unwrap_or_else(|| panic!("{}: no plot", e.bag)));
+        assert_eq!(png, dir.path().join("plots").join(format!("{}.png", e.bag)));
+        let bytes = std::fs::read(&png).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 2000, "{}: {} bytes", png.display(), bytes.len());
+    }
+    assert!(broken.plot.is_none());
 
     let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["samples"].as_u64(), Some(report.samples as u64));

@@ -175,7 +175,8 @@ params! {
     topic_status: String = s("/pdfactor/status"); "topics.status"; "pdfactor_msgs/PolicyStatus output (reliable), on every transition and at status_rate_hz.";
     scene_min: Vec<f64> = vec![0.2, -0.5, -0.05]; "scene.min"; "Scene box minimum corner in base_frame (m); points outside are dropped and actions outside rejected.";
     scene_max: Vec<f64> = vec![1.0, 0.5, 0.6]; "scene.max"; "Scene box maximum corner in base_frame (m).";
-    robot_model: String = s("ur5e"); "robot.model"; "Arm kinematics for proprioception: ur5 or ur5e.";
+    robot_model: String = s("ur5e"); "robot.model"; "Arm, ur5 or ur5e: its closed-form kinematics serve IK and the safety checks, and proprioception when robot.urdf is empty.";
+    robot_urdf: String = s(""); "robot.urdf"; "Robot description with a `tcp` link, for the proprioception FK (relative paths: from the working directory); '' = the closed form. Checked against robot.model + robot.tcp_offset_z at start.";
     tcp_offset_z: f64 = 0.152; "robot.tcp_offset_z"; "TCP (between the finger pads) offset from tool0 along its z axis (m).";
     gripper_joint: String = s("finger_joint"); "robot.gripper_joint"; "Gripper joint name in joint_states ('' = none: gripper assumed open).";
     gripper_open_position: f64 = 0.0; "robot.gripper_open_position"; "Gripper joint position when fully open.";
@@ -291,6 +292,12 @@ impl NodeParams {
             return Err("scene.min and scene.max need 3 numbers each".into());
         }
         crate::cloud::SceneBounds::new(v(&self.scene_min), v(&self.scene_max))
+    }
+
+    /// The arm model of `robot.model`, `robot.tcp_offset_z` and `robot.urdf` (loads and checks
+    /// the URDF when one is given).
+    pub fn arm_model(&self) -> Result<crate::kinematics::arm::ArmModel, crate::kinematics::arm::ArmModelError> {
+        crate::kinematics::arm::ArmModel::from_params(&self.robot_model, self.tcp_offset_z, &self.robot_urdf)
     }
 
     /// Gripper opening 0 (closed) ..= 1 (open) from the gripper joint position.

@@ -15,7 +15,6 @@
 
 use serde::Serialize;
 
-use crate::kinematics::ur::{UrKinematics, UrModel};
 use crate::node::params::NodeParams;
 use crate::train::dataset::ExtractOptions;
 use crate::train::keyframes::find_keyframes;
@@ -126,8 +125,7 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 
 /// Compares a replay's actions with the demonstration in its bag.
 pub fn evaluate(run: &ReplayRun, params: &NodeParams) -> Result<ReplayReport, String> {
-    let model: UrModel = params.robot_model.parse()?;
-    let kin = UrKinematics::new(model, params.tcp_offset_z);
+    let kin = params.arm_model().map_err(|e| e.to_string())?;
     let kcfg = ExtractOptions::from_params(params).keyframes;
     let kf = find_keyframes(&run.frames, &kcfg).keyframes;
     let tcp = |i: usize| {

@@ -8,7 +8,6 @@
 //! once a second while nothing happens.
 
 use std::collections::VecDeque;
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration as StdDuration, Instant};
@@ -24,8 +23,8 @@ use crate::bridge::params::BridgeParams;
 use crate::bridge::scene::RobotShapes;
 use crate::bridge::timing::MotionLimits;
 use crate::bridge::{BridgeCore, Execution, Target};
-use crate::kinematics::ur::{arm_joints, UrKinematics, UrModel, UR_JOINT_NAMES};
-use crate::kinematics::urdf::UrdfModel;
+use crate::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
+use crate::kinematics::arm::ArmModel;
 
 use super::bridge_msgs::{duration_from_secs, Float64, JointTrajectory, JointTrajectoryPoint};
 use super::convert::cloud_from_msg;
@@ -39,6 +38,8 @@ pub enum BridgeNodeError {
     TopicName { name: String, reason: String },
     #[error("robot description: {0}")]
     Urdf(#[from] crate::kinematics::urdf::UrdfError),
+    #[error(transparent)]
+    Arm(#[from] crate::kinematics::arm::ArmModelError),
 }
 
 /// Actions kept while one executes; older ones are dropped.
@@ -94,18 +95,13 @@ fn domain_id_from_env() -> Result<u16, BridgeNodeError> {
 
 /// Builds the ROS-free core from the parameters (loads the URDF).
 pub fn build_core(p: &BridgeParams) -> Result<BridgeCore, BridgeNodeError> {
-    let model: UrModel = p.robot_model.parse().map_err(BridgeNodeError::Setup)?;
-    let urdf = UrdfModel::from_file(Path::new(&p.robot_urdf))?;
-    let kinematics = UrKinematics::new(model, p.tcp_offset_z);
-    // The URDF's tcp frame must be the TCP the checks and IK use.
-    let q = [0.3, -1.2, 1.4, -1.8, -1.5, 0.5];
-    let (dt, dr) = crate::kinematics::ik::pose_error(&urdf.frame_pose("tcp", &q)?, &kinematics.tcp_in_base_link(&q));
-    if dt > 1e-6 || dr > 1e-6 {
-        return Err(BridgeNodeError::Setup(format!(
-            "{}: its tcp frame disagrees with robot.model {} + robot.tcp_offset_z {} by {:.1} mm / {:.3}°",
-            p.robot_urdf, p.robot_model, p.tcp_offset_z, dt * 1e3, dr.to_degrees()
-        )));
+    if p.robot_urdf.trim().is_empty() {
+        return Err(BridgeNodeError::Setup("robot.urdf is empty: the planner needs the robot's collision geometry".into()));
     }
+    // Loading checks that the URDF's tcp link is the TCP the checks and IK use.
+    let arm = ArmModel::from_params(&p.robot_model, p.tcp_offset_z, &p.robot_urdf)?;
+    let urdf = arm.description().cloned().ok_or_else(|| BridgeNodeError::Setup("robot.urdf did not load".into()))?;
+    let kinematics = arm.closed_form;
     let mut safety = p.safety_config();
     safety.limits = urdf.limits;
     let planner = p.planner_config(urdf.limits);

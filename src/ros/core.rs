@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use tracing::{info, warn};
 
-use crate::kinematics::ur::{UrKinematics, UrModel};
+use crate::kinematics::arm::ArmModel;
 use crate::node::episode::{Decision, EpisodeMachine, Snapshot};
 use crate::node::params::NodeParams;
 use crate::node::safety::first_safe_checked;
@@ -69,7 +69,7 @@ pub struct NodeCore {
     params: NodeParams,
     policy: Box<dyn Policy>,
     machine: EpisodeMachine,
-    kinematics: UrKinematics,
+    arm: ArmModel,
     bounds: crate::cloud::SceneBounds,
     safety: crate::safety::SafetyConfig,
     sequence: u64,
@@ -83,7 +83,8 @@ pub struct NodeCore {
 impl NodeCore {
     /// Builds the core from validated parameters (errors name the bad parameter).
     pub fn new(params: NodeParams, policy: Box<dyn Policy>) -> Result<Self, String> {
-        let model: UrModel = params.robot_model.parse()?;
+        let arm = params.arm_model().map_err(|e| e.to_string())?;
+        info!("proprioception: {}", arm.describe());
         let bounds = params.scene_bounds()?;
         let info = policy.info();
         let untrained = !info.trained;
@@ -93,7 +94,7 @@ impl NodeCore {
         let status = PolicyStatus { policy: info.description.clone(), untrained, cloud_age_s: -1.0, joint_state_age_s: -1.0, instruction_age_s: -1.0, ..PolicyStatus::default() };
         Ok(Self {
             machine: EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s),
-            kinematics: UrKinematics::new(model, params.tcp_offset_z),
+            arm,
             bounds,
             safety: params.safety_config(),
             params,
@@ -185,7 +186,7 @@ impl NodeCore {
         };
         self.status.latency_decode_ms = t0.elapsed().as_secs_f32() * 1e3;
         self.publish_status(State::Inferring, if triggered { "inferring (triggered)" } else { "inferring" }, None, false, now_s, stamp, out);
-        let proprio = Proprioception { tcp_in_base: self.kinematics.tcp_in_base_link(&joints.q), gripper_open: gripper };
+        let proprio = Proprioception { tcp_in_base: self.arm.tcp_in_base_link(&joints.q), gripper_open: gripper };
         let Some(episode) = self.machine.episode().cloned() else { return false };
         let obs = Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
         let proposal = match self.policy.act(&obs) {
@@ -196,7 +197,7 @@ impl NodeCore {
             }
         };
         let t_safety = Instant::now();
-        let checker = crate::safety::Checker::new(&self.safety, self.bounds, &self.kinematics, joints.q, &cloud.xyz);
+        let checker = crate::safety::Checker::new(&self.safety, self.bounds, &self.arm.closed_form, joints.q, &cloud.xyz);
         let chosen = match first_safe_checked(&proposal.candidates, &checker) {
             Ok(ch) => (ch.index, ch.candidate.clone(), ch.best_refusal),
             Err(refusal) => {

@@ -55,7 +55,8 @@ use thiserror::Error;
 use super::keyframes::{find_keyframes, JointFrame, KeyframeConfig, KeyframeReason, Keyframes};
 use crate::bag::{Bag, BagError, RawMessage};
 use crate::cloud::SceneBounds;
-use crate::kinematics::ur::{arm_joints, UrKinematics, UrModel, UR_JOINT_NAMES};
+use crate::kinematics::arm::ArmModel;
+use crate::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
 use crate::model::policy::proprio_vector;
 use crate::node::params::NodeParams;
 use crate::policy::Proprioception;
@@ -90,6 +91,9 @@ pub struct ExtractOptions {
     pub keyframes: KeyframeConfig,
     /// Recorded in the manifest.
     pub params_file: Option<PathBuf>,
+    /// Where to draw one PNG per episode of joint speed with the keyframes marked
+    /// (`extract --plot`, [`super::plot`]); `None`: no plots.
+    pub plot_dir: Option<PathBuf>,
 }
 
 impl ExtractOptions {
@@ -101,6 +105,7 @@ impl ExtractOptions {
                 ..KeyframeConfig::default()
             },
             params_file: None,
+            plot_dir: None,
         }
     }
 }
@@ -129,6 +134,9 @@ pub struct EpisodeReport {
     pub samples: usize,
     /// Why the episode was skipped (a bag fault, no instruction, …).
     pub error: Option<String>,
+    /// The episode's keyframe plot, when `--plot` drew one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plot: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -265,7 +273,7 @@ struct Sample {
 struct Ctx<'a> {
     params: &'a NodeParams,
     bounds: SceneBounds,
-    kin: UrKinematics,
+    kin: ArmModel,
     opts: &'a ExtractOptions,
 }
 
@@ -384,6 +392,19 @@ fn episode(
         report.expert_keyframes = Some(experts.len());
         if report.matched > 0 {
             report.matched_position_error_m = Some(err_sum / report.matched as f64);
+        }
+    }
+    if let Some(dir) = &ctx.opts.plot_dir {
+        let last_t = frames[frames.len() - 1].t_ns;
+        // The instants keyframes are matched against: the expert's next command (or the end).
+        let expert_t: Vec<i64> = (0..experts.len()).map(|j| experts.get(j + 1).map_or(last_t, |e| e.0)).collect();
+        let name = report.bag.trim_end_matches(".mcap").trim_end_matches(".db3");
+        let path = dir.join(format!("{}.png", if name.is_empty() { format!("episode_{episode_index}") } else { name.to_string() }));
+        let plot = super::plot::EpisodePlot { frames: &frames, origin, keyframes: &keyframes, expert_t_ns: &expert_t, rest_velocity: ctx.opts.keyframes.rest_velocity };
+        // A plot that cannot be written is not a reason to drop the episode's samples.
+        match super::plot::write_episode_png(&plot, &path) {
+            Ok(()) => report.plot = Some(path.display().to_string()),
+            Err(e) => tracing::warn!("{e}"),
         }
     }
     report.keyframes = keyframes
@@ -583,18 +604,19 @@ pub fn extract(
 ) -> Result<ExtractReport, ExtractError> {
     let start = Instant::now();
     let bounds = params.scene_bounds().map_err(ExtractError::Params)?;
-    let model: UrModel = params.robot_model.parse().map_err(ExtractError::Params)?;
     let ctx = Ctx {
         params,
         bounds,
-        kin: UrKinematics::new(model, params.tcp_offset_z),
+        kin: params.arm_model().map_err(|e| ExtractError::Params(e.to_string()))?,
         opts,
     };
     let list = find_bags(bags)?;
-    std::fs::create_dir_all(out).map_err(|e| ExtractError::Io {
-        path: out.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    for dir in std::iter::once(out).chain(opts.plot_dir.as_deref()) {
+        std::fs::create_dir_all(dir).map_err(|e| ExtractError::Io {
+            path: dir.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    }
     let per_shard = opts.samples_per_shard.max(1);
     let mut episodes = Vec::new();
     let mut pending: Vec<Sample> = Vec::new();

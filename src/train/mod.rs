@@ -2,3 +2,4 @@
 
 pub mod dataset;
 pub mod keyframes;
+pub mod plot;

@@ -18,6 +18,9 @@ BASE = (ROOT / "config" / "test.yaml").read_text()
     (("model: ur5e", "model: ur10"), "robot.model"),
     (("random_weights: true", "random_weights: false"), "policy.weights"),
     (("pdfactor:", "someone_else:"), "ros__parameters"),
+    # The URDF must exist, and its tcp link must be the TCP of robot.model + robot.tcp_offset_z.
+    (("model: ur5e", "model: ur5e\n      urdf: /nonexistent/robot.urdf"), "/nonexistent/robot.urdf"),
+    (("model: ur5e", "model: ur5\n      urdf: urdf/ur5e_2f85.urdf"), "disagrees with robot.model ur5"),
 ])
 def test_bad_params_file_stops_with_error_naming_the_key(pdfactor_node, tmp_path, edit, needle):
     p = tmp_path / "bad.yaml"
