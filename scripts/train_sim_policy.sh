@@ -6,14 +6,14 @@
 #   scripts/train_sim_policy.sh [WORK_DIR]
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
-# episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and stage1/ stage2/ (metrics.csv, val.csv,
+# episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and micro_k32/ (metrics.csv, val.csv,
 # loss.png, checkpoint.pt). The weights land in WORK_DIR/micro.safetensors; copy them to models/
 # to ship them. Extra arguments are not taken: the recipe is fixed so that it reproduces.
 # Data recipe: 20 scripted-expert episodes per task for the five tasks (seeds 1000..1019), 4
 # held-out episodes per task for validation (seeds 2000..2003). Evaluate with
 # `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from both;
-# --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running resumes the training run if
-# a stage's checkpoint exists.
+# --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running resumes the training run
+# from its checkpoint.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -30,20 +30,19 @@ done
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
-# Stage 1: 2400 steps from the seeded initialisation (39 min here, 1 thread).
-# Stage 2: 1200 more steps from stage 1's weights with a fresh, lower cosine schedule (19 min).
-# Together 58 min of training on the 2-core development machine. Each stage resumes from its own
-# checkpoint when re-run.
+# One run: 6000 steps, K = 32 noise levels per keyframe (the denoiser is ~5% of a step, so 32
+# instead of 8 costs ~5% and gives the encoder 4× the supervision per pass), both cores
+# (0.55–0.6 s/step on a quiet 2-core machine: ~57 min). --time-limit-min keeps it inside the
+# hour if the machine is slower; re-running resumes from the checkpoint.
 stage() {  # stage NAME [args...]
     local name=$1; shift
     local resume=()
     [[ -f $WORK/$name/checkpoint.pt && ! -f $WORK/$name.safetensors ]] && resume=(--resume)
     [[ -f $WORK/$name.safetensors ]] && { echo "$WORK/$name.safetensors exists"; return; }
     PYTHONPATH=scripts $PY -m pdfactor_train.train --data "$WORK/ds_train" --val "$WORK/ds_val" --out "$WORK/$name" \
-        --preset micro --batch 16 --k 8 --threads 1 --ckpt-every 100 --export "$WORK/$name.safetensors" \
+        --preset micro --batch 16 --ckpt-every 200 --export "$WORK/$name.safetensors" \
         "${resume[@]}" "$@"
 }
-stage stage1 --steps 2400 --lr 6e-4 --warmup 200 --seed 0 --eval-every 300 --time-limit-min 57
-stage stage2 --init "$WORK/stage1.safetensors" --steps 1200 --lr 3e-4 --warmup 50 --seed 1 --eval-every 300 --time-limit-min 20
-cp "$WORK/stage2.safetensors" "$WORK/micro.safetensors"
+stage micro_k32 --steps 6000 --k 32 --threads 2 --lr 6e-4 --warmup 200 --seed 0 --eval-every 1000 --time-limit-min 58
+cp "$WORK/micro_k32.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"

@@ -76,6 +76,8 @@ struct Primitive {
     shape: Box<dyn Shape>,
     /// Whether the table check applies (links that move with the shoulder lift or later).
     table: bool,
+    /// Part of the gripper (at or below `tool0`).
+    gripper: bool,
 }
 
 fn pose(iso: &Isometry3<f64>) -> Pose {
@@ -104,7 +106,7 @@ impl RobotShapes {
                     GeomShape::Cylinder { radius, length } => (Box::new(Cylinder::new((length / 2.0) as f32, radius as f32)), c.origin * y_to_z),
                     GeomShape::Sphere { radius } => (Box::new(Ball::new(radius as f32)), c.origin),
                 };
-                Primitive { link: c.link, local, shape, table: model.joint_depth(c.link) >= 2 }
+                Primitive { link: c.link, local, shape, table: model.joint_depth(c.link) >= 2, gripper: descends_from(&model, c.link, GRIPPER_ROOT) }
             })
             .collect();
         let mut pairs = Vec::new();
@@ -145,6 +147,21 @@ fn cell_of(v: f64) -> i32 {
     (v / CELL).floor() as i32
 }
 
+/// The flange frame: the links at or below it are the gripper.
+const GRIPPER_ROOT: &str = "tool0";
+
+fn descends_from(model: &UrdfModel, link: usize, ancestor: &str) -> bool {
+    let Some(a) = model.link_index(ancestor) else { return false };
+    let mut cur = Some(link);
+    while let Some(c) = cur {
+        if c == a {
+            return true;
+        }
+        cur = model.parent(c);
+    }
+    false
+}
+
 /// The collision world for one planning request.
 pub struct CollisionWorld<'a> {
     robot: &'a RobotShapes,
@@ -177,6 +194,26 @@ impl<'a> CollisionWorld<'a> {
             len += 1;
         }
         Self { robot, config, grid: Grid { cells, len } }
+    }
+
+    /// Drops the obstacle points that the gripper's primitives (grown by the clearance) cover
+    /// at the goal joints `goal_q`: at its target the gripper is meant to touch things (close
+    /// on a handle, press a button), and its boxes are coarser than the fingers. The safety
+    /// checks judge the gripper at the target against the cloud with the finer finger model
+    /// (node and bridge); the planner keeps the arm, and the gripper elsewhere on the path,
+    /// clear of these points. Returns how many were dropped.
+    pub fn allow_target_contact(&mut self, goal_q: &[f64; 6]) -> usize {
+        let poses = self.robot.world_poses(goal_q);
+        let margin = self.config.clearance_m;
+        let gripper: Vec<_> = self.robot.prims.iter().zip(&poses).filter(|(pr, _)| pr.gripper).collect();
+        let mut dropped = 0;
+        for pts in self.grid.cells.values_mut() {
+            let before = pts.len();
+            pts.retain(|v| !gripper.iter().any(|(pr, (_, ps))| (pr.shape.distance_to_point(ps, *v, true) as f64) < margin));
+            dropped += before - pts.len();
+        }
+        self.grid.len -= dropped;
+        dropped
     }
 
     /// Obstacle points kept.
@@ -319,5 +356,31 @@ pub(crate) mod tests {
         let goal = Isometry3::translation(c.x, c.y, c.z - 0.07);
         let w = CollisionWorld::new(&robot, cfg, &block, &HOME, &Isometry3::translation(9.0, 9.0, 9.0), &goal);
         assert_eq!(w.obstacle_count(), 0);
+    }
+
+    #[test]
+    fn at_the_goal_the_gripper_may_touch_but_the_arm_may_not() {
+        let robot = sim_robot();
+        let tcp = robot.model().frame_pose("tcp", &HOME).unwrap();
+        let c = tcp.translation.vector;
+        let far = Isometry3::translation(9.0, 9.0, 9.0);
+        // The arm elsewhere now, so that no test point is filtered out as the robot itself.
+        let mut away = HOME;
+        away[0] += 1.5;
+        // A slab just under the fingertips: the open gripper's boxes reach into it at HOME.
+        let slab = box_points([c.x as f32 - 0.10, c.y as f32 - 0.10, c.z as f32 - 0.03], [c.x as f32 + 0.10, c.y as f32 + 0.10, c.z as f32 - 0.01], 0.01);
+        let mut w = CollisionWorld::new(&robot, SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() }, &slab, &away, &far, &far);
+        let before = w.obstacle_count();
+        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link.contains("robotiq")), "{:?}", w.collides(&HOME));
+        let dropped = w.allow_target_contact(&HOME);
+        assert!(dropped > 0 && dropped < before, "{dropped} of {before}");
+        assert_eq!(w.obstacle_count(), before - dropped);
+        assert_eq!(w.collides(&HOME), None);
+        // Points the arm would be in stay obstacles: a block around the wrist_1 joint.
+        let wrist = robot.model().frame_pose("wrist_1_link", &HOME).unwrap().translation.vector;
+        let block = box_points([wrist.x as f32 - 0.02, wrist.y as f32 - 0.02, wrist.z as f32 - 0.02], [wrist.x as f32 + 0.02, wrist.y as f32 + 0.02, wrist.z as f32 + 0.02], 0.01);
+        let mut w = CollisionWorld::new(&robot, SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() }, &block, &away, &far, &far);
+        w.allow_target_contact(&HOME);
+        assert!(w.obstacle_count() > 0 && w.collides(&HOME).is_some(), "{}", w.obstacle_count());
     }
 }

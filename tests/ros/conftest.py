@@ -67,6 +67,19 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
 
 
+def wait_locked(lock, pred, timeout: float, period: float = 0.02):
+    """Polls ``pred()`` under ``lock`` until it returns something truthy (returned) or
+    ``timeout`` seconds pass (None)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with lock:
+            r = pred()
+        if r:
+            return r
+        time.sleep(period)
+    return None
+
+
 def next_domain_id() -> int:
     """Counter + pid based domain in 1..200 that no participant on the machine uses now."""
     base = os.getpid() * 37

@@ -26,7 +26,7 @@ from sim import kinematics as K
 from sim.cell import SimCell, camera_specs
 from sim.world import Obstacle
 
-from conftest import BINARY, ENV_SH, ROOT, NodeProcess
+from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
 
 REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
 TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
@@ -97,14 +97,7 @@ class Client:
         return self.sequence
 
     def wait(self, pred, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            with self.lock:
-                r = pred(self)
-            if r:
-                return r
-            time.sleep(0.02)
-        return None
+        return wait_locked(self.lock, lambda: pred(self), timeout)
 
     def outcome(self, seq, timeout=40.0):
         """The bridge's final status (done/failed) for action `seq`."""

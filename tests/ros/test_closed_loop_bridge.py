@@ -1,0 +1,182 @@
+"""camera → node → bridge → fake robot, as on the real cell: the shipped trained policy
+(config/sim.yaml) runs in `pdfactor node`, `pdfactor bridge` (config/sim_bridge.yaml) turns its
+actions into JointTrajectory + gripper commands, and the simulated cell executes only those
+(no direct execution of /pdfactor/action). Over real rclpy/FastDDS and the release binary.
+
+What must hold: every action gets a final bridge status; each one the bridge executed put the
+simulated TCP on the action's pose (5 mm, 2°); every trajectory on the controller topic belongs to
+an action the bridge accepted; and the loop closes: the node's next action answers a cloud taken
+after the bridge finished moving the arm for the previous one. Task success is measured by
+scripts/evaluate.py, not asserted here (a single episode cannot bound a success rate).
+"""
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+from sim.cell import SimCell
+
+from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
+
+REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
+TASK, SEED = "open_drawer", 100003  # an evaluation scene (scripts/evaluate.py --seed 1), not a training one
+WANT_DONE = 2
+
+
+class LoopObserver:
+    """Records the node's actions, the bridge's statuses (with the simulated TCP and sim time at
+    each `done`) and every trajectory sent to the controller."""
+
+    def __init__(self, context, cell):
+        from pdfactor_msgs.msg import KeyframeAction, PolicyStatus
+        from std_msgs.msg import String
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.cell = cell
+        self.node = Node("closed_loop_observer", context=context)
+        self.lock = threading.Lock()
+        self.actions, self.statuses, self.trajectories, self.node_statuses = [], [], [], []
+        self.node.create_subscription(KeyframeAction, "/pdfactor/action", self._on_action, REL)
+        self.node.create_subscription(String, "/pdfactor/bridge_status", self._on_status, REL)
+        self.node.create_subscription(JointTrajectory, TRAJ_TOPIC, self._on_traj, REL)
+        self.node.create_subscription(PolicyStatus, "/pdfactor/status", self._on_node_status, REL)
+
+    def _on_action(self, m):
+        with self.lock:
+            self.actions.append(m)
+
+    def _on_status(self, m):
+        import json
+
+        s = json.loads(m.data)
+        if s.get("state") == "executing":
+            with self.cell.world.lock:
+                s["_exec_ns"] = self.cell.clock.ros_ns(self.cell.world.time)
+        if s.get("state") == "done":
+            w = self.cell.world
+            with w.lock:
+                p, q = w.tcp_pose_xyzw()
+                s["_tcp"] = (np.asarray(p), np.asarray(q))
+                s["_finger"] = float(w.finger_q())
+                s["_done_ns"] = self.cell.clock.ros_ns(w.time)
+        with self.lock:
+            self.statuses.append(s)
+
+    def _on_traj(self, m):
+        with self.lock:
+            self.trajectories.append(m)
+
+    def _on_node_status(self, m):
+        with self.lock:
+            self.node_statuses.append(m)
+
+    def wait(self, pred, timeout):
+        return wait_locked(self.lock, lambda: pred(self), timeout, period=0.05)
+
+    def final(self):
+        return {s["sequence"]: s for s in self.statuses if s.get("state") in ("done", "failed")}
+
+
+def stamp_ns(t) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def quat_angle_deg(a, b):
+    d = abs(float(np.dot(np.asarray(a), np.asarray(b))))
+    return math.degrees(2 * math.acos(min(1.0, d)))
+
+
+@pytest.mark.timeout(300)
+def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context, ros_domain_id, tmp_path):
+    if not BINARY.exists():
+        msg = f"{BINARY} not built (cargo build --release)"
+        if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    cell = SimCell(rclpy_context, TASK, direct_mode=False, seed=SEED)
+    obs = LoopObserver(rclpy_context, cell)
+    cell.add_node(obs.node)
+    cell.start()
+    procs = []
+    try:
+        cell.reset(seed=SEED, publish_instruction=False)
+        env = dict(os.environ)
+        env.update(ENV_SH)
+        env["ROS_DOMAIN_ID"] = str(ros_domain_id)
+        bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env, tmp_path / "bridge.log")
+        procs.append(bridge)
+        node = NodeProcess([str(BINARY), "node", "--params", str(ROOT / "config" / "sim.yaml")], env, tmp_path / "node.log")
+        procs.append(node)
+        logs = lambda: f"--- node\n{node.log_text()[-3000:]}\n--- bridge\n{bridge.log_text()[-3000:]}"  # noqa: E731
+        assert obs.wait(lambda o: any(s["state"] == "idle" for s in o.statuses), 30), f"no bridge status\n{logs()}"
+        assert obs.wait(lambda o: len(o.node_statuses) > 0, 30), f"no node status\n{logs()}"
+        node.wait_for_log("proprioception: URDF", timeout=5)
+        time.sleep(1.0)  # the node's instruction subscription is matched by now
+        cell.reset(seed=SEED, publish_instruction=True)
+
+        def enough(o):
+            done = [s for s in o.final().values() if s["state"] == "done"]
+            return len(done) >= WANT_DONE and all(a.sequence in o.final() for a in o.actions)
+
+        obs.wait(enough, 150)
+        time.sleep(0.5)
+        with obs.lock:
+            actions, final = list(obs.actions), obs.final()
+            statuses, trajectories = list(obs.statuses), list(obs.trajectories)
+        assert actions, f"the node published no action\n{logs()}"
+        assert not any(a.untrained for a in actions)
+        done = [final[a.sequence] for a in actions if a.sequence in final and final[a.sequence]["state"] == "done"]
+        assert len(done) >= WANT_DONE, f"{len(done)} actions executed; finals {list(final.values())}\n{logs()}"
+
+        by_seq = {a.sequence: a for a in actions}
+        errors = []
+        for s in done:
+            a = by_seq[s["sequence"]]
+            p, q = s["_tcp"]
+            goal = np.array([a.pose.position.x, a.pose.position.y, a.pose.position.z])
+            goal_q = (a.pose.orientation.x, a.pose.orientation.y, a.pose.orientation.z, a.pose.orientation.w)
+            dt_mm, dr_deg = 1e3 * float(np.linalg.norm(p - goal)), quat_angle_deg(q, goal_q)
+            errors.append((round(dt_mm, 2), round(dr_deg, 3)))
+            assert dt_mm <= 5.0 and dr_deg <= 2.0, f"action {a.sequence}: TCP off by {dt_mm:.2f} mm / {dr_deg:.2f}° at done"
+            if a.gripper_open:
+                assert s["_finger"] < 0.1, f"action {a.sequence} asked for an open gripper: finger_joint {s['_finger']:.3f}"
+
+        # Only accepted actions reach the controller: one trajectory per `executing` status.
+        executing = [s for s in statuses if s["state"] == "executing"]
+        assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
+        failed = [s for s in final.values() if s["state"] == "failed"]
+        for s in failed:
+            assert s.get("check"), f"a failure without the failed check: {s}"
+            assert not any(e["sequence"] == s["sequence"] for e in executing), s
+
+        # The loop closes: an action after an executed motion answers a cloud taken after that
+        # motion's trajectory ended (the node waited for the arm to come to rest).
+        exec_at = {e["sequence"]: e for e in executing}
+        order = sorted(actions, key=lambda a: a.sequence)
+        closed = 0
+        for prev, nxt in zip(order, order[1:]):
+            e = exec_at.get(prev.sequence)
+            if e is not None and final.get(prev.sequence, {}).get("state") == "done":
+                arrival_ns = e["_exec_ns"] + int(1e9 * e["duration_s"])
+                assert stamp_ns(nxt.header.stamp) >= arrival_ns - 50_000_000, (
+                    f"action {nxt.sequence} answers a cloud taken {1e-9 * (arrival_ns - stamp_ns(nxt.header.stamp)):.2f} s "
+                    f"before action {prev.sequence}'s trajectory ended")
+                closed += 1
+        assert closed >= 1, "no action followed an executed motion"
+        with cell.world.lock:
+            success = bool(cell.world.task.success(cell.world))
+        print(f"closed loop {TASK} seed {SEED}: {len(actions)} actions, {len(done)} executed, {len(failed)} refused "
+              f"({[s['check'] for s in failed]}), TCP error at done (mm, deg) {errors}, task success {success}")
+    finally:
+        for p in procs:
+            p.stop()
+        cell.stop()
