@@ -17,6 +17,7 @@ pdfactor:
       rest_velocity: 0.02
       settle_time_s: 0.3
       max_keyframes: 12
+      retry_s: 0.0               # as in the evaluation of models/README.md (infer on the next cloud after an action); the default 2.0 waits for the arm to move
     staleness:
       cloud_s: 2.0
       joint_states_s: 0.5

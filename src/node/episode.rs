@@ -51,7 +51,16 @@ pub struct EpisodeMachine {
     pub max_keyframes: u32,
     pub cloud_timeout_s: f64,
     pub joints_timeout_s: f64,
+    /// After a published action, wait for the arm to move before the next automatic inference,
+    /// at most this long (s, measured on the cloud stamps, so that replay at any rate decides
+    /// as the live node); 0 = do not wait. An action the executor refused (the arm stays still)
+    /// is retried after it, instead of on every new cloud.
+    pub retry_s: f64,
     episode: Option<Episode>,
+    /// `settled_from_ns` and cloud stamp of the latest automatic inference (until its outcome).
+    inferring: Option<(Option<i64>, i64)>,
+    /// The same, for the last published action while the arm has not moved since.
+    awaiting_motion: Option<(Option<i64>, i64)>,
     next_id: u32,
     last_consumed_cloud_ns: Option<i64>,
     trigger_pending: bool,
@@ -65,7 +74,10 @@ impl EpisodeMachine {
             max_keyframes,
             cloud_timeout_s,
             joints_timeout_s,
+            retry_s: 0.0,
             episode: None,
+            inferring: None,
+            awaiting_motion: None,
             next_id: 1,
             last_consumed_cloud_ns: None,
             trigger_pending: false,
@@ -96,6 +108,7 @@ impl EpisodeMachine {
         }
         let id = self.next_id;
         self.next_id += 1;
+        self.awaiting_motion = None;
         self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
         format!("episode {id} started: '{text}'")
     }
@@ -142,6 +155,19 @@ impl EpisodeMachine {
         if !self.auto_trigger {
             return Decision::Wait("automatic triggering is off; waiting for the trigger topic".into());
         }
+        if let Some((settled_from, action_cloud_ns)) = self.awaiting_motion {
+            // Moving now, or settled again since (a new rest period): the action was executed.
+            if !s.at_rest || s.settled_from_ns != settled_from {
+                self.awaiting_motion = None;
+            } else if ((cloud_ns - action_cloud_ns) as f64) < self.retry_s * 1e9 {
+                return Decision::Wait(format!(
+                    "waiting for the arm to move after the last action (retrying {:.1} s after it)",
+                    self.retry_s
+                ));
+            } else {
+                self.awaiting_motion = None;
+            }
+        }
         if self.last_consumed_cloud_ns.is_some_and(|last| cloud_ns <= last) {
             return Decision::Wait("waiting for a point cloud newer than the last one used".into());
         }
@@ -149,7 +175,10 @@ impl EpisodeMachine {
             return Decision::Wait("waiting for the arm to come to rest".into());
         }
         match s.settled_from_ns {
-            Some(from) if cloud_ns >= from => Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false },
+            Some(from) if cloud_ns >= from => {
+                self.inferring = Some((s.settled_from_ns, cloud_ns));
+                Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false }
+            }
             _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
         }
     }
@@ -159,9 +188,13 @@ impl EpisodeMachine {
     pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: bool) {
         self.last_consumed_cloud_ns = Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
         self.trigger_pending = false;
+        let inferring = self.inferring.take();
         if published {
             if let Some(ep) = self.episode.as_mut() {
                 ep.keyframes += 1;
+            }
+            if self.retry_s > 0.0 {
+                self.awaiting_motion = inferring;
             }
         }
     }
@@ -262,5 +295,33 @@ mod tests {
         assert_eq!(m.episode().unwrap().keyframes, 0);
         m.on_cloud_clock_reset();
         assert!(matches!(m.decide(&ready(1.0, 9)), Decision::Infer { .. }));
+    }
+
+    #[test]
+    fn after_an_action_it_waits_for_motion_or_retries_after_retry_s() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.retry_s = 2.0;
+        const S: i64 = 1_000_000_000;
+        m.on_instruction("push the button", 0.0);
+        assert!(matches!(m.decide(&ready(1.0, S)), Decision::Infer { cloud_stamp_ns: S, .. }));
+        m.on_outcome(S, true);
+        // The arm has not moved: newer clouds wait, until one stamped retry_s after the action's
+        // (the caller's clock does not matter: a replay at any rate decides the same).
+        assert!(matches!(m.decide(&ready(1.2, S + S / 5)), Decision::Wait(ref r) if r.contains("move after the last action")));
+        assert!(matches!(m.decide(&ready(30.0, 2 * S + 9 * S / 10)), Decision::Wait(_)));
+        assert!(matches!(m.decide(&ready(30.1, 3 * S)), Decision::Infer { cloud_stamp_ns, .. } if cloud_stamp_ns == 3 * S));
+        m.on_outcome(3 * S, true);
+        // It moved and settled again (settled_from changed): the next cloud after settling is used at once.
+        assert!(matches!(m.decide(&Snapshot { at_rest: false, settled_from_ns: None, ..ready(30.3, 3 * S + S / 5) }), Decision::Wait(_)));
+        let settled = Snapshot { settled_from_ns: Some(3 * S + S / 2), ..ready(30.7, 3 * S + 6 * S / 10) };
+        assert!(matches!(m.decide(&settled), Decision::Infer { .. }));
+        // A rejected (unpublished) inference does not wait; retry_s = 0 never waits.
+        m.on_outcome(3 * S + 6 * S / 10, false);
+        assert!(matches!(m.decide(&Snapshot { cloud: Some((4 * S, 30.8)), ..settled.clone() }), Decision::Infer { .. }));
+        let mut off = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        off.on_instruction("push the button", 0.0);
+        assert!(matches!(off.decide(&ready(1.0, 100)), Decision::Infer { .. }));
+        off.on_outcome(100, true);
+        assert!(matches!(off.decide(&ready(1.2, 120)), Decision::Infer { cloud_stamp_ns: 120, .. }));
     }
 }

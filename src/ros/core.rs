@@ -93,7 +93,11 @@ impl NodeCore {
         }
         let status = PolicyStatus { policy: info.description.clone(), untrained, cloud_age_s: -1.0, joint_state_age_s: -1.0, instruction_age_s: -1.0, ..PolicyStatus::default() };
         Ok(Self {
-            machine: EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s),
+            machine: {
+                let mut m = EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s);
+                m.retry_s = params.retry_s;
+                m
+            },
             arm,
             bounds,
             safety: params.safety_config(),

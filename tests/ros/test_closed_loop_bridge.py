@@ -114,7 +114,11 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
         bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env, tmp_path / "bridge.log")
         procs.append(bridge)
-        node = NodeProcess([str(BINARY), "node", "--params", str(ROOT / "config" / "sim.yaml")], env, tmp_path / "node.log")
+        # The shipped sim params with the default trigger.retry_s (config/sim.yaml sets 0 to keep its
+        # evaluation's timing): a refused action is retried after 2 s, not on every new cloud.
+        params = tmp_path / "sim_retry.yaml"
+        params.write_text((ROOT / "config" / "sim.yaml").read_text().replace("retry_s: 0.0", "retry_s: 2.0"))
+        node = NodeProcess([str(BINARY), "node", "--params", str(params)], env, tmp_path / "node.log")
         procs.append(node)
         logs = lambda: f"--- node\n{node.log_text()[-3000:]}\n--- bridge\n{bridge.log_text()[-3000:]}"  # noqa: E731
         assert obs.wait(lambda o: any(s["state"] == "idle" for s in o.statuses), 30), f"no bridge status\n{logs()}"
@@ -154,6 +158,13 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         executing = [s for s in statuses if s["state"] == "executing"]
         assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
         failed = [s for s in final.values() if s["state"] == "failed"]
+        # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.
+        pub_times = [stamp_ns(a.header.stamp) for a in sorted(actions, key=lambda a: a.sequence)]
+        for s in failed:
+            i = next(k for k, a in enumerate(sorted(actions, key=lambda a: a.sequence)) if a.sequence == s["sequence"])
+            if i + 1 < len(pub_times):
+                gap = 1e-9 * (pub_times[i + 1] - pub_times[i])
+                assert gap >= 1.5, f"action {s['sequence']} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
         for s in failed:
             assert s.get("check"), f"a failure without the failed check: {s}"
             assert not any(e["sequence"] == s["sequence"] for e in executing), s
