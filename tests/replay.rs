@@ -35,6 +35,8 @@ fn params() -> Option<NodeParams> {
     p.safety_max_step_deg = 180.0;
     p.joint_states_timeout_s = 0.5;
     p.settle_time_s = 0.2;
+    // One action per new cloud at rest (the rules below); the retry wait is its own test.
+    p.retry_s = 0.0;
     Some(p)
 }
 
@@ -126,4 +128,16 @@ fn replay_follows_the_node_rules_in_bag_time() {
     assert!(report.demo_keyframes >= 1);
     assert!(report.rows[..3].iter().all(|r| r.target_position.is_some()), "the first rest's clouds answer the motion");
     assert!(report.table().contains("actions: 9 "));
+
+    // trigger.retry_s = 2: the arm stays still after 755 and 3255, so the next action waits for
+    // the motion (2000–3000 ms) or for a cloud stamped 2 s later (5255, used when the joint
+    // states return at 5500).
+    let mut p2 = p.clone();
+    p2.retry_s = 2.0;
+    let policy = pdfactor::node::build_policy::build_policy(&p2, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
+    let run = pdfactor::replay::driver::run(&p2, policy, &bag_dir, None).unwrap();
+    let used: Vec<i64> = run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
+    let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
+    assert_eq!(used, vec![755, 3255, 5255], "decided at {decided:?}");
+    assert_eq!(decided, vec![755, 3255, 5500]);
 }
