@@ -106,7 +106,7 @@ impl RobotShapes {
                     GeomShape::Cylinder { radius, length } => (Box::new(Cylinder::new((length / 2.0) as f32, radius as f32)), c.origin * y_to_z),
                     GeomShape::Sphere { radius } => (Box::new(Ball::new(radius as f32)), c.origin),
                 };
-                Primitive { link: c.link, local, shape, table: model.joint_depth(c.link) >= 2, gripper: descends_from(&model, c.link, GRIPPER_ROOT) }
+                Primitive { link: c.link, local, shape, table: model.joint_depth(c.link) >= 2, gripper: model.descends_from(c.link, GRIPPER_ROOT) }
             })
             .collect();
         let mut pairs = Vec::new();
@@ -149,18 +149,6 @@ fn cell_of(v: f64) -> i32 {
 
 /// The flange frame: the links at or below it are the gripper.
 const GRIPPER_ROOT: &str = "tool0";
-
-fn descends_from(model: &UrdfModel, link: usize, ancestor: &str) -> bool {
-    let Some(a) = model.link_index(ancestor) else { return false };
-    let mut cur = Some(link);
-    while let Some(c) = cur {
-        if c == a {
-            return true;
-        }
-        cur = model.parent(c);
-    }
-    false
-}
 
 /// The collision world for one planning request.
 pub struct CollisionWorld<'a> {

@@ -203,6 +203,19 @@ impl UrdfModel {
         self.links[i].parent
     }
 
+    /// Whether link `i` is the link named `ancestor` or below it (false if there is none).
+    pub fn descends_from(&self, i: usize, ancestor: &str) -> bool {
+        let Some(a) = self.link_index(ancestor) else { return false };
+        let mut cur = Some(i);
+        while let Some(c) = cur {
+            if c == a {
+                return true;
+            }
+            cur = self.links[c].parent;
+        }
+        false
+    }
+
     /// Movable joints between the root and link `i` (0 for the base, 6 for the flange).
     pub fn joint_depth(&self, i: usize) -> usize {
         let mut n = 0;

@@ -36,8 +36,6 @@ pub enum BridgeNodeError {
     Setup(String),
     #[error("bad topic name '{name}': {reason}")]
     TopicName { name: String, reason: String },
-    #[error("robot description: {0}")]
-    Urdf(#[from] crate::kinematics::urdf::UrdfError),
     #[error(transparent)]
     Arm(#[from] crate::kinematics::arm::ArmModelError),
 }
@@ -103,8 +101,8 @@ pub fn build_core(p: &BridgeParams) -> Result<BridgeCore, BridgeNodeError> {
     let urdf = arm.description().cloned().ok_or_else(|| BridgeNodeError::Setup("robot.urdf did not load".into()))?;
     let kinematics = arm.closed_form;
     let mut safety = p.safety_config();
-    safety.limits = urdf.limits;
-    let planner = p.planner_config(urdf.limits);
+    safety.limits = arm.limits();
+    let planner = p.planner_config(arm.limits());
     Ok(BridgeCore {
         kinematics,
         robot: RobotShapes::new(urdf),

@@ -366,15 +366,16 @@ fn episode(
     report.origin_t_s = (frames[origin].t_ns - t0) as f64 * 1e-9;
     report.instruction = instructions[0].1.clone();
 
-    // Match against the expert.
+    // Match against the expert: expert keyframe j is reached when the expert sends its next
+    // command (the last one: at the end of the bag).
+    let last_t = frames[frames.len() - 1].t_ns;
+    let expert_reached_t: Vec<i64> = (0..experts.len()).map(|j| experts.get(j + 1).map_or(last_t, |e| e.0)).collect();
     let mut matched_expert: Vec<Option<usize>> = vec![None; keyframes.len()];
     if has_expert {
         let tol = (super::keyframes::median_period_s(&frames) * 1e9) as i64 + 1_000_000;
-        let last_t = frames[frames.len() - 1].t_ns;
         let mut used = vec![false; keyframes.len()];
         let mut err_sum = 0.0;
-        for j in 0..experts.len() {
-            let reference = experts.get(j + 1).map_or(last_t, |e| e.0);
+        for (j, &reference) in expert_reached_t.iter().enumerate() {
             let best = keyframes
                 .iter()
                 .enumerate()
@@ -395,12 +396,9 @@ fn episode(
         }
     }
     if let Some(dir) = &ctx.opts.plot_dir {
-        let last_t = frames[frames.len() - 1].t_ns;
-        // The instants keyframes are matched against: the expert's next command (or the end).
-        let expert_t: Vec<i64> = (0..experts.len()).map(|j| experts.get(j + 1).map_or(last_t, |e| e.0)).collect();
         let name = report.bag.trim_end_matches(".mcap").trim_end_matches(".db3");
         let path = dir.join(format!("{}.png", if name.is_empty() { format!("episode_{episode_index}") } else { name.to_string() }));
-        let plot = super::plot::EpisodePlot { frames: &frames, origin, keyframes: &keyframes, expert_t_ns: &expert_t, rest_velocity: ctx.opts.keyframes.rest_velocity };
+        let plot = super::plot::EpisodePlot { frames: &frames, origin, keyframes: &keyframes, expert_t_ns: &expert_reached_t, rest_velocity: ctx.opts.keyframes.rest_velocity };
         // A plot that cannot be written is not a reason to drop the episode's samples.
         match super::plot::write_episode_png(&plot, &path) {
             Ok(()) => report.plot = Some(path.display().to_string()),

@@ -158,21 +158,20 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         executing = [s for s in statuses if s["state"] == "executing"]
         assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
         failed = [s for s in final.values() if s["state"] == "failed"]
-        # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.
-        pub_times = [stamp_ns(a.header.stamp) for a in sorted(actions, key=lambda a: a.sequence)]
-        for s in failed:
-            i = next(k for k, a in enumerate(sorted(actions, key=lambda a: a.sequence)) if a.sequence == s["sequence"])
-            if i + 1 < len(pub_times):
-                gap = 1e-9 * (pub_times[i + 1] - pub_times[i])
-                assert gap >= 1.5, f"action {s['sequence']} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
         for s in failed:
             assert s.get("check"), f"a failure without the failed check: {s}"
             assert not any(e["sequence"] == s["sequence"] for e in executing), s
 
+        order = sorted(actions, key=lambda a: a.sequence)
+        # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.
+        for prev, nxt in zip(order, order[1:]):
+            if final.get(prev.sequence, {}).get("state") == "failed":
+                gap = 1e-9 * (stamp_ns(nxt.header.stamp) - stamp_ns(prev.header.stamp))
+                assert gap >= 1.5, f"action {prev.sequence} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
+
         # The loop closes: an action after an executed motion answers a cloud taken after that
         # motion's trajectory ended (the node waited for the arm to come to rest).
         exec_at = {e["sequence"]: e for e in executing}
-        order = sorted(actions, key=lambda a: a.sequence)
         closed = 0
         for prev, nxt in zip(order, order[1:]):
             e = exec_at.get(prev.sequence)
