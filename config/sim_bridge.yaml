@@ -14,6 +14,7 @@ pdfactor_bridge:
     planner:
       table_z: 0.0               # MuJoCo table top
       clearance_m: 0.015
+      contact_clearance_m: 0.003 # a grasp passes the drawer front 5 mm away
       target_radius_m: 0.06
     motion:
       velocity_scale: 0.5

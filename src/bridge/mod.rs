@@ -91,6 +91,9 @@ impl BridgeCore {
         let goal_tcp: Isometry3<f64> = self.kinematics.tcp_in_base_link(&goal_q);
         let mut world = CollisionWorld::new(&self.robot, self.scene.clone(), cloud, current_q, &current_tcp, &goal_tcp);
         world.allow_target_contact(&goal_q);
+        if !target.collision_avoidance {
+            world.allow_gripper_contact();
+        }
         let path = plan::plan(&world, current_q, &goal_q, target.collision_avoidance, &self.planner).map_err(BridgeError::Plan)?;
         let trajectory = timing::time_parameterise(&path.waypoints, &self.limits, self.sample_period_s).map_err(BridgeError::Timing)?;
         Ok(Execution { goal_q, path, trajectory, obstacles: world.obstacle_count() })

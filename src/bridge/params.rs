@@ -37,6 +37,7 @@ params! {
     clearance_m: f64 = 0.015; "planner.clearance_m"; "Robot collision geometry must stay this far from every obstacle point along the path (m).";
     target_radius_m: f64 = 0.06; "planner.target_radius_m"; "Cloud points within this radius of the target TCP are the target object, not obstacles (m).";
     grasp_radius_m: f64 = 0.04; "planner.grasp_radius_m"; "Cloud points within this radius of the current TCP are what the gripper holds (m).";
+    contact_clearance_m: f64 = 0.003; "planner.contact_clearance_m"; "On the straight path of an action with collision_avoidance false (grasp, push, pull, press) the gripper's geometry needs only this clearance, in (0, planner.clearance_m]; the arm keeps planner.clearance_m (m).";
     self_filter_m: f64 = 0.03; "planner.self_filter_m"; "Cloud points within this distance of the robot's collision geometry at the current joints are the robot (m).";
     check_step_rad: f64 = 0.01; "planner.check_step_rad"; "Collision checks along a joint segment every this much of the largest joint motion (rad).";
     rrt_step_rad: f64 = 0.15; "planner.rrt_step_rad"; "RRT-Connect extension step (rad, max norm).";
@@ -103,6 +104,9 @@ impl BridgeParams {
                 return inv(key, format!("must be a finite number >= 0, got {v}"));
             }
         }
+        if !(self.contact_clearance_m > 0.0 && self.contact_clearance_m <= self.clearance_m) {
+            return inv("planner.contact_clearance_m", format!("must be in (0, planner.clearance_m = {}], got {}", self.clearance_m, self.contact_clearance_m));
+        }
         if !self.table_z.is_finite() {
             return inv("planner.table_z", "must be finite".into());
         }
@@ -153,6 +157,7 @@ impl BridgeParams {
             target_radius_m: self.target_radius_m,
             grasp_radius_m: self.grasp_radius_m,
             self_filter_m: self.self_filter_m,
+            contact_clearance_m: self.contact_clearance_m,
         }
     }
 
@@ -192,6 +197,11 @@ mod tests {
         assert!(e.to_string().contains("planner.clearence_m"), "{e}");
         let e = BridgeParams::from_yaml_str(&y.replace("0.3", "1.5"), "pdfactor_bridge", "t.yaml").unwrap_err();
         assert!(e.to_string().contains("motion.velocity_scale"), "{e}");
+        for bad in ["0.0", "0.03"] {
+            let y = format!("pdfactor_bridge:\n  ros__parameters:\n    planner:\n      contact_clearance_m: {bad}\n");
+            let e = BridgeParams::from_yaml_str(&y, "pdfactor_bridge", "t.yaml").unwrap_err();
+            assert!(e.to_string().contains("planner.contact_clearance_m"), "{e}");
+        }
         assert!(BridgeParams::from_yaml_str("pdfactor:\n  ros__parameters: {}\n", "pdfactor_bridge", "t.yaml").is_err());
     }
 

@@ -187,6 +187,12 @@ mod tests {
         let cfg = PlannerConfig::default();
         let e = plan(&world, &HOME, &goal, false, &cfg).unwrap_err();
         assert!(matches!(e, PlanError::StraightBlocked { .. }), "{e}");
+        // The bridge plans a collision_avoidance = false action as a contact motion: the
+        // gripper may pass close to points, not through a wall.
+        let mut contact = CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &tcp, &goal_tcp);
+        contact.allow_gripper_contact();
+        let e = plan(&contact, &HOME, &goal, false, &cfg).unwrap_err();
+        assert!(matches!(e, PlanError::StraightBlocked { .. }), "{e}");
         let p = plan(&world, &HOME, &goal, true, &cfg).expect("a path around the wall");
         assert_eq!(p.method, PlanMethod::RrtConnect);
         assert_eq!(p.waypoints[0], HOME);

@@ -40,11 +40,15 @@ pub struct SceneConfig {
     /// Cloud points within this distance of the robot's primitives at the current joints are
     /// the robot itself.
     pub self_filter_m: f64,
+    /// On a contact motion (an action with collision_avoidance false: grasp, push, pull, press)
+    /// the gripper's primitives need only this clearance (> 0; a point inside them always
+    /// counts); the arm keeps `clearance_m`.
+    pub contact_clearance_m: f64,
 }
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { table_z: 0.0, table_band_m: 0.01, clearance_m: 0.015, target_radius_m: 0.06, grasp_radius_m: 0.04, self_filter_m: 0.03 }
+        Self { table_z: 0.0, table_band_m: 0.01, clearance_m: 0.015, target_radius_m: 0.06, grasp_radius_m: 0.04, self_filter_m: 0.03, contact_clearance_m: 0.003 }
     }
 }
 
@@ -155,6 +159,9 @@ pub struct CollisionWorld<'a> {
     robot: &'a RobotShapes,
     config: SceneConfig,
     grid: Grid,
+    /// Clearance of the gripper's primitives: `clearance_m`, or `contact_clearance_m` after
+    /// [`CollisionWorld::allow_gripper_contact`].
+    gripper_clearance_m: f64,
 }
 
 impl<'a> CollisionWorld<'a> {
@@ -181,7 +188,17 @@ impl<'a> CollisionWorld<'a> {
             cells.entry([cell_of(w.x), cell_of(w.y), cell_of(w.z)]).or_default().push(v);
             len += 1;
         }
-        Self { robot, config, grid: Grid { cells, len } }
+        let gripper_clearance_m = config.clearance_m;
+        Self { robot, config, grid: Grid { cells, len }, gripper_clearance_m }
+    }
+
+    /// A contact motion: from now on the gripper's primitives need only
+    /// `contact_clearance_m` from the obstacle points, anywhere on the path. A grasp descends
+    /// between a handle and the drawer front it stands off (the sim's 2F-85 passes the front
+    /// 5 mm away, inside `clearance_m`); penetrating a point is still a hit, and the arm keeps
+    /// the full clearance.
+    pub fn allow_gripper_contact(&mut self) {
+        self.gripper_clearance_m = self.config.contact_clearance_m.min(self.config.clearance_m);
     }
 
     /// Drops the obstacle points that the gripper's primitives (grown by the clearance) cover
@@ -217,8 +234,8 @@ impl<'a> CollisionWorld<'a> {
     pub fn collides(&self, q: &[f64; 6]) -> Option<Hit> {
         let poses = self.robot.world_poses(q);
         let name = |i: usize| self.robot.model.link_name(self.robot.prims[i].link).to_string();
-        let margin = self.config.clearance_m;
         for (i, (pr, (_, ps))) in self.robot.prims.iter().zip(&poses).enumerate() {
+            let margin = if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
             let aabb = pr.shape.compute_aabb(ps);
             if pr.table && (aabb.mins.z as f64) < self.config.table_z {
                 return Some(Hit::Table { link: name(i), z: aabb.mins.z as f64 });
@@ -370,5 +387,58 @@ pub(crate) mod tests {
         let mut w = CollisionWorld::new(&robot, SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() }, &block, &away, &far, &far);
         w.allow_target_contact(&HOME);
         assert!(w.obstacle_count() > 0 && w.collides(&HOME).is_some(), "{}", w.obstacle_count());
+    }
+
+    /// Points on a 4 x 4 cm patch of the plane `x = x_link` of the gripper's link frame at
+    /// `q`, over the fingers' height (the open fingers' outer faces are at x = ±0.0745).
+    fn finger_side_patch(robot: &RobotShapes, q: &[f64; 6], x_link: f64) -> Vec<[f32; 3]> {
+        let link = robot.model().frame_pose("robotiq_2f85", q).unwrap();
+        let mut out = Vec::new();
+        for i in 0..=8 {
+            for j in 0..=8 {
+                let p = link * Point3::new(x_link, -0.02 + 0.005 * i as f64, 0.11 + 0.005 * j as f64);
+                out.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn on_a_contact_motion_the_gripper_may_pass_close_but_not_into_points_and_the_arm_keeps_its_clearance() {
+        let robot = sim_robot();
+        let far = Isometry3::translation(9.0, 9.0, 9.0);
+        let mut away = HOME;
+        away[0] += 1.5;
+        let cfg = SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() };
+        let world = |cloud: &[[f32; 3]]| CollisionWorld::new(&robot, cfg.clone(), cloud, &away, &far, &far);
+        // 6 mm outside a finger (a drawer front behind the handle): inside clearance_m, outside
+        // contact_clearance_m.
+        let mut w = world(&finger_side_patch(&robot, &HOME, 0.0745 + 0.006));
+        assert_eq!(w.obstacle_count(), 81);
+        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "robotiq_2f85"), "{:?}", w.collides(&HOME));
+        w.allow_gripper_contact();
+        assert_eq!(w.collides(&HOME), None);
+        // 1 mm outside, and inside the finger: hits either way.
+        for x in [0.0745 + 0.001, 0.06] {
+            let mut w = world(&finger_side_patch(&robot, &HOME, x));
+            w.allow_gripper_contact();
+            assert!(w.collides(&HOME).is_some(), "x {x}");
+        }
+        // The arm keeps the full clearance: points 6 mm from the forearm's collision cylinder.
+        let (aabb, wp) = robot
+            .prims
+            .iter()
+            .zip(robot.world_poses(&HOME))
+            .find(|(p, _)| robot.model().link_name(p.link) == "forearm_link")
+            .map(|(p, (wp, _))| (p.shape.compute_local_aabb(), wp))
+            .expect("a forearm primitive");
+        let r = aabb.maxs.x as f64;
+        let near_arm: Vec<[f32; 3]> = (0..5).map(|k| {
+            let p = wp * Point3::new(r + 0.006, aabb.mins.y as f64 * (0.2 + 0.15 * k as f64), 0.0);
+            [p.x as f32, p.y as f32, p.z as f32]
+        }).collect();
+        let mut w = world(&near_arm);
+        w.allow_gripper_contact();
+        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "forearm_link"), "{:?}", w.collides(&HOME));
     }
 }

@@ -8,6 +8,7 @@
 //! URDF and model disagree fails at start with the size of the disagreement instead of feeding
 //! the policy one TCP while IK solves for another.
 
+use std::f64::consts::FRAC_PI_2;
 use std::path::Path;
 
 use nalgebra::Isometry3;
@@ -26,7 +27,7 @@ const AGREE_RAD: f64 = 1e-6;
 
 /// Configurations the agreement check runs over: home-like, stretched, folded, wrists turned.
 const CHECK_Q: [[f64; 6]; 6] = [
-    [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+    [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0],
     [0.3, -1.2, 1.4, -1.8, -1.5, 0.5],
     [-2.1, -0.4, 0.3, 0.9, 1.2, -2.8],
     [1.7, -2.6, 2.4, -3.0, 0.4, 3.0],

@@ -1,13 +1,12 @@
 //! `pdfactor bridge`: DDS wiring around `bridge::BridgeCore`.
 //!
 //! Threads as in the node: the DDS thread runs the spinner and stores the newest joint state
-//! and cloud and queues actions; the worker takes one action at a time through
+//! and cloud and keeps the newest action; the worker takes one action at a time through
 //! check → plan → time → publish the JointTrajectory → wait for arrival (joint states within
 //! the goal tolerance) → gripper command, publishing a JSON status (std_msgs/String) at each
 //! step: `planning`, `executing`, `gripper`, `done`, or `failed` with the reason, plus `idle`
 //! once a second while nothing happens.
 
-use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration as StdDuration, Instant};
@@ -40,14 +39,16 @@ pub enum BridgeNodeError {
     Arm(#[from] crate::kinematics::arm::ArmModelError),
 }
 
-/// Actions kept while one executes; older ones are dropped.
-const MAX_QUEUED_ACTIONS: usize = 4;
-
 #[derive(Default)]
 struct Inbox {
     joints: Option<([f64; 6], Option<f64>, Instant)>,
     cloud: Option<(Arc<PointCloud2>, Instant)>,
-    actions: VecDeque<KeyframeAction>,
+    /// The newest action not yet started. One that arrives while another waits replaces it:
+    /// both were decided from the same unmoved arm, and the newer saw the fresher scene
+    /// (executing both would take the same next keyframe twice).
+    pending: Option<KeyframeAction>,
+    /// `(replaced, by)` sequences not yet reported.
+    superseded: Vec<(u64, u64)>,
 }
 
 struct Shared {
@@ -162,10 +163,10 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
                 while let Some(r) = stream.next().await {
                     match r {
                         Ok((msg, _)) => s.with(|i| {
-                            if i.actions.len() >= MAX_QUEUED_ACTIONS {
-                                i.actions.pop_front();
+                            if let Some(old) = i.pending.replace(msg) {
+                                let by = i.pending.as_ref().map_or(0, |m| m.sequence);
+                                i.superseded.push((old.sequence, by));
                             }
-                            i.actions.push_back(msg);
                         }),
                         Err(e) => warn!("action: {e:?}"),
                     }
@@ -235,13 +236,18 @@ impl Worker {
 
     fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
         while !shutdown.load(Ordering::SeqCst) {
-            let action = {
+            let (action, superseded) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
-                if g.actions.is_empty() {
+                if g.pending.is_none() && g.superseded.is_empty() {
                     g = shared.wake.wait_timeout(g, StdDuration::from_millis(100)).unwrap_or_else(|e| e.into_inner()).0;
                 }
-                g.actions.pop_front()
+                (g.pending.take(), std::mem::take(&mut g.superseded))
             };
+            for (seq, by) in superseded {
+                let reason = format!("not executed: action {by} arrived before it was started");
+                warn!(sequence = seq, "{reason}");
+                self.status("failed", seq, json!({ "check": "superseded", "reason": reason }));
+            }
             let Some(action) = action else {
                 if self.last_idle.elapsed() >= StdDuration::from_secs(1) {
                     self.status("idle", 0, json!({ "reason": "waiting for actions" }));

@@ -206,6 +206,20 @@ def test_bridge_moves_the_simulated_arm_to_commanded_targets(bridge_env):
         assert abs(times[-1] - s["duration_s"]) < 1e-6
     print("tracking (mm, deg, planning ms, duration s):", [tuple(round(v, 3) for v in e) for e in errors])
 
+    # Two actions arrive while one executes: the newer replaces the older, which is reported
+    # (`superseded`) and never reaches the controller.
+    first = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
+    assert client.wait(lambda c: any(x.get("sequence") == first and x["state"] == "executing" for x in c.statuses), 20)
+    stale, newest = client.send((0.45, 0.10, 0.25), DOWN_XYZW), client.send((0.50, 0.0, 0.25), DOWN_XYZW)
+    assert client.outcome(first)["state"] == "done"
+    s = client.outcome(stale)
+    assert s["state"] == "failed" and s["check"] == "superseded" and f"action {newest}" in s["reason"], s
+    assert client.outcome(newest)["state"] == "done"
+    p, _ = tcp_now(cell)
+    assert np.linalg.norm(p - np.array([0.50, 0.0, 0.25])) < 0.005, p
+    assert len(client.trajectories) == len(targets) + 2
+    assert not any(x.get("sequence") == stale and x["state"] in ("planning", "executing") for x in client.statuses)
+
 
 @pytest.mark.timeout(240)
 def test_with_an_obstacle_the_path_goes_around_it_and_never_touches_it(bridge_env):

@@ -29,7 +29,7 @@ from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
 REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
 TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
 TASK, SEED = "open_drawer", 100003  # an evaluation scene (scripts/evaluate.py --seed 1), not a training one
-WANT_DONE = 2
+WANT_DONE = 3  # above the handle, the grasp (descends past the drawer front 5 mm away), the pull
 
 
 class LoopObserver:
@@ -67,6 +67,7 @@ class LoopObserver:
                 p, q = w.tcp_pose_xyzw()
                 s["_tcp"] = (np.asarray(p), np.asarray(q))
                 s["_finger"] = float(w.finger_q())
+                s["_opening"] = float(w.task.opening(w))
                 s["_done_ns"] = self.cell.clock.ros_ns(w.time)
         with self.lock:
             self.statuses.append(s)
@@ -95,7 +96,7 @@ def quat_angle_deg(a, b):
     return math.degrees(2 * math.acos(min(1.0, d)))
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(420)
 def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context, ros_domain_id, tmp_path):
     if not BINARY.exists():
         msg = f"{BINARY} not built (cargo build --release)"
@@ -127,11 +128,12 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         time.sleep(1.0)  # the node's instruction subscription is matched by now
         cell.reset(seed=SEED, publish_instruction=True)
 
-        def enough(o):
-            done = [s for s in o.final().values() if s["state"] == "done"]
-            return len(done) >= WANT_DONE and all(a.sequence in o.final() for a in o.actions)
-
-        obs.wait(enough, 150)
+        obs.wait(lambda o: sum(s["state"] == "done" for s in o.final().values()) >= WANT_DONE, 150)
+        # No new actions from here; the bridge must give each one it has a final status (one
+        # replaced while waiting: `superseded`; one whose arm gets stuck: `arrival`, after
+        # execution.arrival_timeout_s, 20 s in the sim).
+        node.stop()
+        obs.wait(lambda o: all(a.sequence in o.final() for a in o.actions), 120)
         time.sleep(0.5)
         with obs.lock:
             actions, final = list(obs.actions), obs.final()
@@ -158,9 +160,11 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         executing = [s for s in statuses if s["state"] == "executing"]
         assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
         failed = [s for s in final.values() if s["state"] == "failed"]
+        assert all(a.sequence in final for a in actions), f"actions without a final status: {[a.sequence for a in actions if a.sequence not in final]}"
         for s in failed:
             assert s.get("check"), f"a failure without the failed check: {s}"
-            assert not any(e["sequence"] == s["sequence"] for e in executing), s
+            # Only an arrival failure comes after the trajectory was sent.
+            assert any(e["sequence"] == s["sequence"] for e in executing) == (s["check"] == "arrival"), s
 
         order = sorted(actions, key=lambda a: a.sequence)
         # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.
@@ -182,10 +186,14 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
                     f"before action {prev.sequence}'s trajectory ended")
                 closed += 1
         assert closed >= 1, "no action followed an executed motion"
+        # The grasp and the pull moved the drawer: the gripper closed on the handle (a contact
+        # motion past the drawer front) and dragged it out.
+        opening = max(s["_opening"] for s in done)
+        assert opening > 0.05, f"the drawer opened {100 * opening:.1f} cm after {len(done)} executed actions"
         with cell.world.lock:
             success = bool(cell.world.task.success(cell.world))
         print(f"closed loop {TASK} seed {SEED}: {len(actions)} actions, {len(done)} executed, {len(failed)} refused "
-              f"({[s['check'] for s in failed]}), TCP error at done (mm, deg) {errors}, task success {success}")
+              f"({[s['check'] for s in failed]}), TCP error at done (mm, deg) {errors}, drawer opened {100 * opening:.1f} cm, task success {success}")
     finally:
         for p in procs:
             p.stop()
