@@ -17,3 +17,8 @@ pdfactor_bridge:
     motion:
       velocity_scale: 0.25
       acceleration: 1.0
+    execution:
+      # topic: JointTrajectory on scaled_joint_trajectory_controller/joint_trajectory;
+      # action: FollowJointTrajectory goals on .../follow_joint_trajectory (the controller's
+      # result, e.g. an abort after a protective stop, becomes the bridge's failed status).
+      interface: topic

@@ -10,7 +10,8 @@
 #   2. .venv with CPython 3.11 (`python3`) and the pins of scripts/requirements.txt and
 #      scripts/requirements-train.txt (PyTorch for the trainer and the parity tests)
 #   3. rewrite of the manylinux build paths in the ROS wheels' CMake files
-#   4. build + install of the interface package msg/ (pdfactor_msgs) into .venv, no colcon
+#   4. build + install of the interface packages msg/ (pdfactor_msgs) and interfaces/control_msgs
+#      (the FollowJointTrajectory subset of control_msgs: no PyPI wheel ships it) into .venv, no colcon
 #   5. `cargo build --release` (separate step; skip with --no-rust)
 # Run as root (or with the Debian packages already installed). Idempotent.
 set -euo pipefail
@@ -20,6 +21,8 @@ VENV="$ROOT/.venv"
 STAMPS="$VENV/.pdfactor-stamps"
 REQS="$ROOT/scripts/requirements.txt"
 MSG_BUILD="$ROOT/build/pdfactor_msgs"
+CONTROL_MSGS_SRC="$ROOT/interfaces/control_msgs"
+CONTROL_MSGS_BUILD="$ROOT/build/control_msgs"
 
 # Headless MuJoCo rendering (EGL/llvmpipe or OSMesa) + a C/C++ toolchain for the msg build.
 APT_PACKAGES=(g++ make libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
@@ -115,7 +118,7 @@ step_venv() {
     run_logged "$ROOT/build/pip.log" "$VENV/bin/python" -m pip install --disable-pip-version-check \
         --no-input -q -r "$REQS" -r "$ROOT/scripts/requirements-train.txt"
     run_logged "$ROOT/build/pip-check.log" "$VENV/bin/python" -m pip check
-    rm -f "$STAMPS/msgs"   # a reinstall may have overwritten share/ and the CMake rewrite
+    rm -f "$STAMPS/msgs" "$STAMPS/control_msgs"   # a reinstall may have overwritten share/ and the CMake rewrite
     stamp_write pip "$key"
 }
 
@@ -142,23 +145,43 @@ msgs_import_ok() {
     "$VENV/bin/python" -c 'from pdfactor_msgs.msg import KeyframeAction, PolicyStatus' 2>/dev/null
 }
 
+control_msgs_import_ok() {
+    "$VENV/bin/python" -c 'from control_msgs.action import FollowJointTrajectory; from control_msgs.msg import JointTolerance' 2>/dev/null
+}
+
+# build_interfaces SRC BUILD: plain-cmake build + install of a rosidl package into .venv.
+build_interfaces() {
+    local src="$1" build="$2" cmake="$VENV/bin/cmake"
+    rm -rf "$build"
+    run_logged "$build.configure.log" "$cmake" -S "$src" -B "$build" \
+        -DCMAKE_INSTALL_PREFIX="$VENV" -DCMAKE_PREFIX_PATH="$VENV" \
+        -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release
+    run_logged "$build.build.log" "$cmake" --build "$build" -j "$(nproc)"
+    run_logged "$build.install.log" "$cmake" --install "$build"
+}
+
 step_msgs() {
     local key
     key="$(hash_files $(cd "$ROOT" && find msg -type f | sort))-$(cat "$STAMPS/pip" 2>/dev/null)"
     if stamp_ok msgs "$key" && msgs_import_ok; then
         say "pdfactor_msgs: up to date"
-        return
+    else
+        say "pdfactor_msgs: building msg/ into .venv (~15 s)"
+        build_interfaces "$ROOT/msg" "$MSG_BUILD"
+        msgs_import_ok || die "pdfactor_msgs built but 'from pdfactor_msgs.msg import KeyframeAction' fails"
+        stamp_write msgs "$key"
     fi
-    say "pdfactor_msgs: building msg/ into .venv (~15 s)"
-    rm -rf "$MSG_BUILD"
-    local cmake="$VENV/bin/cmake"
-    run_logged "$MSG_BUILD.configure.log" "$cmake" -S "$ROOT/msg" -B "$MSG_BUILD" \
-        -DCMAKE_INSTALL_PREFIX="$VENV" -DCMAKE_PREFIX_PATH="$VENV" \
-        -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release
-    run_logged "$MSG_BUILD.build.log" "$cmake" --build "$MSG_BUILD" -j "$(nproc)"
-    run_logged "$MSG_BUILD.install.log" "$cmake" --install "$MSG_BUILD"
-    msgs_import_ok || die "pdfactor_msgs built but 'from pdfactor_msgs.msg import KeyframeAction' fails"
-    stamp_write msgs "$key"
+
+    # control_msgs the same way (it needs only the ROS wheels, not pdfactor_msgs).
+    key="$(hash_files $(cd "$ROOT" && find interfaces/control_msgs -type f | sort))-$(cat "$STAMPS/pip" 2>/dev/null)"
+    if stamp_ok control_msgs "$key" && control_msgs_import_ok; then
+        say "control_msgs: up to date"
+    else
+        say "control_msgs: building interfaces/control_msgs into .venv (~20 s)"
+        build_interfaces "$CONTROL_MSGS_SRC" "$CONTROL_MSGS_BUILD"
+        control_msgs_import_ok || die "control_msgs built but 'from control_msgs.action import FollowJointTrajectory' fails"
+        stamp_write control_msgs "$key"
+    fi
 }
 
 step_check() {
@@ -167,8 +190,12 @@ import rclpy, mujoco, numpy, rosbags, PIL  # noqa: F401
 from rclpy.serialization import serialize_message
 from pdfactor_msgs.msg import KeyframeAction, PolicyStatus
 serialize_message(KeyframeAction()); serialize_message(PolicyStatus())
+from control_msgs.action import FollowJointTrajectory
+from control_msgs.msg import JointTolerance
+serialize_message(FollowJointTrajectory.Goal(goal_tolerance=[JointTolerance(name="j", position=0.01)]))
+serialize_message(FollowJointTrajectory.Result()); serialize_message(FollowJointTrajectory.Feedback())
 EOF
-    say "venv check: rclpy + pdfactor_msgs + mujoco import OK"
+    say "venv check: rclpy + pdfactor_msgs + control_msgs + mujoco import OK"
 }
 
 step_rust() {

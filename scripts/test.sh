@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # scripts/test.sh — the project's test command (CI runs it through .ci/run):
-#   1. scripts/setup.sh                      (Debian packages, .venv, pdfactor_msgs, cargo build --release)
+#   1. scripts/setup.sh                      (Debian packages, .venv, pdfactor_msgs + control_msgs, cargo build --release)
 #   2. cargo test --release                  (all Rust tests)
 #   3. .venv/bin/python -m pytest tests/sim tests/train tests/ros
 #                                            (MuJoCo workcell without ROS, PyTorch mirror + parity, ROS 2;

@@ -1,5 +1,6 @@
 //! The README's parameter tables are the ones the code declares (`pdfactor params --markdown
-//! [--bridge]`): a parameter added, renamed or re-documented without updating the README fails here.
+//! [--bridge]`): a parameter added, renamed or re-documented without updating the README fails here,
+//! and so does a shipped config/*.yaml that no longer loads.
 
 use pdfactor::bridge::params::BridgeParams;
 use pdfactor::node::params::NodeParams;
@@ -18,4 +19,27 @@ fn readme_has_the_node_parameter_table() {
 fn readme_has_the_bridge_parameter_table() {
     let table = BridgeParams::markdown_table();
     assert!(readme().contains(table.trim()), "README.md's bridge table differs from `pdfactor params --markdown --bridge`:\n{table}");
+}
+
+/// Every shipped params file loads and validates (unknown keys and bad values are errors), so a
+/// renamed parameter cannot leave a config behind.
+#[test]
+fn every_shipped_config_loads() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).expect("config/") {
+        let path = entry.expect("entry").path();
+        if path.extension().and_then(|e| e.to_str()) != Some("yaml") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).expect("readable");
+        let ok = if text.contains("pdfactor_bridge:") {
+            BridgeParams::load(&path, "pdfactor_bridge").map(|_| ())
+        } else {
+            NodeParams::load(&path, "pdfactor").map(|_| ())
+        };
+        assert!(ok.is_ok(), "{}: {}", path.display(), ok.unwrap_err());
+        n += 1;
+    }
+    assert!(n >= 5, "{n} configs");
 }

@@ -200,12 +200,29 @@ class Controller:
 
     def trajectory(self, times, positions, velocities=None, start_time=None):
         """Replace the arm's current motion (JointTrajectory semantics: starts from the current
-        reference; time_from_start relative to start_time or now)."""
+        reference; time_from_start relative to start_time or now). Returns the Spline (its
+        ``t`` holds the absolute knot times once it has started)."""
+        self._drop_arm_motions()
+        spline = Spline(times, positions, velocities, start_time=start_time)
+        self.queue.appendleft(spline)
+        return spline
+
+    def active(self, motion) -> bool:
+        """Whether ``motion`` is running or still queued."""
+        return self.current is motion or any(m is motion for m in self.queue)
+
+    def hold(self):
+        """Stop the arm where it is (JTC cancel: hold the measured position); queued gripper
+        moves stay."""
+        self._drop_arm_motions()
+        self.q_ref = self.world.arm_q()
+        self.qd_ref = np.zeros(6)
+
+    def _drop_arm_motions(self):
         self.generation += 1
         if self.current is not None and self.current.kind == "arm":
             self.current = None
         self.queue = deque(m for m in self.queue if m.kind != "arm")
-        self.queue.appendleft(Spline(times, positions, velocities, start_time=start_time))
 
     def set_gripper_target(self, target):
         """Immediate gripper target (independent of the queue, like a separate controller)."""

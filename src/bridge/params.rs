@@ -14,7 +14,8 @@ params! {
     topic_action: String = s("/pdfactor/action"); "topics.action"; "pdfactor_msgs/KeyframeAction input (reliable).";
     topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input (best effort); joints matched by name.";
     topic_points: String = s("/points"); "topics.points"; "PointCloud2 obstacles (best effort, base_frame).";
-    topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output (UR driver's scaled_joint_trajectory_controller).";
+    topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output of execution.interface topic (UR driver's scaled_joint_trajectory_controller).";
+    topic_follow_joint_trajectory: String = s("/scaled_joint_trajectory_controller/follow_joint_trajectory"); "topics.follow_joint_trajectory"; "control_msgs/FollowJointTrajectory action of the UR driver's controller, used when execution.interface is action.";
     topic_gripper_command: String = s("/gripper_controller/command"); "topics.gripper_command"; "std_msgs/Float64 gripper position command, sent after the arm arrives.";
     topic_status: String = s("/pdfactor/bridge_status"); "topics.status"; "std_msgs/String JSON status: state planning|executing|gripper|done|failed, reason, sequence, timings.";
     robot_model: String = s("ur5e"); "robot.model"; "Arm kinematics for IK and the safety checks: ur5 or ur5e.";
@@ -49,6 +50,8 @@ params! {
     velocity_scale: f64 = 0.5; "motion.velocity_scale"; "Fraction of the UR's 180°/s joint speed limit used, in (0, 1].";
     acceleration: f64 = 2.0; "motion.acceleration"; "Joint acceleration limit (rad/s²).";
     sample_period_s: f64 = 0.05; "motion.sample_period_s"; "Trajectory point spacing (s).";
+    interface: String = s("topic"); "execution.interface"; "How trajectories reach the controller: topic (JointTrajectory on topics.trajectory; arrival judged from joint_states) or action (a FollowJointTrajectory goal with goal_tolerance_rad per joint and arrival_timeout_s as goal_time_tolerance; the controller's result decides, then joint_states confirm).";
+    action_timeout_s: f64 = 5.0; "execution.action_timeout_s"; "With interface action: the action server must be found and accept or reject a goal within this (s).";
     goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
     arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
     gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
@@ -79,6 +82,7 @@ impl BridgeParams {
             ("motion.sample_period_s", self.sample_period_s),
             ("execution.goal_tolerance_rad", self.goal_tolerance_rad),
             ("execution.arrival_timeout_s", self.arrival_timeout_s),
+            ("execution.action_timeout_s", self.action_timeout_s),
             ("staleness.joint_states_s", self.joint_states_timeout_s),
             ("staleness.cloud_s", self.cloud_timeout_s),
             ("safety.max_step_m", self.safety_max_step_m),
@@ -120,6 +124,9 @@ impl BridgeParams {
             if v < 0 {
                 return inv(key, format!("must be >= 0, got {v}"));
             }
+        }
+        if !matches!(self.interface.as_str(), "topic" | "action") {
+            return inv("execution.interface", format!("must be topic or action, got '{}'", self.interface));
         }
         if self.gripper_open_position == self.gripper_closed_position {
             return inv("robot.gripper_closed_position", "equals robot.gripper_open_position".into());
@@ -197,6 +204,10 @@ mod tests {
         assert!(e.to_string().contains("planner.clearence_m"), "{e}");
         let e = BridgeParams::from_yaml_str(&y.replace("0.3", "1.5"), "pdfactor_bridge", "t.yaml").unwrap_err();
         assert!(e.to_string().contains("motion.velocity_scale"), "{e}");
+        let y_if = "pdfactor_bridge:\n  ros__parameters:\n    execution:\n      interface: service\n";
+        let e = BridgeParams::from_yaml_str(y_if, "pdfactor_bridge", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("execution.interface") && e.to_string().contains("topic or action"), "{e}");
+        assert_eq!(BridgeParams::from_yaml_str(&y_if.replace("service", "action"), "pdfactor_bridge", "t.yaml").unwrap().interface, "action");
         for bad in ["0.0", "0.03"] {
             let y = format!("pdfactor_bridge:\n  ros__parameters:\n    planner:\n      contact_clearance_m: {bad}\n");
             let e = BridgeParams::from_yaml_str(&y, "pdfactor_bridge", "t.yaml").unwrap_err();

@@ -13,7 +13,9 @@ use std::time::{Duration as StdDuration, Instant};
 
 use futures::StreamExt;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, NodeName, NodeOptions, Publisher, QosProfile};
+use ros2_client::action::{ActionClient, ActionClientQosPolicies};
+use ros2_client::action_msgs::GoalStatusEnum;
+use ros2_client::{ActionTypeName, Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile, ServiceMapping};
 use serde_json::json;
 use thiserror::Error;
 use tracing::{info, warn};
@@ -25,7 +27,9 @@ use crate::bridge::{BridgeCore, Execution, Target};
 use crate::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
 use crate::kinematics::arm::ArmModel;
 
-use super::bridge_msgs::{duration_from_secs, Float64, JointTrajectory, JointTrajectoryPoint};
+use super::bridge_msgs::{
+    duration_from_secs, Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal, FollowJointTrajectoryResult, JointTolerance, JointTrajectory, JointTrajectoryPoint,
+};
 use super::convert::cloud_from_msg;
 use super::msgs::{Header, JointState, KeyframeAction, PointCloud2, StringMsg};
 
@@ -132,14 +136,38 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     let t_action = topic!(&params.topic_action, "pdfactor_msgs", "KeyframeAction", reliable_qos(10));
     let t_joints = topic!(&params.topic_joint_states, "sensor_msgs", "JointState", sensor_qos());
     let t_points = topic!(&params.topic_points, "sensor_msgs", "PointCloud2", sensor_qos());
-    let t_traj = topic!(&params.topic_trajectory, "trajectory_msgs", "JointTrajectory", reliable_qos(10));
     let t_grip = topic!(&params.topic_gripper_command, "std_msgs", "Float64", reliable_qos(10));
     let t_status = topic!(&params.topic_status, "std_msgs", "String", reliable_qos(10));
     let sub_action = node.create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10))).map_err(|e| setup("action", &e))?;
     let sub_joints = node.create_subscription::<JointState>(&t_joints, Some(sensor_qos())).map_err(|e| setup("joint_states", &e))?;
     let sub_points = node.create_subscription::<PointCloud2>(&t_points, Some(sensor_qos())).map_err(|e| setup("points", &e))?;
+    // One way to the controller: the topic, or the action (then nothing on the topic).
+    let (trajectory, follow) = if params.interface == "action" {
+        // Services and feedback are volatile in ROS 2; only the status topic is transient local.
+        let qos = QosProfile::publisher_default().reliability(Reliability::Reliable { when_full: WhenFull::Wait(StdDuration::from_millis(100)) }).durability(Durability::Volatile).history(History::KeepLast { depth: 10 });
+        let policies = ActionClientQosPolicies {
+            goal_service: qos.clone(),
+            result_service: qos.clone(),
+            cancel_service: qos.clone(),
+            feedback_subscription: qos.clone(),
+            status_subscription: qos.clone().durability(Durability::TransientLocal),
+        };
+        let client = node
+            .create_action_client::<FollowJointTrajectoryGoal, FollowJointTrajectoryResult, FollowJointTrajectoryFeedback>(
+                ServiceMapping::Enhanced,
+                &topic_name(&params.topic_follow_joint_trajectory)?,
+                &ActionTypeName::new("control_msgs", "FollowJointTrajectory"),
+                policies,
+            )
+            .map_err(|e| setup("follow_joint_trajectory action client", &e))?;
+        (None, Some(client))
+    } else {
+        let t_traj = topic!(&params.topic_trajectory, "trajectory_msgs", "JointTrajectory", reliable_qos(10));
+        (Some(node.create_publisher(&t_traj, Some(reliable_qos(10))).map_err(|e| setup("trajectory", &e))?), None)
+    };
     let out = Outputs {
-        trajectory: node.create_publisher(&t_traj, Some(reliable_qos(10))).map_err(|e| setup("trajectory", &e))?,
+        trajectory,
+        follow,
         gripper: node.create_publisher(&t_grip, Some(reliable_qos(10))).map_err(|e| setup("gripper", &e))?,
         status: node.create_publisher(&t_status, Some(reliable_qos(10))).map_err(|e| setup("status", &e))?,
     };
@@ -198,15 +226,21 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             smol::block_on(ex.run(futures::future::pending::<()>()));
         })
         .map_err(|e| setup("dds thread", &e))?;
-    info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {}", params.topic_action, params.topic_trajectory);
+    let to = if params.interface == "action" { format!("action {}", params.topic_follow_joint_trajectory) } else { params.topic_trajectory.clone() };
+    info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {to}", params.topic_action);
     let mut worker = Worker { params, core, out, last_idle: Instant::now() - StdDuration::from_secs(10), last_motion_end: None };
-    worker.run(&shared, &shutdown);
+    worker.run(&shared, &shutdown, &node);
     drop(node);
     Ok(())
 }
 
+type FollowJointTrajectoryClient = ActionClient<FollowJointTrajectoryGoal, FollowJointTrajectoryResult, FollowJointTrajectoryFeedback>;
+
 struct Outputs {
-    trajectory: Publisher<JointTrajectory>,
+    /// execution.interface topic.
+    trajectory: Option<Publisher<JointTrajectory>>,
+    /// execution.interface action.
+    follow: Option<FollowJointTrajectoryClient>,
     gripper: Publisher<Float64>,
     status: Publisher<StringMsg>,
 }
@@ -234,7 +268,7 @@ impl Worker {
         }
     }
 
-    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
+    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool, node: &Node) {
         while !shutdown.load(Ordering::SeqCst) {
             let (action, superseded) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
@@ -256,7 +290,7 @@ impl Worker {
                 continue;
             };
             let seq = action.sequence;
-            match self.execute(&action, shared, shutdown) {
+            match self.execute(&action, shared, shutdown, node) {
                 Ok(done) => {
                     info!(sequence = seq, "done: {done}");
                     self.status("done", seq, done);
@@ -271,7 +305,7 @@ impl Worker {
         info!("shutting down");
     }
 
-    fn execute(&mut self, a: &KeyframeAction, shared: &Shared, shutdown: &AtomicBool) -> Result<serde_json::Value, Failure> {
+    fn execute(&mut self, a: &KeyframeAction, shared: &Shared, shutdown: &AtomicBool, node: &Node) -> Result<serde_json::Value, Failure> {
         let seq = a.sequence;
         let fail = |class: &str, reason: String| -> Failure { (class.to_string(), reason) };
         if a.untrained && !self.params.execute_untrained {
@@ -311,10 +345,19 @@ impl Worker {
             "rrt_iterations": ex.path.rrt.map(|(s, _)| s.iterations), "goal_q": ex.goal_q.to_vec(),
         });
         if ex.trajectory.len() > 1 {
-            self.out.trajectory.publish(trajectory_msg(&ex)).map_err(|e| fail("publish", format!("trajectory publish failed: {e:?}")))?;
-            self.status("executing", seq, info.clone());
-            self.last_motion_end = Some(Instant::now());
-            let arrived = self.wait_arrival(&ex, duration, shared, shutdown);
+            let arrived = if let Some(client) = self.out.follow.take() {
+                let r = self.follow_trajectory(&client, node, &ex, duration, seq, &info, shutdown);
+                self.out.follow = Some(client);
+                // The controller's tolerance is ours; joint_states confirm it.
+                r.and_then(|()| self.wait_arrival(&ex, 0.0, shared, shutdown))
+            } else if let Some(publisher) = &self.out.trajectory {
+                publisher.publish(trajectory_msg(&ex)).map_err(|e| fail("publish", format!("trajectory publish failed: {e:?}")))?;
+                self.status("executing", seq, info.clone());
+                self.last_motion_end = Some(Instant::now());
+                self.wait_arrival(&ex, duration, shared, shutdown)
+            } else {
+                Err(fail("setup", "no way to the controller".into()))
+            };
             self.last_motion_end = Some(Instant::now());
             arrived?;
         }
@@ -383,6 +426,79 @@ impl Worker {
                 }
                 _ => last = Some((f, Instant::now())),
             }
+        }
+    }
+
+    /// Sends the trajectory as a FollowJointTrajectory goal and waits for its result: the
+    /// server must be found and answer the goal within `execution.action_timeout_s`, and the
+    /// result come within the trajectory's duration + `arrival_timeout_s` (the goal's
+    /// goal_time_tolerance) + that timeout again. Anything but SUCCEEDED with
+    /// error_code SUCCESSFUL is a failure with check `controller` (or `arrival` when no result
+    /// came); on shutdown the goal is cancelled.
+    #[allow(clippy::too_many_arguments)]
+    fn follow_trajectory(&mut self, client: &FollowJointTrajectoryClient, node: &Node, ex: &Execution, duration: f64, seq: u64, info: &serde_json::Value, shutdown: &AtomicBool) -> Result<(), Failure> {
+        let fail = |class: &str, reason: String| -> Failure { (class.to_string(), reason) };
+        let name = &self.params.topic_follow_joint_trajectory;
+        let answer = StdDuration::from_secs_f64(self.params.action_timeout_s);
+        let within = |d: StdDuration, f: std::pin::Pin<Box<dyn std::future::Future<Output = bool> + '_>>| {
+            smol::block_on(smol::future::or(f, async move {
+                smol::Timer::after(d).await;
+                false
+            }))
+        };
+        let found = within(answer, Box::pin(async {
+            client.goal_client().wait_for_service(node).await;
+            client.result_client().wait_for_service(node).await;
+            true
+        }));
+        if !found {
+            return Err(fail("controller", format!("no FollowJointTrajectory server at {name} within {:.1} s", answer.as_secs_f64())));
+        }
+        let goal = FollowJointTrajectoryGoal {
+            trajectory: trajectory_msg(ex),
+            goal_tolerance: UR_JOINT_NAMES.iter().map(|n| JointTolerance { name: n.to_string(), position: self.params.goal_tolerance_rad, ..Default::default() }).collect(),
+            goal_time_tolerance: duration_from_secs(self.params.arrival_timeout_s),
+            ..Default::default()
+        };
+        let mut sent = None;
+        let answered = within(answer, Box::pin(async {
+            sent = Some(client.async_send_goal(goal).await);
+            true
+        }));
+        let (goal_id, response) = match sent {
+            Some(Ok(r)) if answered => r,
+            Some(Err(e)) => return Err(fail("controller", format!("sending the goal to {name} failed: {e:?}"))),
+            _ => return Err(fail("controller", format!("{name} did not answer the goal within {:.1} s", answer.as_secs_f64()))),
+        };
+        if !response.accepted {
+            return Err(fail("controller", format!("{name} rejected the goal")));
+        }
+        self.status("executing", seq, info.clone());
+        self.last_motion_end = Some(Instant::now());
+        let budget = StdDuration::from_secs_f64(duration + self.params.arrival_timeout_s) + answer;
+        let deadline = Instant::now() + budget;
+        let mut outcome = None;
+        // Poll in short slices so that a shutdown cancels the goal.
+        let fut = client.async_request_result(goal_id);
+        let mut fut = std::pin::pin!(fut);
+        while outcome.is_none() && Instant::now() < deadline && !shutdown.load(Ordering::SeqCst) {
+            outcome = smol::block_on(smol::future::or(async { Some(fut.as_mut().await) }, async {
+                smol::Timer::after(StdDuration::from_millis(100)).await;
+                None
+            }));
+        }
+        match outcome {
+            None if shutdown.load(Ordering::SeqCst) => {
+                let _ = client.cancel_goal(goal_id);
+                Err(fail("shutdown", "shut down while executing (goal cancelled)".into()))
+            }
+            None => {
+                let _ = client.cancel_goal(goal_id);
+                Err(fail("arrival", format!("no result from {name} {:.1} s after the goal was accepted (goal cancelled)", budget.as_secs_f64())))
+            }
+            Some(Err(e)) => Err(fail("controller", format!("result request to {name} failed: {e:?}"))),
+            Some(Ok((GoalStatusEnum::Succeeded, r))) if r.error_code == 0 => Ok(()),
+            Some(Ok((status, r))) => Err(fail("controller", format!("{name}: goal {status:?}, error_code {} {}: {}", r.error_code, r.code_name(), r.error_string))),
         }
     }
 

@@ -277,3 +277,50 @@ def test_unsafe_actions_never_reach_the_trajectory_topic(bridge_env, tmp_path):
     seq = client.send((0.45, 0.20, 0.30), DOWN_XYZW)
     assert client.outcome(seq)["state"] == "done"
     assert len(client.trajectories) == 1
+
+
+@pytest.mark.timeout(240)
+def test_through_the_follow_joint_trajectory_action(bridge_env, tmp_path, ros_domain_id):
+    """execution.interface action: goals to the simulated controller's FollowJointTrajectory server
+    (as the UR driver's), nothing on the trajectory topic; the result decides the status."""
+    params = tmp_path / "bridge_action.yaml"
+    text = PARAMS.read_text()
+    assert "    execution:\n" in text
+    params.write_text(text.replace("    execution:\n", "    execution:\n      interface: action\n"))
+    cell, client, proc = bridge_env(params=params)
+    before = cell.robot.trajectories
+    targets = [((0.55, -0.10, 0.20), DOWN_XYZW), ((0.45, 0.15, 0.25), yawed(DOWN_XYZW, math.radians(30)))]
+    for pos, quat in targets:
+        seq = client.send(pos, quat)
+        s = client.outcome(seq)
+        assert s["state"] == "done", f"action {seq}: {s}\n{proc.log_text()[-3000:]}"
+        time.sleep(0.3)
+        p, q = tcp_now(cell)
+        dt_mm = 1e3 * float(np.linalg.norm(p - np.asarray(pos)))
+        assert dt_mm <= 5.0 and quat_angle_deg(q, quat) <= 2.0, (pos, dt_mm, s)
+    assert client.trajectories == [], "the action interface must not also publish on the topic"
+    assert cell.robot.trajectories - before == len(targets)
+
+    # No server under the configured name: refused with check `controller` after
+    # action_timeout_s, and the arm stays where it is.
+    proc.stop()
+    nobody = tmp_path / "bridge_nobody.yaml"
+    nobody.write_text(params.read_text().replace("      interface: action\n", "      interface: action\n      action_timeout_s: 1.0\n")
+                      .replace("    base_frame: base_link\n", "    base_frame: base_link\n    topics:\n      follow_joint_trajectory: /nobody/follow_joint_trajectory\n"))
+    env = dict(os.environ)
+    env.update(ENV_SH)
+    env["ROS_DOMAIN_ID"] = str(ros_domain_id)
+    other = NodeProcess([str(BINARY), "bridge", "--params", str(nobody)], env, tmp_path / "bridge_nobody.log")
+    try:
+        n_idle = sum(s["state"] == "idle" for s in client.statuses)
+        assert client.wait(lambda c: sum(s["state"] == "idle" for s in c.statuses) > n_idle, 20), other.log_text()
+        time.sleep(1.0)
+        with cell.world.lock:
+            q0 = cell.world.arm_q().copy()
+        seq = client.send((0.50, 0.0, 0.25), DOWN_XYZW)
+        s = client.outcome(seq)
+        assert s["state"] == "failed" and s["check"] == "controller" and "/nobody/follow_joint_trajectory" in s["reason"], s
+        with cell.world.lock:
+            assert np.abs(cell.world.arm_q() - q0).max() < 0.01, "the arm moved"
+    finally:
+        other.stop()

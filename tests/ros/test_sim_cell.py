@@ -353,3 +353,164 @@ def test_instruction_published_at_episode_start(rclpy_context):
         assert "button" in ep["instruction"]
     finally:
         cell.stop()
+
+
+# ------------------------------------------------------------------- FollowJointTrajectory action
+
+FJT_ACTION = "/scaled_joint_trajectory_controller/follow_joint_trajectory"
+
+
+class FjtClient:
+    """rclpy ActionClient for the cell's FollowJointTrajectory server (spun by the cell's executor)."""
+
+    def __init__(self, context):
+        from control_msgs.action import FollowJointTrajectory
+        from rclpy.action import ActionClient
+
+        self.FJT = FollowJointTrajectory
+        self.node = Node("fjt_test_client", context=context)
+        self.client = ActionClient(self.node, FollowJointTrajectory, FJT_ACTION)
+        self.lock = threading.Lock()
+        self.feedback = []  # (goal uuid bytes, Feedback)
+
+    def goal(self, points, names=K.ARM_JOINTS, **kw):
+        """A goal through `points` [(time_from_start s, q in ARM_JOINTS order)], joint names in `names` order."""
+        from builtin_interfaces.msg import Duration
+        from trajectory_msgs.msg import JointTrajectoryPoint
+
+        g = self.FJT.Goal(**kw)
+        g.trajectory.joint_names = list(names)
+        for tfs, q in points:
+            ns = int(round(tfs * 1e9))
+            g.trajectory.points.append(JointTrajectoryPoint(
+                positions=[float(q[K.ARM_JOINTS.index(n)]) for n in names],
+                time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+        return g
+
+    def _on_feedback(self, msg):
+        with self.lock:
+            self.feedback.append((bytes(msg.goal_id.uuid), msg.feedback))
+
+    def send(self, goal, timeout=5.0):
+        """Sends a goal; returns its accepted ClientGoalHandle."""
+        assert self.client.wait_for_server(timeout_sec=timeout), "no FollowJointTrajectory server"
+        fut = self.client.send_goal_async(goal, feedback_callback=self._on_feedback)
+        assert wait_future(fut, timeout), "no goal response"
+        handle = fut.result()
+        assert handle.accepted
+        return handle
+
+    def result(self, handle, timeout=10.0):
+        """(GoalStatus status, Result) of an accepted goal."""
+        fut = handle.get_result_async()
+        assert wait_future(fut, timeout), "no result"
+        r = fut.result()
+        return r.status, r.result
+
+    def feedback_of(self, handle):
+        with self.lock:
+            return [f for uid, f in self.feedback if uid == bytes(handle.goal_id.uuid)]
+
+
+def wait_future(fut, timeout):
+    end = time.monotonic() + timeout
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.01)
+    return fut.done()
+
+
+def start_fjt_cell(context):
+    cell, lis = start_cell(context, None, seed=0, camera_rate_hz=2.0)
+    fjt = FjtClient(context)
+    cell.add_node(fjt.node)
+    return cell, lis, fjt
+
+
+def arm_q(cell):
+    with cell.world.lock:
+        return cell.world.arm_q().copy()
+
+
+def test_follow_joint_trajectory_action_reaches_the_goal_with_feedback(rclpy_context):
+    from action_msgs.msg import GoalStatus
+
+    cell, lis, fjt = start_fjt_cell(rclpy_context)
+    try:
+        q0 = arm_q(cell)
+        q_goal = q0 + np.array([0.3, 0.0, -0.3, 0.0, 0.0, 0.0])
+        names = [K.ARM_JOINTS[i] for i in (3, 0, 5, 1, 4, 2)]  # by name, not by position
+        n_traj = cell.robot.trajectories
+        h = fjt.send(fjt.goal([(0.75, 0.5 * (q0 + q_goal)), (1.5, q_goal)], names=names))
+        status, res = fjt.result(h)
+        assert status == GoalStatus.STATUS_SUCCEEDED and res.error_code == res.SUCCESSFUL, (status, res)
+        np.testing.assert_allclose(arm_q(cell), q_goal, atol=0.01)
+        assert cell.robot.trajectories == n_traj + 1
+        fb = fjt.feedback_of(h)
+        assert len(fb) >= 8, len(fb)  # ~10 Hz over 1.5 s
+        assert all(list(f.joint_names) == list(K.ARM_JOINTS) for f in fb)
+        mid = [f for f in fb if 0.5 < f.desired.time_from_start.sec + f.desired.time_from_start.nanosec * 1e-9 < 1.0]
+        assert mid and abs(mid[0].desired.positions[0] - q0[0]) > 0.05  # the reference moves
+        f = fb[-1]
+        np.testing.assert_allclose(np.array(f.error.positions), np.array(f.desired.positions) - np.array(f.actual.positions), atol=1e-9)
+    finally:
+        cell.stop()
+
+
+def test_follow_joint_trajectory_action_invalid_goals_abort_without_moving(rclpy_context):
+    from action_msgs.msg import GoalStatus
+    from control_msgs.msg import JointTolerance
+
+    cell, lis, fjt = start_fjt_cell(rclpy_context)
+    try:
+        q0 = arm_q(cell)
+        R = fjt.FJT.Result
+        cases = [
+            (fjt.goal([(1.0, q0 + 0.1)], names=K.ARM_JOINTS[:5]), R.INVALID_JOINTS, "missing ['wrist_3_joint']"),
+            (fjt.goal([(1.0, q0 + np.array([7.0 - q0[0], 0, 0, 0, 0, 0]))]), R.INVALID_GOAL, "limits"),
+            (fjt.goal([]), R.INVALID_GOAL, "empty"),
+            (fjt.goal([(1.0, q0), (1.0, q0)]), R.INVALID_GOAL, "increasing"),
+            (fjt.goal([(1.0, q0)], goal_tolerance=[JointTolerance(name="finger_joint", position=0.1)]),
+             R.INVALID_JOINTS, "finger_joint"),
+        ]
+        n_traj = cell.robot.trajectories
+        for goal, code, words in cases:
+            status, res = fjt.result(fjt.send(goal))
+            assert status == GoalStatus.STATUS_ABORTED and res.error_code == code and words in res.error_string, (res, words)
+        time.sleep(0.2)
+        np.testing.assert_allclose(arm_q(cell), q0, atol=2e-3)
+        assert cell.robot.trajectories == n_traj
+    finally:
+        cell.stop()
+
+
+def test_follow_joint_trajectory_action_preempted_by_a_newer_goal_and_canceled(rclpy_context):
+    from action_msgs.msg import GoalStatus
+
+    cell, lis, fjt = start_fjt_cell(rclpy_context)
+    try:
+        q0 = arm_q(cell)
+        q1 = q0 + np.array([0.5, 0, 0, 0, 0, 0])
+        q2 = q0 + np.array([0.1, -0.2, 0, 0, 0, 0])
+        h1 = fjt.send(fjt.goal([(3.0, q1)]))
+        time.sleep(0.5)
+        h2 = fjt.send(fjt.goal([(1.0, q2)]))
+        s1, r1 = fjt.result(h1, timeout=3.0)
+        assert s1 == GoalStatus.STATUS_ABORTED and r1.error_code == r1.INVALID_GOAL and "preempted" in r1.error_string, (s1, r1)
+        s2, r2 = fjt.result(h2)
+        assert s2 == GoalStatus.STATUS_SUCCEEDED and r2.error_code == 0, (s2, r2)
+        np.testing.assert_allclose(arm_q(cell), q2, atol=0.01)
+
+        # Cancel: the arm stops where it is (held), short of the target.
+        h3 = fjt.send(fjt.goal([(2.0, q0)]))
+        time.sleep(0.6)
+        c = h3.cancel_goal_async()
+        assert wait_future(c, 3.0) and len(c.result().goals_canceling) == 1
+        s3, r3 = fjt.result(h3, timeout=3.0)
+        assert s3 == GoalStatus.STATUS_CANCELED, (s3, r3)
+        time.sleep(0.3)
+        q_a = arm_q(cell)
+        time.sleep(0.2)
+        np.testing.assert_allclose(arm_q(cell), q_a, atol=2e-3)  # at rest
+        assert np.abs(q_a - q0).max() > 0.05 and np.abs(q_a - q2).max() > 0.01  # stopped on the way
+    finally:
+        cell.stop()
