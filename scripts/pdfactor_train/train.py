@@ -49,6 +49,33 @@ from .schedule import alphas_cumprod
 CKPT = "checkpoint.pt"
 
 
+@torch.no_grad()
+def score_keyframes(model: PDFactor, ds: KeyframeDataset, candidates: int, steps: int, device,
+                    seed: int = 12345) -> dict[str, torch.Tensor]:
+    """Every sample of ``ds`` drawn as the node draws it (DDIM ``steps`` steps, the densest of
+    ``candidates`` within 3 cm) and scored against its target, in dataset order: ``trans_cm``,
+    ``rot_deg``, ``open_ok``, ``collision_ok`` (1.0 where the head's side is right)."""
+    gen = torch.Generator().manual_seed(seed)
+    scale = torch.from_numpy((ds.scene_max - ds.scene_min) * 0.5).to(device)
+    lo = torch.from_numpy(ds.scene_min).to(device)
+    te, re, oa, ca = [], [], [], []
+    for start in range(0, len(ds), 16):
+        b = collate(ds, ds.samples[start:start + 16]).to(device)
+        enc = model.encode(b.cloud, b.lang, b.proprio, lang_len=b.lang_len)
+        x = ddim_sample(model, enc.field, candidates, steps, generator=gen)
+        pos = lo + (x[..., :3] + 1.0) * scale  # metres
+        best = density(pos, 0.03).argmax(dim=1)
+        pick = x[torch.arange(x.shape[0]), best]
+        p_m = lo + (pick[:, :3] + 1.0) * scale
+        te.append((p_m - b.target_position).norm(dim=-1) * 100.0)
+        re.append(rotation_error_deg(rot6d_to_matrix(pick[:, 3:]), rot6d_to_matrix(b.action[:, 3:])))
+        z = model.sample_field(enc.field, pick[:, None, :3])[:, 0]
+        lo_open, lo_coll = model.heads(z)
+        oa.append(((lo_open > 0).float() == b.open).float())
+        ca.append(((lo_coll > 0).float() == b.collision).float())
+    return {"trans_cm": torch.cat(te), "rot_deg": torch.cat(re), "open_ok": torch.cat(oa), "collision_ok": torch.cat(ca)}
+
+
 def lr_factor(step: int, warmup: int, total: int, floor: float) -> float:
     """Linear warm-up over ``warmup`` steps, then cosine from 1 to ``floor`` at ``total``."""
     if warmup > 0 and step < warmup:
@@ -226,34 +253,15 @@ class Trainer:
                           weights=self.weights, generator=self.gen, ab=self.ab)
 
     # ---- validation -------------------------------------------------------------------------
-    @torch.no_grad()
     def validate(self) -> dict[str, float]:
         """Samples every held-out keyframe as the node would and scores the densest candidate."""
-        ds = self.val_ds
         self.model.eval()
-        gen = torch.Generator().manual_seed(12345)
-        scale = torch.from_numpy((ds.scene_max - ds.scene_min) * 0.5).to(self.device)
-        lo = torch.from_numpy(ds.scene_min).to(self.device)
-        te, re, oa, ca = [], [], [], []
-        for start in range(0, len(ds), 16):
-            b = collate(ds, ds.samples[start:start + 16]).to(self.device)
-            enc = self.model.encode(b.cloud, b.lang, b.proprio, lang_len=b.lang_len)
-            x = ddim_sample(self.model, enc.field, self.args.val_candidates, self.args.val_steps, generator=gen)
-            pos = lo + (x[..., :3] + 1.0) * scale  # metres
-            best = density(pos, 0.03).argmax(dim=1)
-            pick = x[torch.arange(x.shape[0]), best]
-            p_m = lo + (pick[:, :3] + 1.0) * scale
-            te.append((p_m - b.target_position).norm(dim=-1) * 100.0)
-            re.append(rotation_error_deg(rot6d_to_matrix(pick[:, 3:]), rot6d_to_matrix(b.action[:, 3:])))
-            z = self.model.sample_field(enc.field, pick[:, None, :3])[:, 0]
-            lo_open, lo_coll = self.model.heads(z)
-            oa.append(((lo_open > 0).float() == b.open).float())
-            ca.append(((lo_coll > 0).float() == b.collision).float())
-        te, re = torch.cat(te), torch.cat(re)
+        sc = score_keyframes(self.model, self.val_ds, self.args.val_candidates, self.args.val_steps, self.device)
+        te, re = sc["trans_cm"], sc["rot_deg"]
         return {"trans_cm_mean": te.mean().item(), "trans_cm_median": te.median().item(),
                 "trans_within_2cm": (te < 2.0).float().mean().item(),
                 "rot_deg_mean": re.mean().item(), "rot_deg_median": re.median().item(),
-                "open_acc": torch.cat(oa).mean().item(), "collision_acc": torch.cat(ca).mean().item(),
+                "open_acc": sc["open_ok"].mean().item(), "collision_acc": sc["collision_ok"].mean().item(),
                 "samples": int(te.numel())}
 
     # ---- loop -------------------------------------------------------------------------------

@@ -3,9 +3,10 @@
 The cell runs in this process without direct action execution (as `sim_cell.py --no-direct`),
 on an empty table (no task objects), with the front and left cameras so a box obstacle is seen
 from two sides. The test publishes pdfactor_msgs/KeyframeAction on /pdfactor/action, reads the
-bridge's JSON status, records everything on the trajectory topic, and checks the simulated arm
-in MuJoCo: TCP pose after `done`, and contacts / distance between the robot and the obstacle at
-every sim chunk (8 ms) while it moves.
+bridge's JSON status, records everything on the trajectory topic (and the cell counts the
+FollowJointTrajectory goals its action server receives), and checks the simulated arm in MuJoCo:
+TCP pose after `done`, and contacts / distance between the robot and the obstacle at every sim
+chunk (8 ms) while it moves.
 """
 from __future__ import annotations
 
@@ -248,11 +249,13 @@ def test_with_an_obstacle_the_path_goes_around_it_and_never_touches_it(bridge_en
 
 
 @pytest.mark.timeout(240)
-def test_unsafe_actions_never_reach_the_trajectory_topic(bridge_env, tmp_path):
+@pytest.mark.parametrize("interface", ["topic", "action"])
+def test_unsafe_actions_never_reach_the_controller(bridge_env, tmp_path, interface):
     # Workspace box extended to x 1.6 so that a reachable-looking target can be out of reach,
-    # and a 0.5 m step limit.
+    # and a 0.5 m step limit; trajectories go out on the topic or as FollowJointTrajectory goals.
     params = tmp_path / "bridge.yaml"
     params.write_text(PARAMS.read_text().replace("max: [1.0, 0.5, 0.6]", "max: [1.6, 0.5, 0.6]")
+                      .replace("    execution:\n", f"    execution:\n      interface: {interface}\n")
                       + "    safety:\n      max_step_m: 0.5\n")
     cell, client, proc = bridge_env(obstacles=[WALL], params=params)
     cases = {
@@ -271,12 +274,13 @@ def test_unsafe_actions_never_reach_the_trajectory_topic(bridge_env, tmp_path):
         assert not any(x["sequence"] == seq and x["state"] == "executing" for x in client.statuses)
     time.sleep(0.5)
     assert client.trajectories == [], f"{len(client.trajectories)} trajectories reached the controller"
+    assert cell.robot.goals_received == 0, f"{cell.robot.goals_received} goals reached the action server"
     with cell.world.lock:
         assert np.abs(cell.world.arm_q() - K.HOME_Q).max() < 0.01, "the arm moved"
-    # Control: a safe action does reach it (the subscription works).
+    # Control: a safe action does reach it (the subscription / the action server works).
     seq = client.send((0.45, 0.20, 0.30), DOWN_XYZW)
     assert client.outcome(seq)["state"] == "done"
-    assert len(client.trajectories) == 1
+    assert (len(client.trajectories), cell.robot.goals_received) == ((1, 0) if interface == "topic" else (0, 1))
 
 
 @pytest.mark.timeout(240)

@@ -220,3 +220,25 @@ def test_ddp_two_processes_on_cpu(dataset, tmp_path):
     assert r.stdout.count("stopped (steps) at step 4/4") == 1  # rank 0 only
     assert len(_losses(out)) == 4
     load_safetensors(tmp_path / "ddp.safetensors")
+
+
+def test_breakdown_groups_every_sample_by_task_and_keyframe(dataset, tmp_path):
+    from pdfactor_train.breakdown import breakdown, task_of
+    from pdfactor_train.model import PDFactor
+    from pdfactor_train.train import score_keyframes
+
+    assert task_of("pick_any_block_1003") == "pick_any_block" and task_of("custom") == "custom"
+    ds = KeyframeDataset(dataset)
+    model = PDFactor(small_config()).eval()
+    model.reset_parameters(generator=torch.Generator().manual_seed(0))
+    rows = breakdown(model, ds, candidates=4, steps=2)
+    want = {(task_of(ds.episode_names[s.episode]), s.keyframe) for s in ds.samples}
+    assert {(r["task"], r["keyframe"]) for r in rows} == want
+    assert {r["task"] for r in rows} == {"pick_place_bowl", "press_button"}
+    assert sum(r["samples"] for r in rows) == len(ds)
+    # The groups partition the same scores that validation averages (same seed, same order).
+    overall = score_keyframes(model, ds, 4, 2, "cpu")["trans_cm"]
+    weighted = sum(r["trans_cm_mean"] * r["samples"] for r in rows) / len(ds)
+    assert math.isclose(weighted, overall.mean().item(), rel_tol=1e-5)
+    for r in rows:
+        assert 0.0 <= r["within_2cm"] <= 1.0 and r["trans_cm_median"] >= 0.0

@@ -1,0 +1,71 @@
+"""Held-out error per task and keyframe index: which keyframes a policy gets right.
+
+    PYTHONPATH=scripts .venv/bin/python -m pdfactor_train.breakdown --weights models/micro.safetensors \\
+        --data DATASET [--candidates 32] [--steps 10] [--threads 2]
+
+Samples every keyframe of DATASET (a ``pdfactor extract`` output) as the node does and as
+training's validation does (:func:`pdfactor_train.train.score_keyframes`), then prints, per task
+(the episode name before ``_<seed>``) and keyframe index, the median and mean translation error,
+the share within 2 cm, the median rotation error and the gripper / collision accuracy. The first
+keyframe of a task has to find the instructed object in the cloud; later ones mostly move relative
+to the gripper, so the table separates grounding from motion.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import torch
+
+from .data import KeyframeDataset
+from .export import load_safetensors
+from .train import score_keyframes
+
+
+def task_of(episode_name: str) -> str:
+    head, _, tail = episode_name.rpartition("_")
+    return head if tail.isdigit() else episode_name
+
+
+def breakdown(model, ds: KeyframeDataset, candidates: int, steps: int, device="cpu") -> list[dict]:
+    sc = score_keyframes(model, ds, candidates, steps, device)
+    groups = defaultdict(list)
+    for i, s in enumerate(ds.samples):
+        groups[(task_of(ds.episode_names[s.episode]), s.keyframe)].append(i)
+    rows = []
+    for (task, kf), idx in sorted(groups.items()):
+        ix = torch.tensor(idx)
+        te = sc["trans_cm"][ix]
+        rows.append({"task": task, "keyframe": kf, "samples": len(idx),
+                     "trans_cm_median": te.median().item(), "trans_cm_mean": te.mean().item(),
+                     "within_2cm": (te < 2.0).float().mean().item(),
+                     "rot_deg_median": sc["rot_deg"][ix].median().item(),
+                     "open_acc": sc["open_ok"][ix].mean().item(), "collision_acc": sc["collision_ok"][ix].mean().item()})
+    return rows
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", required=True, help="safetensors exported for the node")
+    ap.add_argument("--data", required=True, help="dataset directory (pdfactor extract --out)")
+    ap.add_argument("--candidates", type=int, default=32)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", help="also write the rows here")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    model = load_safetensors(a.weights).eval()
+    ds = KeyframeDataset(a.data)
+    rows = breakdown(model, ds, a.candidates, a.steps)
+    print(f"{'task':16s} {'kf':>2s} {'n':>4s} {'median cm':>9s} {'mean cm':>8s} {'<2 cm':>6s} {'rot° med':>8s} {'open':>5s} {'coll':>5s}")
+    for r in rows:
+        print(f"{r['task']:16s} {r['keyframe']:2d} {r['samples']:4d} {r['trans_cm_median']:9.2f} {r['trans_cm_mean']:8.2f} "
+              f"{100 * r['within_2cm']:5.0f}% {r['rot_deg_median']:8.2f} {100 * r['open_acc']:4.0f}% {100 * r['collision_acc']:4.0f}%")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
