@@ -440,17 +440,17 @@ impl Worker {
         let fail = |class: &str, reason: String| -> Failure { (class.to_string(), reason) };
         let name = &self.params.topic_follow_joint_trajectory;
         let answer = StdDuration::from_secs_f64(self.params.action_timeout_s);
-        let within = |d: StdDuration, f: std::pin::Pin<Box<dyn std::future::Future<Output = bool> + '_>>| {
-            smol::block_on(smol::future::or(f, async move {
-                smol::Timer::after(d).await;
+        let found = smol::block_on(smol::future::or(
+            async {
+                client.goal_client().wait_for_service(node).await;
+                client.result_client().wait_for_service(node).await;
+                true
+            },
+            async {
+                smol::Timer::after(answer).await;
                 false
-            }))
-        };
-        let found = within(answer, Box::pin(async {
-            client.goal_client().wait_for_service(node).await;
-            client.result_client().wait_for_service(node).await;
-            true
-        }));
+            },
+        ));
         if !found {
             return Err(fail("controller", format!("no FollowJointTrajectory server at {name} within {:.1} s", answer.as_secs_f64())));
         }
@@ -460,15 +460,23 @@ impl Worker {
             goal_time_tolerance: duration_from_secs(self.params.arrival_timeout_s),
             ..Default::default()
         };
-        let mut sent = None;
-        let answered = within(answer, Box::pin(async {
-            sent = Some(client.async_send_goal(goal).await);
-            true
-        }));
-        let (goal_id, response) = match sent {
-            Some(Ok(r)) if answered => r,
-            Some(Err(e)) => return Err(fail("controller", format!("sending the goal to {name} failed: {e:?}"))),
-            _ => return Err(fail("controller", format!("{name} did not answer the goal within {:.1} s", answer.as_secs_f64()))),
+        // The goal id is known before the answer: a goal answered too late is cancelled rather
+        // than left to move the arm after the bridge reported a failure.
+        let (request, goal_id) = client.send_goal(goal).map_err(|e| fail("controller", format!("sending the goal to {name} failed: {e:?}")))?;
+        let answer_by = Instant::now() + answer;
+        let response = loop {
+            match client.receive_goal_response(request) {
+                Ok(Some(r)) => break r,
+                Ok(None) if Instant::now() < answer_by && !shutdown.load(Ordering::SeqCst) => std::thread::sleep(StdDuration::from_millis(5)),
+                Ok(None) => {
+                    let _ = client.cancel_goal(goal_id);
+                    return Err(fail("controller", format!("{name} did not answer the goal within {:.1} s (goal cancelled)", answer.as_secs_f64())));
+                }
+                Err(e) => {
+                    let _ = client.cancel_goal(goal_id);
+                    return Err(fail("controller", format!("reading {name}'s answer failed: {e:?}")));
+                }
+            }
         };
         if !response.accepted {
             return Err(fail("controller", format!("{name} rejected the goal")));
