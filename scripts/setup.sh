@@ -21,7 +21,6 @@ VENV="$ROOT/.venv"
 STAMPS="$VENV/.pdfactor-stamps"
 REQS="$ROOT/scripts/requirements.txt"
 MSG_BUILD="$ROOT/build/pdfactor_msgs"
-CONTROL_MSGS_SRC="$ROOT/interfaces/control_msgs"
 CONTROL_MSGS_BUILD="$ROOT/build/control_msgs"
 
 # Headless MuJoCo rendering (EGL/llvmpipe or OSMesa) + a C/C++ toolchain for the msg build.
@@ -160,28 +159,26 @@ build_interfaces() {
     run_logged "$build.install.log" "$cmake" --install "$build"
 }
 
-step_msgs() {
-    local key
-    key="$(hash_files $(cd "$ROOT" && find msg -type f | sort))-$(cat "$STAMPS/pip" 2>/dev/null)"
-    if stamp_ok msgs "$key" && msgs_import_ok; then
-        say "pdfactor_msgs: up to date"
-    else
-        say "pdfactor_msgs: building msg/ into .venv (~15 s)"
-        build_interfaces "$ROOT/msg" "$MSG_BUILD"
-        msgs_import_ok || die "pdfactor_msgs built but 'from pdfactor_msgs.msg import KeyframeAction' fails"
-        stamp_write msgs "$key"
+# interface_step STAMP NAME DIR BUILD IMPORT_OK: build the rosidl package in DIR (relative to the
+# repository) into .venv unless its files and the pip install are unchanged since the last build
+# and IMPORT_OK (a function) passes.
+interface_step() {
+    local stamp="$1" name="$2" dir="$3" build="$4" import_ok="$5" key
+    key="$(hash_files $(cd "$ROOT" && find "$dir" -type f | sort))-$(cat "$STAMPS/pip" 2>/dev/null)"
+    if stamp_ok "$stamp" "$key" && "$import_ok"; then
+        say "$name: up to date"
+        return
     fi
+    say "$name: building $dir/ into .venv (~15-20 s)"
+    build_interfaces "$ROOT/$dir" "$build"
+    "$import_ok" || die "$name built but its Python import ($import_ok) fails"
+    stamp_write "$stamp" "$key"
+}
 
+step_msgs() {
+    interface_step msgs pdfactor_msgs msg "$MSG_BUILD" msgs_import_ok
     # control_msgs the same way (it needs only the ROS wheels, not pdfactor_msgs).
-    key="$(hash_files $(cd "$ROOT" && find interfaces/control_msgs -type f | sort))-$(cat "$STAMPS/pip" 2>/dev/null)"
-    if stamp_ok control_msgs "$key" && control_msgs_import_ok; then
-        say "control_msgs: up to date"
-    else
-        say "control_msgs: building interfaces/control_msgs into .venv (~20 s)"
-        build_interfaces "$CONTROL_MSGS_SRC" "$CONTROL_MSGS_BUILD"
-        control_msgs_import_ok || die "control_msgs built but 'from control_msgs.action import FollowJointTrajectory' fails"
-        stamp_write control_msgs "$key"
-    fi
+    interface_step control_msgs control_msgs interfaces/control_msgs "$CONTROL_MSGS_BUILD" control_msgs_import_ok
 }
 
 step_check() {
