@@ -50,23 +50,31 @@ CKPT = "checkpoint.pt"
 
 
 @torch.no_grad()
+def sample_best(model: PDFactor, ds: KeyframeDataset, b, candidates: int, steps: int, gen: torch.Generator):
+    """The node's choice for each observation of batch ``b``: DDIM ``steps`` steps, the densest of
+    ``candidates`` within 3 cm. Returns the encoder output, the chosen normalised actions
+    ``[B, 9]`` and their translations in metres ``[B, 3]``."""
+    scale = torch.from_numpy((ds.scene_max - ds.scene_min) * 0.5).to(b.action.device)
+    lo = torch.from_numpy(ds.scene_min).to(b.action.device)
+    enc = model.encode(b.cloud, b.lang, b.proprio, lang_len=b.lang_len)
+    x = ddim_sample(model, enc.field, candidates, steps, generator=gen)
+    pos = lo + (x[..., :3] + 1.0) * scale  # metres
+    best = density(pos, 0.03).argmax(dim=1)
+    pick = x[torch.arange(x.shape[0]), best]
+    return enc, pick, lo + (pick[:, :3] + 1.0) * scale
+
+
+@torch.no_grad()
 def score_keyframes(model: PDFactor, ds: KeyframeDataset, candidates: int, steps: int, device,
                     seed: int = 12345) -> dict[str, torch.Tensor]:
-    """Every sample of ``ds`` drawn as the node draws it (DDIM ``steps`` steps, the densest of
-    ``candidates`` within 3 cm) and scored against its target, in dataset order: ``trans_cm``,
-    ``rot_deg``, ``open_ok``, ``collision_ok`` (1.0 where the head's side is right)."""
+    """Every sample of ``ds`` drawn as the node draws it (:func:`sample_best`) and scored against
+    its target, in dataset order: ``trans_cm``, ``rot_deg``, ``open_ok``, ``collision_ok`` (1.0
+    where the head's side is right)."""
     gen = torch.Generator().manual_seed(seed)
-    scale = torch.from_numpy((ds.scene_max - ds.scene_min) * 0.5).to(device)
-    lo = torch.from_numpy(ds.scene_min).to(device)
     te, re, oa, ca = [], [], [], []
     for start in range(0, len(ds), 16):
         b = collate(ds, ds.samples[start:start + 16]).to(device)
-        enc = model.encode(b.cloud, b.lang, b.proprio, lang_len=b.lang_len)
-        x = ddim_sample(model, enc.field, candidates, steps, generator=gen)
-        pos = lo + (x[..., :3] + 1.0) * scale  # metres
-        best = density(pos, 0.03).argmax(dim=1)
-        pick = x[torch.arange(x.shape[0]), best]
-        p_m = lo + (pick[:, :3] + 1.0) * scale
+        enc, pick, p_m = sample_best(model, ds, b, candidates, steps, gen)
         te.append((p_m - b.target_position).norm(dim=-1) * 100.0)
         re.append(rotation_error_deg(rot6d_to_matrix(pick[:, 3:]), rot6d_to_matrix(b.action[:, 3:])))
         z = model.sample_field(enc.field, pick[:, None, :3])[:, 0]
@@ -315,7 +323,8 @@ class Trainer:
                 v = self.validate()
                 if vw is None:
                     vw = csv.DictWriter(vfile, fieldnames=["step", *v.keys()])
-                    if not a.resume:
+                    # A run resumed before its first evaluation has an empty val.csv: header it.
+                    if vfile.tell() == 0:
                         vw.writeheader()
                 vw.writerow({"step": self.step, **v})
                 vfile.flush()

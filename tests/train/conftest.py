@@ -80,3 +80,24 @@ def forward_cmd(example_bin: Path) -> list[str]:
         if r.returncode == 0 and "--weights" in r.stdout:
             return [str(main)]
     return [str(example_bin)]
+
+
+PY = sys.executable
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory) -> Path:
+    """Two recorded sim demonstrations each of pick_place_bowl and press_button, extracted by the
+    release `pdfactor extract` (4 samples per shard, so that several shards are read)."""
+    binary = REPO / "target" / "release" / "pdfactor"
+    if not binary.exists():
+        _unavailable(f"{binary} not built")
+    root = tmp_path_factory.mktemp("ds")
+    for task in ("pick_place_bowl", "press_button"):
+        subprocess.run([PY, str(REPO / "scripts" / "record_demos.py"), "--task", task, "--episodes", "2",
+                        "--seed", "7", "--out", str(root / "bags")], check=True, capture_output=True)
+    r = subprocess.run([str(binary), "extract", "--bags", str(root / "bags"), "--params",
+                        str(REPO / "config" / "sim.yaml"), "--out", str(root / "ds"), "--samples-per-shard", "4"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return root / "ds"

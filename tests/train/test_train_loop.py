@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, _unavailable
+from conftest import REPO
 from pdfactor_train.config import DiffusionConfig, ModelConfig
 from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
 from pdfactor_train.export import load_safetensors
@@ -35,22 +35,6 @@ def small_config() -> ModelConfig:
     )
     c.validate()
     return c
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    binary = REPO / "target" / "release" / "pdfactor"
-    if not binary.exists():
-        _unavailable(f"{binary} not built")
-    root = tmp_path_factory.mktemp("ds")
-    for task in ("pick_place_bowl", "press_button"):
-        subprocess.run([PY, str(REPO / "scripts" / "record_demos.py"), "--task", task, "--episodes", "2",
-                        "--seed", "7", "--out", str(root / "bags")], check=True, capture_output=True)
-    r = subprocess.run([str(binary), "extract", "--bags", str(root / "bags"), "--params",
-                        str(REPO / "config" / "sim.yaml"), "--out", str(root / "ds"), "--samples-per-shard", "4"],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return root / "ds"
 
 
 def test_dataset_matches_manifest(dataset):
@@ -188,6 +172,20 @@ def test_train_resume_export(dataset, tmp_path):
     other.write_text(ModelConfig.micro().to_json())
     with pytest.raises(ValueError, match="--init"):
         _run(dataset, tmp_path / "init2", other, "--init", str(tmp_path / "whole.safetensors"))
+
+
+def test_resume_before_the_first_evaluation_keeps_val_csv_readable(dataset, tmp_path):
+    """Stopped before any evaluation, a run has an empty val.csv; the resumed run writes its
+    header (it used to append headerless rows, which broke loss.png and every reader)."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    out = tmp_path / "run"
+    _run(dataset, out, cfg, "--stop-after", "2")  # first evaluation at step 3
+    assert (out / "val.csv").read_text() == ""
+    _run(dataset, out, cfg, "--resume")
+    with open(out / "val.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows] == ["3", "6"] and all(float(r["trans_cm_mean"]) >= 0 for r in rows)
 
 
 def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
