@@ -72,7 +72,7 @@ def main(argv=None) -> None:
     if a.swap_check:
         from .colors import Palette, policy_predictor, swap_check
         swap = swap_check(policy_predictor(model, ds, a.candidates, a.steps), ds, Palette.load(a.swap_check))
-        print(f"\ncolour swap on keyframe 0 (named object's colour moved to another object, cloud only):")
+        print("\ncolour swap on keyframe 0 (named object's colour moved to another object, cloud only):")
         print(f"{'task':16s} {'n':>4s} {'follows':>8s} {'stays':>6s}")
         for r in swap:
             print(f"{r['task']:16s} {r['samples']:4d} {100 * r['follows']:7.0f}% {100 * r['stays']:5.0f}%")

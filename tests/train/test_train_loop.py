@@ -8,21 +8,19 @@ import csv
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import REPO
+from conftest import PY, REPO
 from pdfactor_train.config import DiffusionConfig, ModelConfig
 from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
 from pdfactor_train.export import load_safetensors
 from pdfactor_train.sample import density, linspace_timesteps, rot6d_to_matrix, rotation_error_deg
 from pdfactor_train.train import lr_factor, main as train_main
 
-PY = sys.executable
 
 
 def small_config() -> ModelConfig:
