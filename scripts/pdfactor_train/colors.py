@@ -26,6 +26,7 @@ from typing import Optional
 import numpy as np
 
 from .data import KeyframeDataset, Sample
+from .breakdown import task_of
 
 
 @dataclass
@@ -57,6 +58,11 @@ class Palette:
     @property
     def names(self) -> list[str]:
         return list(self.hues)
+
+    @property
+    def centres(self) -> np.ndarray:
+        """Hues in :attr:`names` order (float32)."""
+        return np.asarray([self.hues[n] for n in self.names], dtype=np.float32)
 
     def word_pattern(self) -> re.Pattern:
         alt = "|".join(re.escape(n) for n in sorted(self.hues, key=len, reverse=True))
@@ -96,22 +102,21 @@ def hsv_to_rgb(h: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
 def classify(rgb: np.ndarray, palette: Palette) -> np.ndarray:
     """Palette index of every point, -1 for points of no palette colour."""
     h, s, _ = rgb_to_hsv(rgb)
-    centres = np.asarray([palette.hues[n] for n in palette.names], dtype=np.float32)
-    dist = hue_distance(h[:, None], centres[None, :])
+    dist = hue_distance(h[:, None], palette.centres[None, :])
     best = dist.argmin(axis=1)
     ok = (s >= palette.min_saturation) & (dist[np.arange(len(h)), best] <= palette.hue_tolerance)
     return np.where(ok, best, -1)
 
 
-def recolor(rgb: np.ndarray, palette: Palette, perm: np.ndarray) -> np.ndarray:
+def recolor(rgb: np.ndarray, palette: Palette, perm: np.ndarray, labels: Optional[np.ndarray] = None) -> np.ndarray:
     """Points of palette colour ``i`` take colour ``perm[i]`` (hue shifted, saturation and value
-    kept); other points unchanged."""
-    lab = classify(rgb, palette)
+    kept); other points unchanged. ``labels``: :func:`classify` of ``rgb``, if already known."""
+    lab = classify(rgb, palette) if labels is None else labels
     idx = np.nonzero(lab >= 0)[0]
     if len(idx) == 0:
         return rgb
     h, s, v = rgb_to_hsv(rgb[idx])
-    centres = np.asarray([palette.hues[n] for n in palette.names], dtype=np.float32)
+    centres = palette.centres
     out = rgb.copy()
     out[idx] = hsv_to_rgb(h + centres[perm[lab[idx]]] - centres[lab[idx]], s, v)
     return out
@@ -125,11 +130,13 @@ def instruction_of(ds: KeyframeDataset, s: Sample) -> str:
 # The check (pdfactor_train.breakdown --swap-check)
 
 
-def colour_blob(s: Sample, palette: Palette, i: int, min_z: float = 0.003,
-                max_spread_m: float = 0.05) -> Optional[np.ndarray]:
+def colour_blob(s: Sample, palette: Palette, i: int, min_z: float = 0.003, max_spread_m: float = 0.05,
+                labels: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
     """Centroid (metres) of the points of palette colour ``i`` above the table, when they form
-    one object (all within ``max_spread_m`` of it in x/y); None otherwise."""
-    m = (classify(s.rgb, palette) == i) & (s.xyz[:, 2] > min_z)
+    one object (all within ``max_spread_m`` of it in x/y); None otherwise. ``labels``:
+    :func:`classify` of ``s.rgb``, if already known."""
+    lab = classify(s.rgb, palette) if labels is None else labels
+    m = (lab == i) & (s.xyz[:, 2] > min_z)
     if m.sum() < 5:
         return None
     c = s.xyz[m].mean(axis=0)
@@ -174,10 +181,11 @@ def swap_check(predict, ds: KeyframeDataset, palette: Palette, keyframe: int = 0
         if not words:
             continue
         c = index[words[0]]
-        old = colour_blob(s, palette, c)
+        lab = classify(s.rgb, palette)  # once per cloud: every blob and the recolouring use it
+        old = colour_blob(s, palette, c, labels=lab)
         if old is None:
             continue
-        others = [(j, colour_blob(s, palette, j)) for j in range(len(palette.names))
+        others = [(j, colour_blob(s, palette, j, labels=lab)) for j in range(len(palette.names))
                   if palette.names[j] not in words]
         others = [(j, p) for j, p in others if p is not None and np.linalg.norm(p[:2] - old[:2]) >= 0.08]
         if not others:
@@ -185,9 +193,9 @@ def swap_check(predict, ds: KeyframeDataset, palette: Palette, keyframe: int = 0
         o, new = others[int(rng.integers(len(others)))]
         perm = np.arange(len(palette.names))
         perm[c], perm[o] = o, c
-        swapped = replace(s, rgb=recolor(s.rgb, palette, perm))
+        swapped = replace(s, rgb=recolor(s.rgb, palette, perm, labels=lab))
         p = predict(swapped)
-        task = ds.episode_names[s.episode].rsplit("_", 1)[0]
+        task = task_of(ds.episode_names[s.episode])
         by_task.setdefault(task, []).append((bool(np.linalg.norm(p[:2] - new[:2]) < radius_m),
                                              bool(np.linalg.norm(p[:2] - old[:2]) < radius_m)))
     return [{"task": t, "samples": len(v), "follows": float(np.mean([a for a, _ in v])),

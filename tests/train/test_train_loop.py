@@ -22,7 +22,6 @@ from pdfactor_train.sample import density, linspace_timesteps, rot6d_to_matrix, 
 from pdfactor_train.train import lr_factor, main as train_main
 
 
-
 def small_config() -> ModelConfig:
     """Small enough for seconds per run; lang_dim 384 as the real text encoder's features."""
     c = ModelConfig(
