@@ -18,7 +18,12 @@ plus, for checking keyframe extraction,
 Every message's bag timestamp equals its header stamp (sim time mapped to ROS time; /instruction:
 the episode start). After each keyframe the expert holds still until a cloud at rest has been
 captured, and at the end for ``--tail`` seconds. ``OUT/index.json`` lists the episodes (task, seed,
-instruction, success, message counts, bag path). Failed episodes are kept only with --keep-failed.
+variant, instruction, success, message counts, bag path). Failed episodes are kept only with
+--keep-failed.
+
+``--variants N`` records each seed's scene N times, instructing a different object each time
+(``Task.variant``: same layout, colours and noise; only the named object changes). Variant 0 is
+the seed's own episode, ``OUT/<task>_<seed>``; variant v > 0 is ``OUT/<task>_<seed>v<v>``.
 """
 from __future__ import annotations
 
@@ -122,14 +127,23 @@ class BagEpisodeWriter:
         self.writer.close()
 
 
+def episode_name(task: str, seed: int, variant: int = 0) -> str:
+    """The bag's directory name; what follows the last ``_`` is the scene (the seed) and, for
+    variant v > 0, ``v<v>``."""
+    return f"{task}_{seed}" if variant == 0 else f"{task}_{seed}v{variant}"
+
+
 def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, camera_rate=5.0,
-                   js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False):
-    """Simulate one expert episode and write it as a bag. Returns the index entry."""
+                   js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False,
+                   variant: int = 0):
+    """Simulate one expert episode (the scene of ``seed``, instructing its ``variant``-th target)
+    and write it as a bag. Returns the index entry."""
     noise = noise or C.DepthNoise()
     rng = np.random.default_rng(seed + 7)
+    world.task.variant = variant
     world.reset(seed=seed)
     ep = world.episode
-    name = f"{world.task.name}_{seed}"
+    name = episode_name(world.task.name, seed, variant)
     bag_path = out_dir / name
     if bag_path.exists():
         import shutil
@@ -179,7 +193,7 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
         world.step(nsteps=2)
         sample(world)
     bw.close()
-    entry = {"task": world.task.name, "seed": seed, "episode_id": episode_id, "instruction": ep["instruction"],
+    entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id, "instruction": ep["instruction"],
              "success": res.success, "keyframes": res.keyframes, "sim_time_s": round(world.time - t0, 3),
              "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
     if not res.success and not keep_failed:
@@ -204,7 +218,12 @@ def main(argv=None):
     ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
     ap.add_argument("--compress", action="store_true", help="zstd-compressed MCAP chunks")
     ap.add_argument("--keep-failed", action="store_true")
+    ap.add_argument("--variants", type=int, default=1,
+                    help="record each scene this many times, each instructing a different object (1..n_variants of the task)")
     a = ap.parse_args(argv)
+    n_variants = TASKS[a.task].n_variants
+    if not 1 <= a.variants <= n_variants:
+        ap.error(f"--variants {a.variants}: task {a.task} offers 1..{n_variants} (objects an instruction can name)")
 
     from sim.cell import camera_specs
 
@@ -216,18 +235,19 @@ def main(argv=None):
     index = json.loads(index_path.read_text()) if index_path.exists() else {"episodes": []}
     epoch = time.time_ns()
     t_wall = time.perf_counter()
-    for i in range(a.episodes):
-        seed = a.seed + i
-        e = record_episode(world, out, seed, i, ts, epoch, a.camera_rate, a.js_rate, C.DepthNoise(enabled=a.noise),
-                           compress=a.compress, keep_failed=a.keep_failed)
+    runs = [(a.seed + i, v) for i in range(a.episodes) for v in range(a.variants)]
+    for episode_id, (seed, v) in enumerate(runs):
+        e = record_episode(world, out, seed, episode_id, ts, epoch, a.camera_rate, a.js_rate,
+                           C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed, variant=v)
         epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
-        index["episodes"] = [x for x in index["episodes"] if not (x["task"] == e["task"] and x["seed"] == e["seed"])]
+        index["episodes"] = [x for x in index["episodes"]
+                             if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]
         index["episodes"].append(e)
-        print(f"{a.task} seed {seed}: {'OK' if e['success'] else 'FAILED'} kf {e['keyframes']} "
-              f"{e['sim_time_s']:.1f}s sim  counts {e['counts']}  '{e['instruction']}'")
+        print(f"{a.task} seed {seed}{f' variant {v}' if v else ''}: {'OK' if e['success'] else 'FAILED'} "
+              f"kf {e['keyframes']} {e['sim_time_s']:.1f}s sim  counts {e['counts']}  '{e['instruction']}'")
     index_path.write_text(json.dumps(index, indent=1))
-    ok = sum(1 for x in index["episodes"][-a.episodes:] if x["success"])
-    print(f"{ok}/{a.episodes} successful, {time.perf_counter() - t_wall:.1f}s wall, index: {index_path}")
+    ok = sum(1 for x in index["episodes"][-len(runs):] if x["success"])
+    print(f"{ok}/{len(runs)} successful, {time.perf_counter() - t_wall:.1f}s wall, index: {index_path}")
     return 0
 
 

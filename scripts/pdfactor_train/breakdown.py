@@ -23,14 +23,13 @@ from collections import defaultdict
 
 import torch
 
-from .data import KeyframeDataset
+from .data import KeyframeDataset, task_and_scene
 from .export import load_safetensors
 from .train import score_keyframes
 
 
 def task_of(episode_name: str) -> str:
-    head, _, tail = episode_name.rpartition("_")
-    return head if tail.isdigit() else episode_name
+    return task_and_scene(episode_name)[0]
 
 
 def breakdown(model, ds: KeyframeDataset, candidates: int, steps: int, device="cpu") -> list[dict]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -207,19 +208,34 @@ def collate(ds: KeyframeDataset, samples: list[Sample]) -> Batch:
     )
 
 
+_EPISODE_NAME = re.compile(r"^(?P<task>.+)_(?P<seed>\d+)(?:v(?P<variant>\d+))?$")
+
+
+def task_and_scene(episode_name: str) -> tuple[str, str]:
+    """(task, scene) of a bag name written by scripts/record_demos.py: ``<task>_<seed>`` or
+    ``<task>_<seed>v<variant>`` (the same scene instructing another object) → (task,
+    ``<task>_<seed>``). Any other name is its own task and scene."""
+    m = _EPISODE_NAME.match(episode_name)
+    if m is None:
+        return episode_name, episode_name
+    return m["task"], f"{m['task']}_{m['seed']}"
+
+
 def split_episodes(names: list[str], val_fraction: float, seed: int) -> tuple[set[str], set[str]]:
-    """Whole episodes to (train, validation), stratified by task (the name before ``_<seed>``)."""
-    by_task: dict[str, list[str]] = {}
+    """Whole scenes to (train, validation), stratified by task: the variants of one scene (see
+    :func:`task_and_scene`) go to the same side, or validation would hold a layout seen in training."""
+    by_task: dict[str, dict[str, list[str]]] = {}
     for n in sorted(names):
-        by_task.setdefault(n.rsplit("_", 1)[0], []).append(n)
+        task, scene = task_and_scene(n)
+        by_task.setdefault(task, {}).setdefault(scene, []).append(n)
     rng = np.random.default_rng(seed)
     train, val = set(), set()
-    for eps in by_task.values():
-        eps = list(eps)
-        rng.shuffle(eps)
-        k = int(round(val_fraction * len(eps)))
-        if val_fraction > 0 and len(eps) > 1:
+    for scenes in by_task.values():
+        keys = sorted(scenes)
+        rng.shuffle(keys)
+        k = int(round(val_fraction * len(keys)))
+        if val_fraction > 0 and len(keys) > 1:
             k = max(1, k)
-        val.update(eps[:k])
-        train.update(eps[k:])
+        for i, key in enumerate(keys):
+            (val if i < k else train).update(scenes[key])
     return train, val

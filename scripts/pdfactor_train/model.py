@@ -395,8 +395,10 @@ class PDFactor(nn.Module):
         x, y, z = points.unbind(-1)
 
         def s(plane: Tensor, row: Tensor, col: Tensor) -> Tensor:
-            grid = torch.stack([col, row], dim=-1)[:, None].to(plane.dtype)  # [B, 1, M, 2]
-            out = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=False)
+            # At least fp32 even under bf16 autocast: a bf16 coordinate is ~4 mm coarse in the scene.
+            dt = torch.promote_types(plane.dtype, torch.float32)
+            grid = torch.stack([col, row], dim=-1)[:, None].to(dt)  # [B, 1, M, 2]
+            out = F.grid_sample(plane.to(dt), grid, mode="bilinear", padding_mode="border", align_corners=False)
             return out[:, :, 0].transpose(1, 2)
 
         return s(field[0], x, y) + s(field[1], z, x) + s(field[2], y, z)

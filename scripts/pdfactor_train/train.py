@@ -128,6 +128,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--export", help="write the final weights here (safetensors, Rust layout)")
     ap.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = all cores)")
+    ap.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                    help="bf16: the training forward under bfloat16 autocast (weights, optimiser, validation "
+                         "and export stay fp32); faster on CPUs with AMX/AVX-512-BF16 and on CUDA")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -221,8 +224,9 @@ class Trainer:
         state = torch.load(path, map_location=self.device, weights_only=False)
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
-        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init"):
-            if state["args"].get(key) != getattr(self.args, key):
+        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
+                    "precision"):
+            if state["args"].get(key, "fp32" if key == "precision" else None) != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {state['args'].get(key)!r} in the "
                                  f"checkpointed run, now {getattr(self.args, key)!r}")
         self.model.load_state_dict(state["model"])
@@ -244,7 +248,8 @@ class Trainer:
         self.net.train()
         b = self.next_batch()
         targets = Targets(b.action, b.open, b.collision)
-        out = self._loss(b, targets)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.args.precision == "bf16"):
+            out = self._loss(b, targets)
         self.opt.zero_grad(set_to_none=True)
         out.total.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.args.grad_clip)

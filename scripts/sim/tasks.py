@@ -242,6 +242,15 @@ class Task:
     name = ""
     templates: tuple = ()
     max_keyframes = 10
+    #: How many different instructed targets one scene offers (see ``variant``); 1 where the
+    #: instruction does not pick an object.
+    n_variants = 1
+    #: Which of them ``reset`` instructs: 0 is the seed's own draw, v > 0 shifts the drawn target
+    #: index by v (mod the object count) after every random draw is made, so that the layout,
+    #: colours, template and sensor noise of a seed stay the same and only the named object
+    #: changes. Demonstrations recorded this way take away the shortcut "this arrangement → that
+    #: object" (see models/README.md).
+    variant = 0
 
     def build(self, world, spec):
         raise NotImplementedError
@@ -286,6 +295,7 @@ class PickPlaceBowl(Task):
         "move the {c} cube to the bowl",
     )
     n_blocks = 3
+    n_variants = 3
     max_keyframes = 8
 
     def build(self, world, spec):
@@ -301,7 +311,7 @@ class PickPlaceBowl(Task):
         for b, c, p in zip(self.blocks, colors, pts[1:]):
             set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
             set_rgba(world, b + "_geom", jitter_color(rng, c))
-        k = int(rng.integers(self.n_blocks))
+        k = (int(rng.integers(self.n_blocks)) + self.variant) % self.n_blocks
         self.target = self.blocks[k]
         return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target, "colors": dict(zip(self.blocks, colors))}
 
@@ -332,6 +342,7 @@ class Stack(Task):
         "stack {a} on {b}",
     )
     n_blocks = 3
+    n_variants = 3  # the drawn (top, bottom) pair rotated through the three blocks
     max_keyframes = 8
 
     def build(self, world, spec):
@@ -345,7 +356,7 @@ class Stack(Task):
         for b, c, p in zip(self.blocks, colors, pts):
             set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
             set_rgba(world, b + "_geom", jitter_color(rng, c))
-        i, j = rng.choice(self.n_blocks, 2, replace=False)
+        i, j = ((int(x) + self.variant) % self.n_blocks for x in rng.choice(self.n_blocks, 2, replace=False))
         self.top, self.bottom = self.blocks[i], self.blocks[j]
         return {
             "task": self.name,
@@ -384,6 +395,7 @@ class PressButton(Task):
         "hit the {c} button",
     )
     n_buttons = 3
+    n_variants = 3
     max_keyframes = 6
 
     def build(self, world, spec):
@@ -397,7 +409,7 @@ class PressButton(Task):
         for b, c, p in zip(self.buttons, colors, pts):
             set_static_pose(world, b, p, 0.0)
             set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
-        k = int(rng.integers(self.n_buttons))
+        k = (int(rng.integers(self.n_buttons)) + self.variant) % self.n_buttons
         self.target = self.buttons[k]
         self.pressed = {b: False for b in self.buttons}
         self._jadr = {b: world.model.jnt_qposadr[world.model.joint(b + "_press").id] for b in self.buttons}

@@ -38,3 +38,20 @@ def test_failure_is_detected():
         w.reset(seed=3)
         w.step(1.0)
         assert not w.task.success(w), name
+
+
+@pytest.mark.parametrize("task", [n for n, t in sorted(TASKS.items()) if t.n_variants > 1])
+def test_variants_keep_the_scene_and_name_another_object(task):
+    """Task.variant: one seed's layout, colours and template; every variant instructs a
+    different object, and the expert solves each one."""
+    w = World(make_task(task))
+    scenes, instructions, targets = [], set(), set()
+    for v in range(w.task.n_variants):
+        w.task.variant = v
+        ep = w.reset(seed=11)
+        scenes.append({b: tuple(w.body_pose(b)[0].round(6)) for b in ep["colors"]})
+        instructions.add(ep["instruction"])
+        targets.add(tuple(ep[k] for k in ("target", "top", "bottom") if k in ep))
+        assert run_episode(w, seed=11, reset=False).success, (task, v)
+    assert all(s == scenes[0] for s in scenes[1:])
+    assert len(instructions) == len(targets) == w.task.n_variants

@@ -88,3 +88,17 @@ def test_recorded_bag_topics_counts_stamps_and_keyframes(tmp_path, task, compres
         while start - 1 in rest:
             start -= 1
         assert np.any((cloud_t >= js_t[start]) & (cloud_t <= js_t[before])), k
+
+
+def test_variants_record_one_scene_per_named_object(tmp_path):
+    assert R.main(["--task", "press_button", "--episodes", "1", "--seed", "5", "--variants", "2", "--out", str(tmp_path)]) == 0
+    eps = json.loads((tmp_path / "index.json").read_text())["episodes"]
+    assert [(e["bag"], e["variant"], e["episode_id"]) for e in eps] == [("press_button_5", 0, 0), ("press_button_5v1", 1, 1)]
+    assert all(e["success"] for e in eps) and eps[0]["instruction"] != eps[1]["instruction"]
+    first = {}
+    for e in eps:
+        _, msgs = read_bag(tmp_path / e["bag"])
+        first[e["bag"]] = msgs["/points"][0][1].data.tobytes()
+    assert first["press_button_5"] == first["press_button_5v1"]  # the same scene, the same first cloud
+    with pytest.raises(SystemExit):
+        R.main(["--task", "open_drawer", "--episodes", "1", "--variants", "2", "--out", str(tmp_path)])

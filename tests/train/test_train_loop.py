@@ -185,6 +185,28 @@ def test_resume_before_the_first_evaluation_keeps_val_csv_readable(dataset, tmp_
     assert [r["step"] for r in rows] == ["3", "6"] and all(float(r["trans_cm_mean"]) >= 0 for r in rows)
 
 
+def test_bf16_autocast_trains_the_same_model_in_fp32_weights(dataset, tmp_path):
+    """--precision bf16 runs the training forward under bfloat16 autocast: the same batches and
+    noise give losses within bf16 rounding of the fp32 run's, the weights move and are exported
+    as fp32, and a checkpoint does not resume under the other precision."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    _run(dataset, tmp_path / "fp32", cfg, "--stop-after", "3")
+    _run(dataset, tmp_path / "bf16", cfg, "--stop-after", "3", "--precision", "bf16")
+    _run(dataset, tmp_path / "bf16", cfg, "--resume", "--precision", "bf16", "--export", str(tmp_path / "bf16.safetensors"))
+    a, b = _losses(tmp_path / "fp32"), _losses(tmp_path / "bf16")
+    assert len(b) == 6 and all(math.isfinite(float(r[1])) for r in b)
+    # step 1 is before any update: the same loss up to bf16's ~3 significant digits, but not bit-equal
+    assert float(b[0][1]) == pytest.approx(float(a[0][1]), rel=0.03) and b[0][1] != a[0][1]
+    m = load_safetensors(tmp_path / "bf16.safetensors")
+    assert all(t.dtype == torch.float32 for t in m.state_dict().values())
+    init = type(m)(small_config())
+    init.reset_parameters(generator=torch.Generator().manual_seed(0))
+    assert not torch.equal(init.state_dict()["lang_proj.weight"], m.state_dict()["lang_proj.weight"])
+    with pytest.raises(ValueError, match="--precision"):
+        _run(dataset, tmp_path / "fp32", cfg, "--resume", "--precision", "bf16")
+
+
 def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
     cfg = tmp_path / "model.json"
     cfg.write_text(small_config().to_json())
@@ -237,3 +259,17 @@ def test_breakdown_groups_every_sample_by_task_and_keyframe(dataset, tmp_path):
     assert math.isclose(weighted, overall.mean().item(), rel_tol=1e-5)
     for r in rows:
         assert 0.0 <= r["within_2cm"] <= 1.0 and r["trans_cm_median"] >= 0.0
+
+
+def test_variants_of_a_scene_stay_on_one_side_of_the_split():
+    from pdfactor_train.data import task_and_scene
+
+    assert task_and_scene("pick_place_bowl_1000") == ("pick_place_bowl", "pick_place_bowl_1000")
+    assert task_and_scene("pick_place_bowl_1000v2") == ("pick_place_bowl", "pick_place_bowl_1000")
+    assert task_and_scene("my_bag") == ("my_bag", "my_bag")
+    names = [f"{t}_{s}{v}" for t in ("press_button", "stack_blocks") for s in range(10) for v in ("", "v1", "v2")]
+    train, val = split_episodes(names, 0.2, seed=3)
+    assert train | val == set(names) and not train & val
+    scenes_val = {task_and_scene(n)[1] for n in val}
+    assert len(scenes_val) == 4  # 2 of 10 scenes per task
+    assert all(task_and_scene(n)[1] not in scenes_val for n in train)
