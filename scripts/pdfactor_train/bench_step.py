@@ -5,8 +5,8 @@
 Times the whole optimisation step the trainer runs (augmented batch collated beforehand, encoder
 once, ``--k`` noise levels, BCE heads, backward, AdamW) for each precision in turn, several
 rounds interleaved so that a noisy machine hurts both alike, and prints the medians and their
-ratio. Use it to choose ``train --precision`` on a machine: bf16 pays where the CPU has
-AMX / AVX-512-BF16 (or on CUDA) and can be slower elsewhere.
+ratio. It runs on the CPU; use it to choose ``train --precision`` for a CPU run: bf16 pays where
+the CPU has AMX / AVX-512-BF16 and can be slower elsewhere.
 """
 
 from __future__ import annotations
