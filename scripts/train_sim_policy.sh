@@ -27,7 +27,7 @@ PY=.venv/bin/python
 if [[ $RECIPE == press_button ]]; then
     # One task; each of the 20 training scenes recorded once per button (--variants 3) so that
     # only the colour word tells the targets apart; 20 held-out scenes. bf16 autocast (AMX CPUs:
-    # 0.34 instead of 0.45 s/step); 43.5 min on the 2-core machine. See models/README.md.
+    # 0.37 instead of 0.49 s/step, pdfactor_train.bench_step); 43.5 min on the 2-core machine. See models/README.md.
     PB="$WORK/press_button"
     mkdir -p "$PB"
     [[ -d $PB/demos_train/press_button_1019v2 ]] || $PY scripts/record_demos.py --task press_button --episodes 20 --seed 1000 --variants 3 --out "$PB/demos_train" --compress

@@ -2,27 +2,23 @@
 
     PYTHONPATH=scripts .venv/bin/python -m pdfactor_train.bench_step --data DATASET [--preset micro]
 
-Times the whole optimisation step the trainer runs (augmented batch collated beforehand, encoder
-once, ``--k`` noise levels, BCE heads, backward, AdamW) for each precision in turn, several
-rounds interleaved so that a noisy machine hurts both alike, and prints the medians and their
-ratio. It runs on the CPU; use it to choose ``train --precision`` for a CPU run: bf16 pays where
-the CPU has AMX / AVX-512-BF16 and can be slower elsewhere.
+Times :meth:`pdfactor_train.train.Trainer.train_step` itself (batch drawn and augmented, encoder
+once, ``--k`` noise levels, BCE heads, backward, clipping, AdamW, schedule) for a trainer per
+precision, several rounds interleaved so that a noisy machine hurts both alike, and prints the
+medians and their ratio. Nothing is written. It runs on the CPU; use it to choose
+``train --precision`` for a CPU run: bf16 pays where the CPU has AMX / AVX-512-BF16 and can be
+slower elsewhere.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import time
 
 import numpy as np
 import torch
 
-from .config import ModelConfig
-from .data import Augment, KeyframeDataset, augment_sample, collate
-from .loss import Targets, batch_loss
-from .model import PDFactor
-from .schedule import alphas_cumprod
+from .train import Trainer, parse_args
 
 
 def main(argv=None) -> int:
@@ -35,39 +31,24 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = all cores)")
     a = ap.parse_args(argv)
-    if a.threads > 0:
-        torch.set_num_threads(a.threads)
-    ds = KeyframeDataset(a.data)
-    cfg = ModelConfig.by_name(a.preset)
-    torch.manual_seed(0)
-    model = PDFactor(cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-5)
-    ab = alphas_cumprod(cfg.diffusion)
-    rng = np.random.default_rng(0)
-    aug = Augment(0.125, 45.0, 0.04)
-    batches = [collate(ds, [augment_sample(ds, ds.samples[i], aug, rng) for i in rng.integers(0, len(ds), a.batch)])
-               for _ in range(a.steps)]
-
-    def step(b, precision: str) -> None:
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
-        with ctx:
-            out = batch_loss(model, b.cloud, b.lang, b.proprio, Targets(b.action, b.open, b.collision), a.k,
-                             lang_len=b.lang_len, generator=torch.Generator().manual_seed(0), ab=ab)
-        opt.zero_grad(set_to_none=True)
-        out.total.backward()
-        opt.step()
-
-    times: dict[str, list[float]] = {"fp32": [], "bf16": []}
+    trainers = {
+        p: Trainer(parse_args(["--data", a.data, "--val-fraction", "0", "--out", "(not written)", "--preset", a.preset,
+                               "--batch", str(a.batch), "--k", str(a.k), "--threads", str(a.threads),
+                               "--device", "cpu", "--precision", p]))
+        for p in ("fp32", "bf16")
+    }
+    times: dict[str, list[float]] = {p: [] for p in trainers}
     for _ in range(a.rounds):
-        for precision, ts in times.items():
-            step(batches[0], precision)  # warm-up (oneDNN primitives per precision)
-            for b in batches:
+        for p, tr in trainers.items():
+            tr.train_step()  # warm-up (oneDNN primitives per precision)
+            for _ in range(a.steps):
                 t0 = time.perf_counter()
-                step(b, precision)
-                ts.append(time.perf_counter() - t0)
+                tr.train_step()
+                times[p].append(time.perf_counter() - t0)
     med = {p: float(np.median(ts)) for p, ts in times.items()}
-    print(f"{cfg.name}, batch {a.batch}, K {a.k}, {torch.get_num_threads()} threads, "
-          f"{a.rounds}×{a.steps} steps each")
+    tr = trainers["fp32"]
+    print(f"{tr.model.cfg.name}, batch {a.batch}, K {a.k}, {torch.get_num_threads()} threads, "
+          f"{len(tr.train_ds)} samples, {a.rounds}×{a.steps} steps each")
     for p, m in med.items():
         print(f"  {p}: median {m:.3f} s/step")
     print(f"  fp32 / bf16 = {med['fp32'] / med['bf16']:.2f}")

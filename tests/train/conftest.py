@@ -41,6 +41,17 @@ def nano_config(**over) -> ModelConfig:
     return c
 
 
+def moved_from_init(model) -> bool:
+    """Whether ``model``'s weights differ from the trainer's seeded initialisation (seed 0) of the
+    same config: it was trained, or loaded from a trained file."""
+    from pdfactor_train.model import PDFactor
+
+    init = PDFactor(model.cfg)
+    init.reset_parameters(generator=torch.Generator().manual_seed(0))
+    w, w0 = model.state_dict()["lang_proj.weight"], init.state_dict()["lang_proj.weight"]
+    return bool(torch.isfinite(w).all()) and not torch.allclose(w, w0)
+
+
 def _required() -> bool:
     return bool(os.environ.get("PDFACTOR_REQUIRE_BINARY"))
 

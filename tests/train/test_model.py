@@ -55,12 +55,9 @@ def test_training_initialisation():
 def test_shipped_weights_load_as_the_micro_network(name):
     """models/*.safetensors are read in the exported layout (every tensor of the config, right
     shapes) and are trained weights, not the seeded initialisation."""
-    from conftest import REPO
+    from conftest import REPO, moved_from_init
     from pdfactor_train.export import load_safetensors
 
     m = load_safetensors(REPO / "models" / f"{name}.safetensors")
     assert m.cfg == ModelConfig.micro()
-    init = PDFactor(ModelConfig.micro())
-    init.reset_parameters(generator=torch.Generator().manual_seed(0))
-    w, w0 = m.state_dict()["lang_proj.weight"], init.state_dict()["lang_proj.weight"]
-    assert torch.isfinite(w).all() and not torch.allclose(w, w0)
+    assert moved_from_init(m)

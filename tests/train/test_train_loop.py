@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import subprocess
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import PY, REPO
+from conftest import PY, REPO, moved_from_init
 from pdfactor_train.config import DiffusionConfig, ModelConfig
 from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
 from pdfactor_train.export import load_safetensors
@@ -149,9 +150,7 @@ def test_train_resume_export(dataset, tmp_path):
     for (n, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(x, y), n
     # training moved the weights away from the seeded initialisation
-    init = type(a)(small_config())
-    init.reset_parameters(generator=torch.Generator().manual_seed(0))
-    assert not torch.equal(init.state_dict()["lang_proj.weight"], a.state_dict()["lang_proj.weight"])
+    assert moved_from_init(a)
     with open(whole / "val.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["step"] for r in rows] == ["3", "6"]
@@ -200,9 +199,7 @@ def test_bf16_autocast_trains_the_same_model_in_fp32_weights(dataset, tmp_path):
     assert float(b[0][1]) == pytest.approx(float(a[0][1]), rel=0.03) and b[0][1] != a[0][1]
     m = load_safetensors(tmp_path / "bf16.safetensors")
     assert all(t.dtype == torch.float32 for t in m.state_dict().values())
-    init = type(m)(small_config())
-    init.reset_parameters(generator=torch.Generator().manual_seed(0))
-    assert not torch.equal(init.state_dict()["lang_proj.weight"], m.state_dict()["lang_proj.weight"])
+    assert moved_from_init(m)
     with pytest.raises(ValueError, match="--precision"):
         _run(dataset, tmp_path / "fp32", cfg, "--resume", "--precision", "bf16")
 
@@ -273,3 +270,16 @@ def test_variants_of_a_scene_stay_on_one_side_of_the_split():
     scenes_val = {task_and_scene(n)[1] for n in val}
     assert len(scenes_val) == 4  # 2 of 10 scenes per task
     assert all(task_and_scene(n)[1] not in scenes_val for n in train)
+
+
+def test_bench_step_times_both_precisions_of_the_trainer_step(dataset, capsys, tmp_path, monkeypatch):
+    from pdfactor_train import bench_step
+
+    monkeypatch.chdir(tmp_path)
+    assert bench_step.main(["--data", str(dataset), "--batch", "2", "--k", "2", "--steps", "1", "--rounds", "1",
+                            "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    for p in ("fp32", "bf16"):
+        m = re.search(rf"{p}: median ([0-9.]+) s/step", out)
+        assert m and float(m[1]) > 0, out
+    assert re.search(r"fp32 / bf16 = [0-9.]+", out) and not list(tmp_path.iterdir())  # nothing written
