@@ -4,7 +4,8 @@
         [--val VAL_DATASET | --val-fraction 0.1] --preset micro --steps 6000 --export models/micro.safetensors
 
 (run with ``PYTHONPATH=scripts``.) What it does, per step: a batch of keyframes (drawn with
-replacement by a seeded generator), the SE(3) augmentation of :mod:`.data`, one encoder pass, the
+replacement by a seeded generator; uniformly, or each task equally often with
+``--balance task``), the SE(3) augmentation of :mod:`.data`, one encoder pass, the
 DDPM loss at ``K`` noise levels plus the BCE heads (:mod:`.loss`), AdamW with linear warm-up and
 cosine decay, gradient clipping. Every ``--eval-every`` steps: held-out keyframes are sampled as
 the node samples them (DDIM, densest of ``--val-candidates``) and translation error (cm), rotation
@@ -38,7 +39,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes
+from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes, task_and_scene
 from .export import export_safetensors, load_safetensors
 from .loss import LossWeights, Targets, batch_loss
 from .model import PDFactor
@@ -47,6 +48,23 @@ from .sample import ddim_sample, density, rot6d_to_matrix, rotation_error_deg
 from .schedule import alphas_cumprod
 
 CKPT = "checkpoint.pt"
+#: What a checkpoint written before an option existed ran with.
+CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample"}
+
+
+def sample_probabilities(ds: KeyframeDataset, balance: str) -> Optional[np.ndarray]:
+    """Per-keyframe draw probabilities for ``--balance``: None for uniform over keyframes; for
+    ``task``, 1 / (tasks × keyframes of its task), the task read from the bag name."""
+    if balance == "sample":
+        return None
+    if balance != "task":
+        raise ValueError(f"--balance {balance!r}: expected sample or task")
+    tasks = [task_and_scene(ds.episode_names[s.episode])[0] for s in ds.samples]
+    counts: dict[str, int] = {}
+    for t in tasks:
+        counts[t] = counts.get(t, 0) + 1
+    p = np.array([1.0 / (len(counts) * counts[t]) for t in tasks])
+    return p / p.sum()
 
 
 @torch.no_grad()
@@ -115,6 +133,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--aug-shift", type=float, default=0.125, help="translation augmentation, ± metres per axis")
     ap.add_argument("--aug-shift-z", type=float, default=0.04, help="vertical translation augmentation, ± metres")
     ap.add_argument("--aug-yaw", type=float, default=45.0, help="yaw augmentation, ± degrees")
+    ap.add_argument("--balance", choices=("sample", "task"), default="sample",
+                    help="sample: every keyframe equally likely in a batch; task: every task equally likely "
+                         "(then a keyframe of it), so a task with few or short episodes keeps its share")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--val-candidates", type=int, default=32)
@@ -187,6 +208,7 @@ class Trainer:
                                       {"params": no_decay, "weight_decay": 0.0}], lr=args.lr)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
             self.opt, lambda s: lr_factor(s, args.warmup, args.steps, args.lr_floor))
+        self.draw_p = sample_probabilities(self.train_ds, args.balance)
         self.rng = np.random.default_rng([args.seed, self.rank])
         self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
         self.ab = alphas_cumprod(cfg.diffusion)
@@ -225,8 +247,8 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision"):
-            if state["args"].get(key, "fp32" if key == "precision" else None) != getattr(self.args, key):
+                    "precision", "balance"):
+            if state["args"].get(key, CKPT_ARG_DEFAULTS.get(key)) != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {state['args'].get(key)!r} in the "
                                  f"checkpointed run, now {getattr(self.args, key)!r}")
         self.model.load_state_dict(state["model"])
@@ -239,8 +261,14 @@ class Trainer:
         self.elapsed_s = state["elapsed_s"]
 
     # ---- one step ---------------------------------------------------------------------------
+    def draw_indices(self) -> np.ndarray:
+        """The training keyframes of the next batch (with replacement, by ``--balance``)."""
+        if self.draw_p is None:
+            return self.rng.integers(0, len(self.train_ds), size=self.args.batch)
+        return self.rng.choice(len(self.train_ds), size=self.args.batch, p=self.draw_p)
+
     def next_batch(self):
-        idx = self.rng.integers(0, len(self.train_ds), size=self.args.batch)
+        idx = self.draw_indices()
         samples = [augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng) for i in idx]
         return collate(self.train_ds, samples).to(self.device)
 

@@ -283,3 +283,29 @@ def test_bench_step_times_both_precisions_of_the_trainer_step(dataset, capsys, t
         m = re.search(rf"{p}: median ([0-9.]+) s/step", out)
         assert m and float(m[1]) > 0, out
     assert re.search(r"fp32 / bf16 = [0-9.]+", out) and not list(tmp_path.iterdir())  # nothing written
+
+
+def test_task_balance_gives_every_task_an_equal_share_of_the_batches(dataset, tmp_path):
+    """--balance task: the fixture holds 10 pick_place_bowl keyframes and 4 press_button ones;
+    uniform draws give press_button 4/14 of a batch, task balance 1/2 (1/20 per bowl keyframe,
+    1/8 per button keyframe). The run trains and a checkpoint does not resume under the other mode."""
+    from pdfactor_train.data import task_and_scene
+    from pdfactor_train.train import Trainer, parse_args, sample_probabilities
+
+    ds = KeyframeDataset(dataset)
+    tasks = np.array([task_and_scene(ds.episode_names[s.episode])[0] for s in ds.samples])
+    assert sorted(set(tasks)) == ["pick_place_bowl", "press_button"] and (tasks == "press_button").sum() == 4
+    assert sample_probabilities(ds, "sample") is None
+    p = sample_probabilities(ds, "task")
+    assert np.allclose(p[tasks == "pick_place_bowl"], 1 / 20) and np.allclose(p[tasks == "press_button"], 1 / 8)
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    t = Trainer(parse_args(["--data", str(dataset), "--val-fraction", "0", "--out", str(tmp_path / "x"),
+                            "--config", str(cfg), "--balance", "task", "--batch", "4000"]))
+    assert len(t.train_ds) == len(ds)
+    share = (tasks[t.draw_indices()] == "press_button").mean()  # a batch of 4000, as training draws it
+    assert 0.45 < share < 0.55, share
+    _run(dataset, tmp_path / "bal", cfg, "--stop-after", "2", "--balance", "task")
+    assert len(_losses(tmp_path / "bal")) == 2
+    with pytest.raises(ValueError, match="--balance"):
+        _run(dataset, tmp_path / "bal", cfg, "--resume")
