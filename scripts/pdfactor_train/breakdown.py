@@ -23,20 +23,16 @@ from collections import defaultdict
 
 import torch
 
-from .data import KeyframeDataset, task_and_scene
+from .data import KeyframeDataset
 from .export import load_safetensors
 from .train import score_keyframes
-
-
-def task_of(episode_name: str) -> str:
-    return task_and_scene(episode_name)[0]
 
 
 def breakdown(model, ds: KeyframeDataset, candidates: int, steps: int, device="cpu") -> list[dict]:
     sc = score_keyframes(model, ds, candidates, steps, device)
     groups = defaultdict(list)
     for i, s in enumerate(ds.samples):
-        groups[(task_of(ds.episode_names[s.episode]), s.keyframe)].append(i)
+        groups[(ds.task_of(s), s.keyframe)].append(i)
     rows = []
     for (task, kf), idx in sorted(groups.items()):
         ix = torch.tensor(idx)

@@ -26,7 +26,6 @@ from typing import Optional
 import numpy as np
 
 from .data import KeyframeDataset, Sample
-from .breakdown import task_of
 
 
 @dataclass
@@ -195,7 +194,7 @@ def swap_check(predict, ds: KeyframeDataset, palette: Palette, keyframe: int = 0
         perm[c], perm[o] = o, c
         swapped = replace(s, rgb=recolor(s.rgb, palette, perm, labels=lab))
         p = predict(swapped)
-        task = task_of(ds.episode_names[s.episode])
+        task = ds.task_of(s)
         by_task.setdefault(task, []).append((bool(np.linalg.norm(p[:2] - new[:2]) < radius_m),
                                              bool(np.linalg.norm(p[:2] - old[:2]) < radius_m)))
     return [{"task": t, "samples": len(v), "follows": float(np.mean([a for a, _ in v])),

@@ -91,6 +91,10 @@ class KeyframeDataset:
     def __len__(self) -> int:
         return len(self.samples)
 
+    def task_of(self, s: Sample) -> str:
+        """The task of sample ``s``: its bag name's task (:func:`task_and_scene`)."""
+        return task_and_scene(self.episode_names[s.episode])[0]
+
     # ---- bounds ----------------------------------------------------------------------------
     def normalize(self, p: np.ndarray) -> np.ndarray:
         return (2.0 * (p - self.scene_min) / (self.scene_max - self.scene_min) - 1.0).astype(np.float32)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from collections import Counter
 import json
 import math
 import os
@@ -39,7 +40,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes, task_and_scene
+from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes
 from .export import export_safetensors, load_safetensors
 from .loss import LossWeights, Targets, batch_loss
 from .model import PDFactor
@@ -59,10 +60,8 @@ def sample_probabilities(ds: KeyframeDataset, balance: str) -> Optional[np.ndarr
         return None
     if balance != "task":
         raise ValueError(f"--balance {balance!r}: expected sample or task")
-    tasks = [task_and_scene(ds.episode_names[s.episode])[0] for s in ds.samples]
-    counts: dict[str, int] = {}
-    for t in tasks:
-        counts[t] = counts.get(t, 0) + 1
+    tasks = [ds.task_of(s) for s in ds.samples]
+    counts = Counter(tasks)
     p = np.array([1.0 / (len(counts) * counts[t]) for t in tasks])
     return p / p.sum()
 
@@ -248,8 +247,9 @@ class Trainer:
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
                     "precision", "balance"):
-            if state["args"].get(key, CKPT_ARG_DEFAULTS.get(key)) != getattr(self.args, key):
-                raise ValueError(f"{path}: --{key.replace('_', '-')} was {state['args'].get(key)!r} in the "
+            was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
+            if was != getattr(self.args, key):
+                raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "
                                  f"checkpointed run, now {getattr(self.args, key)!r}")
         self.model.load_state_dict(state["model"])
         self.opt.load_state_dict(state["opt"])

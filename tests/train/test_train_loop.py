@@ -237,16 +237,17 @@ def test_ddp_two_processes_on_cpu(dataset, tmp_path):
 
 
 def test_breakdown_groups_every_sample_by_task_and_keyframe(dataset, tmp_path):
-    from pdfactor_train.breakdown import breakdown, task_of
+    from pdfactor_train.breakdown import breakdown
+    from pdfactor_train.data import task_and_scene
     from pdfactor_train.model import PDFactor
     from pdfactor_train.train import score_keyframes
 
-    assert task_of("pick_any_block_1003") == "pick_any_block" and task_of("custom") == "custom"
+    assert task_and_scene("pick_any_block_1003")[0] == "pick_any_block" and task_and_scene("custom")[0] == "custom"
     ds = KeyframeDataset(dataset)
     model = PDFactor(small_config()).eval()
     model.reset_parameters(generator=torch.Generator().manual_seed(0))
     rows = breakdown(model, ds, candidates=4, steps=2)
-    want = {(task_of(ds.episode_names[s.episode]), s.keyframe) for s in ds.samples}
+    want = {(ds.task_of(s), s.keyframe) for s in ds.samples}
     assert {(r["task"], r["keyframe"]) for r in rows} == want
     assert {r["task"] for r in rows} == {"pick_place_bowl", "press_button"}
     assert sum(r["samples"] for r in rows) == len(ds)
@@ -289,11 +290,10 @@ def test_task_balance_gives_every_task_an_equal_share_of_the_batches(dataset, tm
     """--balance task: the fixture holds 10 pick_place_bowl keyframes and 4 press_button ones;
     uniform draws give press_button 4/14 of a batch, task balance 1/2 (1/20 per bowl keyframe,
     1/8 per button keyframe). The run trains and a checkpoint does not resume under the other mode."""
-    from pdfactor_train.data import task_and_scene
     from pdfactor_train.train import Trainer, parse_args, sample_probabilities
 
     ds = KeyframeDataset(dataset)
-    tasks = np.array([task_and_scene(ds.episode_names[s.episode])[0] for s in ds.samples])
+    tasks = np.array([ds.task_of(s) for s in ds.samples])
     assert sorted(set(tasks)) == ["pick_place_bowl", "press_button"] and (tasks == "press_button").sum() == 4
     assert sample_probabilities(ds, "sample") is None
     p = sample_probabilities(ds, "task")
