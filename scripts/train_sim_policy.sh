@@ -7,14 +7,18 @@
 #   scripts/train_sim_policy.sh WORK_DIR press_button      # models/press_button.safetensors
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
-# episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and micro_k32/ (metrics.csv, val.csv,
-# loss.png, checkpoint.pt). The weights land in WORK_DIR/micro.safetensors; copy them to models/
-# to ship them. Only the recipe's name is taken: each recipe is fixed so that it reproduces.
-# Data recipe: 20 scripted-expert episodes per task for the five tasks (seeds 1000..1019), 4
-# held-out episodes per task for validation (seeds 2000..2003). Evaluate with
-# `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from both;
-# --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running resumes the training run
-# from its checkpoint.
+# episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
+# (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is two stages: the
+# press_button recipe (WORK_DIR/press_button/, 43.5 min), then all five tasks from its weights
+# (WORK_DIR/stage2_all_tasks/, 16 min). The weights land in WORK_DIR/micro.safetensors (or
+# WORK_DIR/press_button/press_button.safetensors); copy them to models/ to ship them. Only the
+# recipe's name is taken: each recipe is fixed so that it reproduces.
+# Data: 20 scripted-expert scenes per task (seeds 1000..1019), each scene of the three colour
+# tasks recorded once per nameable object (--variants 3); validation 4 episodes per task (seeds
+# 2000..2003) and 20 press_button scenes (seeds 3000..3019). Evaluate with
+# `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from all of
+# them; --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running skips
+# what exists and resumes a training run from its checkpoint.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -45,27 +49,37 @@ if [[ $RECIPE == press_button ]]; then
 fi
 [[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro or press_button)" >&2; exit 2; }
 
-mkdir -p "$WORK"
+# Stage 1 (43.5 min): the press_button recipe above, where the colour word is the only thing that
+# tells the targets apart; this is where the network learns to find the named object.
+bash "$ROOT/scripts/train_sim_policy.sh" "$WORK" press_button
+# Data for stage 2: each training scene of the three colour tasks recorded once per object an
+# instruction can name (--variants 3: same layout, only the named object changes), 20 scenes per
+# task (seeds 1000..1019; press_button's are stage 1's bags, linked); open_drawer and
+# pick_any_block 20 episodes each; validation 4 episodes per task (seeds 2000..2003).
+COLOUR_TASKS=(pick_place_bowl press_button stack_blocks)
+mkdir -p "$WORK/demos_train"
+for b in "$WORK"/press_button/demos_train/press_button_*; do
+    ln -sfn "$(cd "$b" && pwd)" "$WORK/demos_train/$(basename "$b")"
+done
 for t in "${TASKS[@]}"; do
-    [[ -d $WORK/demos_train/${t}_1019 ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --out "$WORK/demos_train" --compress
+    variants=1
+    [[ " ${COLOUR_TASKS[*]} " == *" $t "* ]] && variants=3
+    last=${t}_1019
+    (( variants > 1 )) && last=${t}_1019v$((variants - 1))
+    [[ -d $WORK/demos_train/$last ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
     [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --out "$WORK/demos_val" --compress
 done
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
-# One run: 6000 steps, K = 32 noise levels per keyframe (the denoiser is ~5% of a step, so 32
-# instead of 8 costs ~5% and gives the encoder 4× the supervision per pass), both cores
-# (0.55–0.6 s/step on a quiet 2-core machine: ~57 min). --time-limit-min keeps it inside the
-# hour if the machine is slower; re-running resumes from the checkpoint.
-stage() {  # stage NAME [args...]
-    local name=$1; shift
-    local resume=()
-    [[ -f $WORK/$name/checkpoint.pt && ! -f $WORK/$name.safetensors ]] && resume=(--resume)
-    [[ -f $WORK/$name.safetensors ]] && { echo "$WORK/$name.safetensors exists"; return; }
-    PYTHONPATH=scripts $PY -m pdfactor_train.train --data "$WORK/ds_train" --val "$WORK/ds_val" --out "$WORK/$name" \
-        --preset micro --batch 16 --ckpt-every 200 --export "$WORK/$name.safetensors" \
-        "${resume[@]}" "$@"
-}
-stage micro_k32 --steps 6000 --k 32 --threads 2 --lr 6e-4 --warmup 200 --seed 0 --eval-every 1000 --time-limit-min 58
-cp "$WORK/micro_k32.safetensors" "$WORK/micro.safetensors"
+# Stage 2 (16 min, so 60 min in all): all five tasks from the stage-1 weights, each task an equal
+# share of the draws (--balance task), batch 8 (1.7x the updates per second of batch 16 here).
+S2="$WORK/stage2_all_tasks"
+resume=()
+[[ -f $S2/checkpoint.pt ]] && resume=(--resume)
+[[ -f $S2.safetensors ]] || PYTHONPATH=scripts $PY -m pdfactor_train.train --data "$WORK/ds_train" --val "$WORK/ds_val" \
+    --out "$S2" --preset micro --init "$WORK/press_button/press_button.safetensors" --steps 3800 --batch 8 --k 32 \
+    --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task --time-limit-min 16.4 \
+    --eval-every 1900 --ckpt-every 500 --export "$S2.safetensors" "${resume[@]}"
+cp "$S2.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"

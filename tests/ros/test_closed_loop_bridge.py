@@ -29,7 +29,11 @@ from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
 REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
 TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
 TASK, SEED = "open_drawer", 100003  # an evaluation scene (scripts/evaluate.py --seed 1), not a training one
-WANT_DONE = 3  # above the handle, the grasp (descends past the drawer front 5 mm away), the pull
+# Executed actions wanted: above the handle and the grasp (descends past the drawer front 5 mm
+# away). The pull that follows opens the drawer; it counts as `done`, or it ends at the drawer's
+# end stop short of a goal set past it (an `arrival` failure): either way the drawer must open.
+WANT_DONE = 2
+PULLED_M = 0.05
 
 
 class LoopObserver:
@@ -61,7 +65,7 @@ class LoopObserver:
         if s.get("state") == "executing":
             with self.cell.world.lock:
                 s["_exec_ns"] = self.cell.clock.ros_ns(self.cell.world.time)
-        if s.get("state") == "done":
+        if s.get("state") == "done" or s.get("check") == "arrival":
             w = self.cell.world
             with w.lock:
                 p, q = w.tcp_pose_xyzw()
@@ -82,6 +86,12 @@ class LoopObserver:
 
     def wait(self, pred, timeout):
         return wait_locked(self.lock, lambda: pred(self), timeout, period=0.05)
+
+    def opening(self) -> float:
+        """The drawer's opening now (m)."""
+        w = self.cell.world
+        with w.lock:
+            return float(w.task.opening(w))
 
     def final(self):
         return {s["sequence"]: s for s in self.statuses if s.get("state") in ("done", "failed")}
@@ -128,7 +138,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         time.sleep(1.0)  # the node's instruction subscription is matched by now
         cell.reset(seed=SEED, publish_instruction=True)
 
-        obs.wait(lambda o: sum(s["state"] == "done" for s in o.final().values()) >= WANT_DONE, 150)
+        obs.wait(lambda o: sum(s["state"] == "done" for s in o.final().values()) >= WANT_DONE + 1
+                 or o.opening() > PULLED_M, 150)
         # No new actions from here; the bridge must give each one it has a final status (one
         # replaced while waiting: `superseded`; one whose arm gets stuck: `arrival`, after
         # execution.arrival_timeout_s, 20 s in the sim).
@@ -188,8 +199,9 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         assert closed >= 1, "no action followed an executed motion"
         # The grasp and the pull moved the drawer: the gripper closed on the handle (a contact
         # motion past the drawer front) and dragged it out.
-        opening = max(s["_opening"] for s in done)
-        assert opening > 0.05, f"the drawer opened {100 * opening:.1f} cm after {len(done)} executed actions"
+        arrival = [s for s in final.values() if s.get("check") == "arrival"]
+        opening = max(s["_opening"] for s in done + arrival)
+        assert opening > PULLED_M, f"the drawer opened {100 * opening:.1f} cm after {len(done)} executed actions"
         with cell.world.lock:
             success = bool(cell.world.task.success(cell.world))
         print(f"closed loop {TASK} seed {SEED}: {len(actions)} actions, {len(done)} executed, {len(failed)} refused "
