@@ -28,6 +28,14 @@ TASKS=(pick_place_bowl press_button stack_blocks open_drawer pick_any_block)
 PY=.venv/bin/python
 [[ -x $PY && -x target/release/pdfactor ]] || { echo "run scripts/setup.sh first" >&2; exit 1; }
 
+train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGHTS exist, resumed from a checkpoint
+    local run=$1 weights=$2; shift 2
+    local resume=()
+    [[ -f $weights ]] && { echo "$weights exists"; return; }
+    [[ -f $run/checkpoint.pt ]] && resume=(--resume)
+    PYTHONPATH=scripts $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
+}
+
 if [[ $RECIPE == press_button ]]; then
     # One task; each of the 20 training scenes recorded once per button (--variants 3) so that
     # only the colour word tells the targets apart; 20 held-out scenes. bf16 autocast (AMX CPUs:
@@ -39,11 +47,9 @@ if [[ $RECIPE == press_button ]]; then
     for s in train val; do
         [[ -f $PB/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$PB/demos_$s" --params config/sim.yaml --out "$PB/ds_$s"
     done
-    resume=()
-    [[ -f $PB/run/checkpoint.pt ]] && resume=(--resume)
-    [[ -f $PB/press_button.safetensors ]] || PYTHONPATH=scripts $PY -m pdfactor_train.train --data "$PB/ds_train" --val "$PB/ds_val" \
-        --out "$PB/run" --preset micro --steps 7000 --batch 16 --k 32 --lr 6e-4 --warmup 200 --seed 0 --threads 2 \
-        --precision bf16 --time-limit-min 45 --eval-every 1000 --ckpt-every 500 --export "$PB/press_button.safetensors" "${resume[@]}"
+    train_once "$PB/run" "$PB/press_button.safetensors" --data "$PB/ds_train" --val "$PB/ds_val" \
+        --preset micro --steps 7000 --batch 16 --k 32 --lr 6e-4 --warmup 200 --seed 0 --threads 2 \
+        --precision bf16 --time-limit-min 45 --eval-every 1000 --ckpt-every 500
     echo "weights: $PB/press_button.safetensors (copy to models/ to ship)"
     exit 0
 fi
@@ -74,12 +80,9 @@ for s in train val; do
 done
 # Stage 2 (16 min, so 60 min in all): all five tasks from the stage-1 weights, each task an equal
 # share of the draws (--balance task), batch 8 (1.7x the updates per second of batch 16 here).
-S2="$WORK/stage2_all_tasks"
-resume=()
-[[ -f $S2/checkpoint.pt ]] && resume=(--resume)
-[[ -f $S2.safetensors ]] || PYTHONPATH=scripts $PY -m pdfactor_train.train --data "$WORK/ds_train" --val "$WORK/ds_val" \
-    --out "$S2" --preset micro --init "$WORK/press_button/press_button.safetensors" --steps 3800 --batch 8 --k 32 \
+train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
+    --preset micro --init "$WORK/press_button/press_button.safetensors" --steps 3800 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task --time-limit-min 16.4 \
-    --eval-every 1900 --ckpt-every 500 --export "$S2.safetensors" "${resume[@]}"
-cp "$S2.safetensors" "$WORK/micro.safetensors"
+    --eval-every 1900 --ckpt-every 500
+cp "$WORK/stage2_all_tasks.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"
