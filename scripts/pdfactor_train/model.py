@@ -189,8 +189,22 @@ class Attention(nn.Module):
         q = apply_rope(q, cos, sin, axis_dims)
         k = apply_rope(k, cos, sin, axis_dims)
         mask = None if key_mask is None else key_mask[:, None, None, :]
-        o = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask)
+        q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
+        if x.device.type == "cpu":
+            o = explicit_attention(q, k, v, mask)
+        else:
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         return self.proj(o.transpose(1, 2).reshape(b, n, w))
+
+
+def explicit_attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Optional[Tensor]) -> Tensor:
+    """``softmax(q kᵀ / √d) v`` with masked keys at −∞: the numbers of SDPA. On the CPU, at the
+    presets' few hundred tokens, PyTorch's fused flash kernel is the slower one (its backward
+    was ~16% of a micro training step); this path made the step ~10% faster (bench_step)."""
+    s = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
+    if key_mask is not None:
+        s = s.masked_fill(~key_mask, float("-inf"))
+    return torch.softmax(s, dim=-1) @ v
 
 
 class Block(nn.Module):

@@ -50,19 +50,43 @@ from .schedule import alphas_cumprod
 
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
-CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample"}
+CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": []}
 
 
-def sample_probabilities(ds: KeyframeDataset, balance: str) -> Optional[np.ndarray]:
+def parse_task_weights(items: list[str]) -> dict[str, float]:
+    """``["stack_blocks=2", ...]`` (``--task-weight``) → ``{"stack_blocks": 2.0}``."""
+    out: dict[str, float] = {}
+    for item in items:
+        task, sep, w = item.partition("=")
+        try:
+            weight = float(w)
+        except ValueError:
+            weight = float("nan")
+        if not sep or not task or not (weight > 0 and math.isfinite(weight)):
+            raise ValueError(f"--task-weight {item!r}: expected TASK=W with W a positive number")
+        out[task] = weight
+    return out
+
+
+def sample_probabilities(ds: KeyframeDataset, balance: str, task_weights: Optional[dict[str, float]] = None
+                         ) -> Optional[np.ndarray]:
     """Per-keyframe draw probabilities for ``--balance``: None for uniform over keyframes; for
-    ``task``, 1 / (tasks × keyframes of its task), the task read from the bag name."""
+    ``task``, a task's share of the draws is its weight (``--task-weight``, default 1) over the
+    sum of the weights, spread evenly over its keyframes; the task read from the bag name."""
+    task_weights = task_weights or {}
     if balance == "sample":
+        if task_weights:
+            raise ValueError("--task-weight needs --balance task")
         return None
     if balance != "task":
         raise ValueError(f"--balance {balance!r}: expected sample or task")
     tasks = [ds.task_of(s) for s in ds.samples]
     counts = Counter(tasks)
-    p = np.array([1.0 / (len(counts) * counts[t]) for t in tasks])
+    unknown = sorted(set(task_weights) - set(counts))
+    if unknown:
+        raise ValueError(f"--task-weight names tasks without training keyframes: {', '.join(unknown)} "
+                         f"(the data has {', '.join(sorted(counts))})")
+    p = np.array([task_weights.get(t, 1.0) / counts[t] for t in tasks])
     return p / p.sum()
 
 
@@ -135,6 +159,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--balance", choices=("sample", "task"), default="sample",
                     help="sample: every keyframe equally likely in a batch; task: every task equally likely "
                          "(then a keyframe of it), so a task with few or short episodes keeps its share")
+    ap.add_argument("--task-weight", action="append", default=[], metavar="TASK=W",
+                    help="with --balance task: TASK gets W times the share of a task of weight 1 "
+                         "(repeatable; e.g. stack_blocks=2 to draw a hard task more often)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--val-candidates", type=int, default=32)
@@ -207,7 +234,7 @@ class Trainer:
                                       {"params": no_decay, "weight_decay": 0.0}], lr=args.lr)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
             self.opt, lambda s: lr_factor(s, args.warmup, args.steps, args.lr_floor))
-        self.draw_p = sample_probabilities(self.train_ds, args.balance)
+        self.draw_p = sample_probabilities(self.train_ds, args.balance, parse_task_weights(args.task_weight))
         self.rng = np.random.default_rng([args.seed, self.rank])
         self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
         self.ab = alphas_cumprod(cfg.diffusion)
@@ -246,7 +273,7 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision", "balance"):
+                    "precision", "balance", "task_weight"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

@@ -11,7 +11,7 @@ import torch
 
 from conftest import nano_config
 from pdfactor_train.config import ModelConfig
-from pdfactor_train.model import PDFactor
+from pdfactor_train.model import CloudBatch, PDFactor
 
 
 def test_config_json_round_trip_and_strictness():
@@ -61,3 +61,45 @@ def test_shipped_weights_load_as_the_micro_network(name):
     m = load_safetensors(REPO / "models" / f"{name}.safetensors")
     assert m.cfg == ModelConfig.micro()
     assert moved_from_init(m)
+
+
+def test_cpu_attention_is_sdpa_with_masked_keys():
+    """The explicit CPU attention gives SDPA's values and gradients, masked keys included."""
+    import torch.nn.functional as F
+
+    from pdfactor_train.model import explicit_attention
+
+    gen = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(2, 3, 7, 8, generator=gen, requires_grad=True) for _ in range(3))
+    mask = torch.ones(2, 1, 1, 7, dtype=torch.bool)
+    mask[1, ..., 5:] = False
+    outs, grads = [], []
+    for fn in (explicit_attention, lambda q, k, v, m: F.scaled_dot_product_attention(q, k, v, attn_mask=m)):
+        o = fn(q, k, v, mask)
+        g = torch.autograd.grad((o * torch.arange(8.0)).sum(), (q, k, v))
+        outs.append(o)
+        grads.append(g)
+    assert torch.allclose(outs[0], outs[1], atol=1e-5)
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-5)
+    assert grads[0][1][1, :, 5:].abs().max() == 0  # no gradient reaches a masked key
+
+
+def test_padded_language_batch_encodes_each_observation_as_alone():
+    """Padding a batch's language to its longest instruction (and masking it) leaves each
+    observation's field as if it were encoded alone, as the Rust node runs it."""
+    from test_loss import batch_of
+    from test_parity import perturb_
+
+    cfg = nano_config()
+    model = PDFactor(cfg).eval()
+    perturb_(model, torch.Generator().manual_seed(5))
+    cloud, lang, lang_len, proprio, _ = batch_of(cfg, torch.Generator().manual_seed(6))
+    with torch.no_grad():
+        batched = model.encode(cloud, lang, proprio, lang_len=lang_len).field
+        for i in range(cloud.batch_size):
+            sel = cloud.batch == i
+            one = CloudBatch.single(cloud.xyz[sel], cloud.rgb[sel])
+            alone = model.encode(one, lang[i:i + 1, :int(lang_len[i])], proprio[i:i + 1]).field
+            for pb, pa in zip(batched, alone):
+                assert torch.allclose(pb[i:i + 1], pa, atol=1e-5)

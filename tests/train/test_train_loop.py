@@ -309,3 +309,28 @@ def test_task_balance_gives_every_task_an_equal_share_of_the_batches(dataset, tm
     assert len(_losses(tmp_path / "bal")) == 2
     with pytest.raises(ValueError, match="--balance"):
         _run(dataset, tmp_path / "bal", cfg, "--resume")
+
+
+def test_task_weight_scales_a_task_share(dataset, tmp_path):
+    """--task-weight press_button=3 with --balance task: press_button gets 3/4 of the draws (3/16
+    per button keyframe, 1/40 per bowl keyframe); bad weights, unknown tasks and weights without
+    task balance are refused."""
+    from pdfactor_train.train import Trainer, parse_args, parse_task_weights, sample_probabilities
+
+    ds = KeyframeDataset(dataset)
+    tasks = np.array([ds.task_of(s) for s in ds.samples])
+    p = sample_probabilities(ds, "task", parse_task_weights(["press_button=3"]))
+    assert np.allclose(p[tasks == "pick_place_bowl"], 1 / 40) and np.allclose(p[tasks == "press_button"], 3 / 16)
+    for bad in (["press_button"], ["press_button=0"], ["press_button=nan"], ["=2"]):
+        with pytest.raises(ValueError, match="TASK=W"):
+            parse_task_weights(bad)
+    with pytest.raises(ValueError, match="stack_blocks"):
+        sample_probabilities(ds, "task", {"stack_blocks": 2.0})
+    with pytest.raises(ValueError, match="--balance task"):
+        sample_probabilities(ds, "sample", {"press_button": 2.0})
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    t = Trainer(parse_args(["--data", str(dataset), "--val-fraction", "0", "--out", str(tmp_path / "x"), "--config",
+                            str(cfg), "--balance", "task", "--task-weight", "press_button=3", "--batch", "4000"]))
+    share = (tasks[t.draw_indices()] == "press_button").mean()
+    assert 0.70 < share < 0.80, share
