@@ -29,11 +29,6 @@ WORKSPACE_Y = (-0.22, 0.22)
 BLOCK_HALF = 0.02
 HOME_YAW = -np.pi / 2  # tool x axis at HOME_Q points along -y
 SAFE_Z = 0.22  # TCP height for collision-avoiding detours
-# TCP height over the place target while carrying (bowl, bottom block). Above the lift height
-# (block_grasp_keyframes' 0.15) on purpose: at equal heights "just lifted" and "over the target"
-# are the same proprioception (gripper closed, same z), and a policy without memory mixed them up
-# (released the block where it picked it up, or carried it away again from over the target).
-CARRY_Z = 0.19
 # Pad tips sit this far below the TCP along the tool axis when the gripper is closed.
 FINGERTIP_BELOW_TCP = 0.021
 
@@ -331,7 +326,7 @@ class PickPlaceBowl(Task):
         kfs, yaw = self.block_grasp_keyframes(world, self.target)
         c, _ = world.body_pose("bowl")
         kfs += [
-            Keyframe.top_down([c[0], c[1], CARRY_Z], yaw, False, True, "above_bowl"),
+            Keyframe.top_down([c[0], c[1], 0.15], yaw, False, True, "above_bowl"),
             Keyframe.top_down([c[0], c[1], 0.10], yaw, True, False, "release"),
             Keyframe.top_down([c[0], c[1], 0.18], yaw, True, False, "retreat"),
         ]
@@ -384,7 +379,7 @@ class Stack(Task):
         yaw_place = closest_symmetric_yaw(body_yaw(Rb), yaw, np.pi / 2)
         place_z = pb[2] + BLOCK_HALF + BLOCK_HALF + 0.005 + 0.004
         kfs += [
-            Keyframe.top_down([pb[0], pb[1], CARRY_Z], yaw_place, False, True, "above_bottom"),
+            Keyframe.top_down([pb[0], pb[1], 0.15], yaw_place, False, True, "above_bottom"),
             Keyframe.top_down([pb[0], pb[1], place_z], yaw_place, True, False, "release"),
             Keyframe.top_down([pb[0], pb[1], 0.18], yaw_place, True, False, "retreat"),
         ]

@@ -55,15 +55,3 @@ def test_variants_keep_the_scene_and_name_another_object(task):
         assert run_episode(w, seed=11, reset=False).success, (task, v)
     assert all(s == scenes[0] for s in scenes[1:])
     assert len(instructions) == len(targets) == w.task.n_variants
-
-
-@pytest.mark.parametrize("task", ["pick_place_bowl", "stack_blocks"])
-def test_carrying_keyframes_differ_in_height(task):
-    """A memoryless policy sees 'just lifted' and 'over the place target' only through the cloud
-    when the TCP height and gripper state are the same: the expert carries higher than it lifts."""
-    w = World(make_task(task))
-    w.reset(seed=5)
-    plan = {k.name: k for k in w.task.expert(w)}
-    lift, over = plan["lift"], plan["above_bowl" if task == "pick_place_bowl" else "above_bottom"]
-    assert not lift.gripper_open and not over.gripper_open
-    assert over.pos[2] - lift.pos[2] >= 0.03, (lift.pos, over.pos)
