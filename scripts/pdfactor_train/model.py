@@ -200,7 +200,8 @@ class Attention(nn.Module):
 def explicit_attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Optional[Tensor]) -> Tensor:
     """``softmax(q kᵀ / √d) v`` with masked keys at −∞: the numbers of SDPA. On the CPU, at the
     presets' few hundred tokens, PyTorch's fused flash kernel is the slower one (its backward
-    was ~16% of a micro training step); this path made the step ~10% faster (bench_step)."""
+    was ~16% of a micro training step); this path made the step ~10% faster (batch 8, bf16,
+    2 threads: 0.20 → 0.18 s, medians measured side by side)."""
     s = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
     if key_mask is not None:
         s = s.masked_fill(~key_mask, float("-inf"))

@@ -64,6 +64,8 @@ def parse_task_weights(items: list[str]) -> dict[str, float]:
             weight = float("nan")
         if not sep or not task or not (weight > 0 and math.isfinite(weight)):
             raise ValueError(f"--task-weight {item!r}: expected TASK=W with W a positive number")
+        if task in out:
+            raise ValueError(f"--task-weight {item!r}: {task} is weighted twice")
         out[task] = weight
     return out
 

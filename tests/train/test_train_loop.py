@@ -324,6 +324,8 @@ def test_task_weight_scales_a_task_share(dataset, tmp_path):
     for bad in (["press_button"], ["press_button=0"], ["press_button=nan"], ["=2"]):
         with pytest.raises(ValueError, match="TASK=W"):
             parse_task_weights(bad)
+    with pytest.raises(ValueError, match="twice"):
+        parse_task_weights(["press_button=2", "press_button=3"])
     with pytest.raises(ValueError, match="stack_blocks"):
         sample_probabilities(ds, "task", {"stack_blocks": 2.0})
     with pytest.raises(ValueError, match="--balance task"):
