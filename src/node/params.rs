@@ -204,6 +204,7 @@ params! {
     safety_check_collision: bool = true; "safety.check_collision"; "Refuse targets where the gripper (box model) reaches below scene.min z or comes within the margin of a cloud point.";
     safety_collision_margin_m: f64 = -0.003; "safety.collision_margin_m"; "A cloud point collides when closer than this to the gripper boxes (m; 0 = inside them, > 0 demands clearance, < 0 tolerates penetration, at least -0.01).";
     safety_grasp_radius_m: f64 = 0.04; "safety.grasp_radius_m"; "Cloud points within this radius of the target TCP are the object to grasp, not obstacles (m).";
+    safety_collision_nudge_m: f64 = 0.01; "safety.collision_nudge_m"; "A candidate refused only by the collision check is moved to the nearest pose within this distance that passes every check, before lower-ranked candidates are tried (m; 0 = off, at most 0.05).";
     safety_self_filter_m: f64 = 0.01; "safety.self_filter_m"; "Cloud points within this distance of the gripper boxes or arm-link capsules at the current joints are the robot itself (m).";
 }
 
@@ -274,6 +275,9 @@ impl NodeParams {
             if !(v.is_finite() && v >= 0.0) {
                 return inv(key, format!("must be a finite number >= 0, got {v}"));
             }
+        }
+        if !(self.safety_collision_nudge_m.is_finite() && (0.0..=0.05).contains(&self.safety_collision_nudge_m)) {
+            return inv("safety.collision_nudge_m", format!("must be between 0 and 0.05, got {}", self.safety_collision_nudge_m));
         }
         if !(self.safety_collision_margin_m.is_finite() && self.safety_collision_margin_m >= -0.01) {
             return inv("safety.collision_margin_m", format!("must be a finite number >= -0.01, got {}", self.safety_collision_margin_m));

@@ -11,8 +11,8 @@ use tracing::{info, warn};
 use crate::kinematics::arm::ArmModel;
 use crate::node::episode::{Decision, EpisodeMachine, Snapshot};
 use crate::node::params::NodeParams;
-use crate::node::safety::first_safe_checked;
-use crate::policy::{Observation, Policy, Proprioception};
+use crate::node::safety::{first_safe_checked, Nudge};
+use crate::policy::{Candidate, Observation, Policy, Proprioception};
 
 use super::convert::{cloud_from_msg, pose_msg};
 use super::inputs::{JointSample, JointTracker};
@@ -72,6 +72,7 @@ pub struct NodeCore {
     arm: ArmModel,
     bounds: crate::cloud::SceneBounds,
     safety: crate::safety::SafetyConfig,
+    nudge: Nudge,
     sequence: u64,
     status: PolicyStatus,
     last_status_at_s: Option<f64>,
@@ -101,6 +102,7 @@ impl NodeCore {
             arm,
             bounds,
             safety: params.safety_config(),
+            nudge: Nudge::new(params.safety_collision_nudge_m),
             params,
             policy,
             sequence: 0,
@@ -202,8 +204,8 @@ impl NodeCore {
         };
         let t_safety = Instant::now();
         let checker = crate::safety::Checker::new(&self.safety, self.bounds, &self.arm.closed_form, joints.q, &cloud.xyz);
-        let chosen = match first_safe_checked(&proposal.candidates, &checker) {
-            Ok(ch) => (ch.index, ch.candidate.clone(), ch.best_refusal),
+        let chosen = match first_safe_checked(&proposal.candidates, &checker, &self.nudge) {
+            Ok(ch) => (ch.index, Candidate { position: ch.position, ..ch.candidate.clone() }, ch.nudged_m, ch.best_refusal),
             Err(refusal) => {
                 self.status.latency_encode_ms = proposal.timing.encode_ms;
                 self.status.latency_sample_ms = proposal.timing.sample_ms;
@@ -214,7 +216,7 @@ impl NodeCore {
             }
         };
         drop(checker);
-        let (idx, c, best_refusal) = chosen;
+        let (idx, c, nudged_m, best_refusal) = chosen;
         let safety_ms = t_safety.elapsed().as_secs_f32() * 1e3;
         let (gripper_open, collision) = if idx == 0 { (proposal.gripper_open, proposal.collision_avoidance) } else { (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5) };
         self.sequence += 1;
@@ -232,7 +234,7 @@ impl NodeCore {
             untrained: self.untrained,
         };
         let mut shown = proposal.clone();
-        if idx != 0 {
+        if idx != 0 || nudged_m > 0.0 {
             shown.chosen = c.clone();
             shown.gripper_open = gripper_open;
             shown.collision_avoidance = collision;
@@ -249,10 +251,12 @@ impl NodeCore {
         self.status.latency_safety_ms = safety_ms;
         self.status.latency_total_ms = total_ms;
         self.status.last_action_sequence = self.sequence;
+        let nudged = if nudged_m > 0.0 { format!(", nudged {:.1} mm clear of a collision", nudged_m * 1e3) } else { String::new() };
         let fallback = match (idx, &best_refusal) {
+            (0, Some(r)) if nudged_m > 0.0 => format!(" (best candidate{nudged}: {r})"),
             (0, _) => String::new(),
-            (_, Some(r)) => format!(" (candidate {idx}: better ones failed safety checks; the best failed the {} check: {r})", r.check()),
-            (_, None) => format!(" (candidate {idx}: better ones failed safety checks)"),
+            (_, Some(r)) => format!(" (candidate {idx}{nudged}: better ones failed safety checks; the best failed the {} check: {r})", r.check()),
+            (_, None) => format!(" (candidate {idx}{nudged}: better ones failed safety checks)"),
         };
         let reason = format!(
             "action {} for episode {} keyframe {}: ({:.3}, {:.3}, {:.3}) gripper {} confidence {:.2}{}",
