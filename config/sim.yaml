@@ -17,7 +17,7 @@ pdfactor:
       rest_velocity: 0.02
       settle_time_s: 0.3
       max_keyframes: 12
-      retry_s: 0.0               # as in the evaluation of models/README.md (infer on the next cloud after an action); the default 2.0 waits for the arm to move
+      retry_s: 2.0               # wait for the arm to move after an action (up to 2 s of clouds); with 0 the node re-inferred on every cloud while the cell was busy (gripper closing, settling) and each refused action counted against max_keyframes
     staleness:
       cloud_s: 2.0
       joint_states_s: 0.5
@@ -27,4 +27,4 @@ pdfactor:
       weights: models/micro.safetensors
       seed: 0
       candidates: 32
-      steps: 10
+      steps: 40                  # finer keyframes than 10 (models/README.md, "Node settings": 60.0% vs 53.2% closed loop over two episode sets); ~+12 ms per decision

@@ -4,7 +4,8 @@ actions into JointTrajectory + gripper commands, and the simulated cell executes
 (no direct execution of /pdfactor/action). Over real rclpy/FastDDS and the release binary.
 
 What must hold: every action gets a final bridge status; each one the bridge executed put the
-simulated TCP on the action's pose (5 mm, 2°); every trajectory on the controller topic belongs to
+simulated TCP on the action's pose (2°, and within what the bridge's per-joint goal tolerance
+allows at that arm pose, at most 1 cm); every trajectory on the controller topic belongs to
 an action the bridge accepted; and the loop closes: the node's next action answers a cloud taken
 after the bridge finished moving the arm for the previous one. Task success is measured by
 scripts/evaluate.py, not asserted here (a single episode cannot bound a success rate).
@@ -22,6 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+import mujoco
 from sim.cell import SimCell
 
 from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
@@ -34,6 +36,10 @@ TASK, SEED = "open_drawer", 100003  # an evaluation scene (scripts/evaluate.py -
 # end stop short of a goal set past it (an `arrival` failure): either way the drawer must open.
 WANT_DONE = 2
 PULLED_M = 0.05
+# The bridge reports `done` when every joint is within execution.goal_tolerance_rad of the goal
+# (its default; config/sim_bridge.yaml keeps it). At a TCP-Jacobian column norm ‖J_j‖ per joint,
+# that allows up to tol·Σ‖J_j‖ of TCP error (6–8 mm at these poses), plus 1 mm of slack.
+GOAL_TOL_RAD = 0.005
 
 
 class LoopObserver:
@@ -70,6 +76,9 @@ class LoopObserver:
             with w.lock:
                 p, q = w.tcp_pose_xyzw()
                 s["_tcp"] = (np.asarray(p), np.asarray(q))
+                jacp = np.zeros((3, w.model.nv))
+                mujoco.mj_jacSite(w.model, w.data, jacp, None, w.tcp_site)
+                s["_lever_m"] = float(np.linalg.norm(jacp[:, w.arm_dadr], axis=0).sum())
                 s["_finger"] = float(w.finger_q())
                 s["_opening"] = float(w.task.opening(w))
                 s["_done_ns"] = self.cell.clock.ros_ns(w.time)
@@ -123,12 +132,17 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         env = dict(os.environ)
         env.update(ENV_SH)
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
+        assert "goal_tolerance_rad" not in (ROOT / "config" / "sim_bridge.yaml").read_text(), "GOAL_TOL_RAD assumes the default"
         bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env, tmp_path / "bridge.log")
         procs.append(bridge)
-        # The shipped sim params with the default trigger.retry_s (config/sim.yaml sets 0 to keep its
-        # evaluation's timing): a refused action is retried after 2 s, not on every new cloud.
-        params = tmp_path / "sim_retry.yaml"
-        params.write_text((ROOT / "config" / "sim.yaml").read_text().replace("retry_s: 0.0", "retry_s: 2.0"))
+        # The shipped sim params (trigger.retry_s 2: a refused action is retried after 2 s, not on
+        # every new cloud) with 10 sampling steps instead of 40: this scene's outcome was
+        # characterised with 10; with 40 its grasp is bimodal (the arm ends blocked by the drawer
+        # front in about half of the runs, one action executed), which says nothing about the bridge.
+        shipped = (ROOT / "config" / "sim.yaml").read_text()
+        assert "retry_s: 2.0" in shipped and "steps: 40" in shipped
+        params = tmp_path / "sim_steps10.yaml"
+        params.write_text(shipped.replace("steps: 40", "steps: 10"))
         node = NodeProcess([str(BINARY), "node", "--params", str(params)], env, tmp_path / "node.log")
         procs.append(node)
         logs = lambda: f"--- node\n{node.log_text()[-3000:]}\n--- bridge\n{bridge.log_text()[-3000:]}"  # noqa: E731
@@ -163,7 +177,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
             goal_q = (a.pose.orientation.x, a.pose.orientation.y, a.pose.orientation.z, a.pose.orientation.w)
             dt_mm, dr_deg = 1e3 * float(np.linalg.norm(p - goal)), quat_angle_deg(q, goal_q)
             errors.append((round(dt_mm, 2), round(dr_deg, 3)))
-            assert dt_mm <= 5.0 and dr_deg <= 2.0, f"action {a.sequence}: TCP off by {dt_mm:.2f} mm / {dr_deg:.2f}° at done"
+            bound_mm = min(10.0, 1e3 * GOAL_TOL_RAD * s["_lever_m"] + 1.0)
+            assert dt_mm <= bound_mm and dr_deg <= 2.0, f"action {a.sequence}: TCP off by {dt_mm:.2f} mm (bound {bound_mm:.1f}) / {dr_deg:.2f}° at done"
             if a.gripper_open:
                 assert s["_finger"] < 0.1, f"action {a.sequence} asked for an open gripper: finger_joint {s['_finger']:.3f}"
 
