@@ -15,9 +15,10 @@ const NUDGED_CANDIDATES: usize = 3;
 /// Lattice steps per radius of the nudge search (step = radius / this).
 const NUDGE_STEPS: i32 = 4;
 
-/// Why nudging exists: a grasp the policy places a few millimetres off (a finger 3–8 mm into
-/// a drawer front, the palm into a neighbouring block) is refused, and without it the node
-/// falls back to a lower-ranked candidate, often one outside the chosen mode altogether. The
+/// Why nudging exists: a grasp the policy places a few millimetres off (in the simulated cell,
+/// a finger or the linkage 2–10 mm into a drawer front the expert clears by 0.5 mm) is refused,
+/// and without it the node falls back to a lower-ranked candidate, often one outside the chosen
+/// mode altogether. The
 /// nearest clear pose within a centimetre keeps the policy's intent; it passes every check, so
 /// it is as safe as any other published target.
 #[derive(Debug, Clone, PartialEq)]
