@@ -38,7 +38,8 @@ WANT_DONE = 2
 PULLED_M = 0.05
 # The bridge reports `done` when every joint is within execution.goal_tolerance_rad of the goal
 # (its default; config/sim_bridge.yaml keeps it). At a TCP-Jacobian column norm ‖J_j‖ per joint,
-# that allows up to tol·Σ‖J_j‖ of TCP error (6–8 mm at these poses), plus 1 mm of slack.
+# that allows up to tol·Σ‖J_j‖ of TCP error, plus 1 mm of slack: Σ‖J_j‖ is 2.4–2.6 m at this
+# scene's poses (12–13 mm), so there the 1 cm cap is the bound that applies.
 GOAL_TOL_RAD = 0.005
 
 
