@@ -13,7 +13,9 @@ as a ROS node that behaves like it (sanity reference for the whole path).
 An episode ends on success, after ``--max-keyframes`` actions (default: the task's), or after
 ``--timeout`` seconds of sim time. Prints a per-task table (success rate, mean over tasks,
 keyframes per episode, policy latency median/p90 = cloud publication → action received by the
-robot) and writes the same as JSON. With ``--policy node``, on tasks with several valid answers
+robot) and writes the same as JSON. Each rate comes with its 95% interval (Wilson per task; for
+the mean over tasks, a normal approximation): at 25 episodes a task's interval is ±15–20 points,
+so read differences between runs against it. With ``--policy node``, on tasks with several valid answers
 (pick_any_block) it also records the candidates the node samples for the first action (from its
 marker topic) and reports how often they cover every answer.
 """
@@ -53,6 +55,35 @@ def env_sh_vars() -> dict:
 
 def percentile(v, q):
     return float(np.percentile(v, q)) if len(v) else None
+
+
+Z95 = 1.959963984540054  # two-sided 95% normal quantile
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate: unlike the normal approximation it stays
+    inside [0, 1] and is not empty at 0 or n successes, which 25-episode tasks often hit."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)  # exact bounds there, not 1e-17 off
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return (float(lo), float(hi))
+
+
+def mean_rate_interval(tasks: list[tuple[int, int]], z: float = Z95) -> tuple[float, float]:
+    """95% interval of the unweighted mean of per-task success rates (``(successes, episodes)``
+    per task; independent binomials, normal approximation of the mean's variance)."""
+    tasks = [(k, n) for k, n in tasks if n > 0]
+    if not tasks:
+        return (0.0, 1.0)
+    rates = [k / n for k, n in tasks]
+    mean = float(np.mean(rates))
+    se = float(np.sqrt(sum(r * (1 - r) / n for r, (_, n) in zip(rates, tasks)))) / len(tasks)
+    return (max(0.0, mean - z * se), min(1.0, mean + z * se))
 
 
 class PolicyProcess:
@@ -253,9 +284,12 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
                 if recorder is not None:
                     recorder.node.destroy_node()
             lat = [x for r in rows for x in r["latency_ms"]]
+            wins = sum(bool(r["success"]) for r in rows)
             report["tasks"][task] = {
                 "episodes": len(rows),
+                "successes": wins,
                 "success_rate": float(np.mean([r["success"] for r in rows])) if rows else 0.0,
+                "success_ci95": list(wilson_interval(wins, len(rows))),
                 "keyframes_per_episode": float(np.mean([r["keyframes"] for r in rows])) if rows else 0.0,
                 "latency_ms_median": percentile(lat, 50),
                 "latency_ms_p90": percentile(lat, 90),
@@ -270,17 +304,19 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
             proc.stop()
     rates = [t["success_rate"] for t in report["tasks"].values()]
     report["mean_success_rate"] = float(np.mean(rates)) if rates else 0.0
+    report["mean_success_ci95"] = list(mean_rate_interval([(t["successes"], t["episodes"]) for t in report["tasks"].values()]))
     return report
 
 
 def format_table(report) -> str:
     lines = [f"policy: {report['policy']}   seed: {report['seed']}   episodes/task: {report['episodes_per_task']}",
-             f"{'task':18s} {'success':>8s} {'kf/ep':>6s} {'lat med ms':>11s} {'lat p90 ms':>11s}"]
+             f"{'task':18s} {'success':>8s} {'95% interval':>14s} {'kf/ep':>6s} {'lat med ms':>11s} {'lat p90 ms':>11s}"]
     fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11s}"  # noqa: E731
+    ci = lambda c: f"{c[0] * 100:5.1f}–{c[1] * 100:5.1f}%" if c else f"{'-':>13s}"  # noqa: E731
     for name, t in report["tasks"].items():
-        lines.append(f"{name:18s} {t['success_rate'] * 100:7.1f}% {t['keyframes_per_episode']:6.2f} "
-                     f"{fmt(t['latency_ms_median'])} {fmt(t['latency_ms_p90'])}")
-    lines.append(f"{'mean':18s} {report['mean_success_rate'] * 100:7.1f}%")
+        lines.append(f"{name:18s} {t['success_rate'] * 100:7.1f}% {ci(t.get('success_ci95')):>14s} "
+                     f"{t['keyframes_per_episode']:6.2f} {fmt(t['latency_ms_median'])} {fmt(t['latency_ms_p90'])}")
+    lines.append(f"{'mean':18s} {report['mean_success_rate'] * 100:7.1f}% {ci(report.get('mean_success_ci95')):>14s}")
     for name, t in report["tasks"].items():
         if "candidates_cover_all_answers" in t:
             lines.append(f"{name}: the first action's candidates cover every valid answer in "

@@ -51,7 +51,10 @@ class Sample:
 class KeyframeDataset:
     """All samples of one extracted dataset, with its scene bounds and per-episode names."""
 
-    def __init__(self, root: str | Path, episodes: Optional[set[str]] = None):
+    def __init__(self, root: str | Path, episodes: Optional[set[str]] = None,
+                 keyframes: Optional[set[int]] = None):
+        """``episodes``: keep only these bags' samples; ``keyframes``: only samples whose
+        observation is one of these keyframe indices (0 = the episode's first observation)."""
         self.root = Path(root)
         mpath = self.root / "manifest.json"
         if not mpath.is_file():
@@ -64,16 +67,19 @@ class KeyframeDataset:
         self.episode_names = [e["bag"] for e in self.manifest["episodes"]]
         self.samples: list[Sample] = []
         for shard in self.manifest["shards"]:
-            self._load_shard(self.root / shard["file"], episodes)
+            self._load_shard(self.root / shard["file"], episodes, keyframes)
         if not self.samples:
-            raise ValueError(f"{self.root}: no samples" + (f" for episodes {sorted(episodes)}" if episodes else ""))
+            raise ValueError(f"{self.root}: no samples" + (f" for episodes {sorted(episodes)}" if episodes else "")
+                             + (f" at keyframes {sorted(keyframes)}" if keyframes else ""))
 
-    def _load_shard(self, path: Path, episodes: Optional[set[str]]) -> None:
+    def _load_shard(self, path: Path, episodes: Optional[set[str]], keyframes: Optional[set[int]]) -> None:
         t = load_file(str(path))
         co, lo = t["cloud_offsets"], t["lang_offsets"]
         for i in range(t["proprio"].shape[0]):
             ep = int(t["episode"][i])
             if episodes is not None and self.episode_names[ep] not in episodes:
+                continue
+            if keyframes is not None and int(t["keyframe"][i]) not in keyframes:
                 continue
             a, b = int(co[i]), int(co[i + 1])
             la, lb = int(lo[i]), int(lo[i + 1])

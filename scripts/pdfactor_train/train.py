@@ -50,7 +50,7 @@ from .schedule import alphas_cumprod
 
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
-CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": []}
+CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None}
 
 
 def parse_task_weights(items: list[str]) -> dict[str, float]:
@@ -68,6 +68,17 @@ def parse_task_weights(items: list[str]) -> dict[str, float]:
             raise ValueError(f"--task-weight {item!r}: {task} is weighted twice")
         out[task] = weight
     return out
+
+
+def parse_keyframes(text: str) -> list[int]:
+    """``"0,3"`` (``--keyframes``) → ``[0, 3]``: distinct indices ≥ 0, sorted."""
+    try:
+        ks = [int(k) for k in text.split(",")]
+    except ValueError:
+        ks = []
+    if not ks or any(k < 0 for k in ks) or len(set(ks)) != len(ks):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct keyframe indices ≥ 0, comma-separated (e.g. 0,3)")
+    return sorted(ks)
 
 
 def sample_probabilities(ds: KeyframeDataset, balance: str, task_weights: Optional[dict[str, float]] = None
@@ -164,6 +175,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--task-weight", action="append", default=[], metavar="TASK=W",
                     help="with --balance task: TASK gets W times the share of a task of weight 1 "
                          "(repeatable; e.g. stack_blocks=2 to draw a hard task more often)")
+    ap.add_argument("--keyframes", type=parse_keyframes, metavar="I,J,...",
+                    help="train and validate only on the samples observed at these keyframe indices "
+                         "(0 = an episode's first observation); e.g. the ones that must find a named object")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--val-candidates", type=int, default=32)
@@ -199,14 +213,15 @@ class Trainer:
             torch.distributed.init_process_group(backend)
 
         cfg = ModelConfig.from_json(Path(args.config).read_text()) if args.config else ModelConfig.by_name(args.preset)
+        kfs = set(args.keyframes) if args.keyframes else None
         if args.val:
-            self.train_ds = KeyframeDataset(args.data)
-            self.val_ds = KeyframeDataset(args.val)
+            self.train_ds = KeyframeDataset(args.data, keyframes=kfs)
+            self.val_ds = KeyframeDataset(args.val, keyframes=kfs)
         else:
             probe = KeyframeDataset(args.data)
             train_eps, val_eps = split_episodes(probe.episode_names, args.val_fraction, args.seed)
-            self.train_ds = KeyframeDataset(args.data, train_eps)
-            self.val_ds = KeyframeDataset(args.data, val_eps) if val_eps else None
+            self.train_ds = KeyframeDataset(args.data, train_eps, kfs)
+            self.val_ds = KeyframeDataset(args.data, val_eps, kfs) if val_eps else None
         if self.val_ds is not None and not (np.allclose(self.val_ds.scene_min, self.train_ds.scene_min)
                                             and np.allclose(self.val_ds.scene_max, self.train_ds.scene_max)):
             raise ValueError("training and validation datasets were extracted with different scene bounds")
@@ -275,7 +290,7 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision", "balance", "task_weight"):
+                    "precision", "balance", "task_weight", "keyframes"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

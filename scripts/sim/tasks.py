@@ -342,7 +342,10 @@ class Stack(Task):
         "stack {a} on {b}",
     )
     n_blocks = 3
-    n_variants = 3  # the drawn (top, bottom) pair rotated through the three blocks
+    #: Variants 0-2: the drawn (top, bottom) pair rotated through the three blocks; 3-5: the
+    #: same three pairs with top and bottom swapped, so that "red on blue" and "blue on red"
+    #: share a layout and only the word order tells them apart.
+    n_variants = 6
     max_keyframes = 8
 
     def build(self, world, spec):
@@ -356,7 +359,9 @@ class Stack(Task):
         for b, c, p in zip(self.blocks, colors, pts):
             set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
             set_rgba(world, b + "_geom", jitter_color(rng, c))
-        i, j = ((int(x) + self.variant) % self.n_blocks for x in rng.choice(self.n_blocks, 2, replace=False))
+        i, j = ((int(x) + self.variant % self.n_blocks) % self.n_blocks for x in rng.choice(self.n_blocks, 2, replace=False))
+        if self.variant >= self.n_blocks:
+            i, j = j, i
         self.top, self.bottom = self.blocks[i], self.blocks[j]
         return {
             "task": self.name,

@@ -4,6 +4,7 @@ trained on, checkpointed and resumed, exported for the Rust loader."""
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -20,7 +21,7 @@ from pdfactor_train.config import DiffusionConfig, ModelConfig
 from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
 from pdfactor_train.export import load_safetensors
 from pdfactor_train.sample import density, linspace_timesteps, rot6d_to_matrix, rotation_error_deg
-from pdfactor_train.train import lr_factor, main as train_main
+from pdfactor_train.train import lr_factor, main as train_main, parse_keyframes
 
 
 def small_config() -> ModelConfig:
@@ -65,6 +66,21 @@ def test_episode_filter_and_split(dataset):
     assert {sub.episode_names[s.episode] for s in sub.samples} == val
     with pytest.raises(ValueError, match="no samples"):
         KeyframeDataset(dataset, {"nope"})
+
+
+def test_keyframe_filter(dataset):
+    """``--keyframes 0,2`` keeps exactly the samples observed at those keyframes, in every episode."""
+    ds = KeyframeDataset(dataset)
+    sub = KeyframeDataset(dataset, keyframes={0, 2})
+    want = [(s.episode, s.keyframe) for s in ds.samples if s.keyframe in (0, 2)]
+    assert [(s.episode, s.keyframe) for s in sub.samples] == want
+    assert {k for _, k in want} == {0, 2} and len(want) < len(ds)
+    with pytest.raises(ValueError, match="at keyframes"):
+        KeyframeDataset(dataset, keyframes={99})
+    assert parse_keyframes("3,0") == [0, 3]
+    for bad in ("", "a", "-1", "1,1"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_keyframes(bad)
 
 
 def test_augmentation_is_one_rigid_motion(dataset):

@@ -1,0 +1,41 @@
+"""The intervals scripts/evaluate.py reports beside its success rates."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import evaluate as E
+
+
+def test_wilson_interval_known_values():
+    # 14 of 25 (56%): the textbook Wilson score interval, z = 1.96
+    lo, hi = E.wilson_interval(14, 25)
+    assert lo == pytest.approx(0.3707, abs=5e-4) and hi == pytest.approx(0.7334, abs=5e-4)
+    # 0 and n successes: not empty, and inside [0, 1] (the normal approximation gives [0, 0])
+    lo, hi = E.wilson_interval(0, 25)
+    assert lo == 0.0 and hi == pytest.approx(0.1332, abs=5e-4)
+    lo, hi = E.wilson_interval(25, 25)
+    assert hi == 1.0 and lo == pytest.approx(1 - 0.1332, abs=5e-4)
+    assert E.wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_wilson_interval_covers_the_rate_at_95_percent():
+    """Simulated coverage: the true rate falls inside ~95% of intervals from 25-episode runs."""
+    rng = np.random.default_rng(0)
+    for p in (0.2, 0.56, 0.9):
+        ks = rng.binomial(25, p, size=4000)
+        inside = [lo <= p <= hi for lo, hi in (E.wilson_interval(int(k), 25) for k in ks)]
+        assert 0.92 <= np.mean(inside) <= 0.99, (p, np.mean(inside))
+
+
+def test_mean_rate_interval():
+    # five tasks of 25 episodes, the shipped policy's seed-1 run (64.0% mean)
+    tasks = [(14, 25), (18, 25), (19, 25), (23, 25), (6, 25)]
+    lo, hi = E.mean_rate_interval(tasks)
+    rates = np.array([k / n for k, n in tasks])
+    se = np.sqrt(np.sum(rates * (1 - rates) / 25)) / 5
+    assert lo == pytest.approx(rates.mean() - 1.96 * se, abs=1e-3)
+    assert hi == pytest.approx(rates.mean() + 1.96 * se, abs=1e-3)
+    assert hi < 0.80  # this run is below the issue's 80% bar beyond its noise
+    assert E.mean_rate_interval([(25, 25), (25, 25)]) == (1.0, 1.0)
+    assert E.mean_rate_interval([]) == (0.0, 1.0)
