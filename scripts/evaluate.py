@@ -288,7 +288,7 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
             report["tasks"][task] = {
                 "episodes": len(rows),
                 "successes": wins,
-                "success_rate": float(np.mean([r["success"] for r in rows])) if rows else 0.0,
+                "success_rate": wins / len(rows) if rows else 0.0,
                 "success_ci95": list(wilson_interval(wins, len(rows))),
                 "keyframes_per_episode": float(np.mean([r["keyframes"] for r in rows])) if rows else 0.0,
                 "latency_ms_median": percentile(lat, 50),
