@@ -5,7 +5,9 @@
 - ``L_pose``: DDPM ε-prediction MSE. Per keyframe, ``K`` timesteps ``t ~ U{0..T-1}`` and noises
   ``ε ~ N(0, I)``; ``a_t = √ᾱ_t a_0 + √(1−ᾱ_t) ε``; the latent is read from the field at each
   ``a_t``'s translation; all ``K`` share the keyframe's single encoder pass. Mean over keyframes,
-  noise levels and the 9 action numbers.
+  noise levels and the 9 action numbers, the 3 translation numbers weighted ``translation``
+  relative to the 6 rotation numbers (1: the plain MSE; 3D Diffuser Actor weighs position over
+  rotation too, 30·L1 against 10·L1).
 - The heads read the latent at the target translation ``a_0[:3]`` (the node reads them at the
   chosen sample's translation), binary cross-entropy on logits.
 """
@@ -26,11 +28,26 @@ from .schedule import alphas_cumprod
 
 @dataclass
 class LossWeights:
-    """λ1, λ2, λ3."""
+    """λ1, λ2, λ3, and the weight of the translation numbers inside ``L_pose``."""
 
     pose: float = 1.0
     open: float = 1.0
     collision: float = 1.0
+    #: Per-number weight of the 3 translation numbers relative to the 6 rotation numbers in the
+    #: ε-MSE, normalised so that ``L_pose`` stays a weighted mean (1 = plain MSE).
+    translation: float = 1.0
+
+
+def pose_mse(eps: Tensor, noise: Tensor, translation: float = 1.0) -> Tensor:
+    """ε-MSE over ``[..., 9]``, translation numbers weighted ``translation`` (weighted mean)."""
+    if not translation > 0.0:
+        raise ValueError(f"translation weight must be > 0, got {translation}")
+    sq = (eps - noise).square()
+    if translation == 1.0:
+        return sq.mean()
+    w = torch.ones(ACTION_DIM, dtype=sq.dtype, device=sq.device)
+    w[:3] = translation
+    return (sq * w).sum(-1).mean() / w.sum()
 
 
 @dataclass
@@ -78,7 +95,7 @@ def field_loss(model: PDFactor, field: list[Tensor], targets: Targets, k: int,
     noise = torch.randn(b, k, ACTION_DIM, generator=generator, device=dev, dtype=a0.dtype)
     a_t = q_sample(a0, t, noise, ab)
     eps = model.denoise(field, a_t, t)
-    pose = F.mse_loss(eps, noise)
+    pose = pose_mse(eps, noise, weights.translation)
     z0 = model.sample_field(field, a0[:, None, :3])[:, 0]
     open_logit, coll_logit = model.heads(z0)
     l_open = F.binary_cross_entropy_with_logits(open_logit, targets.open.to(open_logit.dtype))

@@ -50,7 +50,8 @@ from .schedule import alphas_cumprod
 
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
-CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None}
+CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None,
+                     "w_translation": 1.0}
 
 
 def parse_task_weights(items: list[str]) -> dict[str, float]:
@@ -166,6 +167,8 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--w-pose", type=float, default=1.0)
     ap.add_argument("--w-open", type=float, default=1.0)
     ap.add_argument("--w-collision", type=float, default=1.0)
+    ap.add_argument("--w-translation", type=float, default=1.0,
+                    help="weight of each translation number relative to a rotation number in the pose loss")
     ap.add_argument("--aug-shift", type=float, default=0.125, help="translation augmentation, ± metres per axis")
     ap.add_argument("--aug-shift-z", type=float, default=0.04, help="vertical translation augmentation, ± metres")
     ap.add_argument("--aug-yaw", type=float, default=45.0, help="yaw augmentation, ± degrees")
@@ -256,7 +259,7 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
         self.ab = alphas_cumprod(cfg.diffusion)
         self.aug = Augment(args.aug_shift, args.aug_yaw, args.aug_shift_z)
-        self.weights = LossWeights(args.w_pose, args.w_open, args.w_collision)
+        self.weights = LossWeights(args.w_pose, args.w_open, args.w_collision, args.w_translation)
         self.step = 0
         self.elapsed_s = 0.0
 
@@ -290,7 +293,7 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision", "balance", "task_weight", "keyframes"):
+                    "precision", "balance", "task_weight", "keyframes", "w_translation"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from conftest import nano_config
-from pdfactor_train.loss import LossWeights, Targets, batch_loss, field_loss, q_sample
+from pdfactor_train.loss import LossWeights, Targets, batch_loss, field_loss, pose_mse, q_sample
 from pdfactor_train.model import CloudBatch, PDFactor, scatter_max_planes
 from pdfactor_train.schedule import alphas_cumprod
 from test_parity import perturb_
@@ -91,6 +91,36 @@ def test_loss_weights_and_bce_heads():
     # Same generator state → same loss (seeded training).
     out2 = field_loss(model, enc.field, tg, k=8, weights=w, generator=torch.Generator().manual_seed(5))
     assert torch.equal(out.total, out2.total)
+
+
+def test_translation_weight_in_pose_loss():
+    # Weighted mean: 1 is the plain MSE; w puts w/(3w+6) of the pose loss on each translation number.
+    gen = torch.Generator().manual_seed(11)
+    eps, noise = torch.randn(4, 5, 9, generator=gen), torch.randn(4, 5, 9, generator=gen)
+    sq = (eps - noise) ** 2
+    assert torch.allclose(pose_mse(eps, noise, 1.0), sq.mean())
+    want = (4.0 * sq[..., :3].sum(-1) + sq[..., 3:].sum(-1)).mean() / 18.0
+    assert torch.allclose(pose_mse(eps, noise, 4.0), want)
+    # Error only in translation: the weighted loss grows by 4·9/18 = 2x; only in rotation it shrinks to 9/18.
+    only_t = noise.clone()
+    only_t[..., :3] += 1.0
+    assert torch.allclose(pose_mse(only_t, noise, 4.0), 2.0 * pose_mse(only_t, noise, 1.0))
+    only_r = noise.clone()
+    only_r[..., 3:] += 1.0
+    assert torch.allclose(pose_mse(only_r, noise, 4.0), 0.5 * pose_mse(only_r, noise, 1.0))
+    with pytest.raises(ValueError):
+        pose_mse(eps, noise, 0.0)
+    # field_loss uses it.
+    cfg = nano_config()
+    model = PDFactor(cfg)
+    perturb_(model, torch.Generator().manual_seed(12))
+    cloud, lang, lang_len, proprio, tg = batch_of(cfg, torch.Generator().manual_seed(13))
+    enc = model.encode(cloud, lang, proprio, lang_len=lang_len)
+    out = field_loss(model, enc.field, tg, k=4, weights=LossWeights(translation=3.0),
+                     generator=torch.Generator().manual_seed(14))
+    a_t = q_sample(tg.action, out.timesteps, out.noise, alphas_cumprod(cfg.diffusion))
+    e = model.denoise(enc.field, a_t, out.timesteps)
+    assert torch.allclose(out.pose, pose_mse(e, out.noise, 3.0), atol=1e-6)
 
 
 @pytest.mark.parametrize("organized", [False, True])
