@@ -80,11 +80,12 @@ for s in train val; do
 done
 # Stage 2 (16 min, so 60 min in all): all five tasks from the stage-1 weights, drawn by task
 # (--balance task) with stack_blocks twice and pick_place_bowl / press_button 1.5x the share of
-# open_drawer / pick_any_block; batch 8 (1.7x the updates per second of batch 16 here).
+# open_drawer / pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
+# translation number weighted 4x a rotation number in the pose loss (--w-translation 4).
 train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
     --preset micro --init "$WORK/press_button/press_button.safetensors" --steps 4300 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task \
     --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
-    --time-limit-min 16.4 --eval-every 2150 --ckpt-every 500
+    --w-translation 4 --time-limit-min 16.4 --eval-every 2150 --ckpt-every 500
 cp "$WORK/stage2_all_tasks.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"

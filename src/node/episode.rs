@@ -24,6 +24,36 @@ pub struct Snapshot {
     pub at_rest: bool,
     /// Earliest cloud stamp that counts as taken at rest.
     pub settled_from_ns: Option<i64>,
+    /// Where the robot is now (latest usable joint state), if known.
+    pub posture: Option<Posture>,
+}
+
+/// Arm joints (rad) and gripper opening (0 closed ..= 1 open, if the gripper is known).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Posture {
+    pub arm_q: [f64; 6],
+    pub gripper_opening: Option<f32>,
+}
+
+/// A gripper opening change that counts as motion (a tenth of its range).
+pub const MOVED_GRIPPER: f32 = 0.1;
+
+impl Posture {
+    /// Whether `now` is far enough from `self` to count as having moved: a joint more than
+    /// `moved_rad` away, or the gripper opening changed by more than [`MOVED_GRIPPER`].
+    pub fn moved_to(&self, now: &Posture, moved_rad: f64) -> bool {
+        let arm = self.arm_q.iter().zip(now.arm_q.iter()).any(|(a, b)| (a - b).abs() > moved_rad);
+        let gripper = matches!((self.gripper_opening, now.gripper_opening), (Some(a), Some(b)) if (a - b).abs() > MOVED_GRIPPER);
+        arm || gripper
+    }
+}
+
+/// An inference the machine started: the rest period and cloud it used and where the robot was.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pending {
+    settled_from_ns: Option<i64>,
+    cloud_ns: i64,
+    posture: Option<Posture>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -56,11 +86,16 @@ pub struct EpisodeMachine {
     /// as the live node); 0 = do not wait. An action the executor refused (the arm stays still)
     /// is retried after it, instead of on every new cloud.
     pub retry_s: f64,
+    /// How far a joint must be from where it was when the action was decided for the arm to
+    /// count as having moved (rad). Displacement, not speed: a grasped handle or a settling
+    /// gripper makes speed blips with the action not yet executed (a queued or refused action),
+    /// and inferring on such a blip answers a cloud from before the action ran.
+    pub moved_rad: f64,
     episode: Option<Episode>,
-    /// `settled_from_ns` and cloud stamp of the latest automatic inference (until its outcome).
-    inferring: Option<(Option<i64>, i64)>,
+    /// The latest automatic inference (until its outcome).
+    inferring: Option<Pending>,
     /// The same, for the last published action while the arm has not moved since.
-    awaiting_motion: Option<(Option<i64>, i64)>,
+    awaiting_motion: Option<Pending>,
     next_id: u32,
     last_consumed_cloud_ns: Option<i64>,
     trigger_pending: bool,
@@ -75,6 +110,7 @@ impl EpisodeMachine {
             cloud_timeout_s,
             joints_timeout_s,
             retry_s: 0.0,
+            moved_rad: 0.01,
             episode: None,
             inferring: None,
             awaiting_motion: None,
@@ -155,11 +191,16 @@ impl EpisodeMachine {
         if !self.auto_trigger {
             return Decision::Wait("automatic triggering is off; waiting for the trigger topic".into());
         }
-        if let Some((settled_from, action_cloud_ns)) = self.awaiting_motion {
-            // Moving now, or settled again since (a new rest period): the action was executed.
-            if !s.at_rest || s.settled_from_ns != settled_from {
+        if let Some(p) = self.awaiting_motion {
+            let moved = match (p.posture, s.posture) {
+                // The arm (or gripper) is somewhere else now: the action was executed.
+                (Some(then), Some(now)) => then.moved_to(&now, self.moved_rad),
+                // Without positions: moving now, or settled again since (a new rest period).
+                _ => !s.at_rest || s.settled_from_ns != p.settled_from_ns,
+            };
+            if moved {
                 self.awaiting_motion = None;
-            } else if ((cloud_ns - action_cloud_ns) as f64) < self.retry_s * 1e9 {
+            } else if ((cloud_ns - p.cloud_ns) as f64) < self.retry_s * 1e9 {
                 return Decision::Wait(format!(
                     "waiting for the arm to move after the last action (retrying {:.1} s after it)",
                     self.retry_s
@@ -176,7 +217,7 @@ impl EpisodeMachine {
         }
         match s.settled_from_ns {
             Some(from) if cloud_ns >= from => {
-                self.inferring = Some((s.settled_from_ns, cloud_ns));
+                self.inferring = Some(Pending { settled_from_ns: s.settled_from_ns, cloud_ns, posture: s.posture });
                 Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false }
             }
             _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
@@ -210,7 +251,7 @@ mod tests {
     use super::*;
 
     fn ready(now: f64, cloud_ns: i64) -> Snapshot {
-        Snapshot { now_s: now, cloud: Some((cloud_ns, now - 0.1)), joints_received_s: Some(now - 0.01), joints_problem: None, at_rest: true, settled_from_ns: Some(0) }
+        Snapshot { now_s: now, cloud: Some((cloud_ns, now - 0.1)), joints_received_s: Some(now - 0.01), joints_problem: None, at_rest: true, settled_from_ns: Some(0), posture: None }
     }
 
     #[test]
@@ -323,5 +364,37 @@ mod tests {
         assert!(matches!(off.decide(&ready(1.0, 100)), Decision::Infer { .. }));
         off.on_outcome(100, true);
         assert!(matches!(off.decide(&ready(1.2, 120)), Decision::Infer { cloud_stamp_ns: 120, .. }));
+    }
+
+    #[test]
+    fn with_joint_positions_only_displacement_counts_as_the_action_executed() {
+        // A speed blip while the action is queued or refused (a new rest period, same place)
+        // must not end the wait; the arm arriving elsewhere (or the gripper changing) does.
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.retry_s = 2.0;
+        const S: i64 = 1_000_000_000;
+        let here = Posture { arm_q: [0.1, -1.2, 1.5, -1.9, -1.6, -0.5], gripper_opening: Some(0.2) };
+        let at = |now: f64, cloud_ns: i64, settled: i64, p: Posture| Snapshot { settled_from_ns: Some(settled), posture: Some(p), ..ready(now, cloud_ns) };
+        m.on_instruction("slide the drawer out", 0.0);
+        assert!(matches!(m.decide(&at(1.0, S, 0, here)), Decision::Infer { .. }));
+        m.on_outcome(S, true);
+        let mut jitter = here;
+        jitter.arm_q[5] += 0.004;
+        jitter.gripper_opening = Some(0.17);
+        let blip = at(1.8, S + 8 * S / 10, S + 7 * S / 10, jitter);
+        assert!(matches!(m.decide(&blip), Decision::Wait(ref r) if r.contains("move after the last action")), "{:?}", m.decide(&blip));
+        // Still there at retry_s: retried.
+        assert!(matches!(m.decide(&at(3.0, 3 * S, S + 7 * S / 10, jitter)), Decision::Infer { .. }));
+        m.on_outcome(3 * S, true);
+        // Executed: the wrist turned 0.05 rad and the arm settled there.
+        let mut there = jitter;
+        there.arm_q[0] += 0.05;
+        assert!(matches!(m.decide(&at(3.8, 3 * S + 8 * S / 10, 3 * S + 7 * S / 10, there)), Decision::Infer { .. }));
+        m.on_outcome(3 * S + 8 * S / 10, true);
+        // A gripper-only action: the opening changed by more than MOVED_GRIPPER.
+        let mut opened = there;
+        opened.gripper_opening = Some(0.9);
+        assert!(matches!(m.decide(&at(4.6, 4 * S + 6 * S / 10, 4 * S + 5 * S / 10, opened)), Decision::Infer { .. }));
+        assert!(here.moved_to(&there, 0.01) && !here.moved_to(&jitter, 0.01) && !here.moved_to(&there, 0.06));
     }
 }

@@ -9,7 +9,7 @@ use std::time::Instant;
 use tracing::{info, warn};
 
 use crate::kinematics::arm::ArmModel;
-use crate::node::episode::{Decision, EpisodeMachine, Snapshot};
+use crate::node::episode::{Decision, EpisodeMachine, Posture, Snapshot};
 use crate::node::params::NodeParams;
 use crate::node::safety::{first_safe_checked, Nudge};
 use crate::policy::{Candidate, Observation, Policy, Proprioception};
@@ -97,6 +97,7 @@ impl NodeCore {
             machine: {
                 let mut m = EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s);
                 m.retry_s = params.retry_s;
+                m.moved_rad = params.moved_rad;
                 m
             },
             arm,
@@ -151,6 +152,7 @@ impl NodeCore {
         let at_rest = inp.joints.at_rest();
         self.status.robot_at_rest = at_rest;
         let problem = inp.joints.problem.clone();
+        let problem_free = problem.is_none();
         let snap = Snapshot {
             now_s: now,
             cloud: inp.cloud.map(|(m, t)| (m.header.stamp.to_nanos(), t)),
@@ -158,6 +160,7 @@ impl NodeCore {
             joints_problem: problem,
             at_rest,
             settled_from_ns: inp.joints.settled_from_ns(),
+            posture: if problem_free { inp.joints.joints.map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }) } else { None },
         };
         let period = 1.0 / self.params.status_rate_hz;
         let (state, reason) = match self.machine.decide(&snap) {
