@@ -198,7 +198,10 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
                     help="bf16: the training forward under bfloat16 autocast (weights, optimiser, validation "
                          "and export stay fp32); faster on CPUs with AMX/AVX-512-BF16 and on CUDA")
     ap.add_argument("--no-progress", action="store_true")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    if not args.w_translation > 0.0:
+        ap.error(f"--w-translation must be > 0, got {args.w_translation}")
+    return args
 
 
 class Trainer:

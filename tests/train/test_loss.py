@@ -13,6 +13,7 @@ from conftest import nano_config
 from pdfactor_train.loss import LossWeights, Targets, batch_loss, field_loss, pose_mse, q_sample
 from pdfactor_train.model import CloudBatch, PDFactor, scatter_max_planes
 from pdfactor_train.schedule import alphas_cumprod
+from pdfactor_train.train import parse_args
 from test_parity import perturb_
 
 
@@ -110,6 +111,9 @@ def test_translation_weight_in_pose_loss():
     assert torch.allclose(pose_mse(only_r, noise, 4.0), 0.5 * pose_mse(only_r, noise, 1.0))
     with pytest.raises(ValueError):
         pose_mse(eps, noise, 0.0)
+    with pytest.raises(SystemExit):
+        parse_args(["--data", "d", "--out", "o", "--w-translation", "0"])
+    assert parse_args(["--data", "d", "--out", "o"]).w_translation == 1.0
     # field_loss uses it.
     cfg = nano_config()
     model = PDFactor(cfg)
