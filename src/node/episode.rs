@@ -35,6 +35,9 @@ pub struct Posture {
     pub gripper_opening: Option<f32>,
 }
 
+/// Default of [`EpisodeMachine::moved_rad`] (and of the `trigger.moved_rad` parameter).
+pub const MOVED_RAD: f64 = 0.01;
+
 /// A gripper opening change that counts as motion (a tenth of its range).
 pub const MOVED_GRIPPER: f32 = 0.1;
 
@@ -110,7 +113,7 @@ impl EpisodeMachine {
             cloud_timeout_s,
             joints_timeout_s,
             retry_s: 0.0,
-            moved_rad: 0.01,
+            moved_rad: MOVED_RAD,
             episode: None,
             inferring: None,
             awaiting_motion: None,

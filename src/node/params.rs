@@ -185,7 +185,7 @@ params! {
     settle_time_s: f64 = 0.3; "trigger.settle_time_s"; "How long the arm must stay at rest before a cloud counts as taken at rest (s).";
     auto_trigger: bool = true; "trigger.auto"; "Infer automatically on a new cloud taken at rest; false = only on the trigger topic.";
     retry_s: f64 = 2.0; "trigger.retry_s"; "After an action, wait for the arm to move before inferring again, at most this long (s, on the cloud stamps): an action the executor refused is retried after it instead of on every new cloud (0 = infer on the next cloud).";
-    moved_rad: f64 = 0.01; "trigger.moved_rad"; "After an action, the arm counts as having moved (the action executed) once a joint is this far from where it was when the action was decided (rad), or the gripper opening changed by a tenth of its range; speed blips in place (a settling grasp) do not count.";
+    moved_rad: f64 = crate::node::episode::MOVED_RAD; "trigger.moved_rad"; "After an action, the arm counts as having moved (the action executed) once a joint is this far from where it was when the action was decided (rad), or the gripper opening changed by a tenth of its range; speed blips in place (a settling grasp) do not count.";
     max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
     cloud_timeout_s: f64 = 2.0; "staleness.cloud_s"; "A cloud received longer ago than this is not used (s).";
     joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states received longer ago than this are not used (s).";

@@ -152,15 +152,16 @@ impl NodeCore {
         let at_rest = inp.joints.at_rest();
         self.status.robot_at_rest = at_rest;
         let problem = inp.joints.problem.clone();
-        let problem_free = problem.is_none();
+        // An unusable joint state gives neither a receipt time nor a posture.
+        let joints = if problem.is_some() { None } else { inp.joints.joints };
         let snap = Snapshot {
             now_s: now,
             cloud: inp.cloud.map(|(m, t)| (m.header.stamp.to_nanos(), t)),
-            joints_received_s: if problem.is_some() { None } else { inp.joints.joints.map(|j| j.received_s) },
+            joints_received_s: joints.map(|j| j.received_s),
             joints_problem: problem,
             at_rest,
             settled_from_ns: inp.joints.settled_from_ns(),
-            posture: if problem_free { inp.joints.joints.map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }) } else { None },
+            posture: joints.map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }),
         };
         let period = 1.0 / self.params.status_rate_hz;
         let (state, reason) = match self.machine.decide(&snap) {
