@@ -18,6 +18,13 @@ the mean over tasks, a normal approximation): at 25 episodes a task's interval i
 so read differences between runs against it. With ``--policy node``, on tasks with several valid answers
 (pick_any_block) it also records the candidates the node samples for the first action (from its
 marker topic) and reports how often they cover every answer.
+
+Each episode of the JSON also keeps what it takes to read a failure afterwards: ``plan`` (the
+scripted expert's keyframes for the scene at its start: TCP position and gripper_open),
+``bodies`` (start positions of the scene's coloured objects), ``top`` / ``bottom`` / ``target``
+(the instructed ones, where the task has them), ``opening`` (open_drawer's final opening, m) and
+``results`` (every action the robot answered: pose, gripper_open, executed or rejected and why,
+sim time received).
 """
 from __future__ import annotations
 
@@ -168,6 +175,10 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
         with w.lock:
             plan = w.task.expert(w)
         expert.new_episode(plan, ep["instruction"], episode_id, cell.clock.ros_ns(w.time))
+    with w.lock:
+        # For reading failures afterwards: where the objects stood and what the expert would do.
+        bodies = {b: [round(float(x), 4) for x in w.body_pose(b)[0]] for b in ep.get("colors", {})}
+        plan_kfs = [[round(float(x), 4) for x in k.pos] + [k.gripper_open] for k in w.task.expert(w)]
     cell.robot.publish_instruction(ep["instruction"])
     t0 = w.time
     success = False
@@ -222,6 +233,11 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
         "rejected": [r["reason"] for r in results if r["result"] != "executed"],
         "sim_time_s": round(now - t0, 3),
         "latency_ms": [round(x, 3) for x in lat],
+        "plan": plan_kfs,
+        "bodies": bodies, "top": ep.get("top"), "bottom": ep.get("bottom"), "target": ep.get("target"),
+        "opening": float(w.task.opening(w)) if hasattr(w.task, "opening") else None,
+        "results": [{k: v for k, v in r.items() if k in ("pose", "gripper_open", "result", "reason", "received_sim_time")}
+                    for r in results],
     }
 
 

@@ -24,7 +24,9 @@ variant, instruction, success, message counts, bag path). Failed episodes are ke
 ``--variants N`` records each seed's scene N times, instructing a different object each time
 (``Task.variant``: same layout, colours and noise; only the named object changes). Variant 0 is
 the seed's own episode, ``OUT/<task>_<seed>``; variant v > 0 is ``OUT/<task>_<seed>v<v>``.
-stack_blocks offers 6: variants 3–5 swap the top and bottom blocks of variants 0–2.
+stack_blocks offers 6: variants 3–5 swap the top and bottom blocks of variants 0–2. open_drawer
+offers 2: variant 1 mirrors the scene (the cabinet on the other side of the table, the drawer
+pulled the other way).
 """
 from __future__ import annotations
 

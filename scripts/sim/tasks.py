@@ -249,7 +249,7 @@ class Task:
     #: index by v (mod the object count) after every random draw is made, so that the layout,
     #: colours, template and sensor noise of a seed stay the same and only the named object
     #: changes. Demonstrations recorded this way take away the shortcut "this arrangement → that
-    #: object" (see models/README.md).
+    #: object" (see models/README.md). open_drawer, which names nothing, mirrors its scene instead.
     variant = 0
 
     def build(self, world, spec):
@@ -451,6 +451,11 @@ class OpenDrawer(Task):
         "pull out the drawer",
     )
     max_keyframes = 6
+    #: No object to name: variant 1 is the seed's scene mirrored, the cabinet on the other side
+    #: of the table (same distances, angles, colour and template). Random draws put the cabinet
+    #: on one side 15 times in the 20 training seeds; recording both variants balances the two
+    #: pull directions (models/README.md, "The drawer's two sides").
+    n_variants = 2
 
     def build(self, world, spec):
         add_cabinet(spec)
@@ -459,6 +464,8 @@ class OpenDrawer(Task):
         # The cabinet stands to one side, its drawer facing the middle of the table and turned
         # towards the camera, so that both the robot and the front camera see the drawer front.
         side = 1 if rng.uniform() < 0.5 else -1
+        if self.variant == 1:
+            side = -side  # after the draw, so that every later draw is the seed's own
         xy = np.array([rng.uniform(0.50, 0.60), side * rng.uniform(0.17, 0.23)])
         normal = -side * np.pi / 2 + side * rng.uniform(0.25, 0.6)  # drawer front normal angle
         yaw = wrap_angle(normal + np.pi)  # the cabinet's -x axis is the front normal

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import evaluate as E
@@ -35,6 +36,15 @@ def test_expert_succeeds_on_every_task_through_ros(rclpy_context):
             assert e["end"] == "success"
             # The protocol is clean: no action had to be rejected.
             assert not e["rejected"], (name, e)
+            # The failure-reading record: every answered action, the expert's plan it followed.
+            executed = [r for r in e["results"] if r["result"] == "executed"]
+            assert len(executed) == len(e["results"]) and 1 <= len(executed) <= len(e["plan"]), (name, e)
+            last_plan = np.array(e["plan"][len(executed) - 1][:3])
+            assert np.linalg.norm(np.array(executed[-1]["pose"][:3]) - last_plan) < 1e-3, (name, e)
+            if name == "open_drawer":
+                assert e["opening"] > 0.1, e
+            if name == "stack_blocks":
+                assert {e["top"], e["bottom"]} <= set(e["bodies"]) and len(e["bodies"]) == 3, e
     assert rep["mean_success_rate"] >= 0.98
 
 

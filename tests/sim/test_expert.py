@@ -1,4 +1,5 @@
 """The scripted expert solves every task (pure MuJoCo, no ROS)."""
+import numpy as np
 import pytest
 
 from sim.expert import run_episode
@@ -40,7 +41,7 @@ def test_failure_is_detected():
         assert not w.task.success(w), name
 
 
-@pytest.mark.parametrize("task", [n for n, t in sorted(TASKS.items()) if t.n_variants > 1])
+@pytest.mark.parametrize("task", [n for n, t in sorted(TASKS.items()) if t.n_variants > 1 and n != "open_drawer"])
 def test_variants_keep_the_scene_and_name_another_object(task):
     """Task.variant: one seed's layout, colours and template; every variant instructs a
     different object, and the expert solves each one."""
@@ -55,3 +56,25 @@ def test_variants_keep_the_scene_and_name_another_object(task):
         assert run_episode(w, seed=11, reset=False).success, (task, v)
     assert all(s == scenes[0] for s in scenes[1:])
     assert len(instructions) == len(targets) == w.task.n_variants
+
+
+def test_drawer_variant_mirrors_the_scene():
+    """open_drawer names no object: its variant 1 is the seed's scene mirrored across the xz plane
+    (cabinet on the other side, drawer pulled the other way), same instruction, solved by the expert."""
+    w = World(make_task("open_drawer"))
+    poses, instructions, pulls = [], set(), []
+    for v in (0, 1):
+        w.task.variant = v
+        ep = w.reset(seed=11)
+        instructions.add(ep["instruction"])
+        p, R = w.body_pose("cabinet")
+        poses.append((p.copy(), float(np.arctan2(R[1, 0], R[0, 0]))))
+        plan = w.task.expert(w)
+        pulls.append(plan[2].pos - plan[1].pos)
+        assert run_episode(w, seed=11, reset=False).success, v
+    w.task.variant = 0
+    (p0, yaw0), (p1, yaw1) = poses
+    assert np.allclose(p1, p0 * [1, -1, 1], atol=1e-6) and abs(p0[1]) > 0.1
+    assert np.isclose(np.cos(yaw1), np.cos(yaw0), atol=1e-6) and np.isclose(np.sin(yaw1), -np.sin(yaw0), atol=1e-6)
+    assert np.allclose(pulls[1], pulls[0] * [1, -1, 1], atol=2e-3) and pulls[0][1] * pulls[1][1] < 0
+    assert len(instructions) == 1

@@ -101,4 +101,4 @@ def test_variants_record_one_scene_per_named_object(tmp_path):
         first[e["bag"]] = msgs["/points"][0][1].data.tobytes()
     assert first["press_button_5"] == first["press_button_5v1"]  # the same scene, the same first cloud
     with pytest.raises(SystemExit):
-        R.main(["--task", "open_drawer", "--episodes", "1", "--variants", "2", "--out", str(tmp_path)])
+        R.main(["--task", "open_drawer", "--episodes", "1", "--variants", "3", "--out", str(tmp_path)])
