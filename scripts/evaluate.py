@@ -171,14 +171,13 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
         with w.lock:
             answers = [w.body_pose(b)[0].copy() for b in ep["targets"]]
             start_ns = cell.clock.ros_ns(w.time)
-    if expert is not None:
-        with w.lock:
-            plan = w.task.expert(w)
-        expert.new_episode(plan, ep["instruction"], episode_id, cell.clock.ros_ns(w.time))
     with w.lock:
+        plan = w.task.expert(w)
         # For reading failures afterwards: where the objects stood and what the expert would do.
         bodies = {b: [round(float(x), 4) for x in w.body_pose(b)[0]] for b in ep.get("colors", {})}
-        plan_kfs = [[round(float(x), 4) for x in k.pos] + [k.gripper_open] for k in w.task.expert(w)]
+    plan_kfs = [[round(float(x), 4) for x in k.pos] + [k.gripper_open] for k in plan]
+    if expert is not None:
+        expert.new_episode(plan, ep["instruction"], episode_id, cell.clock.ros_ns(w.time))
     cell.robot.publish_instruction(ep["instruction"])
     t0 = w.time
     success = False
