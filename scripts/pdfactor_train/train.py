@@ -216,6 +216,8 @@ class Trainer:
         self.device = self._device(args.device)
         if self.world > 1:
             backend = "nccl" if self.device.type == "cuda" else "gloo"
+            if self.device.type == "cuda":
+                torch.cuda.set_device(self.device)  # the collectives on Python objects use the current device
             torch.distributed.init_process_group(backend)
 
         cfg = ModelConfig.from_json(Path(args.config).read_text()) if args.config else ModelConfig.by_name(args.preset)
@@ -247,7 +249,9 @@ class Trainer:
         self.net: nn.Module = self.model
         if self.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
-            # Organized clouds leave the per-point MLP unused (and unorganized ones the convs).
+            # Organized clouds leave the per-point MLP unused (and unorganized ones the convs). Not
+            # static_graph=True: with this module's forward it skipped the gradient all-reduce
+            # altogether (each rank trained alone, faster and worse); save_checkpoint now checks.
             self.net = nn.parallel.DistributedDataParallel(TrainLoss(self.model), device_ids=ids,
                                                            find_unused_parameters=True)
         decay, no_decay = [], []
@@ -275,14 +279,44 @@ class Trainer:
         return torch.device(name)
 
     # ---- checkpoints ---------------------------------------------------------------------------
+    def rank_random_states(self) -> list[dict]:
+        """Every rank's random state (batch draws, noise, augmentation), rank order. Collective
+        when ``world > 1``: all ranks call it at the same step."""
+        mine = {"rng": self.rng.bit_generator.state, "gen": self.gen.get_state(), "torch_rng": torch.get_rng_state()}
+        if self.world == 1:
+            return [mine]
+        states: list = [None] * self.world
+        torch.distributed.all_gather_object(states, mine)
+        return states
+
+    def check_ranks_agree(self) -> None:
+        """Raises when the ranks' weights differ: DDP averages every step's gradients, so they can
+        only differ when that averaging did not happen (each rank then trains on its own
+        batches alone, and the export is rank 0's). Collective when ``world > 1``."""
+        if self.world == 1:
+            return
+        with torch.no_grad():
+            flat = torch.cat([p.detach().flatten().double() for p in self.model.parameters()])
+            # A weighted sum, so that weights swapped between positions also show.
+            mark = torch.stack([flat.sum(), (flat * torch.linspace(1.0, 2.0, flat.numel(), dtype=flat.dtype,
+                                                                   device=flat.device)).sum()])
+        marks = [torch.zeros_like(mark) for _ in range(self.world)]
+        torch.distributed.all_gather(marks, mark)
+        if any(not torch.allclose(m, marks[0], rtol=1e-9, atol=1e-9) for m in marks[1:]):
+            raise RuntimeError(f"step {self.step}: the {self.world} ranks' weights differ "
+                               f"({[m.tolist() for m in marks]}): gradients were not averaged across ranks")
+
     def save_checkpoint(self) -> None:
+        """Collective when ``world > 1`` (every rank's random state goes in, the ranks' weights are
+        checked to agree); rank 0 writes."""
+        self.check_ranks_agree()
+        ranks = self.rank_random_states()
         if not self.main:
             return
         state = {
             "step": self.step, "elapsed_s": self.elapsed_s, "model": self.model.state_dict(),
             "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
-            "rng": self.rng.bit_generator.state, "gen": self.gen.get_state(),
-            "torch_rng": torch.get_rng_state(), "config": self.model.cfg.to_json(), "args": vars(self.args),
+            **ranks[0], "ranks": ranks, "config": self.model.cfg.to_json(), "args": vars(self.args),
         }
         tmp = self.out / (CKPT + ".tmp")
         torch.save(state, tmp)
@@ -304,11 +338,32 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
-        self.rng.bit_generator.state = state["rng"]
-        self.gen.set_state(state["gen"])
-        torch.set_rng_state(state["torch_rng"])
         self.step = state["step"]
+        ranks = state.get("ranks", [state])
+        if len(ranks) == self.world:
+            mine = ranks[self.rank]
+            self.rng.bit_generator.state = mine["rng"]
+            self.gen.set_state(mine["gen"])
+            torch.set_rng_state(mine["torch_rng"])
+        else:
+            # Another number of ranks than the checkpointed run: fresh streams per rank and step
+            # (the same on every rerun), so that no two ranks draw the same batches.
+            if self.main:
+                print(f"{path}: saved with {len(ranks)} rank(s), resumed with {self.world}: "
+                      "new random streams from here", flush=True)
+            self.rng = np.random.default_rng([self.args.seed, self.rank, self.step])
+            self.gen = torch.Generator().manual_seed(self.args.seed * 1000 + self.rank + 7919 * self.step)
+            torch.manual_seed(self.args.seed * 1000 + self.rank + 7919 * self.step)
         self.elapsed_s = state["elapsed_s"]
+
+    def agreed(self, decision: bool) -> bool:
+        """Rank 0's ``decision``, on every rank: each rank's own clock would stop them at different
+        steps, and a rank that trains on alone waits forever for the others' gradients."""
+        if self.world == 1:
+            return decision
+        flag = torch.tensor([int(decision)], device=self.device)
+        torch.distributed.broadcast(flag, 0)
+        return bool(flag.item())
 
     # ---- one step ---------------------------------------------------------------------------
     def draw_indices(self) -> np.ndarray:
@@ -416,22 +471,24 @@ class Trainer:
                        f"(median {v['rot_deg_median']:.1f}), open acc {100 * v['open_acc']:.0f}%, "
                        f"collision acc {100 * v['collision_acc']:.0f}%")
                 (bar.write if bar else print)(msg)
-            if self.main and (self.step % a.ckpt_every == 0 or last):
-                mfile.flush()
+            if self.step % a.ckpt_every == 0 or last:
+                if self.main:
+                    mfile.flush()
                 self.save_checkpoint()
-                plot_curves(self.out / "metrics.csv", self.out / "val.csv", self.out / "loss.png")
+                if self.main:
+                    plot_curves(self.out / "metrics.csv", self.out / "val.csv", self.out / "loss.png")
             if a.stop_after is not None and self.step - start_step >= a.stop_after:
                 stopped = "stop-after"
                 break
-            if a.time_limit_min is not None and (time.monotonic() - t0) / 60.0 >= a.time_limit_min:
+            if a.time_limit_min is not None and self.agreed((time.monotonic() - t0) / 60.0 >= a.time_limit_min):
                 stopped = "time-limit"
                 break
         if bar:
             bar.close()
+        self.save_checkpoint()
         if self.main:
             mfile.close()
             vfile.close()
-            self.save_checkpoint()
             plot_curves(self.out / "metrics.csv", self.out / "val.csv", self.out / "loss.png")
             print(f"stopped ({stopped}) at step {self.step}/{a.steps} after {self.elapsed_s / 60:.1f} min "
                   f"of training", flush=True)

@@ -233,23 +233,48 @@ def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
         _run(dataset, tmp_path / "fresh", cfg, "--resume")
 
 
-def test_ddp_two_processes_on_cpu(dataset, tmp_path):
-    """`torchrun --nproc-per-node 2` (gloo on CPU): both ranks train in step, rank 0 logs,
-    checkpoints and exports weights the loader accepts."""
-    cfg = tmp_path / "model.json"
-    cfg.write_text(small_config().to_json())
-    out = tmp_path / "ddp"
+def _ddp(dataset: Path, out: Path, cfg: Path, *extra: str) -> subprocess.CompletedProcess:
     env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
     r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                         "-m", "pdfactor_train.train", "--data", str(dataset), "--val-fraction", "0.5",
                         "--out", str(out), "--config", str(cfg), "--steps", "4", "--batch", "2", "--k", "2",
-                        "--eval-every", "4", "--val-candidates", "4", "--val-steps", "2", "--threads", "1",
-                        "--no-progress", "--export", str(tmp_path / "ddp.safetensors")],
+                        "--eval-every", "4", "--ckpt-every", "2", "--val-candidates", "4", "--val-steps", "2",
+                        "--threads", "1", "--no-progress", *extra],
                        capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def test_ddp_two_processes_on_cpu(dataset, tmp_path):
+    """`torchrun --nproc-per-node 2` (gloo on CPU): both ranks train in step, rank 0 logs,
+    checkpoints (with each rank's random state) and exports weights the loader accepts; a run
+    stopped and resumed continues the uninterrupted run's curve to the same weights."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    r = _ddp(dataset, whole, cfg, "--export", str(tmp_path / "whole.safetensors"))
     assert r.stdout.count("stopped (steps) at step 4/4") == 1  # rank 0 only
-    assert len(_losses(out)) == 4
-    load_safetensors(tmp_path / "ddp.safetensors")
+    assert len(_losses(whole)) == 4
+    ranks = torch.load(whole / "checkpoint.pt", weights_only=False)["ranks"]
+    assert len(ranks) == 2 and ranks[0]["rng"] != ranks[1]["rng"]  # the ranks draw different batches
+    _ddp(dataset, split, cfg, "--stop-after", "2")
+    assert len(_losses(split)) == 2
+    _ddp(dataset, split, cfg, "--resume", "--export", str(tmp_path / "split.safetensors"))
+    # rank 1 resumed its own streams too: with rank 0's it would draw rank 0's batches
+    assert _losses(split) == _losses(whole)
+    a, b = load_safetensors(tmp_path / "whole.safetensors"), load_safetensors(tmp_path / "split.safetensors")
+    for (n, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), n
+
+
+def test_ddp_ranks_stop_together_at_the_time_limit(dataset, tmp_path):
+    """Each rank's clock passes --time-limit-min at its own moment; rank 0 decides for all, so no
+    rank is left waiting for gradients that never come (the run would hang, not fail)."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    r = _ddp(dataset, tmp_path / "run", cfg, "--time-limit-min", "1e-9", "--export", str(tmp_path / "w.safetensors"))
+    assert r.stdout.count("stopped (time-limit) at step 1/4") == 1
+    load_safetensors(tmp_path / "w.safetensors")
 
 
 def test_breakdown_groups_every_sample_by_task_and_keyframe(dataset, tmp_path):
@@ -352,3 +377,4 @@ def test_task_weight_scales_a_task_share(dataset, tmp_path):
                             str(cfg), "--balance", "task", "--task-weight", "press_button=3", "--batch", "4000"]))
     share = (tasks[t.draw_indices()] == "press_button").mean()
     assert 0.70 < share < 0.80, share
+
