@@ -268,8 +268,24 @@ def test_ddp_two_processes_on_cpu(dataset, tmp_path):
 
 
 def test_ddp_ranks_stop_together_at_the_time_limit(dataset, tmp_path):
-    """Each rank's clock passes --time-limit-min at its own moment; rank 0 decides for all, so no
-    rank is left waiting for gradients that never come (the run would hang, not fail)."""
+    """Each rank's clock passes --time-limit-min at its own moment; rank 0 decides for all
+    (`Trainer.agreed`), so no rank is left waiting for gradients that never come (the run would
+    hang, not fail). Checked where the ranks disagree, then end to end."""
+    script = tmp_path / "agree.py"
+    script.write_text(
+        "import sys, types, torch, torch.distributed as dist\n"
+        "from pdfactor_train.train import Trainer\n"
+        "dist.init_process_group('gloo')\n"
+        "rank = dist.get_rank()\n"
+        "me = types.SimpleNamespace(world=2, device=torch.device('cpu'))\n"
+        "print(f'rank {rank}:', Trainer.agreed(me, rank == 0), Trainer.agreed(me, rank == 1), flush=True)\n"
+        "dist.destroy_process_group()\n")
+    env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
+    r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", str(script)],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    # rank 0 says stop and rank 1 not: both stop; rank 1 says stop and rank 0 not: neither
+    assert sorted(re.findall(r"rank \d: \w+ \w+", r.stdout)) == ["rank 0: True False", "rank 1: True False"], r.stdout
     cfg = tmp_path / "model.json"
     cfg.write_text(small_config().to_json())
     r = _ddp(dataset, tmp_path / "run", cfg, "--time-limit-min", "1e-9", "--export", str(tmp_path / "w.safetensors"))
