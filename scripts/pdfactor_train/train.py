@@ -316,7 +316,7 @@ class Trainer:
         state = {
             "step": self.step, "elapsed_s": self.elapsed_s, "model": self.model.state_dict(),
             "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
-            **ranks[0], "ranks": ranks, "config": self.model.cfg.to_json(), "args": vars(self.args),
+            "ranks": ranks, "config": self.model.cfg.to_json(), "args": vars(self.args),
         }
         tmp = self.out / (CKPT + ".tmp")
         torch.save(state, tmp)
@@ -339,7 +339,7 @@ class Trainer:
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.step = state["step"]
-        ranks = state.get("ranks", [state])
+        ranks = state.get("ranks", [state])  # checkpoints before "ranks" hold rank 0's state at the top
         if len(ranks) == self.world:
             mine = ranks[self.rank]
             self.rng.bit_generator.state = mine["rng"]
