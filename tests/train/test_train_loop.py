@@ -278,14 +278,16 @@ def test_ddp_ranks_stop_together_at_the_time_limit(dataset, tmp_path):
         "dist.init_process_group('gloo')\n"
         "rank = dist.get_rank()\n"
         "me = types.SimpleNamespace(world=2, device=torch.device('cpu'))\n"
-        "print(f'rank {rank}:', Trainer.agreed(me, rank == 0), Trainer.agreed(me, rank == 1), flush=True)\n"
+        # One file per rank: two ranks printing to one stdout interleave their lines.
+        "open(sys.argv[1] + f'.{rank}', 'w').write(f'{Trainer.agreed(me, rank == 0)} {Trainer.agreed(me, rank == 1)}')\n"
         "dist.destroy_process_group()\n")
     env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
-    r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", str(script)],
-                       capture_output=True, text=True, env=env, timeout=120)
+    answers = tmp_path / "agreed"
+    r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", str(script),
+                        str(answers)], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     # rank 0 says stop and rank 1 not: both stop; rank 1 says stop and rank 0 not: neither
-    assert sorted(re.findall(r"rank \d: \w+ \w+", r.stdout)) == ["rank 0: True False", "rank 1: True False"], r.stdout
+    assert [Path(f"{answers}.{rank}").read_text() for rank in (0, 1)] == ["True False", "True False"]
     cfg = tmp_path / "model.json"
     cfg.write_text(small_config().to_json())
     r = _ddp(dataset, tmp_path / "run", cfg, "--time-limit-min", "1e-9", "--export", str(tmp_path / "w.safetensors"))
