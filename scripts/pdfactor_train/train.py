@@ -148,6 +148,11 @@ def lr_factor(step: int, warmup: int, total: int, floor: float) -> float:
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
+def schedule_steps(args: argparse.Namespace) -> int:
+    """Steps the LR schedule spans: ``--schedule-steps``, or ``--steps`` without it."""
+    return args.steps if args.schedule_steps is None else args.schedule_steps
+
+
 def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="dataset directory written by `pdfactor extract`")
@@ -161,6 +166,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--k", type=int, default=8, help="noise levels per keyframe (one encoder pass)")
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--lr-floor", type=float, default=0.02, help="final LR as a fraction of --lr")
+    ap.add_argument("--schedule-steps", type=int,
+                    help="length of the warm-up + cosine LR schedule (default --steps); longer than --steps "
+                         "stops a longer run's schedule early, e.g. where its validation has levelled off")
     ap.add_argument("--warmup", type=int, default=300)
     ap.add_argument("--weight-decay", type=float, default=0.01)
     ap.add_argument("--grad-clip", type=float, default=1.0)
@@ -201,6 +209,8 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if not args.w_translation > 0.0:
         ap.error(f"--w-translation must be > 0, got {args.w_translation}")
+    if args.schedule_steps is not None and args.schedule_steps < args.steps:
+        ap.error(f"--schedule-steps ({args.schedule_steps}) must be at least --steps ({args.steps})")
     return args
 
 
@@ -260,7 +270,7 @@ class Trainer:
         self.opt = torch.optim.AdamW([{"params": decay, "weight_decay": args.weight_decay},
                                       {"params": no_decay, "weight_decay": 0.0}], lr=args.lr)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
-            self.opt, lambda s: lr_factor(s, args.warmup, args.steps, args.lr_floor))
+            self.opt, lambda s: lr_factor(s, args.warmup, schedule_steps(args), args.lr_floor))
         self.draw_p = sample_probabilities(self.train_ds, args.balance, parse_task_weights(args.task_weight))
         self.rng = np.random.default_rng([args.seed, self.rank])
         self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
@@ -330,7 +340,7 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision", "balance", "task_weight", "keyframes", "w_translation"):
+                    "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

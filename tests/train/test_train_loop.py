@@ -186,6 +186,24 @@ def test_train_resume_export(dataset, tmp_path):
         _run(dataset, tmp_path / "init2", other, "--init", str(tmp_path / "whole.safetensors"))
 
 
+def test_schedule_steps_stops_a_longer_schedule_early(dataset, tmp_path):
+    """--steps 4 --schedule-steps 6 is the first four steps of the 6-step run (same LR, batches and
+    losses), exported: how a shorter stage reuses a longer run's schedule."""
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    _run(dataset, tmp_path / "whole", cfg)
+    _run(dataset, tmp_path / "early", cfg, "--steps", "4", "--schedule-steps", "6",
+         "--export", str(tmp_path / "early.safetensors"))
+    whole, early = _losses(tmp_path / "whole"), _losses(tmp_path / "early")
+    assert early == whole[:4] and float(early[-1][3]) > float(whole[-1][3])
+    assert (tmp_path / "early.safetensors").is_file()
+    # without it the 4-step run decays over its own 4 steps: another LR by step 4
+    _run(dataset, tmp_path / "own", cfg, "--steps", "4")
+    assert _losses(tmp_path / "own")[3][3] != early[3][3]
+    with pytest.raises(SystemExit):
+        _run(dataset, tmp_path / "bad", cfg, "--schedule-steps", "5")
+
+
 def test_resume_before_the_first_evaluation_keeps_val_csv_readable(dataset, tmp_path):
     """Stopped before any evaluation, a run has an empty val.csv; the resumed run writes its
     header (it used to append headerless rows, which broke loss.png and every reader)."""
