@@ -8,17 +8,18 @@
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
-# (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is two stages: the
-# press_button recipe (WORK_DIR/press_button/, 43.5 min), then all five tasks from its weights
-# (WORK_DIR/stage2_all_tasks/, 16 min). The weights land in WORK_DIR/micro.safetensors (or
+# (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is two stages: the first
+# 5000 steps of the press_button recipe (WORK_DIR/stage1_press_button/, 33.3 min), then all five
+# tasks from its weights (WORK_DIR/stage2_all_tasks/, 22.4 min). The weights land in WORK_DIR/micro.safetensors (or
 # WORK_DIR/press_button/press_button.safetensors); copy them to models/ to ship them. Only the
 # recipe's name is taken: each recipe is fixed so that it reproduces.
 # Data: 20 scripted-expert scenes per task (seeds 1000..1019), each scene of the three colour
-# tasks recorded once per nameable object (--variants 3); validation 4 episodes per task (seeds
+# tasks recorded once per nameable object (--variants 3), each drawer scene also mirrored; validation 4 episodes per task (seeds
 # 2000..2003) and 20 press_button scenes (seeds 3000..3019). Evaluate with
 # `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from all of
 # them; --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running skips
-# what exists and resumes a training run from its checkpoint.
+# what exists and resumes a training run from its checkpoint, so a WORK_DIR made by the recipe
+# before session 16 (no mirrored drawers, a 7000-step stage 1) needs a new WORK_DIR.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -36,10 +37,7 @@ train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGH
     PYTHONPATH=scripts $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
 }
 
-if [[ $RECIPE == press_button ]]; then
-    # One task; each of the 20 training scenes recorded once per button (--variants 3) so that
-    # only the colour word tells the targets apart; 20 held-out scenes. bf16 autocast (AMX CPUs:
-    # 0.37 instead of 0.49 s/step, pdfactor_train.bench_step); 43.5 min on the 2-core machine. See models/README.md.
+press_button_data() {  # the 20 press_button training scenes × 3 buttons and 20 held-out scenes, extracted
     PB="$WORK/press_button"
     mkdir -p "$PB"
     [[ -d $PB/demos_train/press_button_1019v2 ]] || $PY scripts/record_demos.py --task press_button --episodes 20 --seed 1000 --variants 3 --out "$PB/demos_train" --compress
@@ -47,21 +45,35 @@ if [[ $RECIPE == press_button ]]; then
     for s in train val; do
         [[ -f $PB/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$PB/demos_$s" --params config/sim.yaml --out "$PB/ds_$s"
     done
+}
+# press_button's training command; the micro recipe's stage 1 stops its schedule at step 5000.
+PB_TRAIN=(--preset micro --batch 16 --k 32 --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16
+          --time-limit-min 45 --eval-every 1000 --ckpt-every 500)
+
+if [[ $RECIPE == press_button ]]; then
+    # One task; each of the 20 training scenes recorded once per button (--variants 3) so that
+    # only the colour word tells the targets apart; 20 held-out scenes. bf16 autocast (AMX CPUs:
+    # 0.37 instead of 0.49 s/step, pdfactor_train.bench_step); 43.5 min on the 2-core machine. See models/README.md.
+    press_button_data
     train_once "$PB/run" "$PB/press_button.safetensors" --data "$PB/ds_train" --val "$PB/ds_val" \
-        --preset micro --steps 7000 --batch 16 --k 32 --lr 6e-4 --warmup 200 --seed 0 --threads 2 \
-        --precision bf16 --time-limit-min 45 --eval-every 1000 --ckpt-every 500
+        --steps 7000 "${PB_TRAIN[@]}"
     echo "weights: $PB/press_button.safetensors (copy to models/ to ship)"
     exit 0
 fi
 [[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro or press_button)" >&2; exit 2; }
 
-# Stage 1 (43.5 min): the press_button recipe above, where the colour word is the only thing that
-# tells the targets apart; this is where the network learns to find the named object.
-bash "$ROOT/scripts/train_sim_policy.sh" "$WORK" press_button
+# Stage 1 (33.3 min): the first 5000 steps of the press_button recipe above (its 7000-step
+# schedule, stopped where its validation levels off), on the data where the colour word is the
+# only thing that tells the targets apart: here the network learns to find the named object.
+press_button_data
+train_once "$WORK/stage1_press_button" "$WORK/stage1_press_button.safetensors" --data "$PB/ds_train" --val "$PB/ds_val" \
+    --steps 5000 --schedule-steps 7000 "${PB_TRAIN[@]}"
 # Data for stage 2: each training scene of the three colour tasks recorded once per object an
 # instruction can name (--variants 3: same layout, only the named object changes), 20 scenes per
 # task (seeds 1000..1019; press_button's are stage 1's bags, linked); open_drawer and
-# pick_any_block 20 episodes each; validation 4 episodes per task (seeds 2000..2003).
+# pick_any_block 20 episodes each, open_drawer's each recorded with its mirror too (--variants 2:
+# the cabinet on the other side of the table, 20 per side); validation 4 episodes per task
+# (seeds 2000..2003).
 COLOUR_TASKS=(pick_place_bowl press_button stack_blocks)
 mkdir -p "$WORK/demos_train"
 for b in "$WORK"/press_button/demos_train/press_button_*; do
@@ -70,6 +82,7 @@ done
 for t in "${TASKS[@]}"; do
     variants=1
     [[ " ${COLOUR_TASKS[*]} " == *" $t "* ]] && variants=3
+    [[ $t == open_drawer ]] && variants=2
     last=${t}_1019
     (( variants > 1 )) && last=${t}_1019v$((variants - 1))
     [[ -d $WORK/demos_train/$last ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
@@ -78,14 +91,14 @@ done
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
-# Stage 2 (16 min, so 60 min in all): all five tasks from the stage-1 weights, drawn by task
-# (--balance task) with stack_blocks twice and pick_place_bowl / press_button 1.5x the share of
-# open_drawer / pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
+# Stage 2 (22.4 min, so 55.7 min in all): all five tasks from the stage-1 weights, drawn by task
+# (--balance task) with stack_blocks twice and pick_place_bowl / press_button / open_drawer 1.5x
+# the share of pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
 # translation number weighted 4x a rotation number in the pose loss (--w-translation 4).
 train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
-    --preset micro --init "$WORK/press_button/press_button.safetensors" --steps 4300 --batch 8 --k 32 \
+    --preset micro --init "$WORK/stage1_press_button.safetensors" --steps 6000 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task \
     --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
-    --w-translation 4 --time-limit-min 16.4 --eval-every 2150 --ckpt-every 500
+    --task-weight open_drawer=1.5 --w-translation 4 --time-limit-min 26.2 --eval-every 3000 --ckpt-every 500
 cp "$WORK/stage2_all_tasks.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"

@@ -30,7 +30,11 @@ from conftest import BINARY, ENV_SH, ROOT, NodeProcess, wait_locked
 
 REL = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
 TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
-TASK, SEED = "open_drawer", 100003  # an evaluation scene (scripts/evaluate.py --seed 1), not a training one
+# An evaluation scene (scripts/evaluate.py --seed 1, its second), not a training one. This test is
+# about the bridge carrying out what the policy decides, so it takes a scene the shipped policy
+# opens under evaluate.py's executor too: the first, 100003, is one of the 2 of those 25 it fails
+# (its approach stops 4 cm short of the handle there as well). The success rate is evaluate.py's.
+TASK, SEED = "open_drawer", 100004
 # Executed actions wanted: above the handle and the grasp (descends past the drawer front 5 mm
 # away). The pull that follows opens the drawer; it counts as `done`, or it ends at the drawer's
 # end stop short of a goal set past it (an `arrival` failure): either way the drawer must open.

@@ -8,6 +8,8 @@ from pathlib import Path
 import eval_failures as F
 
 MICRO = Path(__file__).resolve().parents[2] / "models" / "micro"
+#: The session-13 weights' reports, written before evaluate.py kept per-episode plans.
+MICRO_S13 = MICRO.parent / "micro_s13"
 
 
 def _episodes(name, task):
@@ -41,7 +43,7 @@ def test_a_grasp_is_attributed_to_the_nearest_block_at_the_start():
 
 def test_cli_pools_reports_and_skips_old_ones(tmp_path, capsys):
     assert F.main([str(MICRO / "eval_seed1_25_drawer_mirror.json"), str(MICRO / "eval_seed2_25_drawer_mirror.json"),
-                   str(MICRO / "eval_seed1_25.json")]) == 0
+                   str(MICRO_S13 / "eval_seed1_25.json")]) == 0
     out, err = capsys.readouterr()
     assert "pull -y: 16/26   pull +y: 18/24" in out and "(50 episodes)" in out
     assert "eval_seed1_25.json: no per-episode plan/results" in err
