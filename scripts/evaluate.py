@@ -10,6 +10,9 @@ the robot's direct mode (IK + straight moves). ``--policy node`` starts
 ``target/release/pdfactor node --params <params>``; ``--policy expert`` runs the scripted expert
 as a ROS node that behaves like it (sanity reference for the whole path).
 
+Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·(t's index among all tasks,
+sorted) + e``, whichever ``--tasks`` are given: a subset runs the full evaluation's episodes.
+
 An episode ends on success, after ``--max-keyframes`` actions (default: the task's), or after
 ``--timeout`` seconds of sim time. Prints a per-task table (success rate, mean over tasks,
 keyframes per episode, policy latency median/p90 = cloud publication → action received by the
@@ -258,7 +261,7 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
             domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
         proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", node_args)
     try:
-        for ti, task in enumerate(tasks):
+        for task in tasks:
             cell = SimCell(context, task, cameras=camera_specs(("front",), width, height), camera_rate_hz=camera_rate_hz,
                            noise=DepthNoise(enabled=noise), realtime_factor=realtime_factor, seed=seed)
             cloud_walls = {}
@@ -285,8 +288,11 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
             rows = []
             try:
                 mk = max_keyframes or cell.world.task.max_keyframes
+                # Numbered by the task's place among all tasks, not in `tasks`: a --tasks subset
+                # runs the same episodes as the full evaluation does for those tasks.
+                task_index = sorted(TASKS).index(task)
                 for e in range(episodes):
-                    s = seed * 100003 + ti * 1009 + e
+                    s = seed * 100003 + task_index * 1009 + e
                     r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
                                     cloud_walls=cloud_walls, recorder=recorder)
                     rows.append(r)

@@ -153,12 +153,23 @@ def add_button(spec, name):
     j.stiffness = [200.0, 0.0, 0.0]
     j.springref = 0.005
     j.damping = [2.0, 0.0, 0.0]
+    j.solref_limit = [0.005, 1.0]  # a hard stop at 12 mm (the default lets a press sink ~4 mm past it)
     c = cap.add_geom()
     c.name = name + "_cap_geom"
     c.type = mujoco.mjtGeom.mjGEOM_CYLINDER
     c.size = [0.022, 0.01, 0]
     c.mass = 0.02
     c.rgba = [0.8, 0.1, 0.1, 1]
+    # The cap sinks into its housing. The base is welded to the world, so MuJoCo's parent-child
+    # filter does not apply and, without this, every millimetre of travel is a millimetre of
+    # penetration: ~33 N at the 8 mm threshold instead of the spring's 2.6 N, enough to bend the
+    # arm's servos back ~6 mm, so that the pose a demonstration recorded while pressing no longer
+    # pressed the button when commanded (models/README.md, "The button's housing").
+    # The table top is the housing's floor, 10 mm below the cap: the same holds for it past 10 mm.
+    for other in (name, "table"):
+        ex = spec.add_exclude()
+        ex.bodyname1 = other
+        ex.bodyname2 = name + "_cap"
     return base
 
 
@@ -434,7 +445,7 @@ class PressButton(Task):
     def expert(self, world, rng=None):
         p, _ = world.body_pose(self.target)
         top = BUTTON_CAP_REST_TOP
-        press_z = top + FINGERTIP_BELOW_TCP - 0.016  # past the 12 mm travel: the servo compliance absorbs the rest
+        press_z = top + FINGERTIP_BELOW_TCP - 0.016  # 4 mm past the 12 mm stop: the servos give ~3 mm against it
         return [
             Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, True, "above_button"),
             Keyframe.top_down([p[0], p[1], press_z], HOME_YAW, False, False, "press"),

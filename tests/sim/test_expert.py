@@ -78,3 +78,38 @@ def test_drawer_variant_mirrors_the_scene():
     assert np.isclose(np.cos(yaw1), np.cos(yaw0), atol=1e-6) and np.isclose(np.sin(yaw1), -np.sin(yaw0), atol=1e-6)
     assert np.allclose(pulls[1], pulls[0] * [1, -1, 1], atol=2e-3) and pulls[0][1] * pulls[1][1] < 0
     assert len(instructions) == 1
+
+
+def test_the_pose_recorded_while_pressing_presses_the_button_again():
+    """A policy learns the press from the arm's measured pose at rest on the button (what
+    `pdfactor extract` reads from /joint_states), not from the expert's command. Commanding that
+    measured pose must press the button again. The cap used to collide with its own housing (the
+    base is welded to the world, so MuJoCo's parent filter does not apply): ~33 N at the 8 mm
+    threshold bent the servos back ~6 mm, the measured pose pressed only 7.5 mm and a policy that
+    learned it exactly failed (models/README.md, "The button's housing")."""
+    from sim.executor import KeyframeExecutor
+    from sim.tasks import BUTTON_PRESSED
+
+    w = World(make_task("press_button"))
+    for seed in (1000, 1001, 1002):
+        w.reset(seed=seed)
+        above, press = w.task.expert(w)[:2]
+        ex = KeyframeExecutor(w)
+        for kf in (above, press):
+            ex.plan(kf.pos, kf.quat, kf.gripper_open, kf.collision_avoidance)
+            assert ex.run_until_idle()
+        measured, _ = w.tcp_pose()
+        # The servos give a little against the stop, not centimetres.
+        assert 0.0 < measured[2] - press.pos[2] < 0.005, (seed, measured, press.pos)
+        w.reset(seed=seed)
+        ex = KeyframeExecutor(w)
+        ex.plan(above.pos, above.quat, above.gripper_open, above.collision_avoidance)
+        assert ex.run_until_idle()
+        cap = w.model.jnt_qposadr[w.model.joint(w.task.target + "_press").id]
+        ex.plan(measured, press.quat, press.gripper_open, press.collision_avoidance)
+        assert ex.run_until_idle()
+        w.step(0.3)
+        # At least 2 mm past the threshold, held (not only a transient dip).
+        assert w.data.qpos[cap] < BUTTON_PRESSED - 0.002, (seed, w.data.qpos[cap])
+        w.task.on_step(w)
+        assert w.task.success(w), seed
