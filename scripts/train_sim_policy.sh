@@ -9,8 +9,8 @@
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
 # (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is two stages: the first
-# 5000 steps of the press_button recipe (WORK_DIR/stage1_press_button/, 33.3 min), then all five
-# tasks from its weights (WORK_DIR/stage2_all_tasks/, 22.4 min). The weights land in WORK_DIR/micro.safetensors (or
+# 5000 steps of the press_button recipe (WORK_DIR/stage1_press_button/, 30.4 min), then all five
+# tasks from its weights (WORK_DIR/stage2_all_tasks/, 21.9 min). The weights land in WORK_DIR/micro.safetensors (or
 # WORK_DIR/press_button/press_button.safetensors); copy them to models/ to ship them. Only the
 # recipe's name is taken: each recipe is fixed so that it reproduces.
 # Data: 20 scripted-expert scenes per task (seeds 1000..1019), each scene of the three colour
@@ -19,7 +19,8 @@
 # `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from all of
 # them; --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running skips
 # what exists and resumes a training run from its checkpoint, so a WORK_DIR made by the recipe
-# before session 16 (no mirrored drawers, a 7000-step stage 1) needs a new WORK_DIR.
+# before session 17 (before session 16: no mirrored drawers, a 7000-step stage 1; session 16:
+# press_button bags recorded before the button fix, models/README.md) needs a new WORK_DIR.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -62,7 +63,7 @@ if [[ $RECIPE == press_button ]]; then
 fi
 [[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro or press_button)" >&2; exit 2; }
 
-# Stage 1 (33.3 min): the first 5000 steps of the press_button recipe above (its 7000-step
+# Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
 # only thing that tells the targets apart: here the network learns to find the named object.
 press_button_data
@@ -91,14 +92,16 @@ done
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
-# Stage 2 (22.4 min, so 55.7 min in all): all five tasks from the stage-1 weights, drawn by task
+# Stage 2 (21.9 min, so 52.3 min in all): all five tasks from the stage-1 weights, drawn by task
 # (--balance task) with stack_blocks twice and pick_place_bowl / press_button / open_drawer 1.5x
 # the share of pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
-# translation number weighted 4x a rotation number in the pose loss (--w-translation 4).
+# translation number weighted 4x a rotation number in the pose loss (--w-translation 4); no
+# vertical shift augmentation (--aug-shift-z 0: with ±4 cm, pick_place_bowl lifted to 0.20 m
+# instead of 0.15 and missed the bowl, models/README.md).
 train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
     --preset micro --init "$WORK/stage1_press_button.safetensors" --steps 6000 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task \
     --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
-    --task-weight open_drawer=1.5 --w-translation 4 --time-limit-min 26.2 --eval-every 3000 --ckpt-every 500
+    --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 26.2 --eval-every 3000 --ckpt-every 500
 cp "$WORK/stage2_all_tasks.safetensors" "$WORK/micro.safetensors"
 echo "weights: $WORK/micro.safetensors (copy to models/ to ship)"

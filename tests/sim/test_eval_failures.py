@@ -7,7 +7,8 @@ from pathlib import Path
 
 import eval_failures as F
 
-MICRO = Path(__file__).resolve().parents[2] / "models" / "micro"
+#: Session 16's reports (its experiments' evaluations, kept with its weights' files).
+MICRO = Path(__file__).resolve().parents[2] / "models" / "micro_s16"
 #: The session-13 weights' reports, written before evaluate.py kept per-episode plans.
 MICRO_S13 = MICRO.parent / "micro_s13"
 
