@@ -121,6 +121,20 @@ class PolicyProcess:
         self.log.close()
 
 
+def wait_for_policy(cell, proc, timeout_s: float = 30.0):
+    """Block until the node's /instruction and /points subscriptions have matched the cell's
+    publishers. The instruction is published once per episode; a node that matches only after it
+    (a cold start on a loaded machine) would sit out the whole first episode."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if not proc.alive():
+            raise RuntimeError(f"the policy node exited (code {proc.proc.returncode}); log: {proc.log_path}")
+        if cell.robot.instr_pub.get_subscription_count() > 0 and cell.camera.pub.get_subscription_count() > 0:
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"the policy node did not subscribe to /instruction and /points within {timeout_s:.0f} s; log: {proc.log_path}")
+
+
 #: A candidate "covers" an answer of a multi-answer task when it lies this close to the answer
 #: object horizontally (metres; blocks are 4 cm wide).
 COVER_RADIUS_M = 0.04
@@ -285,6 +299,8 @@ def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", p
                 cell.add_node(expert.node)
             cell.start()
             time.sleep(0.5)  # discovery
+            if proc is not None:
+                wait_for_policy(cell, proc)
             rows = []
             try:
                 mk = max_keyframes or cell.world.task.max_keyframes
