@@ -10,6 +10,13 @@
 - stack_blocks, per block the first grasp went to (the first executed closed-gripper action below
   ``GRASP_Z_M``, nearest block in xy at the episode's start): the instructed top block, the block
   it should go on, or the third one; episodes and successes.
+- stack_blocks after a first grasp of the top block: where the first release went (the first
+  executed open-gripper action after that grasp, against where each block stood at the start):
+  over the block it should go on, over the third block, back over the pickup spot, or elsewhere
+  (farther than ``RELEASE_NEAR_M`` from all three in xy), or none recorded (a successful episode
+  ends as its block settles, before the release action is answered). This tells a misread second
+  colour word (the third block) from a "just lifted = over the target" release (the pickup spot)
+  and from an imprecise one (over the bottom block, failed).
 
 Several reports are pooled. Reports written before evaluate.py kept these fields are skipped
 with a message.
@@ -25,6 +32,8 @@ import numpy as np
 
 #: A closed-gripper action below this TCP height is a grasp (blocks are 4 cm, their tops at 4 cm).
 GRASP_Z_M = 0.05
+#: A release within this xy distance of a block's start position (or the pickup spot) is "over" it.
+RELEASE_NEAR_M = 0.04
 
 
 def drawer_sides(episodes) -> dict:
@@ -38,19 +47,46 @@ def drawer_sides(episodes) -> dict:
     return out
 
 
+def _first_grasp(e):
+    """(index in results, start name of the nearest block) of the episode's first grasp, or None."""
+    start = {k: np.asarray(v[:2]) for k, v in e["bodies"].items()}
+    for i, r in enumerate(e["results"]):
+        if r["result"] == "executed" and not r["gripper_open"] and r["pose"][2] < GRASP_Z_M:
+            xy = np.asarray(r["pose"][:2])
+            return i, min(start, key=lambda b: np.linalg.norm(start[b] - xy))
+    return None
+
+
 def stack_first_grasps(episodes) -> dict:
     """{'top' | 'bottom' | 'other' | 'no grasp': [successes, episodes]}."""
     out = {k: [0, 0] for k in ("top", "bottom", "other", "no grasp")}
     for e in episodes:
-        start = {k: np.asarray(v[:2]) for k, v in e["bodies"].items()}
+        grasp = _first_grasp(e)
         names = {e["top"]: "top", e["bottom"]: "bottom"}
-        grasps = [r for r in e["results"] if r["result"] == "executed" and not r["gripper_open"] and r["pose"][2] < GRASP_Z_M]
-        if grasps:
-            xy = np.asarray(grasps[0]["pose"][:2])
-            nearest = min(start, key=lambda b: np.linalg.norm(start[b] - xy))
-            kind = names.get(nearest, "other")
+        kind = names.get(grasp[1], "other") if grasp else "no grasp"
+        out[kind][0] += int(bool(e["success"]))
+        out[kind][1] += 1
+    return out
+
+
+def stack_first_releases(episodes) -> dict:
+    """Episodes whose first grasp took the top block, by where the first release after it went:
+    {'over bottom' | 'over third' | 'over pickup' | 'elsewhere' | 'none recorded': [successes, episodes]}."""
+    out = {k: [0, 0] for k in ("over bottom", "over third", "over pickup", "elsewhere", "none recorded")}
+    for e in episodes:
+        grasp = _first_grasp(e)
+        if grasp is None or grasp[1] != e["top"]:
+            continue
+        spots = {"over pickup" if k == e["top"] else "over bottom" if k == e["bottom"] else "over third": np.asarray(v[:2])
+                 for k, v in e["bodies"].items()}
+        release = next((r for r in e["results"][grasp[0] + 1:] if r["result"] == "executed" and r["gripper_open"]), None)
+        if release is None:
+            kind = "none recorded"
         else:
-            kind = "no grasp"
+            xy = np.asarray(release["pose"][:2])
+            kind, d = min(((k, np.linalg.norm(v - xy)) for k, v in spots.items()), key=lambda kv: kv[1])
+            if d > RELEASE_NEAR_M:
+                kind = "elsewhere"
         out[kind][0] += int(bool(e["success"]))
         out[kind][1] += 1
     return out
@@ -87,6 +123,7 @@ def main(argv=None) -> int:
     stack = pooled(reports, "stack_blocks")
     if stack:
         print(f"stack_blocks successes by the block of the first grasp ({len(stack)} episodes): {fmt(stack_first_grasps(stack))}")
+        print(f"stack_blocks after grasping the top block, by the first release: {fmt(stack_first_releases(stack))}")
     ends = Counter((t, e["end"]) for _, r in reports for t, v in r["tasks"].items() for e in v["episodes_detail"] if not e["success"])
     for (t, end), n in sorted(ends.items()):
         print(f"{t}: {n} failed ({end})")

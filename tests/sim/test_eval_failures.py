@@ -48,3 +48,34 @@ def test_cli_pools_reports_and_skips_old_ones(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert "pull -y: 16/26   pull +y: 18/24" in out and "(50 episodes)" in out
     assert "eval_seed1_25.json: no per-episode plan/results" in err
+
+
+def test_the_first_release_after_a_top_grasp_is_classified_by_the_blocks_start_positions():
+    bodies = {"block0": [0.4, 0.0, 0.02], "block1": [0.6, 0.1, 0.02], "block2": [0.5, -0.2, 0.02]}
+    grasp = {"result": "executed", "gripper_open": False, "pose": [0.41, 0.0, 0.025]}
+    lift = {"result": "executed", "gripper_open": False, "pose": [0.41, 0.0, 0.15]}
+
+    def ep(*after, top="block0", success=False):
+        return {"success": success, "top": top, "bottom": "block1", "bodies": bodies,
+                "results": [{"result": "executed", "gripper_open": True, "pose": [0.4, 0.0, 0.12]}, grasp, lift, *after]}
+
+    def release(x, y, result="executed"):
+        return {"result": result, "gripper_open": True, "pose": [x, y, 0.07]}
+
+    got = F.stack_first_releases([
+        ep(release(0.61, 0.09)),                                    # over the block it should go on
+        ep(release(0.52, -0.19)),                                   # over the third block: the second colour misread
+        ep(release(0.5, -0.2, "rejected"), release(0.40, 0.01)),    # a refused action is not a release
+        ep(release(0.5, 0.3)),                                      # near no block
+        ep(success=True),                                           # ended as the block settled
+        ep(release(0.61, 0.09), top="block1"),                      # first grasp was not the top block: not counted
+    ])
+    assert got == {"over bottom": [0, 1], "over third": [0, 1], "over pickup": [0, 1], "elsewhere": [0, 1],
+                   "none recorded": [1, 1]}
+
+
+def test_first_releases_cover_every_top_grasp_of_a_committed_report():
+    stack = _episodes("eval_seed1_25_drawer_mirror.json", "stack_blocks")
+    releases = F.stack_first_releases(stack)
+    assert sum(n for _, n in releases.values()) == F.stack_first_grasps(stack)["top"][1]
+    assert sum(s for s, _ in releases.values()) == F.stack_first_grasps(stack)["top"][0]
