@@ -8,19 +8,24 @@
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
-# (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is two stages: the first
-# 5000 steps of the press_button recipe (WORK_DIR/stage1_press_button/, 30.4 min), then all five
-# tasks from its weights (WORK_DIR/stage2_all_tasks/, 21.9 min). The weights land in WORK_DIR/micro.safetensors (or
+# (metrics.csv, val.csv, loss.png, checkpoint.pt). The micro recipe is three stages: the first
+# 5000 steps of the press_button recipe (WORK_DIR/stage1_press_button/, 30.4 min), stack_blocks'
+# two colour words (WORK_DIR/stage_stack_words/, 4.8 min), then all five tasks from those weights
+# (WORK_DIR/stage2_all_tasks/, 21.4 min). The weights land in WORK_DIR/micro.safetensors (or
 # WORK_DIR/press_button/press_button.safetensors); copy them to models/ to ship them. Only the
 # recipe's name is taken: each recipe is fixed so that it reproduces.
 # Data: 20 scripted-expert scenes per task (seeds 1000..1019), each scene of the three colour
 # tasks recorded once per nameable object (--variants 3), each drawer scene also mirrored; validation 4 episodes per task (seeds
-# 2000..2003) and 20 press_button scenes (seeds 3000..3019). Evaluate with
+# 2000..2003) and 20 press_button scenes (seeds 3000..3019); for the stack stage each stack_blocks
+# training scene once per ordered (top, bottom) pair (--variants 6) and 20 held-out stack scenes
+# (seeds 3000..3019). Evaluate with
 # `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from all of
 # them; --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running skips
 # what exists and resumes a training run from its checkpoint, so a WORK_DIR made by the recipe
 # before session 17 (before session 16: no mirrored drawers, a 7000-step stage 1; session 16:
-# press_button bags recorded before the button fix, models/README.md) needs a new WORK_DIR.
+# press_button bags recorded before the button fix, models/README.md) needs a new WORK_DIR; one
+# made in session 17 (two stages) goes on with the stack stage once its stage 2 is removed
+# (WORK_DIR/stage2_all_tasks/ and WORK_DIR/stage2_all_tasks.safetensors).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -69,6 +74,24 @@ fi
 press_button_data
 train_once "$WORK/stage1_press_button" "$WORK/stage1_press_button.safetensors" --data "$PB/ds_train" --val "$PB/ds_val" \
     --steps 5000 --schedule-steps 7000 "${PB_TRAIN[@]}"
+# The stack stage (4.8 min; session 18): from the stage-1 weights, only the two stack_blocks
+# keyframes that must find a named block (--keyframes 0,3: the first observation -> the block to
+# pick, the lift -> the block to put it on), on each scene recorded once per ordered pair (red on
+# blue and blue on red share a layout, so only the word order tells them apart). Stage 1 reads
+# one colour word; this teaches the second, which stage 2 alone often misread (session 17's
+# weights carried the block to the third one in 10 of 19 failures after a right first grasp,
+# models/README.md).
+SW="$WORK/stack_pairs"
+mkdir -p "$SW"
+[[ -d $SW/demos_train/stack_blocks_1019v5 ]] || $PY scripts/record_demos.py --task stack_blocks --episodes 20 --seed 1000 --variants 6 --out "$SW/demos_train" --compress
+[[ -d $SW/demos_val/stack_blocks_3019 ]] || $PY scripts/record_demos.py --task stack_blocks --episodes 20 --seed 3000 --out "$SW/demos_val" --compress
+for s in train val; do
+    [[ -f $SW/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$SW/demos_$s" --params config/sim.yaml --out "$SW/ds_$s"
+done
+train_once "$WORK/stage_stack_words" "$WORK/stage_stack_words.safetensors" --data "$SW/ds_train" --val "$SW/ds_val" \
+    --keyframes 0,3 --preset micro --init "$WORK/stage1_press_button.safetensors" --steps 1400 --batch 8 --k 32 \
+    --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --w-translation 4 --aug-shift-z 0 \
+    --time-limit-min 6.5 --eval-every 700 --ckpt-every 500
 # Data for stage 2: each training scene of the three colour tasks recorded once per object an
 # instruction can name (--variants 3: same layout, only the named object changes), 20 scenes per
 # task (seeds 1000..1019; press_button's are stage 1's bags, linked); open_drawer and
@@ -92,14 +115,14 @@ done
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
-# Stage 2 (21.9 min, so 52.3 min in all): all five tasks from the stage-1 weights, drawn by task
+# Stage 2 (21.4 min, so 56.6 min in all): all five tasks from the stack stage's weights, drawn by task
 # (--balance task) with stack_blocks twice and pick_place_bowl / press_button / open_drawer 1.5x
 # the share of pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
 # translation number weighted 4x a rotation number in the pose loss (--w-translation 4); no
 # vertical shift augmentation (--aug-shift-z 0: with ±4 cm, pick_place_bowl lifted to 0.20 m
 # instead of 0.15 and missed the bowl, models/README.md).
 train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
-    --preset micro --init "$WORK/stage1_press_button.safetensors" --steps 6000 --batch 8 --k 32 \
+    --preset micro --init "$WORK/stage_stack_words.safetensors" --steps 6000 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task \
     --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
     --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 26.2 --eval-every 3000 --ckpt-every 500
