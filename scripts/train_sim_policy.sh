@@ -43,14 +43,19 @@ train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGH
     PYTHONPATH=scripts $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
 }
 
-press_button_data() {  # the 20 press_button training scenes × 3 buttons and 20 held-out scenes, extracted
-    PB="$WORK/press_button"
-    mkdir -p "$PB"
-    [[ -d $PB/demos_train/press_button_1019v2 ]] || $PY scripts/record_demos.py --task press_button --episodes 20 --seed 1000 --variants 3 --out "$PB/demos_train" --compress
-    [[ -d $PB/demos_val/press_button_3019 ]] || $PY scripts/record_demos.py --task press_button --episodes 20 --seed 3000 --out "$PB/demos_val" --compress
+one_task_data() {  # one_task_data DIR TASK VARIANTS: 20 training scenes (seeds 1000..1019) x VARIANTS and 20 held-out scenes (3000..3019), extracted into DIR/ds_train, DIR/ds_val
+    local dir=$1 task=$2 variants=$3 last=${2}_1019
+    (( variants > 1 )) && last=${task}_1019v$((variants - 1))
+    mkdir -p "$dir"
+    [[ -d $dir/demos_train/$last ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 1000 --variants "$variants" --out "$dir/demos_train" --compress
+    [[ -d $dir/demos_val/${task}_3019 ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 3000 --out "$dir/demos_val" --compress
     for s in train val; do
-        [[ -f $PB/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$PB/demos_$s" --params config/sim.yaml --out "$PB/ds_$s"
+        [[ -f $dir/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$dir/demos_$s" --params config/sim.yaml --out "$dir/ds_$s"
     done
+}
+press_button_data() {  # the 20 press_button training scenes x 3 buttons and 20 held-out scenes, extracted
+    PB="$WORK/press_button"
+    one_task_data "$PB" press_button 3
 }
 # press_button's training command; the micro recipe's stage 1 stops its schedule at step 5000.
 PB_TRAIN=(--preset micro --batch 16 --k 32 --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16
@@ -82,12 +87,7 @@ train_once "$WORK/stage1_press_button" "$WORK/stage1_press_button.safetensors" -
 # weights carried the block to the third one in 10 of 19 failures after a right first grasp,
 # models/README.md).
 SW="$WORK/stack_pairs"
-mkdir -p "$SW"
-[[ -d $SW/demos_train/stack_blocks_1019v5 ]] || $PY scripts/record_demos.py --task stack_blocks --episodes 20 --seed 1000 --variants 6 --out "$SW/demos_train" --compress
-[[ -d $SW/demos_val/stack_blocks_3019 ]] || $PY scripts/record_demos.py --task stack_blocks --episodes 20 --seed 3000 --out "$SW/demos_val" --compress
-for s in train val; do
-    [[ -f $SW/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$SW/demos_$s" --params config/sim.yaml --out "$SW/ds_$s"
-done
+one_task_data "$SW" stack_blocks 6
 train_once "$WORK/stage_stack_words" "$WORK/stage_stack_words.safetensors" --data "$SW/ds_train" --val "$SW/ds_val" \
     --keyframes 0,3 --preset micro --init "$WORK/stage1_press_button.safetensors" --steps 1400 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --w-translation 4 --aug-shift-z 0 \
