@@ -43,11 +43,14 @@ train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGH
     PYTHONPATH=scripts $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
 }
 
+last_bag() {  # last_bag TASK VARIANTS: the name record_demos.py gives the last bag of seeds 1000..1019
+    if (( $2 > 1 )); then echo "${1}_1019v$(($2 - 1))"; else echo "${1}_1019"; fi
+}
+
 one_task_data() {  # one_task_data DIR TASK VARIANTS: 20 training scenes (seeds 1000..1019) x VARIANTS and 20 held-out scenes (3000..3019), extracted into DIR/ds_train, DIR/ds_val
-    local dir=$1 task=$2 variants=$3 last=${2}_1019
-    (( variants > 1 )) && last=${task}_1019v$((variants - 1))
+    local dir=$1 task=$2 variants=$3
     mkdir -p "$dir"
-    [[ -d $dir/demos_train/$last ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 1000 --variants "$variants" --out "$dir/demos_train" --compress
+    [[ -d $dir/demos_train/$(last_bag "$task" "$variants") ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 1000 --variants "$variants" --out "$dir/demos_train" --compress
     [[ -d $dir/demos_val/${task}_3019 ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 3000 --out "$dir/demos_val" --compress
     for s in train val; do
         [[ -f $dir/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$dir/demos_$s" --params config/sim.yaml --out "$dir/ds_$s"
@@ -94,22 +97,26 @@ train_once "$WORK/stage_stack_words" "$WORK/stage_stack_words.safetensors" --dat
     --time-limit-min 6.5 --eval-every 700 --ckpt-every 500
 # Data for stage 2: each training scene of the three colour tasks recorded once per object an
 # instruction can name (--variants 3: same layout, only the named object changes), 20 scenes per
-# task (seeds 1000..1019; press_button's are stage 1's bags, linked); open_drawer and
+# task (seeds 1000..1019; press_button's and stack_blocks' are linked, below); open_drawer and
 # pick_any_block 20 episodes each, open_drawer's each recorded with its mirror too (--variants 2:
 # the cabinet on the other side of the table, 20 per side); validation 4 episodes per task
 # (seeds 2000..2003).
 COLOUR_TASKS=(pick_place_bowl press_button stack_blocks)
+# press_button's bags are stage 1's and stack_blocks' are the stack stage's variants 0-2 (byte for
+# byte what --variants 3 records): linked, not recorded again. A bag directory recorded here by
+# an earlier run stays.
 mkdir -p "$WORK/demos_train"
-for b in "$WORK"/press_button/demos_train/press_button_*; do
-    ln -sfn "$(cd "$b" && pwd)" "$WORK/demos_train/$(basename "$b")"
+for b in "$WORK"/press_button/demos_train/press_button_* "$SW"/demos_train/stack_blocks_*; do
+    name=$(basename "$b")
+    [[ $name == stack_blocks_*v[345] ]] && continue
+    link="$WORK/demos_train/$name"
+    [[ -d $link && ! -L $link ]] || ln -sfn "$(cd "$b" && pwd)" "$link"
 done
 for t in "${TASKS[@]}"; do
     variants=1
     [[ " ${COLOUR_TASKS[*]} " == *" $t "* ]] && variants=3
     [[ $t == open_drawer ]] && variants=2
-    last=${t}_1019
-    (( variants > 1 )) && last=${t}_1019v$((variants - 1))
-    [[ -d $WORK/demos_train/$last ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
+    [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
     [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --out "$WORK/demos_val" --compress
 done
 for s in train val; do
