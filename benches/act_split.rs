@@ -1,11 +1,11 @@
 //! `cargo bench --bench act_split [-- PRESET]`: the prepare / encode / sample split of
 //! `PdfactorPolicy::act` on the 20k-point organized synthetic cloud (medians of 15).
 
-use pdfactor::cloud::SceneBounds;
-use pdfactor::model::inspect::synthetic_cloud;
-use pdfactor::model::{Model, ModelConfig, PdfactorPolicy, PolicyConfig};
-use pdfactor::policy::{Observation, Policy, Proprioception};
-use pdfactor::text::{LanguageEncoder, TextError, TokenFeatures};
+use pdfactor::core::cloud::SceneBounds;
+use pdfactor::core::model::inspect::synthetic_cloud;
+use pdfactor::core::model::{Model, ModelConfig, PdfactorPolicy, PolicyConfig};
+use pdfactor::core::policy::{Observation, Policy, Proprioception};
+use pdfactor::core::text::{LanguageEncoder, TextError, TokenFeatures};
 
 /// Bench-only stand-in for the text encoder (fixed 16 tokens).
 struct Tokens(usize);

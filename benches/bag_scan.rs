@@ -9,8 +9,8 @@
 
 use std::time::Instant;
 
-use pdfactor::bag::{Bag, BagWriter};
-use pdfactor::ros::msgs::{Header, PointCloud2, PointField, Time};
+use pdfactor::adapters::bag::{Bag, BagWriter};
+use pdfactor::msgs::{Header, PointCloud2, PointField, Time};
 
 fn cloud(i: u64, w: u32, h: u32) -> PointCloud2 {
     let n = (w * h) as usize;

@@ -12,13 +12,13 @@ use faer::{Accum, Mat, Par};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use pdfactor::diffusion::{DdimSampler, SamplerConfig, SamplerWorkspace};
-use pdfactor::model::inspect::FlopCounts;
-use pdfactor::model::policy::FieldEps;
-use pdfactor::model::{
+use pdfactor::core::diffusion::{DdimSampler, SamplerConfig, SamplerWorkspace};
+use pdfactor::core::model::inspect::FlopCounts;
+use pdfactor::core::model::pdfactor_policy::FieldEps;
+use pdfactor::core::model::{
     DenoiserWorkspace, EncoderInput, EncoderWorkspace, Field, Model, ModelConfig,
 };
-use pdfactor::pose::ACTION_DIM;
+use pdfactor::core::pose::ACTION_DIM;
 
 const TOKENS: usize = 16;
 
@@ -66,7 +66,7 @@ fn bench_sgemm(c: &mut Criterion) {
     println!(
         "sgemm 1024^3 (faer, rayon {} threads): {:.1} GFLOP/s",
         rayon::current_num_threads(),
-        pdfactor::model::inspect::sgemm_gflops(n)
+        pdfactor::core::model::inspect::sgemm_gflops(n)
     );
     let a = Mat::<f32>::from_fn(n, n, |i, j| ((i + j) % 7) as f32);
     let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * j) % 5) as f32);

@@ -3,8 +3,8 @@
 
 use std::time::Instant;
 
-use pdfactor::model::layers::*;
-use pdfactor::model::ModelConfig;
+use pdfactor::core::nn::layers::*;
+use pdfactor::core::model::ModelConfig;
 
 fn med(mut f: impl FnMut()) -> f64 {
     f();
@@ -132,6 +132,6 @@ fn main() {
     );
     println!(
         "sgemm 1024^3 {:.1} GFLOP/s",
-        pdfactor::model::inspect::sgemm_gflops(1024)
+        pdfactor::core::model::inspect::sgemm_gflops(1024)
     );
 }

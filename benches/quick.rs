@@ -1,8 +1,8 @@
 //! `cargo bench --bench quick [-- PRESET... [--tokens N] [--inspect]]`: prints
-//! `pdfactor::model::quick_bench` (the same numbers as `pdfactor bench --preset P`) for each
+//! `pdfactor::core::model::quick_bench` (the same numbers as `pdfactor bench --preset P`) for each
 //! preset, and the inspect report with `--inspect`. Default presets: micro tiny.
 
-use pdfactor::model::{inspect_report, quick_bench, ModelConfig};
+use pdfactor::core::model::{inspect_report, quick_bench, ModelConfig};
 
 fn main() {
     let args: Vec<String> = std::env::args()

@@ -7,7 +7,7 @@
 //! `cargo bench --bench text_encoder`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use pdfactor::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
+use pdfactor::core::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
 
 const TEXT: &str = "pick up the small red block next to the bowl and put it on the green plate";
 

@@ -12,8 +12,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use pdfactor::model::inspect::{sgemm_gflops, FlopCounts};
-use pdfactor::model::{EncoderInput, EncoderWorkspace, Field, Model, ModelConfig};
+use pdfactor::core::model::inspect::{sgemm_gflops, FlopCounts};
+use pdfactor::core::model::{EncoderInput, EncoderWorkspace, Field, Model, ModelConfig};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 fn main() {

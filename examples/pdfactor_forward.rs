@@ -10,8 +10,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pdfactor::model::forward_io::forward_from_files;
-use pdfactor::model::{ModelConfig, Params};
+use pdfactor::core::model::forward_io::forward_from_files;
+use pdfactor::core::model::{ModelConfig, Params};
 
 fn usage() -> ExitCode {
     eprintln!("usage: pdfactor_forward forward --weights W --inputs I --out O | preset NAME | specs CONFIG_JSON");

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
-use pdfactor::node::params::NodeParams;
+use pdfactor::logic::node::params::NodeParams;
 
 
 #[derive(Parser)]
@@ -120,42 +120,38 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Node { params } => {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
-            let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
-            let shutdown = Arc::new(AtomicBool::new(false));
-            let flag = shutdown.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
-            pdfactor::ros::node::run_node(p, policy, shutdown)?;
+            let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
+            let shutdown = shutdown_on_signal()?;
+            pdfactor::adapters::ros::policy_node::run_node(p, policy, shutdown)?;
             Ok(())
         }
         Command::Bridge { params } => {
-            let p = pdfactor::bridge::params::BridgeParams::load(&params, "pdfactor_bridge").with_context(|| format!("loading {}", params.display()))?;
-            let shutdown = Arc::new(AtomicBool::new(false));
-            let flag = shutdown.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
-            pdfactor::ros::bridge_node::run_bridge(p, shutdown)?;
+            let p = pdfactor::logic::bridge::params::BridgeParams::load(&params, "pdfactor_bridge").with_context(|| format!("loading {}", params.display()))?;
+            let shutdown = shutdown_on_signal()?;
+            pdfactor::adapters::ros::bridge_node::run_bridge(p, shutdown)?;
             Ok(())
         }
         Command::Inspect { preset } => {
             let cfg = preset_config(&preset)?;
-            print!("{}", pdfactor::model::inspect_report(&cfg));
+            print!("{}", pdfactor::core::model::inspect_report(&cfg));
             Ok(())
         }
         Command::Bench { preset, tokens } => {
             let cfg = preset_config(&preset)?;
-            let report = pdfactor::model::quick_bench(&cfg, tokens)?;
+            let report = pdfactor::core::model::quick_bench(&cfg, tokens)?;
             print!("{report}");
             Ok(())
         }
         Command::Extract { bags, params, out, samples_per_shard, plot } => {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
-            let dir = if p.text_encoder_dir.is_empty() { pdfactor::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
+            let dir = if p.text_encoder_dir.is_empty() { pdfactor::core::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
             let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
-            let mut enc = pdfactor::text::load_encoder(&dir)?;
-            let mut opts = pdfactor::train::dataset::ExtractOptions::from_params(&p);
+            let mut enc = pdfactor::core::text::load_encoder(&dir)?;
+            let mut opts = pdfactor::adapters::extract::ExtractOptions::from_params(&p);
             opts.samples_per_shard = samples_per_shard;
             opts.params_file = Some(params.clone());
             opts.plot_dir = plot.clone();
-            let report = pdfactor::train::dataset::extract(&bags, &p, &out, &opts, enc.as_mut())?;
+            let report = pdfactor::adapters::extract::extract(&bags, &p, &out, &opts, enc.as_mut())?;
             print!("{}", report.table());
             println!("dataset: {}", out.join("manifest.json").display());
             if let Some(dir) = plot {
@@ -166,8 +162,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Replay { bag, params, out, json } => {
             let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
-            let policy = pdfactor::node::build_policy::build_policy(&p, &params)?;
-            let report = pdfactor::replay::replay(&p, policy, &bag, out.as_deref()).with_context(|| format!("replaying {}", bag.display()))?;
+            let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
+            let report = pdfactor::adapters::replay::replay(&p, policy, &bag, out.as_deref()).with_context(|| format!("replaying {}", bag.display()))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
@@ -179,16 +175,14 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Play { bag, rate, repeat, topics, wait_s } => {
-            let shutdown = Arc::new(AtomicBool::new(false));
-            let flag = shutdown.clone();
-            ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
-            let opts = pdfactor::ros::play::PlayOptions { rate, repeat, topics, wait_for_subscribers_s: wait_s };
-            let stats = pdfactor::ros::play::play(&bag, &opts, &shutdown).with_context(|| format!("playing {}", bag.display()))?;
+            let shutdown = shutdown_on_signal()?;
+            let opts = pdfactor::adapters::ros::play::PlayOptions { rate, repeat, topics, wait_for_subscribers_s: wait_s };
+            let stats = pdfactor::adapters::ros::play::play(&bag, &opts, &shutdown).with_context(|| format!("playing {}", bag.display()))?;
             println!("published {} messages ({} loop(s), {:.2} s of bag) in {:.2} s", stats.messages, stats.loops, stats.bag_seconds, stats.wall_seconds);
             Ok(())
         }
         Command::Params { markdown, bridge: true } => {
-            use pdfactor::bridge::params::BridgeParams;
+            use pdfactor::logic::bridge::params::BridgeParams;
             if markdown {
                 print!("{}", BridgeParams::markdown_table());
             } else {
@@ -211,6 +205,14 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn preset_config(name: &str) -> Result<pdfactor::model::ModelConfig> {
-    pdfactor::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
+/// A flag that SIGINT or SIGTERM sets; the node, the bridge and play stop when they see it.
+fn shutdown_on_signal() -> Result<Arc<AtomicBool>> {
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let flag = shutdown.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+    Ok(shutdown)
+}
+
+fn preset_config(name: &str) -> Result<pdfactor::core::model::ModelConfig> {
+    pdfactor::core::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
 }

@@ -8,11 +8,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use pdfactor::bag::Bag;
-use pdfactor::node::params::NodeParams;
-use pdfactor::ros::msgs::KeyframeAction;
-use pdfactor::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
-use pdfactor::train::dataset::{extract, ExtractOptions, EXPERT_TOPIC};
+use pdfactor::adapters::bag::Bag;
+use pdfactor::logic::node::params::NodeParams;
+use pdfactor::msgs::KeyframeAction;
+use pdfactor::core::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
+use pdfactor::adapters::extract::{extract, ExtractOptions, EXPERT_TOPIC};
 use safetensors::{Dtype, SafeTensors};
 
 fn root() -> PathBuf {

@@ -9,9 +9,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use pdfactor::bag::{Bag, BagError, Location, Storage};
-use pdfactor::ros::convert::cloud_from_msg;
-use pdfactor::ros::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
+use pdfactor::adapters::bag::{Bag, BagError, Location, Storage};
+use pdfactor::msgs::convert::cloud_from_msg;
+use pdfactor::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -72,7 +72,7 @@ fn check_test_bag(path: &Path, expected: &serde_json::Value, storage: Storage) {
         assert!((s.position[0] - i as f64 / 100.0).abs() < 1e-12, "joint state {i}: {:?}", s.position);
         assert_eq!(s.header.stamp.to_nanos(), msgs.iter().filter(|m| m.topic == "/joint_states").nth(i).unwrap().log_time_ns);
     }
-    let clouds: Vec<&pdfactor::bag::RawMessage> = msgs.iter().filter(|m| m.topic == "/points").collect();
+    let clouds: Vec<&pdfactor::adapters::bag::RawMessage> = msgs.iter().filter(|m| m.topic == "/points").collect();
     for (i, m) in clouds.iter().enumerate() {
         let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap(), "base_link").unwrap();
         assert_eq!(c.len(), 6);

@@ -8,8 +8,8 @@
 
 use std::path::{Path, PathBuf};
 
-use pdfactor::text::clip_encoder::ClipTextEncoder;
-use pdfactor::text::{detect_family, load_encoder, EncoderFamily, LanguageEncoder, TextError};
+use pdfactor::core::text::clip_encoder::ClipTextEncoder;
+use pdfactor::core::text::{detect_family, load_encoder, EncoderFamily, LanguageEncoder, TextError};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 

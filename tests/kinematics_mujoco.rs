@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::Command;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-use pdfactor::kinematics::ur::{UrKinematics, UrModel};
+use pdfactor::core::kinematics::ur::{UrKinematics, UrModel};
 use serde_json::Value;
 
 fn pose(v: &Value) -> Isometry3<f64> {

@@ -12,10 +12,10 @@
 use std::path::Path;
 use std::process::Command;
 
-use pdfactor::cloud::SceneBounds;
-use pdfactor::kinematics::ur::{UrKinematics, UrModel};
-use pdfactor::node::params::NodeParams;
-use pdfactor::safety::Checker;
+use pdfactor::core::cloud::SceneBounds;
+use pdfactor::core::kinematics::ur::{UrKinematics, UrModel};
+use pdfactor::logic::node::params::NodeParams;
+use pdfactor::core::safety::Checker;
 use serde_json::Value;
 
 fn arr<const N: usize>(v: &Value) -> [f64; N] {

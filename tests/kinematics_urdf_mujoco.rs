@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use pdfactor::kinematics::urdf::UrdfModel;
+use pdfactor::core::kinematics::urdf::UrdfModel;
 use serde_json::Value;
 
 fn pose(v: &Value) -> Isometry3<f64> {

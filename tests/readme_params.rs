@@ -2,8 +2,8 @@
 //! [--bridge]`): a parameter added, renamed or re-documented without updating the README fails here,
 //! and so does a shipped config/*.yaml that no longer loads.
 
-use pdfactor::bridge::params::BridgeParams;
-use pdfactor::node::params::NodeParams;
+use pdfactor::logic::bridge::params::BridgeParams;
+use pdfactor::logic::node::params::NodeParams;
 
 fn readme() -> String {
     std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).expect("README.md")

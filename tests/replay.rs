@@ -11,10 +11,10 @@
 
 use std::path::PathBuf;
 
-use pdfactor::bag::{Bag, BagWriter};
-use pdfactor::kinematics::ur::UR_JOINT_NAMES;
-use pdfactor::node::params::NodeParams;
-use pdfactor::ros::msgs::{Header, JointState, KeyframeAction, PointCloud2, PointField, PolicyStatus, StringMsg, Time};
+use pdfactor::adapters::bag::{Bag, BagWriter};
+use pdfactor::core::kinematics::ur::UR_JOINT_NAMES;
+use pdfactor::logic::node::params::NodeParams;
+use pdfactor::msgs::{Header, JointState, KeyframeAction, PointCloud2, PointField, PolicyStatus, StringMsg, Time};
 
 const T0: i64 = 1_700_000_000_000_000_000;
 const MS: i64 = 1_000_000;
@@ -22,7 +22,7 @@ const MS: i64 = 1_000_000;
 fn params() -> Option<NodeParams> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let mut p = NodeParams::load(&root.join("config/test.yaml"), "pdfactor").expect("config/test.yaml");
-    if pdfactor::text::default_minilm_dir().is_none_or(|d| !d.is_dir()) {
+    if pdfactor::core::text::default_minilm_dir().is_none_or(|d| !d.is_dir()) {
         if std::env::var_os("PDFACTOR_REQUIRE_TEXT_MODEL").is_some_and(|v| !v.is_empty()) {
             panic!("PDFACTOR_REQUIRE_TEXT_MODEL is set but no text encoder was found");
         }
@@ -98,9 +98,9 @@ fn replay_follows_the_node_rules_in_bag_time() {
     }
     w.finish().unwrap();
 
-    let policy = pdfactor::node::build_policy::build_policy(&p, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
+    let policy = pdfactor::logic::node::build_policy::build_policy(&p, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
     let out = tmp.path().join("out");
-    let run = pdfactor::replay::driver::run(&p, policy, &bag_dir, Some(&out)).unwrap();
+    let run = pdfactor::adapters::replay::driver::run(&p, policy, &bag_dir, Some(&out)).unwrap();
     let used: Vec<i64> = run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
     let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
     // 255: before the instruction; 2255, 2755: moving; 3255 is taken 255 ms after the motion
@@ -122,7 +122,7 @@ fn replay_follows_the_node_rules_in_bag_time() {
     assert!(statuses.iter().any(|s| s.reason.contains("waiting for the arm to come to rest")));
     assert!(statuses.iter().any(|s| s.reason.contains("after the instruction")));
 
-    let report = pdfactor::replay::report::evaluate(&run, &p).unwrap();
+    let report = pdfactor::adapters::replay::report::evaluate(&run, &p).unwrap();
     assert_eq!(report.actions, 9);
     // Demonstration keyframes from the joint states: the end of the first rest and the last frame.
     assert!(report.demo_keyframes >= 1);
@@ -134,8 +134,8 @@ fn replay_follows_the_node_rules_in_bag_time() {
     // states return at 5500).
     let mut p2 = p.clone();
     p2.retry_s = 2.0;
-    let policy = pdfactor::node::build_policy::build_policy(&p2, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
-    let run = pdfactor::replay::driver::run(&p2, policy, &bag_dir, None).unwrap();
+    let policy = pdfactor::logic::node::build_policy::build_policy(&p2, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
+    let run = pdfactor::adapters::replay::driver::run(&p2, policy, &bag_dir, None).unwrap();
     let used: Vec<i64> = run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
     let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
     assert_eq!(used, vec![755, 3255, 5255], "decided at {decided:?}");

@@ -9,8 +9,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use pdfactor::text::minilm::mean_pool_normalize;
-use pdfactor::text::{
+use pdfactor::core::text::minilm::mean_pool_normalize;
+use pdfactor::core::text::{
     default_minilm_dir, detect_family, load_encoder, EncoderFamily, LanguageEncoder, MiniLmEncoder,
 };
 use safetensors::{Dtype, SafeTensors};

@@ -1,0 +1,133 @@
+//! What every DDS process of the project sets up the same way: the domain id from
+//! `ROS_DOMAIN_ID`, the context, topic names, the two QoS profiles, topics named by their
+//! message struct, and the thread that runs the spinner and the subscription streams.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::time::Duration;
+
+use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+use ros2_client::dds::rustdds::Topic;
+use ros2_client::names::NameError;
+use ros2_client::{Context, ContextOptions, Name, Node, QosProfile, Spinner};
+use thiserror::Error;
+use tracing::warn;
+
+use super::messages::type_name_of;
+use crate::msgs::RosType;
+
+/// Why a ROS process could not set itself up.
+#[derive(Debug, Error)]
+pub enum DdsError {
+    #[error("ROS_DOMAIN_ID '{0}' is not an integer in 0..=232")]
+    DomainId(String),
+    #[error("bad topic name '{name}': {source}")]
+    TopicName { name: String, source: NameError },
+    #[error("bad node name '{name}': {source}")]
+    NodeName { name: String, source: NameError },
+    /// A ros2-client call failed; `what` names the entity being created.
+    #[error("creating {what}: {reason}")]
+    Create { what: String, reason: String },
+    #[error("starting the DDS thread: {0}")]
+    Thread(#[source] std::io::Error),
+}
+
+impl DdsError {
+    /// A failed ros2-client call, with its error's Display text.
+    pub fn create(what: impl Into<String>, e: impl std::fmt::Display) -> Self {
+        DdsError::Create { what: what.into(), reason: e.to_string() }
+    }
+}
+
+/// The domain id from `ROS_DOMAIN_ID` (0 when unset or empty). `Context::new()` ignores the
+/// variable, so every process reads it here.
+pub fn domain_id_from_env() -> Result<u16, DdsError> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Ok(s) if !s.trim().is_empty() => parse_domain_id(&s),
+        _ => Ok(0),
+    }
+}
+
+fn parse_domain_id(s: &str) -> Result<u16, DdsError> {
+    s.trim().parse::<u16>().ok().filter(|d| *d <= 232).ok_or_else(|| DdsError::DomainId(s.to_string()))
+}
+
+/// A DDS context on the domain of `ROS_DOMAIN_ID`, and that domain id.
+pub fn context_from_env() -> Result<(Context, u16), DdsError> {
+    let domain_id = domain_id_from_env()?;
+    let context = Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(|e| DdsError::create("the DDS context", e))?;
+    Ok((context, domain_id))
+}
+
+pub fn topic_name(s: &str) -> Result<Name, DdsError> {
+    Name::parse(s).map_err(|source| DdsError::TopicName { name: s.to_string(), source })
+}
+
+/// Sensor-data QoS: best effort, volatile, keep the newest one. Matches reliable publishers
+/// too, and avoids RustDDS's stall on reliable fragmented samples.
+pub fn sensor_qos() -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::BestEffort)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 1 })
+}
+
+/// Reliable, keep the newest `depth`; a full history blocks a write for at most 100 ms.
+pub fn reliable_qos(depth: usize) -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::Reliable { when_full: WhenFull::Wait(Duration::from_millis(100)) })
+        .history(History::KeepLast { depth })
+}
+
+/// The topic `name` of message type `T` (its DDS type name from [`RosType::TYPE_NAME`]).
+pub fn create_topic<T: RosType>(node: &Node, name: &str, qos: &QosProfile) -> Result<Topic, DdsError> {
+    node.create_topic(&topic_name(name)?, type_name_of::<T>(), qos).map_err(|e| DdsError::create(format!("topic {name}"), e))
+}
+
+/// A task of the DDS thread (a subscription stream loop).
+pub type DdsTask = Pin<Box<dyn Future<Output = ()>>>;
+
+/// Starts the thread `name` that runs the node's spinner and the tasks `make_tasks` builds
+/// (on that thread: subscription streams are not `Send`) on one local executor, until the
+/// process ends. A spinner that stops is logged.
+pub fn spawn_dds_thread(name: &str, spinner: Spinner, make_tasks: impl FnOnce() -> Vec<DdsTask> + Send + 'static) -> Result<(), DdsError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            let ex = smol::LocalExecutor::new();
+            ex.spawn(async move {
+                if let Err(e) = spinner.spin().await {
+                    warn!("DDS spinner stopped: {e}");
+                }
+            })
+            .detach();
+            for task in make_tasks() {
+                ex.spawn(task).detach();
+            }
+            smol::block_on(ex.run(futures::future::pending::<()>()));
+        })
+        .map(|_| ())
+        .map_err(DdsError::Thread)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn domain_ids_outside_the_ros_range_are_refused_by_name() {
+        assert_eq!(parse_domain_id(" 17 ").unwrap(), 17);
+        assert_eq!(parse_domain_id("232").unwrap(), 232);
+        for bad in ["233", "-1", "x", "1.5"] {
+            let e = parse_domain_id(bad).unwrap_err();
+            assert!(e.to_string().contains(&format!("'{bad}'")), "{e}");
+        }
+    }
+
+    #[test]
+    fn topic_names_are_checked() {
+        assert!(topic_name("/pdfactor/action").is_ok());
+        let e = topic_name("/bad name").unwrap_err();
+        assert!(e.to_string().starts_with("bad topic name '/bad name'"), "{e}");
+    }
+}

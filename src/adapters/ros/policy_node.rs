@@ -1,0 +1,287 @@
+//! `pdfactor node`: DDS wiring around the episode state machine and the policy.
+//!
+//! Threads: one runs the ros2-client spinner and the subscription streams, which only store
+//! the newest input of each kind (the cloud slot holds one cloud: no queue can grow); one
+//! worker makes the decisions, runs inference and publishes. Inference never blocks DDS.
+//! The decisions themselves are [`crate::logic::node::core::NodeCore`]'s, in the node's clock (seconds since
+//! start); `replay` runs the same core in bag time.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration as StdDuration, Instant, SystemTime};
+
+use futures::StreamExt;
+use ros2_client::{Node, NodeName, NodeOptions, ParameterValue, Publisher};
+use thiserror::Error;
+use tracing::{info, warn};
+
+use crate::logic::node::params::{NodeParams, ParamValue as PV};
+use crate::core::policy::Policy;
+
+use super::dds::{context_from_env, create_topic, reliable_qos, sensor_qos, spawn_dds_thread, DdsError, DdsTask};
+use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
+use crate::logic::node::inputs::JointTracker;
+use crate::msgs::{Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, StringMsg, Time};
+
+pub use crate::logic::node::core::State;
+
+#[derive(Debug, Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Dds(#[from] DdsError),
+    #[error(transparent)]
+    Core(#[from] NodeCoreError),
+}
+
+struct Inbox {
+    /// Latest cloud and its receipt time (s since the node started).
+    cloud: Option<(Arc<PointCloud2>, f64)>,
+    cloud_clock_reset: bool,
+    joints: JointTracker,
+    instructions: VecDeque<(String, f64)>,
+    triggers: u32,
+    changed: bool,
+}
+
+struct Shared {
+    inbox: Mutex<Inbox>,
+    wake: Condvar,
+    /// The node's clock: every time the core sees is seconds since this instant.
+    started: Instant,
+}
+
+impl Shared {
+    fn now_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    fn with<R>(&self, f: impl FnOnce(&mut Inbox) -> R) -> R {
+        // A poisoned lock only means another thread panicked mid-update; the data is plain
+        // values, still usable.
+        let mut g = self.inbox.lock().unwrap_or_else(|e| e.into_inner());
+        let r = f(&mut g);
+        g.changed = true;
+        drop(g);
+        self.wake.notify_one();
+        r
+    }
+}
+
+/// Instructions kept while the worker is busy; older ones are dropped (the newest wins anyway).
+const MAX_QUEUED_INSTRUCTIONS: usize = 16;
+
+fn ros_param(v: PV) -> ParameterValue {
+    match v {
+        PV::Bool(b) => ParameterValue::Boolean(b),
+        PV::Integer(i) => ParameterValue::Integer(i),
+        PV::Double(d) => ParameterValue::Double(d),
+        PV::String(s) => ParameterValue::String(s),
+        PV::DoubleArray(a) => ParameterValue::DoubleArray(a),
+    }
+}
+
+fn wall_time() -> Time {
+    let ns = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as i64).unwrap_or(0);
+    Time::from_nanos(ns)
+}
+
+/// Everything the worker publishes on.
+struct Outputs {
+    action: Publisher<KeyframeAction>,
+    target_pose: Publisher<PoseStamped>,
+    markers: Publisher<MarkerArray>,
+    status: Publisher<PolicyStatus>,
+}
+
+/// Runs the node until `shutdown` becomes true.
+pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<AtomicBool>) -> Result<(), NodeError> {
+    let (context, domain_id) = context_from_env()?;
+
+    let mut options = NodeOptions::new().enable_rosout(true).start_parameter_services(true);
+    for (key, value) in params.values() {
+        options = options.declare_parameter(key, ros_param(value));
+    }
+    // Parameters are read once at start; refusing changes keeps what ROS shows equal to what runs.
+    // The validator also sees the declarations above, so it only starts refusing once the node exists.
+    let params_frozen = Arc::new(AtomicBool::new(false));
+    let frozen = params_frozen.clone();
+    options = options.parameter_validator(Box::new(move |name, _| {
+        if frozen.load(Ordering::SeqCst) {
+            Err(format!("parameter '{name}' is read-only; edit the params file and restart the node"))
+        } else {
+            Ok(())
+        }
+    }));
+    let node_name = NodeName::new("/", "pdfactor").map_err(|source| DdsError::NodeName { name: "pdfactor".into(), source })?;
+    let mut node: Node = context.new_node(node_name, options).map_err(|e| DdsError::create("the node", e))?;
+    params_frozen.store(true, Ordering::SeqCst);
+
+    let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;
+    let t_instr = create_topic::<StringMsg>(&node, &params.topic_instruction, &reliable_qos(10))?;
+    let t_joints = create_topic::<JointState>(&node, &params.topic_joint_states, &sensor_qos())?;
+    let t_trigger = create_topic::<Empty>(&node, &params.topic_trigger, &reliable_qos(10))?;
+    let t_action = create_topic::<KeyframeAction>(&node, &params.topic_action, &reliable_qos(10))?;
+    let t_pose = create_topic::<PoseStamped>(&node, &params.topic_target_pose, &reliable_qos(1))?;
+    let t_markers = create_topic::<MarkerArray>(&node, &params.topic_markers, &reliable_qos(1))?;
+    let t_status = create_topic::<PolicyStatus>(&node, &params.topic_status, &reliable_qos(10))?;
+
+    // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
+    // fragmented samples from FastDDS stalls, measured on loopback) and for joint states, which a
+    // reliable publisher can still feed.
+    let sub_points = node.create_subscription::<PointCloud2>(&t_points, Some(sensor_qos())).map_err(|e| DdsError::create("points", e))?;
+    let sub_instr = node.create_subscription::<StringMsg>(&t_instr, Some(reliable_qos(10))).map_err(|e| DdsError::create("instruction", e))?;
+    let sub_joints = node.create_subscription::<JointState>(&t_joints, Some(sensor_qos())).map_err(|e| DdsError::create("joint_states", e))?;
+    let sub_trigger = node.create_subscription::<Empty>(&t_trigger, Some(reliable_qos(10))).map_err(|e| DdsError::create("trigger", e))?;
+    let outputs = Outputs {
+        action: node.create_publisher(&t_action, Some(reliable_qos(10))).map_err(|e| DdsError::create("action", e))?,
+        target_pose: node.create_publisher(&t_pose, Some(reliable_qos(1))).map_err(|e| DdsError::create("target_pose", e))?,
+        markers: node.create_publisher(&t_markers, Some(reliable_qos(1))).map_err(|e| DdsError::create("markers", e))?,
+        status: node.create_publisher(&t_status, Some(reliable_qos(10))).map_err(|e| DdsError::create("status", e))?,
+    };
+
+    let shared = Arc::new(Shared {
+        inbox: Mutex::new(Inbox { cloud: None, cloud_clock_reset: false, joints: JointTracker::new(&params), instructions: VecDeque::new(), triggers: 0, changed: false }),
+        wake: Condvar::new(),
+        started: Instant::now(),
+    });
+
+    let spinner = node.spinner().map_err(|e| DdsError::create("spinner", e))?;
+    let rx_params = params.clone();
+    let rx_shared = shared.clone();
+    spawn_dds_thread("pdfactor-dds", spinner, move || {
+            let mut tasks: Vec<DdsTask> = Vec::new();
+            let s = rx_shared.clone();
+            tasks.push(Box::pin(async move {
+                let mut stream = std::pin::pin!(sub_points.async_stream());
+                let mut last_stamp: Option<i64> = None;
+                while let Some(r) = stream.next().await {
+                    match r {
+                        Ok((msg, _)) => {
+                            let stamp = msg.header.stamp.to_nanos();
+                            let reset = last_stamp.is_some_and(|l| stamp < l);
+                            last_stamp = Some(stamp);
+                            let now = s.now_s();
+                            s.with(|i| {
+                                i.cloud = Some((Arc::new(msg), now));
+                                i.cloud_clock_reset |= reset;
+                            });
+                        }
+                        Err(e) => warn!("points: {e}"),
+                    }
+                }
+            }));
+            let s = rx_shared.clone();
+            tasks.push(Box::pin(async move {
+                let mut stream = std::pin::pin!(sub_instr.async_stream());
+                while let Some(r) = stream.next().await {
+                    match r {
+                        Ok((msg, _)) => {
+                            let now = s.now_s();
+                            s.with(|i| {
+                                if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
+                                    i.instructions.pop_front();
+                                }
+                                i.instructions.push_back((msg.data, now));
+                            })
+                        }
+                        Err(e) => warn!("instruction: {e}"),
+                    }
+                }
+            }));
+            let s = rx_shared.clone();
+            tasks.push(Box::pin(async move {
+                let mut stream = std::pin::pin!(sub_trigger.async_stream());
+                while let Some(r) = stream.next().await {
+                    if r.is_ok() {
+                        s.with(|i| i.triggers += 1);
+                    }
+                }
+            }));
+            let s = rx_shared.clone();
+            tasks.push(Box::pin(async move {
+                let mut stream = std::pin::pin!(sub_joints.async_stream());
+                while let Some(r) = stream.next().await {
+                    match r {
+                        Ok((msg, _)) => {
+                            let now = s.now_s();
+                            s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
+                        }
+                        Err(e) => warn!("joint_states: {e}"),
+                    }
+                }
+            }));
+            tasks
+    })?;
+
+    info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
+    let mut worker = Worker::new(params, policy, outputs)?;
+    worker.run(&shared, &shutdown);
+    drop(node);
+    Ok(())
+}
+
+impl crate::logic::node::core::Outputs for Outputs {
+    fn action(&mut self, action: &KeyframeAction) -> Result<(), PublishError> {
+        self.action.publish(action.clone()).map_err(|e| PublishError(e.to_string()))
+    }
+    fn target_pose(&mut self, pose: &PoseStamped) {
+        // The target pose and markers are for RViz; the action and status carry the decision,
+        // so a failed visualisation publish is logged and the node goes on.
+        if let Err(e) = self.target_pose.publish(pose.clone()) {
+            warn!("target pose publish failed: {e}");
+        }
+    }
+    fn markers(&mut self, markers: &MarkerArray) {
+        if let Err(e) = self.markers.publish(markers.clone()) {
+            warn!("markers publish failed: {e}");
+        }
+    }
+    fn status(&mut self, status: &PolicyStatus) {
+        if let Err(e) = self.status.publish(status.clone()) {
+            warn!("status publish failed: {e}");
+        }
+    }
+}
+
+/// Takes what the DDS thread stored and lets the core decide, in the node's clock.
+struct Worker {
+    core: NodeCore,
+    out: Outputs,
+}
+
+impl Worker {
+    fn new(params: NodeParams, policy: Box<dyn Policy>, out: Outputs) -> Result<Self, NodeError> {
+        let core = NodeCore::new(params, policy)?;
+        info!(policy = %core.policy_description(), "worker ready");
+        Ok(Self { core, out })
+    }
+
+    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
+        while !shutdown.load(Ordering::SeqCst) {
+            // Take what arrived; the lock is held only for copies.
+            let (instructions, triggers, cloud, joints, reset) = {
+                let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
+                if !g.changed {
+                    let (ng, _) = shared.wake.wait_timeout(g, StdDuration::from_millis(50)).unwrap_or_else(|e| e.into_inner());
+                    g = ng;
+                }
+                g.changed = false;
+                let reset = std::mem::take(&mut g.cloud_clock_reset);
+                (std::mem::take(&mut g.instructions), std::mem::take(&mut g.triggers), g.cloud.clone(), g.joints.clone(), reset)
+            };
+            if reset {
+                self.core.on_cloud_clock_reset();
+            }
+            for (text, at) in instructions {
+                self.core.on_instruction(&text, at, wall_time(), &mut self.out);
+            }
+            for _ in 0..triggers {
+                self.core.on_trigger();
+            }
+            let inputs = Inputs { now_s: shared.now_s(), stamp: wall_time(), cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)), joints: &joints };
+            self.core.tick(&inputs, &mut self.out);
+        }
+        info!("shutting down");
+    }
+}

@@ -1,0 +1,107 @@
+//! Per-instruction cache of token features (instructions repeat; the encoder is frozen).
+
+use std::collections::HashMap;
+
+use super::{TextError, TokenFeatures};
+
+/// The cache is cleared when it reaches this many entries.
+pub const CACHE_CAPACITY: usize = 4096;
+
+/// Token features by instruction string, bounded by [`CACHE_CAPACITY`] (cleared when full).
+#[derive(Debug, Default, Clone)]
+pub struct FeatureCache {
+    map: HashMap<String, TokenFeatures>,
+}
+
+impl FeatureCache {
+    /// The features cached for `text`, if any.
+    pub fn get(&self, text: &str) -> Option<&TokenFeatures> {
+        self.map.get(text)
+    }
+
+    /// Stores the features of `text`, clearing the cache first if it is full.
+    pub fn insert(&mut self, text: &str, features: TokenFeatures) {
+        if self.map.len() >= CACHE_CAPACITY {
+            self.map.clear();
+        }
+        self.map.insert(text.to_string(), features);
+    }
+
+    /// Number of cached instructions.
+    pub fn len(&self) -> usize {
+        self.map.len()
+    }
+
+    /// Whether nothing is cached.
+    pub fn is_empty(&self) -> bool {
+        self.map.is_empty()
+    }
+
+    /// Drops every entry.
+    pub fn clear(&mut self) {
+        self.map.clear();
+    }
+
+    /// The features of `text`: cached, or computed by `compute` and cached. An empty
+    /// instruction is refused before anything runs.
+    pub fn get_or_encode(
+        &mut self,
+        text: &str,
+        compute: impl FnOnce(&str) -> Result<TokenFeatures, TextError>,
+    ) -> Result<TokenFeatures, TextError> {
+        if text.trim().is_empty() {
+            return Err(TextError::Empty);
+        }
+        if let Some(f) = self.get(text) {
+            return Ok(f.clone());
+        }
+        let features = compute(text)?;
+        self.insert(text, features.clone());
+        Ok(features)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bounded_and_keyed_by_text() {
+        let mut c = FeatureCache::default();
+        let f = |v: f32| TokenFeatures {
+            n_tokens: 1,
+            dim: 1,
+            data: vec![v],
+        };
+        c.insert("a", f(1.0));
+        c.insert("b", f(2.0));
+        assert_eq!(c.get("a"), Some(&f(1.0)));
+        assert_eq!(c.get("b"), Some(&f(2.0)));
+        assert_eq!(c.get("c"), None);
+        for i in 0..CACHE_CAPACITY {
+            c.insert(&i.to_string(), f(0.0));
+        }
+        assert!(c.len() <= CACHE_CAPACITY);
+        assert_eq!(c.get("a"), None, "cleared when full");
+    }
+
+    #[test]
+    fn get_or_encode_computes_once_and_refuses_blank_text() {
+        let mut c = FeatureCache::default();
+        let mut calls = 0;
+        let f = TokenFeatures { n_tokens: 1, dim: 1, data: vec![3.0] };
+        for _ in 0..3 {
+            let got = c
+                .get_or_encode("push the button", |_| {
+                    calls += 1;
+                    Ok(f.clone())
+                })
+                .unwrap();
+            assert_eq!(got, f);
+        }
+        assert_eq!(calls, 1);
+        assert!(matches!(c.get_or_encode("  ", |_| unreachable!()), Err(TextError::Empty)));
+        assert!(c.get_or_encode("x", |_| Err(TextError::Empty)).is_err());
+        assert_eq!(c.get("x"), None, "a failed encode is not cached");
+    }
+}

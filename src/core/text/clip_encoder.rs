@@ -1,0 +1,167 @@
+//! A Hugging Face CLIP text model directory as a [`LanguageEncoder`].
+//!
+//! The directory holds `config.json` (`model_type` `"clip_text_model"`, or `"clip"` with a
+//! `text_config`), `model.safetensors` and `tokenizer.json` (the fast CLIP tokenizer: byte-level
+//! BPE, `<|startoftext|> … <|endoftext|>`). Features are the last hidden states of every token
+//! up to and including the end of text (the first `<|endoftext|>`; see
+//! [`ClipTextConfig::eos_position`]), without padding; sequences are truncated to the position
+//! table (77 tokens for OpenAI's models), end of text included.
+//!
+//! Only checked against a random-weight model and an independent PyTorch reference
+//! (`scripts/clip_reference.py`, `tests/clip_parity.rs`), and against `transformers`'
+//! `CLIPTextModel` on the same files: no released CLIP weights were available to test with.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
+
+use super::cache::FeatureCache;
+use super::clip::{ClipScratch, ClipTextConfig, ClipTextModel, ClipTextWeights};
+use super::files::{
+    check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
+    WEIGHTS_FILE,
+};
+use super::{ConfigError, LanguageEncoder, TextError, TokenFeatures};
+use crate::core::nn::layers::Par;
+
+/// A frozen CLIP text encoder with a per-instruction feature cache.
+pub struct ClipTextEncoder {
+    dir: PathBuf,
+    tokenizer: Tokenizer,
+    model: ClipTextModel,
+    scratch: ClipScratch,
+    cache: FeatureCache,
+}
+
+impl std::fmt::Debug for ClipTextEncoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ClipTextEncoder")
+            .field("dir", &self.dir)
+            .field("config", &self.model.config)
+            .field("cached", &self.cache.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl ClipTextEncoder {
+    /// Loads a CLIP text model directory. Errors name the missing file or tensor, or the
+    /// config field that is not supported.
+    pub fn load(dir: &Path) -> Result<Self, TextError> {
+        check_dir(dir)?;
+        let config_path = required(dir, CONFIG_FILE)?;
+        let tokenizer_path = required(dir, TOKENIZER_FILE)?;
+        let weights_path = required(dir, WEIGHTS_FILE)?;
+        let config_err = |e: ConfigError| TextError::Config {
+            file: display(&config_path),
+            reason: e.0,
+        };
+        let json: Value = parse_json(&config_path)?;
+        let config = ClipTextConfig::from_config_json(&json).map_err(config_err)?;
+
+        let mut tokenizer = Tokenizer::from_file(&tokenizer_path)
+            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
+        tokenizer.with_padding(None);
+        tokenizer
+            .with_truncation(Some(TruncationParams {
+                direction: TruncationDirection::Right,
+                max_length: config.max_position_embeddings,
+                strategy: TruncationStrategy::LongestFirst,
+                stride: 0,
+            }))
+            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
+        let tok_vocab = tokenizer.get_vocab_size(true);
+        if tok_vocab > config.vocab_size {
+            return Err(config_err(ConfigError(format!(
+                "vocab_size {} is smaller than {TOKENIZER_FILE}'s vocabulary of {tok_vocab}",
+                config.vocab_size
+            ))));
+        }
+
+        let bytes = read_weights(&weights_path)?;
+        let weights = ClipTextWeights::from_safetensors(&bytes, &config, &display(&weights_path))?;
+        drop(bytes);
+        let model = ClipTextModel::new(config, weights).map_err(config_err)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            tokenizer,
+            model,
+            scratch: ClipScratch::default(),
+            cache: FeatureCache::default(),
+        })
+    }
+
+    /// Token ids as the model sees them: `<|startoftext|> … <|endoftext|>` (as the tokenizer
+    /// file's post-processor adds them), truncated to the position table, cut after the first
+    /// end of text.
+    pub fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
+        let enc = self
+            .tokenizer
+            .encode(text, true)
+            .map_err(|e| TextError::Tokenizer(e.to_string()))?;
+        let mut ids = enc.get_ids().to_vec();
+        if let Some(eos) = self.model.config.eos_position(&ids) {
+            ids.truncate(eos + 1);
+        }
+        Ok(ids)
+    }
+
+    /// Last hidden states for given token ids (no cache, no cut at the end of text).
+    pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
+        let data = self.model.forward(ids, &mut self.scratch)?;
+        Ok(TokenFeatures {
+            n_tokens: ids.len(),
+            dim: self.model.config.hidden_size,
+            data,
+        })
+    }
+
+    /// Parallelism of the linear layers (default sequential).
+    pub fn set_parallelism(&mut self, par: Par) {
+        self.model.par = par;
+    }
+
+    /// The text config.
+    pub fn config(&self) -> &ClipTextConfig {
+        &self.model.config
+    }
+
+    /// Number of cached instructions.
+    pub fn cached(&self) -> usize {
+        self.cache.len()
+    }
+
+    /// Number of parameters held.
+    pub fn n_params(&self) -> usize {
+        self.model.n_params()
+    }
+}
+
+impl LanguageEncoder for ClipTextEncoder {
+    fn dim(&self) -> usize {
+        self.model.config.hidden_size
+    }
+
+    fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
+        let mut cache = std::mem::take(&mut self.cache);
+        let features = cache.get_or_encode(text, |t| {
+            let ids = self.tokenize(t)?;
+            self.forward_ids(&ids)
+        });
+        self.cache = cache;
+        features
+    }
+
+    fn describe(&self) -> String {
+        let c = &self.model.config;
+        format!(
+            "CLIP text model ({} layers, {} wide, {} heads, {}, max {} tokens; {})",
+            c.num_hidden_layers,
+            c.hidden_size,
+            c.num_attention_heads,
+            c.hidden_act,
+            c.max_position_embeddings,
+            self.dir.display()
+        )
+    }
+}

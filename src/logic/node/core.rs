@@ -1,0 +1,307 @@
+//! The node's behaviour without DDS and without a clock of its own: the episode state machine,
+//! inference on the latest inputs, the pre-publication safety checks, and what is published
+//! (actions, target poses, markers, statuses). The live node (`crate::adapters::ros::policy_node`) drives it in wall
+//! time; `crate::adapters::replay` drives it in bag time. Callers pass times in as seconds on their own
+//! clock plus the ROS stamp to put on statuses, and receive outputs through [`Outputs`].
+
+use std::time::Instant;
+
+use thiserror::Error;
+use tracing::{info, warn};
+
+use crate::core::kinematics::arm::{ArmModel, ArmModelError};
+use crate::logic::node::episode::{Decision, EpisodeMachine, Posture, Snapshot};
+use crate::logic::node::params::{NodeParams, ParamError};
+use crate::logic::node::select::{first_safe_checked, Nudge};
+use crate::core::policy::{Candidate, Observation, Policy, Proprioception};
+
+use crate::msgs::convert::{cloud_from_msg, pose_msg};
+use super::inputs::{JointSample, JointTracker};
+use super::markers::proposal_markers;
+use crate::msgs::{Header, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, Time};
+
+/// PolicyStatus.state values (msg/msg/PolicyStatus.msg).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    Idle = 0,
+    WaitingForInputs = 1,
+    Inferring = 2,
+    ActionPublished = 3,
+    Rejected = 4,
+    Error = 5,
+}
+
+impl State {
+    /// The `state_name` string of a status.
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Idle => "idle",
+            State::WaitingForInputs => "waiting_for_inputs",
+            State::Inferring => "inferring",
+            State::ActionPublished => "action_published",
+            State::Rejected => "rejected",
+            State::Error => "error",
+        }
+    }
+}
+
+/// An action that did not go out: the publisher's or the bag writer's reason.
+#[derive(Debug, Error)]
+#[error("{0}")]
+pub struct PublishError(pub String);
+
+/// Why the core could not be built from its parameters.
+#[derive(Debug, Error)]
+pub enum NodeCoreError {
+    #[error(transparent)]
+    Arm(#[from] ArmModelError),
+    #[error(transparent)]
+    Params(#[from] ParamError),
+}
+
+/// Where the core's messages go: DDS publishers live, a bag writer in replay.
+pub trait Outputs {
+    /// Publishes an action; an error means it did not go out (reported as an error status).
+    fn action(&mut self, action: &KeyframeAction) -> Result<(), PublishError>;
+    fn target_pose(&mut self, pose: &PoseStamped);
+    fn markers(&mut self, markers: &MarkerArray);
+    fn status(&mut self, status: &PolicyStatus);
+}
+
+/// The inputs of one decision, as seen at `now_s`.
+pub struct Inputs<'a> {
+    /// Caller's clock (s); receipt times below are on the same clock.
+    pub now_s: f64,
+    /// Stamp for the statuses published now.
+    pub stamp: Time,
+    /// Latest cloud and its receipt time.
+    pub cloud: Option<(&'a PointCloud2, f64)>,
+    pub joints: &'a JointTracker,
+}
+
+/// Decision logic and policy, shared by the live node and replay.
+pub struct NodeCore {
+    params: NodeParams,
+    policy: Box<dyn Policy>,
+    machine: EpisodeMachine,
+    arm: ArmModel,
+    bounds: crate::core::cloud::SceneBounds,
+    safety: crate::core::safety::SafetyConfig,
+    nudge: Nudge,
+    sequence: u64,
+    status: PolicyStatus,
+    last_status_at_s: Option<f64>,
+    last_reason: String,
+    last_instruction_at_s: Option<f64>,
+    untrained: bool,
+}
+
+impl NodeCore {
+    /// Builds the core from validated parameters (errors name the bad parameter).
+    pub fn new(params: NodeParams, policy: Box<dyn Policy>) -> Result<Self, NodeCoreError> {
+        let arm = params.arm_model()?;
+        info!("proprioception: {}", arm.describe());
+        let bounds = params.scene_bounds()?;
+        let info = policy.info();
+        let untrained = !info.trained;
+        if untrained {
+            warn!("UNTRAINED POLICY: {} runs seeded random weights; its actions are for plumbing tests only", info.description);
+        }
+        let status = PolicyStatus { policy: info.description.clone(), untrained, cloud_age_s: -1.0, joint_state_age_s: -1.0, instruction_age_s: -1.0, ..PolicyStatus::default() };
+        Ok(Self {
+            machine: {
+                let mut m = EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s);
+                m.retry_s = params.retry_s;
+                m.moved_rad = params.moved_rad;
+                m
+            },
+            arm,
+            bounds,
+            safety: params.safety_config(),
+            nudge: Nudge::new(params.safety_collision_nudge_m),
+            params,
+            policy,
+            sequence: 0,
+            status,
+            last_status_at_s: None,
+            last_reason: String::new(),
+            last_instruction_at_s: None,
+            untrained,
+        })
+    }
+
+    /// The policy's description (weights file or random seed).
+    pub fn policy_description(&self) -> &str {
+        &self.status.policy
+    }
+
+    /// An instruction received at `at_s`: starts an episode, or ends it when empty.
+    pub fn on_instruction(&mut self, text: &str, at_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        let line = self.machine.on_instruction(text, at_s);
+        info!("{line}");
+        self.last_instruction_at_s = Some(at_s);
+        if text.trim().is_empty() {
+            // Say it once as a transition, with the reason.
+            self.publish_status(State::Idle, &line, None, true, at_s, stamp, out);
+        }
+    }
+
+    /// A message on the trigger topic.
+    pub fn on_trigger(&mut self) {
+        self.machine.on_trigger();
+    }
+
+    /// The cloud publisher's clock went backwards.
+    pub fn on_cloud_clock_reset(&mut self) {
+        self.machine.on_cloud_clock_reset();
+    }
+
+    /// Decides on the inputs as of `now_s`: infers and publishes, or publishes a status when the
+    /// reason changed or the periodic status is due.
+    pub fn tick(&mut self, inp: &Inputs<'_>, out: &mut dyn Outputs) {
+        let now = inp.now_s;
+        let age = |t: f64| (now - t) as f32;
+        self.status.cloud_age_s = inp.cloud.map_or(-1.0, |(_, t)| age(t));
+        self.status.joint_state_age_s = inp.joints.joints.map_or(-1.0, |j| age(j.received_s));
+        self.status.instruction_age_s = self.last_instruction_at_s.map_or(-1.0, age);
+        let at_rest = inp.joints.at_rest();
+        self.status.robot_at_rest = at_rest;
+        let problem = inp.joints.problem.clone();
+        // An unusable joint state gives neither a receipt time nor a posture.
+        let joints = if problem.is_some() { None } else { inp.joints.joints };
+        let snap = Snapshot {
+            now_s: now,
+            cloud: inp.cloud.map(|(m, t)| (m.header.stamp.to_nanos(), t)),
+            joints_received_s: joints.map(|j| j.received_s),
+            joints_problem: problem,
+            at_rest,
+            settled_from_ns: inp.joints.settled_from_ns(),
+            posture: joints.map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }),
+        };
+        let period = 1.0 / self.params.status_rate_hz;
+        let (state, reason) = match self.machine.decide(&snap) {
+            Decision::Infer { cloud_stamp_ns, triggered } => {
+                let (Some((msg, received_s)), Some(j)) = (inp.cloud, inp.joints.joints) else { return };
+                let gripper = inp.joints.gripper_opening.unwrap_or(1.0);
+                let published = self.infer(msg, received_s, &j, gripper, triggered, now, inp.stamp, out);
+                self.machine.on_outcome(cloud_stamp_ns, published);
+                return;
+            }
+            Decision::Idle(r) => (State::Idle, r),
+            Decision::Wait(r) => (State::WaitingForInputs, r),
+        };
+        let periodic = self.last_status_at_s.is_none_or(|t| now - t >= period);
+        let changed = reason != self.last_reason;
+        if periodic || changed {
+            self.publish_status(state, &reason, None, changed, now, inp.stamp, out);
+        }
+    }
+
+    /// Decodes, runs the policy, checks and publishes. Returns whether an action went out.
+    #[allow(clippy::too_many_arguments)]
+    fn infer(&mut self, msg: &PointCloud2, received_s: f64, joints: &JointSample, gripper: f32, triggered: bool, now_s: f64, stamp: Time, out: &mut dyn Outputs) -> bool {
+        let t0 = Instant::now();
+        let waited_ms = ((now_s - received_s) * 1e3) as f32;
+        let cloud = match cloud_from_msg(msg, &self.params.base_frame) {
+            Ok(c) => c,
+            Err(e) => {
+                self.publish_status(State::Rejected, &format!("point cloud rejected: {e}"), None, true, now_s, stamp, out);
+                return false;
+            }
+        };
+        self.status.latency_decode_ms = t0.elapsed().as_secs_f32() * 1e3;
+        self.publish_status(State::Inferring, if triggered { "inferring (triggered)" } else { "inferring" }, None, false, now_s, stamp, out);
+        let proprio = Proprioception { tcp_in_base: self.arm.tcp_in_base_link(&joints.q), gripper_open: gripper };
+        let Some(episode) = self.machine.episode().cloned() else { return false };
+        let obs = Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
+        let proposal = match self.policy.act(&obs) {
+            Ok(p) => p,
+            Err(e) => {
+                self.publish_status(State::Rejected, &format!("policy: {e}"), None, true, now_s, stamp, out);
+                return false;
+            }
+        };
+        let t_safety = Instant::now();
+        let checker = crate::core::safety::Checker::new(&self.safety, self.bounds, &self.arm.closed_form, joints.q, &cloud.xyz);
+        let chosen = match first_safe_checked(&proposal.candidates, &checker, &self.nudge) {
+            Ok(ch) => (ch.index, Candidate { position: ch.position, ..ch.candidate.clone() }, ch.nudged_m, ch.best_refusal),
+            Err(refusal) => {
+                self.status.latency_encode_ms = proposal.timing.encode_ms;
+                self.status.latency_sample_ms = proposal.timing.sample_ms;
+                let (n, check) = (proposal.candidates.len(), refusal.check());
+                let reason = format!("no safe candidate among {n}: best one failed the {check} check: {refusal}");
+                self.publish_status(State::Rejected, &reason, None, true, now_s, stamp, out);
+                return false;
+            }
+        };
+        drop(checker);
+        let (idx, c, nudged_m, best_refusal) = chosen;
+        let safety_ms = t_safety.elapsed().as_secs_f32() * 1e3;
+        let (gripper_open, collision) = if idx == 0 { (proposal.gripper_open, proposal.collision_avoidance) } else { (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5) };
+        self.sequence += 1;
+        let header = Header { stamp: msg.header.stamp, frame_id: self.params.base_frame.clone() };
+        let action = KeyframeAction {
+            header: header.clone(),
+            pose: pose_msg(c.position, c.orientation_xyzw),
+            gripper_open,
+            collision_avoidance: collision,
+            confidence: if idx == 0 { proposal.confidence } else { c.density },
+            instruction: episode.instruction.clone(),
+            episode_id: episode.id,
+            keyframe_index: episode.keyframes,
+            sequence: self.sequence,
+            untrained: self.untrained,
+        };
+        let mut shown = proposal.clone();
+        if idx != 0 || nudged_m > 0.0 {
+            shown.chosen = c.clone();
+            shown.gripper_open = gripper_open;
+            shown.collision_avoidance = collision;
+        }
+        if let Err(e) = out.action(&action) {
+            self.publish_status(State::Error, &format!("publishing the action failed: {e}"), None, true, now_s, stamp, out);
+            return false;
+        }
+        let total_ms = waited_ms + t0.elapsed().as_secs_f32() * 1e3;
+        out.target_pose(&PoseStamped { header: header.clone(), pose: pose_msg(c.position, c.orientation_xyzw) });
+        out.markers(&proposal_markers(&header, &shown, self.params.publish_candidates));
+        self.status.latency_encode_ms = proposal.timing.encode_ms + proposal.timing.prepare_ms;
+        self.status.latency_sample_ms = proposal.timing.sample_ms;
+        self.status.latency_safety_ms = safety_ms;
+        self.status.latency_total_ms = total_ms;
+        self.status.last_action_sequence = self.sequence;
+        let nudged = if nudged_m > 0.0 { format!(", nudged {:.1} mm clear of a collision", nudged_m * 1e3) } else { String::new() };
+        let fallback = match (idx, &best_refusal) {
+            (0, Some(r)) if nudged_m > 0.0 => format!(" (best candidate{nudged}: {r})"),
+            (0, _) => String::new(),
+            (_, Some(r)) => format!(" (candidate {idx}{nudged}: better ones failed safety checks; the best failed the {} check: {r})", r.check()),
+            (_, None) => format!(" (candidate {idx}{nudged}: better ones failed safety checks)"),
+        };
+        let reason = format!(
+            "action {} for episode {} keyframe {}: ({:.3}, {:.3}, {:.3}) gripper {} confidence {:.2}{}",
+            self.sequence, episode.id, episode.keyframes, c.position[0], c.position[1], c.position[2],
+            if gripper_open { "open" } else { "closed" }, proposal.confidence, fallback
+        );
+        info!(total_ms, "{reason}");
+        self.publish_status(State::ActionPublished, &reason, Some(episode.keyframes + 1), true, now_s, stamp, out);
+        true
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn publish_status(&mut self, state: State, reason: &str, keyframes: Option<u32>, log_change: bool, now_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        if log_change && reason != self.last_reason && matches!(state, State::Rejected | State::Error) {
+            warn!("{}: {reason}", state.name());
+        }
+        let ep = self.machine.episode();
+        self.status.header = Header { stamp, frame_id: self.params.base_frame.clone() };
+        self.status.state = state as u8;
+        self.status.state_name = state.name().to_string();
+        self.status.reason = if self.untrained { format!("[UNTRAINED] {reason}") } else { reason.to_string() };
+        self.status.instruction = ep.map(|e| e.instruction.clone()).unwrap_or_default();
+        self.status.episode_id = ep.map_or(0, |e| e.id);
+        self.status.keyframes_in_episode = keyframes.unwrap_or_else(|| ep.map_or(0, |e| e.keyframes));
+        out.status(&self.status);
+        self.last_status_at_s = Some(now_s);
+        self.last_reason = reason.to_string();
+    }
+}
