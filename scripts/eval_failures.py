@@ -2,10 +2,10 @@
 """Reads failures out of scripts/evaluate.py reports (their per-episode ``plan``, ``bodies`` and
 ``results``): where open_drawer and stack_blocks go wrong.
 
-    .venv/bin/python scripts/eval_failures.py models/micro_s16/eval_seed1_25_drawer_mirror.json [more.json ...]
+    .venv/bin/python scripts/eval_failures.py tests/fixtures/eval/eval_seed1_25_drawer_mirror.json [more.json ...]
 
 - open_drawer, per pull direction of the scene (the expert's grasp → pull keyframes): episodes and
-  successes. A policy trained on one side of the table fails the other (models/README.md, "The
+  successes. A policy trained on one side of the table fails the other (docs/experiments.md, "The
   drawer's two sides").
 - stack_blocks, per block the first grasp went to (the first executed closed-gripper action below
   ``GRASP_Z_M``, nearest block in xy at the episode's start): the instructed top block, the block

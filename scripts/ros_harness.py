@@ -9,7 +9,7 @@ Importable module (tests/ros/ uses it) and a CLI:
     python scripts/ros_harness.py free-domain        # print a ROS domain id nobody uses now
     python scripts/ros_harness.py --help
 
-Topics (the node's interface, see shared/DESIGN.md):
+Topics (the node's interface, see README.md):
     in : /points (sensor_msgs/PointCloud2, best effort, depth 1, volatile: sensor-data QoS)
          /instruction (std_msgs/String, reliable, depth 10)
          /joint_states (sensor_msgs/JointState, reliable, depth 10)

@@ -21,10 +21,10 @@
 # (seeds 3000..3019). Evaluate with
 # `scripts/evaluate.py --seed 1` (episode seeds 100003 + 1009·task + i): disjoint from all of
 # them; --seed 0 would reuse training scenes (its seeds are 1009·task + i). Re-running skips
-# what exists and resumes a training run from its checkpoint, so a WORK_DIR made by the recipe
-# before session 17 (before session 16: no mirrored drawers, a 7000-step stage 1; session 16:
-# press_button bags recorded before the button fix, models/README.md) needs a new WORK_DIR; one
-# made in session 17 (two stages) goes on with the stack stage once its stage 2 is removed
+# what exists and resumes a training run from its checkpoint, so a WORK_DIR made by an older
+# recipe (no mirrored drawers, a 7000-step stage 1, or press_button bags recorded before the
+# button fix, docs/experiments.md) needs a new WORK_DIR; one made by the two-stage recipe goes on
+# with the stack stage once its stage 2 is removed
 # (WORK_DIR/stage2_all_tasks/ and WORK_DIR/stage2_all_tasks.safetensors).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -82,13 +82,13 @@ fi
 press_button_data
 train_once "$WORK/stage1_press_button" "$WORK/stage1_press_button.safetensors" --data "$PB/ds_train" --val "$PB/ds_val" \
     --steps 5000 --schedule-steps 7000 "${PB_TRAIN[@]}"
-# The stack stage (4.8 min; session 18): from the stage-1 weights, only the two stack_blocks
+# The stack stage (4.8 min): from the stage-1 weights, only the two stack_blocks
 # keyframes that must find a named block (--keyframes 0,3: the first observation -> the block to
 # pick, the lift -> the block to put it on), on each scene recorded once per ordered pair (red on
 # blue and blue on red share a layout, so only the word order tells them apart). Stage 1 reads
-# one colour word; this teaches the second, which stage 2 alone often misread (session 17's
+# one colour word; this teaches the second, which stage 2 alone often misread (the previous
 # weights carried the block to the third one in 10 of 19 failures after a right first grasp,
-# models/README.md).
+# docs/experiments.md).
 SW="$WORK/stack_pairs"
 one_task_data "$SW" stack_blocks 6
 train_once "$WORK/stage_stack_words" "$WORK/stage_stack_words.safetensors" --data "$SW/ds_train" --val "$SW/ds_val" \
@@ -127,7 +127,7 @@ done
 # the share of pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
 # translation number weighted 4x a rotation number in the pose loss (--w-translation 4); no
 # vertical shift augmentation (--aug-shift-z 0: with ±4 cm, pick_place_bowl lifted to 0.20 m
-# instead of 0.15 and missed the bowl, models/README.md).
+# instead of 0.15 and missed the bowl, docs/experiments.md).
 train_once "$WORK/stage2_all_tasks" "$WORK/stage2_all_tasks.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
     --preset micro --init "$WORK/stage_stack_words.safetensors" --steps 6000 --batch 8 --k 32 \
     --lr 6e-4 --warmup 200 --seed 0 --threads 2 --precision bf16 --balance task \

@@ -164,7 +164,7 @@ def add_button(spec, name):
     # filter does not apply and, without this, every millimetre of travel is a millimetre of
     # penetration: ~33 N at the 8 mm threshold instead of the spring's 2.6 N, enough to bend the
     # arm's servos back ~6 mm, so that the pose a demonstration recorded while pressing no longer
-    # pressed the button when commanded (models/README.md, "The button's housing").
+    # pressed the button when commanded (docs/experiments.md, "The button's housing").
     # The table top is the housing's floor, 10 mm below the cap: the same holds for it past 10 mm.
     for other in (name, "table"):
         ex = spec.add_exclude()
@@ -260,7 +260,7 @@ class Task:
     #: index by v (mod the object count) after every random draw is made, so that the layout,
     #: colours, template and sensor noise of a seed stay the same and only the named object
     #: changes. Demonstrations recorded this way take away the shortcut "this arrangement → that
-    #: object" (see models/README.md). open_drawer, which names nothing, mirrors its scene instead.
+    #: object" (see docs/experiments.md). open_drawer, which names nothing, mirrors its scene instead.
     variant = 0
 
     def build(self, world, spec):
@@ -465,7 +465,7 @@ class OpenDrawer(Task):
     #: No object to name: variant 1 is the seed's scene mirrored, the cabinet on the other side
     #: of the table (same distances, angles, colour and template). Random draws put the cabinet
     #: on one side 15 times in the 20 training seeds; recording both variants balances the two
-    #: pull directions (models/README.md, "The drawer's two sides").
+    #: pull directions (docs/experiments.md, "The drawer's two sides").
     n_variants = 2
 
     def build(self, world, spec):

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import eval_failures as F
 
-#: Session 16's reports (its experiments' evaluations, kept with its weights' files).
-MICRO = Path(__file__).resolve().parents[2] / "models" / "micro_s16"
-#: The session-13 weights' reports, written before evaluate.py kept per-episode plans.
-MICRO_S13 = MICRO.parent / "micro_s13"
+#: Two committed evaluate.py reports of the mirrored-drawer experiment (docs/experiments.md).
+MICRO = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "eval"
+#: A report written before evaluate.py kept per-episode plans.
+MICRO_S13 = MICRO / "before_plans"
 
 
 def _episodes(name, task):
@@ -23,7 +23,7 @@ def test_drawer_sides_and_stack_grasps_of_a_committed_report():
     # Every episode lands on one side; successes add up to the report's own count.
     assert sides["pull -y"][1] + sides["pull +y"][1] == 25
     assert sides["pull -y"][0] + sides["pull +y"][0] == sum(e["success"] for e in drawer)
-    assert sides == {"pull -y": [11, 17], "pull +y": [7, 8]}  # models/README.md, "The drawer's two sides"
+    assert sides == {"pull -y": [11, 17], "pull +y": [7, 8]}  # docs/experiments.md, "The drawer's two sides"
     stack = _episodes("eval_seed1_25_drawer_mirror.json", "stack_blocks")
     grasps = F.stack_first_grasps(stack)
     assert sum(n for _, n in grasps.values()) == 25

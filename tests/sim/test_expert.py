@@ -86,7 +86,7 @@ def test_the_pose_recorded_while_pressing_presses_the_button_again():
     measured pose must press the button again. The cap used to collide with its own housing (the
     base is welded to the world, so MuJoCo's parent filter does not apply): ~33 N at the 8 mm
     threshold bent the servos back ~6 mm, the measured pose pressed only 7.5 mm and a policy that
-    learned it exactly failed (models/README.md, "The button's housing")."""
+    learned it exactly failed (docs/experiments.md, "The button's housing")."""
     from sim.executor import KeyframeExecutor
     from sim.tasks import BUTTON_PRESSED
 
