@@ -19,7 +19,7 @@ import torch  # noqa: E402
 from pdfactor_train.config import DiffusionConfig, ModelConfig  # noqa: E402
 
 # Small tensors: one thread is as fast, and immune to the spin-wait slow-down of OpenMP pools
-# when other processes load the CPU (measured: README.md, "Training a policy").
+# when other processes load the CPU (measured: docs/training.md).
 torch.set_num_threads(1)
 
 EXAMPLE = "pdfactor_forward"
