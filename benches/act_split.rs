@@ -14,11 +14,7 @@ impl LanguageEncoder for Tokens {
         self.0
     }
     fn encode(&mut self, _: &str) -> Result<TokenFeatures, TextError> {
-        Ok(TokenFeatures {
-            n_tokens: 16,
-            dim: self.0,
-            data: vec![0.1; 16 * self.0],
-        })
+        Ok(TokenFeatures { n_tokens: 16, dim: self.0, data: vec![0.1; 16 * self.0] })
     }
     fn describe(&self) -> String {
         "bench tokens".into()
@@ -26,10 +22,7 @@ impl LanguageEncoder for Tokens {
 }
 
 fn main() {
-    let name = std::env::args()
-        .skip(1)
-        .find(|a| a != "--bench")
-        .unwrap_or_else(|| "micro".into());
+    let name = std::env::args().skip(1).find(|a| a != "--bench").unwrap_or_else(|| "micro".into());
     let cfg = ModelConfig::by_name(&name).expect("preset");
     let bounds = SceneBounds::new([-0.3, -0.5, 0.6], [0.7, 0.5, 1.6]).unwrap();
     for organized in [true, false] {
@@ -38,21 +31,14 @@ fn main() {
             cloud.grid = None;
         }
         let model = Model::random_dense(cfg.clone(), 0).unwrap();
-        let mut p = PdfactorPolicy::new(
-            model,
-            Box::new(Tokens(cfg.lang_dim)),
-            PolicyConfig::new(bounds),
-        )
-        .unwrap();
+        let mut p =
+            PdfactorPolicy::new(model, Box::new(Tokens(cfg.lang_dim)), PolicyConfig::new(bounds))
+                .unwrap();
         let pr = Proprioception {
             tcp_in_base: nalgebra::Isometry3::translation(0.2, 0.0, 1.1),
             gripper_open: 1.0,
         };
-        let obs = Observation {
-            cloud: &cloud,
-            instruction: "x",
-            proprio: &pr,
-        };
+        let obs = Observation { cloud: &cloud, instruction: "x", proprio: &pr };
         p.act(&obs).unwrap();
         let mut rows: Vec<[f32; 4]> = (0..15)
             .map(|_| {

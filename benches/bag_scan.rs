@@ -3,6 +3,7 @@
 //! temporary directory (TMPDIR, e.g. /tmp), then times
 //! - `Bag::stream` over every message (record walk + copy of each payload),
 //! - the same plus CDR decoding of each PointCloud2,
+//!
 //! and prints MB/s. The file was just written, so it is read from the page cache unless memory
 //! is short: the figure is the reader's own ceiling; a cold disk caps it lower. The bag is
 //! deleted at the end. `cargo bench --bench bag_scan` (PDFACTOR_BENCH_ZSTD=1: zstd chunks).
@@ -31,7 +32,10 @@ fn cloud(i: u64, w: u32, h: u32) -> PointCloud2 {
     }
     let f = |name: &str, offset| PointField { name: name.into(), offset, datatype: 7, count: 1 };
     PointCloud2 {
-        header: Header { stamp: Time::from_nanos(i as i64 * 200_000_000), frame_id: "base_link".into() },
+        header: Header {
+            stamp: Time::from_nanos(i as i64 * 200_000_000),
+            frame_id: "base_link".into(),
+        },
         height: h,
         width: w,
         fields: vec![f("x", 0), f("y", 4), f("z", 8), f("rgb", 12)],
@@ -44,7 +48,8 @@ fn cloud(i: u64, w: u32, h: u32) -> PointCloud2 {
 }
 
 fn main() {
-    let mb: u64 = std::env::var("PDFACTOR_BENCH_BAG_MB").ok().and_then(|s| s.parse().ok()).unwrap_or(1024);
+    let mb: u64 =
+        std::env::var("PDFACTOR_BENCH_BAG_MB").ok().and_then(|s| s.parse().ok()).unwrap_or(1024);
     let zstd = std::env::var_os("PDFACTOR_BENCH_ZSTD").is_some();
     let tmp = tempfile::tempdir().expect("temporary directory");
     let dir = tmp.path().join("clouds");
@@ -52,7 +57,8 @@ fn main() {
     let per = (w * h * 16) as u64;
     let n = (mb * 1_000_000).div_ceil(per);
     let t = Instant::now();
-    let mut bw = BagWriter::create_with(&dir, zstd.then_some(mcap::Compression::Zstd)).expect("bag writer");
+    let mut bw =
+        BagWriter::create_with(&dir, zstd.then_some(mcap::Compression::Zstd)).expect("bag writer");
     let topic = bw.add_topic::<PointCloud2>("/points").expect("topic");
     for i in 0..n {
         let c = cloud(i, w, h);
@@ -60,9 +66,19 @@ fn main() {
     }
     bw.finish().expect("finish");
     let write_s = t.elapsed().as_secs_f64();
-    let bytes: u64 = std::fs::read_dir(&dir).expect("dir").filter_map(|e| e.ok()).filter_map(|e| e.metadata().ok()).map(|m| m.len()).sum();
+    let bytes: u64 = std::fs::read_dir(&dir)
+        .expect("dir")
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.metadata().ok())
+        .map(|m| m.len())
+        .sum();
     let mbs = |s: f64| bytes as f64 / 1e6 / s;
-    println!("bag: {n} clouds, {:.0} MB on disk ({}), written in {write_s:.2} s ({:.0} MB/s)", bytes as f64 / 1e6, if zstd { "zstd chunks" } else { "uncompressed chunks" }, mbs(write_s));
+    println!(
+        "bag: {n} clouds, {:.0} MB on disk ({}), written in {write_s:.2} s ({:.0} MB/s)",
+        bytes as f64 / 1e6,
+        if zstd { "zstd chunks" } else { "uncompressed chunks" },
+        mbs(write_s)
+    );
 
     let bag = Bag::open(&dir).expect("open");
     let t = Instant::now();
@@ -83,6 +99,9 @@ fn main() {
         points += (c.width * c.height) as u64;
     }
     let dec_s = t.elapsed().as_secs_f64();
-    println!("scan + CDR decode of PointCloud2: {points} points in {dec_s:.2} s: {:.0} MB/s", mbs(dec_s));
+    println!(
+        "scan + CDR decode of PointCloud2: {points} points in {dec_s:.2} s: {:.0} MB/s",
+        mbs(dec_s)
+    );
     drop(tmp);
 }

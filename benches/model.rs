@@ -24,10 +24,7 @@ const TOKENS: usize = 16;
 
 fn presets() -> Vec<ModelConfig> {
     let names = std::env::var("PDFACTOR_BENCH_PRESETS").unwrap_or_else(|_| "micro,tiny".into());
-    names
-        .split(',')
-        .filter_map(|n| ModelConfig::by_name(n.trim()))
-        .collect()
+    names.split(',').filter_map(|n| ModelConfig::by_name(n.trim())).collect()
 }
 
 fn encoded(cfg: &ModelConfig) -> (Model, EncoderWorkspace, Field) {
@@ -44,9 +41,8 @@ fn encoded(cfg: &ModelConfig) -> (Model, EncoderWorkspace, Field) {
         })
         .collect();
     let rgb = vec![[120u8, 60, 200]; n];
-    let lang: Vec<f32> = (0..TOKENS * cfg.lang_dim)
-        .map(|i| ((i * 31) % 200) as f32 / 100.0 - 1.0)
-        .collect();
+    let lang: Vec<f32> =
+        (0..TOKENS * cfg.lang_dim).map(|i| ((i * 31) % 200) as f32 / 100.0 - 1.0).collect();
     let input = EncoderInput {
         xyz_norm: &xyz,
         rgb: &rgb,
@@ -75,14 +71,7 @@ fn bench_sgemm(c: &mut Criterion) {
     g.throughput(Throughput::Elements(2 * (n as u64).pow(3)));
     g.bench_function(BenchmarkId::from_parameter(n), |bch| {
         bch.iter(|| {
-            matmul(
-                out.as_mut(),
-                Accum::Replace,
-                a.as_ref(),
-                b.as_ref(),
-                1.0,
-                Par::rayon(0),
-            )
+            matmul(out.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0, Par::rayon(0))
         })
     });
     g.finish();
@@ -93,9 +82,7 @@ fn bench_encoder(c: &mut Criterion) {
     g.sample_size(10);
     for cfg in presets() {
         let (model, mut ws, mut field) = encoded(&cfg);
-        g.throughput(Throughput::Elements(
-            FlopCounts::new(&cfg, TOKENS, 0, false).transformer,
-        ));
+        g.throughput(Throughput::Elements(FlopCounts::new(&cfg, TOKENS, 0, false).transformer));
         g.bench_function(BenchmarkId::from_parameter(&cfg.name), |b| {
             b.iter(|| model.transform(&mut ws, &mut field))
         });
@@ -110,9 +97,8 @@ fn bench_denoiser(c: &mut Criterion) {
         let f = FlopCounts::new(&cfg, TOKENS, 0, false);
         for n in [1usize, 32] {
             let mut dws = DenoiserWorkspace::new(&cfg, n);
-            let x: Vec<f32> = (0..n * ACTION_DIM)
-                .map(|i| ((i * 37) % 100) as f32 / 50.0 - 1.0)
-                .collect();
+            let x: Vec<f32> =
+                (0..n * ACTION_DIM).map(|i| ((i * 37) % 100) as f32 / 50.0 - 1.0).collect();
             let mut eps = vec![0.0; n * ACTION_DIM];
             g.throughput(Throughput::Elements(
                 f.time_mlp + n as u64 * f.denoise_step_per_candidate,
@@ -142,11 +128,7 @@ fn bench_sample(c: &mut Criterion) {
             ));
             g.bench_function(BenchmarkId::new(&cfg.name, format!("x{n}")), |b| {
                 b.iter(|| {
-                    let mut m = FieldEps {
-                        model: &model,
-                        field: &field,
-                        ws: &mut dws,
-                    };
+                    let mut m = FieldEps { model: &model, field: &field, ws: &mut dws };
                     sampler.sample(&mut m, &mut x, n, &mut rng, &mut sws)
                 })
             });
@@ -155,11 +137,5 @@ fn bench_sample(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(
-    benches,
-    bench_sgemm,
-    bench_encoder,
-    bench_denoiser,
-    bench_sample
-);
+criterion_group!(benches, bench_sgemm, bench_encoder, bench_denoiser, bench_sample);
 criterion_main!(benches);

@@ -3,8 +3,8 @@
 
 use std::time::Instant;
 
-use pdfactor::core::nn::layers::*;
 use pdfactor::core::model::ModelConfig;
+use pdfactor::core::nn::layers::*;
 
 fn med(mut f: impl FnMut()) -> f64 {
     f();
@@ -20,10 +20,7 @@ fn med(mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
-    let name = std::env::args()
-        .skip(1)
-        .find(|a| a != "--bench")
-        .unwrap_or_else(|| "tiny".into());
+    let name = std::env::args().skip(1).find(|a| a != "--bench").unwrap_or_else(|| "tiny".into());
     let cfg = ModelConfig::by_name(&name).expect("preset");
     let (w, heads) = (cfg.width, cfg.heads);
     let hd = w / heads;
@@ -61,11 +58,7 @@ fn main() {
             &x,
             &mut h,
             w,
-            Modulation {
-                shift: &sh,
-                scale: &sh,
-                row_stride: 0,
-            },
+            Modulation { shift: &sh, scale: &sh, row_stride: 0 },
             1e-6,
         )
     });
@@ -75,18 +68,9 @@ fn main() {
     for par in [Par::rayon(0), Par::Seq] {
         let t = med(|| {
             attention(
-                StridedRows {
-                    data: &q,
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &q[w..],
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &q[2 * w..],
-                    stride: 3 * w,
-                },
+                StridedRows { data: &q, stride: 3 * w },
+                StridedRows { data: &q[w..], stride: 3 * w },
+                StridedRows { data: &q[2 * w..], stride: 3 * w },
                 l,
                 l,
                 heads,
@@ -99,10 +83,7 @@ fn main() {
         });
         let g = attention_flops(l, l, heads, hd) as f64 / t / 1e6;
         if matches!(par, Par::Seq) {
-            println!(
-                "{:<12} {t:8.3} ms  {g:6.1} GFLOP/s (not counted)",
-                "attn seq"
-            );
+            println!("{:<12} {t:8.3} ms  {g:6.1} GFLOP/s (not counted)", "attn seq");
         } else {
             row("attention", t, Some(g));
         }
@@ -130,8 +111,5 @@ fn main() {
         cfg.depth,
         total * cfg.depth as f64
     );
-    println!(
-        "sgemm 1024^3 {:.1} GFLOP/s",
-        pdfactor::core::model::inspect::sgemm_gflops(1024)
-    );
+    println!("sgemm 1024^3 {:.1} GFLOP/s", pdfactor::core::model::inspect::sgemm_gflops(1024));
 }

@@ -5,10 +5,7 @@
 use pdfactor::core::model::{inspect_report, quick_bench, ModelConfig};
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .collect();
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let mut presets = Vec::new();
     let mut tokens = 16;
     let mut inspect = false;
@@ -36,10 +33,9 @@ fn main() {
             rayon::current_num_threads()
         );
         match quick_bench(&cfg, tokens) {
-            Ok(r) => println!(
-                "{r}\nencoder_over_sgemm: {:.2}\n",
-                r.encoder_gflops / r.sgemm_gflops
-            ),
+            Ok(r) => {
+                println!("{r}\nencoder_over_sgemm: {:.2}\n", r.encoder_gflops / r.sgemm_gflops)
+            }
             Err(e) => eprintln!("bench failed: {e}"),
         }
     }

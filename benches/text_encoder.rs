@@ -38,7 +38,9 @@ fn bench_forward(c: &mut Criterion) {
         }
         for (label, par) in [("seq", faer::Par::Seq), ("rayon", faer::Par::rayon(0))] {
             enc.set_parallelism(par);
-            g.bench_function(BenchmarkId::new(label, n), |b| b.iter(|| enc.forward_ids(&v).expect("forward")));
+            g.bench_function(BenchmarkId::new(label, n), |b| {
+                b.iter(|| enc.forward_ids(&v).expect("forward"))
+            });
         }
     }
     g.finish();

@@ -17,10 +17,7 @@ use pdfactor::core::model::{EncoderInput, EncoderWorkspace, Field, Model, ModelC
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .collect();
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let name = args.first().cloned().unwrap_or_else(|| "tiny".into());
     let reps: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(10);
     let Ok(py) = std::env::var("PDFACTOR_TORCH_PYTHON") else {
@@ -44,12 +41,9 @@ fn main() {
             [f(1), f(7919), f(104729)]
         })
         .collect();
-    let rgb: Vec<[u8; 3]> = (0..n)
-        .map(|i| [(i % 256) as u8, (i / 256 % 256) as u8, 90])
-        .collect();
-    let lang: Vec<f32> = (0..tokens * cfg.lang_dim)
-        .map(|i| ((i * 31) % 200) as f32 / 100.0 - 1.0)
-        .collect();
+    let rgb: Vec<[u8; 3]> = (0..n).map(|i| [(i % 256) as u8, (i / 256 % 256) as u8, 90]).collect();
+    let lang: Vec<f32> =
+        (0..tokens * cfg.lang_dim).map(|i| ((i * 31) % 200) as f32 / 100.0 - 1.0).collect();
     let proprio = [0.1f32, -0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0];
     let input = EncoderInput {
         xyz_norm: &xyz,
@@ -65,38 +59,22 @@ fn main() {
 
     let ipath = dir_path.join("in.safetensors");
     let tensors: Vec<(&str, Vec<usize>, Vec<f32>)> = vec![
-        (
-            "xyz_norm",
-            vec![n, 3],
-            xyz.iter().flatten().copied().collect(),
-        ),
-        (
-            "rgb",
-            vec![n, 3],
-            rgb.iter().flatten().map(|&v| v as f32).collect(),
-        ),
+        ("xyz_norm", vec![n, 3], xyz.iter().flatten().copied().collect()),
+        ("rgb", vec![n, 3], rgb.iter().flatten().map(|&v| v as f32).collect()),
         ("lang", vec![tokens, cfg.lang_dim], lang.clone()),
         ("proprio", vec![10], proprio.to_vec()),
     ];
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect())
-        .collect();
+    let bytes: Vec<Vec<u8>> =
+        tensors.iter().map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect()).collect();
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
         .zip(&bytes)
         .map(|((k, s, _), b)| {
-            (
-                k.to_string(),
-                TensorView::new(Dtype::F32, s.clone(), b).expect("view"),
-            )
+            (k.to_string(), TensorView::new(Dtype::F32, s.clone(), b).expect("view"))
         })
         .collect();
-    std::fs::write(
-        &ipath,
-        safetensors::serialize(views, Some(HashMap::new())).expect("serialize"),
-    )
-    .expect("write");
+    std::fs::write(&ipath, safetensors::serialize(views, Some(HashMap::new())).expect("serialize"))
+        .expect("write");
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/reference/torch_forward.py");
     let opath = dir_path.join("out.safetensors");
@@ -117,10 +95,7 @@ fn main() {
             return;
         }
         let text = String::from_utf8_lossy(&out.stdout);
-        if let Some(v) = text
-            .lines()
-            .find_map(|l| l.strip_prefix("torch_encoder_ms: "))
-        {
+        if let Some(v) = text.lines().find_map(|l| l.strip_prefix("torch_encoder_ms: ")) {
             torch.push(v.trim().parse::<f64>().unwrap_or(f64::NAN));
         }
         model.transform(&mut ws, &mut field);
@@ -148,10 +123,7 @@ fn main() {
     let flops = FlopCounts::new(&cfg, tokens, 0, false).transformer as f64;
     let sg = sgemm_gflops(1024);
     let gf = flops / (r * 1e-3) / 1e9;
-    println!(
-        "preset: {name} ({} plane + {tokens} language tokens)",
-        cfg.num_plane_tokens()
-    );
+    println!("preset: {name} ({} plane + {tokens} language tokens)", cfg.num_plane_tokens());
     println!("rust_encoder_ms: {r:.3}");
     println!("torch_encoder_ms: {t:.3}");
     println!("speedup_vs_torch: {:.2}", t / r);

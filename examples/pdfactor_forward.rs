@@ -68,10 +68,7 @@ fn main() -> ExitCode {
                 }
             };
             let specs = Params::tensor_specs(&cfg);
-            println!(
-                "{}",
-                serde_json::to_string(&specs).expect("specs serialise")
-            );
+            println!("{}", serde_json::to_string(&specs).expect("specs serialise"));
             ExitCode::SUCCESS
         }
         _ => usage(),

@@ -12,7 +12,7 @@
 //!
 //! The binary (`src/main.rs`) sits on top.
 
-pub mod core;
-pub mod msgs;
-pub mod logic;
 pub mod adapters;
+pub mod core;
+pub mod logic;
+pub mod msgs;

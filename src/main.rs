@@ -9,9 +9,12 @@ use clap::{Parser, Subcommand};
 
 use pdfactor::logic::node::params::NodeParams;
 
-
 #[derive(Parser)]
-#[command(name = "pdfactor", version, about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells")]
+#[command(
+    name = "pdfactor",
+    version,
+    about = "PDFactor manipulation policy as a ROS 2 node for UR5 workcells"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -107,7 +110,10 @@ enum Command {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,rustdds=warn,ros2_client=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,rustdds=warn,ros2_client=warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = run(Cli::parse()) {
@@ -119,14 +125,16 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Node { params } => {
-            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let p = NodeParams::load(&params, "pdfactor")
+                .with_context(|| format!("loading {}", params.display()))?;
             let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
             let shutdown = shutdown_on_signal()?;
             pdfactor::adapters::ros::policy_node::run_node(p, policy, shutdown)?;
             Ok(())
         }
         Command::Bridge { params } => {
-            let p = pdfactor::logic::bridge::params::BridgeParams::load(&params, "pdfactor_bridge").with_context(|| format!("loading {}", params.display()))?;
+            let p = pdfactor::logic::bridge::params::BridgeParams::load(&params, "pdfactor_bridge")
+                .with_context(|| format!("loading {}", params.display()))?;
             let shutdown = shutdown_on_signal()?;
             pdfactor::adapters::ros::bridge_node::run_bridge(p, shutdown)?;
             Ok(())
@@ -143,15 +151,21 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Extract { bags, params, out, samples_per_shard, plot } => {
-            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
-            let dir = if p.text_encoder_dir.is_empty() { pdfactor::core::text::default_minilm_dir() } else { Some(PathBuf::from(&p.text_encoder_dir)) };
+            let p = NodeParams::load(&params, "pdfactor")
+                .with_context(|| format!("loading {}", params.display()))?;
+            let dir = if p.text_encoder_dir.is_empty() {
+                pdfactor::core::text::default_minilm_dir()
+            } else {
+                Some(PathBuf::from(&p.text_encoder_dir))
+            };
             let dir = dir.context("no text encoder directory (set policy.text_encoder_dir or PDFACTOR_TEXT_ENCODER_DIR)")?;
             let mut enc = pdfactor::core::text::load_encoder(&dir)?;
             let mut opts = pdfactor::adapters::extract::ExtractOptions::from_params(&p);
             opts.samples_per_shard = samples_per_shard;
             opts.params_file = Some(params.clone());
             opts.plot_dir = plot.clone();
-            let report = pdfactor::adapters::extract::extract(&bags, &p, &out, &opts, enc.as_mut())?;
+            let report =
+                pdfactor::adapters::extract::extract(&bags, &p, &out, &opts, enc.as_mut())?;
             print!("{}", report.table());
             println!("dataset: {}", out.join("manifest.json").display());
             if let Some(dir) = plot {
@@ -161,24 +175,38 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Replay { bag, params, out, json } => {
-            let p = NodeParams::load(&params, "pdfactor").with_context(|| format!("loading {}", params.display()))?;
+            let p = NodeParams::load(&params, "pdfactor")
+                .with_context(|| format!("loading {}", params.display()))?;
             let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
-            let report = pdfactor::adapters::replay::replay(&p, policy, &bag, out.as_deref()).with_context(|| format!("replaying {}", bag.display()))?;
+            let report = pdfactor::adapters::replay::replay(&p, policy, &bag, out.as_deref())
+                .with_context(|| format!("replaying {}", bag.display()))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 print!("{}", report.table());
             }
             if let Some(f) = report.faults.first() {
-                anyhow::bail!("the bag has faults ({} in all); the messages before them were replayed: {f}", report.faults.len());
+                anyhow::bail!(
+                    "the bag has faults ({} in all); the messages before them were replayed: {f}",
+                    report.faults.len()
+                );
             }
             Ok(())
         }
         Command::Play { bag, rate, repeat, topics, wait_s } => {
             let shutdown = shutdown_on_signal()?;
-            let opts = pdfactor::adapters::ros::play::PlayOptions { rate, repeat, topics, wait_for_subscribers_s: wait_s };
-            let stats = pdfactor::adapters::ros::play::play(&bag, &opts, &shutdown).with_context(|| format!("playing {}", bag.display()))?;
-            println!("published {} messages ({} loop(s), {:.2} s of bag) in {:.2} s", stats.messages, stats.loops, stats.bag_seconds, stats.wall_seconds);
+            let opts = pdfactor::adapters::ros::play::PlayOptions {
+                rate,
+                repeat,
+                topics,
+                wait_for_subscribers_s: wait_s,
+            };
+            let stats = pdfactor::adapters::ros::play::play(&bag, &opts, &shutdown)
+                .with_context(|| format!("playing {}", bag.display()))?;
+            println!(
+                "published {} messages ({} loop(s), {:.2} s of bag) in {:.2} s",
+                stats.messages, stats.loops, stats.bag_seconds, stats.wall_seconds
+            );
             Ok(())
         }
         Command::Params { markdown, bridge: true } => {
@@ -209,10 +237,12 @@ fn run(cli: Cli) -> Result<()> {
 fn shutdown_on_signal() -> Result<Arc<AtomicBool>> {
     let shutdown = Arc::new(AtomicBool::new(false));
     let flag = shutdown.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the SIGINT/SIGTERM handler")?;
     Ok(shutdown)
 }
 
 fn preset_config(name: &str) -> Result<pdfactor::core::model::ModelConfig> {
-    pdfactor::core::model::ModelConfig::by_name(name).ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
+    pdfactor::core::model::ModelConfig::by_name(name)
+        .ok_or_else(|| anyhow::anyhow!("unknown preset '{name}' (micro, tiny, small, base)"))
 }

@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use pdfactor::adapters::bag::Bag;
+use pdfactor::adapters::extract::{extract, ExtractOptions, EXPERT_TOPIC};
+use pdfactor::core::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
 use pdfactor::logic::node::params::NodeParams;
 use pdfactor::msgs::KeyframeAction;
-use pdfactor::core::text::{default_minilm_dir, LanguageEncoder, MiniLmEncoder};
-use pdfactor::adapters::extract::{extract, ExtractOptions, EXPERT_TOPIC};
 use safetensors::{Dtype, SafeTensors};
 
 fn root() -> PathBuf {
@@ -26,15 +26,29 @@ fn python() -> Option<PathBuf> {
         return Some(py);
     }
     if required {
-        panic!("PDFACTOR_REQUIRE_BINARY is set but {} or the MiniLM package is missing", py.display());
+        panic!(
+            "PDFACTOR_REQUIRE_BINARY is set but {} or the MiniLM package is missing",
+            py.display()
+        );
     }
-    eprintln!("SKIPPED: no {} with mujoco/rosbags/MiniLM; set PDFACTOR_REQUIRE_BINARY to fail instead", py.display());
+    eprintln!(
+        "SKIPPED: no {} with mujoco/rosbags/MiniLM; set PDFACTOR_REQUIRE_BINARY to fail instead",
+        py.display()
+    );
     None
 }
 
 fn record(py: &Path, task: &str, out: &Path) {
     let o = Command::new(py)
-        .args(["scripts/record_demos.py", "--task", task, "--episodes", "1", "--out", out.to_str().unwrap()])
+        .args([
+            "scripts/record_demos.py",
+            "--task",
+            task,
+            "--episodes",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ])
         .current_dir(root())
         .output()
         .unwrap();
@@ -45,9 +59,19 @@ fn f32s(st: &SafeTensors<'_>, name: &str, dtype: Dtype) -> (Vec<usize>, Vec<f32>
     let t = st.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}"));
     assert_eq!(t.dtype(), dtype, "{name}");
     let v = match dtype {
-        Dtype::F32 => t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect(),
-        Dtype::I32 => t.data().chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
-        Dtype::I64 => t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
+        Dtype::F32 => {
+            t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+        }
+        Dtype::I32 => t
+            .data()
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect(),
+        Dtype::I64 => t
+            .data()
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect(),
         Dtype::U8 => t.data().iter().map(|&b| b as f32).collect(),
         _ => unreachable!(),
     };
@@ -87,12 +111,22 @@ fn extract_two_sim_episodes() {
     for name in ["pick_place_bowl_0", "press_button_0"] {
         let bag = Bag::open(bags.join(name)).unwrap();
         let msgs = bag.read(Some(&[EXPERT_TOPIC])).into_result().unwrap();
-        expert_flags.push(msgs.iter().map(|m| m.decode::<KeyframeAction>(&bag).unwrap()).map(|k| (k.gripper_open, k.collision_avoidance)).collect::<Vec<_>>());
+        expert_flags.push(
+            msgs.iter()
+                .map(|m| m.decode::<KeyframeAction>(&bag).unwrap())
+                .map(|k| (k.gripper_open, k.collision_avoidance))
+                .collect::<Vec<_>>(),
+        );
     }
     for (e, flags) in report.episodes.iter().zip(&expert_flags) {
         assert!(e.error.is_none(), "{e:?}");
         assert_eq!(e.samples, flags.len(), "{}: one sample per expert keyframe", e.bag);
-        assert!(e.matched_position_error_m.unwrap() < 0.01, "{}: TCP {:?} m from the expert's poses", e.bag, e.matched_position_error_m);
+        assert!(
+            e.matched_position_error_m.unwrap() < 0.01,
+            "{}: TCP {:?} m from the expert's poses",
+            e.bag,
+            e.matched_position_error_m
+        );
     }
 
     // --plot: one PNG per readable episode (named for its bag), none for the broken one.
@@ -100,11 +134,17 @@ fn extract_two_sim_episodes() {
         let png = PathBuf::from(e.plot.as_deref().unwrap_or_else(|| panic!("{}: no plot", e.bag)));
         assert_eq!(png, dir.path().join("plots").join(format!("{}.png", e.bag)));
         let bytes = std::fs::read(&png).unwrap();
-        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 2000, "{}: {} bytes", png.display(), bytes.len());
+        assert!(
+            bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 2000,
+            "{}: {} bytes",
+            png.display(),
+            bytes.len()
+        );
     }
     assert!(broken.plot.is_none());
 
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["samples"].as_u64(), Some(report.samples as u64));
     assert_eq!(manifest["bounds"]["min"][0].as_f64().map(|x| (x * 100.0).round()), Some(20.0));
     let lang_dim = enc.dim();
@@ -118,7 +158,10 @@ fn extract_two_sim_episodes() {
         let (_, off) = f32s(&st, "cloud_offsets", Dtype::I64);
         assert_eq!(off.len(), s + 1);
         assert_eq!(off[s] as usize, xs[0]);
-        assert!(off.windows(2).all(|w| w[1] - w[0] > 1000.0), "every observation keeps a real cloud: {off:?}");
+        assert!(
+            off.windows(2).all(|w| w[1] - w[0] > 1000.0),
+            "every observation keeps a real cloud: {off:?}"
+        );
         assert_eq!(f32s(&st, "rgb", Dtype::U8).0, vec![xs[0], 3]);
         let (_, pix) = f32s(&st, "pixel", Dtype::I32);
         let (_, hw) = f32s(&st, "grid_hw", Dtype::I32);
@@ -126,7 +169,13 @@ fn extract_two_sim_episodes() {
         assert!(pix.iter().all(|&p| p >= 0.0 && p < hw[0] * hw[1]));
         // Cropped to the scene bounds.
         for p in xyz.chunks_exact(3) {
-            assert!(p[0] >= 0.2 - 1e-6 && p[0] <= 1.0 + 1e-6 && p[2] >= -0.05 - 1e-6 && p[2] <= 0.6 + 1e-6, "{p:?}");
+            assert!(
+                p[0] >= 0.2 - 1e-6
+                    && p[0] <= 1.0 + 1e-6
+                    && p[2] >= -0.05 - 1e-6
+                    && p[2] <= 0.6 + 1e-6,
+                "{p:?}"
+            );
         }
         let (ls, _) = f32s(&st, "lang", Dtype::F32);
         let (_, loff) = f32s(&st, "lang_offsets", Dtype::I64);
@@ -153,7 +202,8 @@ fn extract_two_sim_episodes() {
     assert_eq!(total, report.samples);
     assert_eq!(report.shards.len(), total.div_ceil(4));
     // Targets carry the expert's gripper state (measured) and collision flag, keyframe by keyframe.
-    let want: Vec<(f32, f32)> = expert_flags.iter().flatten().map(|&(g, c)| (g as u8 as f32, c as u8 as f32)).collect();
+    let want: Vec<(f32, f32)> =
+        expert_flags.iter().flatten().map(|&(g, c)| (g as u8 as f32, c as u8 as f32)).collect();
     let got: Vec<(f32, f32)> = all_gripper.into_iter().zip(all_collision).collect();
     assert_eq!(got, want);
 }

@@ -23,26 +23,45 @@ fn python() -> Option<PathBuf> {
         return Some(py);
     }
     if std::env::var_os("PDFACTOR_REQUIRE_BINARY").is_some_and(|v| !v.is_empty()) {
-        panic!("PDFACTOR_REQUIRE_BINARY is set but {} is missing (run scripts/setup.sh)", py.display());
+        panic!(
+            "PDFACTOR_REQUIRE_BINARY is set but {} is missing (run scripts/setup.sh)",
+            py.display()
+        );
     }
     eprintln!("SKIPPED: no {} (rosbags writes the test bags); set PDFACTOR_REQUIRE_BINARY to fail instead", py.display());
     None
 }
 
 fn run_py(py: &Path, args: &[&str]) {
-    let out = Command::new(py).args(args).current_dir(root()).output().expect("running the venv python");
-    assert!(out.status.success(), "{args:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let out =
+        Command::new(py).args(args).current_dir(root()).output().expect("running the venv python");
+    assert!(
+        out.status.success(),
+        "{args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 fn make_bags(py: &Path) -> (tempfile::TempDir, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
     run_py(py, &["scripts/make_test_bags.py", dir.path().to_str().unwrap()]);
-    let expected: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("expected.json")).unwrap()).unwrap();
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("expected.json")).unwrap())
+            .unwrap();
     (dir, expected)
 }
 
 fn record(py: &Path, task: &str, out: &Path, extra: &[&str]) -> PathBuf {
-    let mut args = vec!["scripts/record_demos.py", "--task", task, "--episodes", "1", "--out", out.to_str().unwrap()];
+    let mut args = vec![
+        "scripts/record_demos.py",
+        "--task",
+        task,
+        "--episodes",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     args.extend_from_slice(extra);
     run_py(py, &args);
     out.join(format!("{task}_0"))
@@ -60,31 +79,62 @@ fn check_test_bag(path: &Path, expected: &serde_json::Value, storage: Storage) {
     let msgs = read.messages;
     assert_eq!(msgs.len() as u64, expected["total"].as_u64().unwrap(), "{}", path.display());
     let times: Vec<i64> = msgs.iter().map(|m| m.log_time_ns).collect();
-    let want: Vec<i64> = expected["times"].as_array().unwrap().iter().map(|t| t.as_i64().unwrap()).collect();
+    let want: Vec<i64> =
+        expected["times"].as_array().unwrap().iter().map(|t| t.as_i64().unwrap()).collect();
     assert_eq!(times, want, "time order in {}", path.display());
     for (topic, n) in expected["counts"].as_object().unwrap() {
-        assert_eq!(msgs.iter().filter(|m| &m.topic == topic).count() as u64, n.as_u64().unwrap(), "{topic}");
+        assert_eq!(
+            msgs.iter().filter(|m| &m.topic == topic).count() as u64,
+            n.as_u64().unwrap(),
+            "{topic}"
+        );
     }
     // Payloads decode into the node's structs with the values written.
-    let js: Vec<JointState> = msgs.iter().filter(|m| m.topic == "/joint_states").map(|m| m.decode(&bag).unwrap()).collect();
+    let js: Vec<JointState> = msgs
+        .iter()
+        .filter(|m| m.topic == "/joint_states")
+        .map(|m| m.decode(&bag).unwrap())
+        .collect();
     for (i, s) in js.iter().enumerate() {
         assert_eq!(s.name.len(), 7);
-        assert!((s.position[0] - i as f64 / 100.0).abs() < 1e-12, "joint state {i}: {:?}", s.position);
-        assert_eq!(s.header.stamp.to_nanos(), msgs.iter().filter(|m| m.topic == "/joint_states").nth(i).unwrap().log_time_ns);
+        assert!(
+            (s.position[0] - i as f64 / 100.0).abs() < 1e-12,
+            "joint state {i}: {:?}",
+            s.position
+        );
+        assert_eq!(
+            s.header.stamp.to_nanos(),
+            msgs.iter().filter(|m| m.topic == "/joint_states").nth(i).unwrap().log_time_ns
+        );
     }
-    let clouds: Vec<&pdfactor::adapters::bag::RawMessage> = msgs.iter().filter(|m| m.topic == "/points").collect();
+    let clouds: Vec<&pdfactor::adapters::bag::RawMessage> =
+        msgs.iter().filter(|m| m.topic == "/points").collect();
     for (i, m) in clouds.iter().enumerate() {
         let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap(), "base_link").unwrap();
         assert_eq!(c.len(), 6);
         assert_eq!(c.grid.as_ref().map(|g| (g.height, g.width)), Some((2, 3)));
-        assert!((c.xyz[5][0] - 0.55).abs() < 1e-6 && (c.xyz[0][1] - 0.1 * i as f32).abs() < 1e-6, "{:?}", c.xyz);
+        assert!(
+            (c.xyz[5][0] - 0.55).abs() < 1e-6 && (c.xyz[0][1] - 0.1 * i as f32).abs() < 1e-6,
+            "{:?}",
+            c.xyz
+        );
         assert_eq!(c.rgb[2], [20, 22, 30]);
     }
-    let kf: Vec<KeyframeAction> = msgs.iter().filter(|m| m.topic == "/expert/keyframe").map(|m| m.decode(&bag).unwrap()).collect();
-    assert_eq!(kf.iter().map(|k| (k.keyframe_index, k.gripper_open, k.collision_avoidance)).collect::<Vec<_>>(), vec![(0, true, false), (1, false, true)]);
+    let kf: Vec<KeyframeAction> = msgs
+        .iter()
+        .filter(|m| m.topic == "/expert/keyframe")
+        .map(|m| m.decode(&bag).unwrap())
+        .collect();
+    assert_eq!(
+        kf.iter()
+            .map(|k| (k.keyframe_index, k.gripper_open, k.collision_avoidance))
+            .collect::<Vec<_>>(),
+        vec![(0, true, false), (1, false, true)]
+    );
     assert_eq!(kf[1].episode_id, 3);
     assert!((kf[1].pose.position.y - 0.1).abs() < 1e-12);
-    let s: StringMsg = msgs.iter().find(|m| m.topic == "/instruction").unwrap().decode(&bag).unwrap();
+    let s: StringMsg =
+        msgs.iter().find(|m| m.topic == "/instruction").unwrap().decode(&bag).unwrap();
     assert_eq!(s.data, "press the red button");
     // A topic filter returns only that topic.
     let pts = bag.read(Some(&["/points"])).into_result().unwrap();
@@ -115,7 +165,11 @@ fn rosbags_written_bags_all_storages() {
     let bad = dir.path().join("bad_storage");
     std::fs::create_dir(&bad).unwrap();
     let meta = std::fs::read_to_string(dir.path().join("mcap/metadata.yaml")).unwrap();
-    std::fs::write(bad.join("metadata.yaml"), meta.replace("storage_identifier: mcap", "storage_identifier: rosbag_v1")).unwrap();
+    std::fs::write(
+        bad.join("metadata.yaml"),
+        meta.replace("storage_identifier: mcap", "storage_identifier: rosbag_v1"),
+    )
+    .unwrap();
     let e = Bag::open(&bad).unwrap_err();
     assert!(matches!(&e, BagError::UnknownStorage { id, .. } if id == "rosbag_v1"), "{e}");
     assert!(e.to_string().contains("bad_storage"), "{e}");
@@ -140,17 +194,29 @@ fn sim_recording_truncated_and_corrupt() {
     let Some(py) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
     let bag_dir = record(&py, "press_button", &dir.path().join("plain"), &[]);
-    let index: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("plain/index.json")).unwrap()).unwrap();
+    let index: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("plain/index.json")).unwrap(),
+    )
+    .unwrap();
     let counts = &index["episodes"][0]["counts"];
     let bag = Bag::open(&bag_dir).unwrap();
     let read = bag.read(None);
     assert!(read.errors.is_empty(), "{:?}", read.errors);
     let total = read.messages.len();
-    for (topic, ty) in [("/points", "sensor_msgs/msg/PointCloud2"), ("/joint_states", "sensor_msgs/msg/JointState"), ("/instruction", "std_msgs/msg/String"), ("/expert/keyframe", "pdfactor_msgs/msg/KeyframeAction")] {
+    for (topic, ty) in [
+        ("/points", "sensor_msgs/msg/PointCloud2"),
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        ("/instruction", "std_msgs/msg/String"),
+        ("/expert/keyframe", "pdfactor_msgs/msg/KeyframeAction"),
+    ] {
         assert_eq!(bag.type_of(topic), Some(ty));
         let n = read.messages.iter().filter(|m| m.topic == topic).count() as u64;
         assert_eq!(n, counts[topic].as_u64().unwrap(), "{topic}");
-        assert_eq!(bag.topic(topic).and_then(|t| t.message_count), Some(n), "metadata count of {topic}");
+        assert_eq!(
+            bag.topic(topic).and_then(|t| t.message_count),
+            Some(n),
+            "metadata count of {topic}"
+        );
     }
     assert!(read.messages.windows(2).all(|w| w[0].log_time_ns <= w[1].log_time_ns));
     for m in read.messages.iter().filter(|m| m.topic == "/points") {
@@ -170,9 +236,16 @@ fn sim_recording_truncated_and_corrupt() {
     let r = b.read(None);
     assert_eq!(r.errors.len(), 1);
     let e = &r.errors[0];
-    assert!(matches!(e, BagError::Truncated { at: Location::Offset(o), .. } if *o > 0 && *o < bytes.len() as u64), "{e}");
+    assert!(
+        matches!(e, BagError::Truncated { at: Location::Offset(o), .. } if *o > 0 && *o < bytes.len() as u64),
+        "{e}"
+    );
     assert!(e.to_string().contains("cut.mcap"), "{e}");
-    assert!(!r.messages.is_empty() && r.messages.len() < total, "{} of {total} kept", r.messages.len());
+    assert!(
+        !r.messages.is_empty() && r.messages.len() < total,
+        "{} of {total} kept",
+        r.messages.len()
+    );
     for m in &r.messages {
         if m.topic == "/joint_states" {
             m.decode::<JointState>(&b).unwrap();
@@ -197,7 +270,11 @@ fn sim_recording_truncated_and_corrupt() {
     assert_eq!(zr.messages.len(), total);
     let mut z = std::fs::read(&zb.files[0]).unwrap();
     let magic = [0x28u8, 0xb5, 0x2f, 0xfd];
-    let mid = z.len() / 2 + z[z.len() / 2..].windows(4).position(|w| w == magic).expect("a zstd frame past the middle");
+    let mid = z.len() / 2
+        + z[z.len() / 2..]
+            .windows(4)
+            .position(|w| w == magic)
+            .expect("a zstd frame past the middle");
     for b in &mut z[mid..mid + 8] {
         *b ^= 0x5a;
     }
@@ -206,7 +283,10 @@ fn sim_recording_truncated_and_corrupt() {
     let r = Bag::open(&bad).unwrap().read(None);
     assert!(!r.errors.is_empty());
     let e = &r.errors[0];
-    assert!(matches!(e, BagError::Corrupt { at: Location::Offset(o), .. } if (*o as usize) < mid), "{e}");
+    assert!(
+        matches!(e, BagError::Corrupt { at: Location::Offset(o), .. } if (*o as usize) < mid),
+        "{e}"
+    );
     assert!(e.to_string().contains("corrupt.mcap"), "{e}");
     assert!(!r.messages.is_empty() && r.messages.len() < total, "{} of {total}", r.messages.len());
 }
@@ -231,7 +311,16 @@ fn lz4_chunks_from_the_mcap_writer() {
         cdr.push(0);
         // Written out of time order: the reader sorts.
         let t = if i % 2 == 0 { 1_000 + i as u64 } else { 100_000 - i as u64 };
-        w.write_to_known_channel(&mcap::records::MessageHeader { channel_id: ch, sequence: i, log_time: t, publish_time: t }, &cdr).unwrap();
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i,
+                log_time: t,
+                publish_time: t,
+            },
+            &cdr,
+        )
+        .unwrap();
     }
     w.finish().unwrap();
     drop(w);
@@ -253,7 +342,11 @@ fn lz4_chunks_from_the_mcap_writer() {
     std::fs::write(&bad, &bytes).unwrap();
     let r = Bag::open(&bad).unwrap().read(None);
     assert_eq!(r.errors.len(), 1, "{:?}", r.errors);
-    assert!(matches!(&r.errors[0], BagError::Corrupt { at: Location::Offset(o), .. } if (*o as usize) < mid), "{}", r.errors[0]);
+    assert!(
+        matches!(&r.errors[0], BagError::Corrupt { at: Location::Offset(o), .. } if (*o as usize) < mid),
+        "{}",
+        r.errors[0]
+    );
     assert!(r.errors[0].to_string().contains("flipped.mcap"));
     assert!(!r.messages.is_empty() && r.messages.len() < 500, "{}", r.messages.len());
 }

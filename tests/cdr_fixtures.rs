@@ -14,10 +14,13 @@ fn fixtures() -> PathBuf {
 }
 
 fn check<T: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(ros_type: &str) {
-    let index: Value = serde_json::from_str(&std::fs::read_to_string(fixtures().join("values.json")).unwrap()).unwrap();
+    let index: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures().join("values.json")).unwrap())
+            .unwrap();
     let entry = &index["messages"][ros_type];
     assert!(entry.is_object(), "no fixture for {ros_type}");
-    let value: T = serde_json::from_value(entry["value"].clone()).unwrap_or_else(|e| panic!("{ros_type}: values.json does not fit the struct: {e}"));
+    let value: T = serde_json::from_value(entry["value"].clone())
+        .unwrap_or_else(|e| panic!("{ros_type}: values.json does not fit the struct: {e}"));
     let file = fixtures().join(entry["file"].as_str().unwrap());
     let bytes = std::fs::read(&file).unwrap();
     assert_eq!(&bytes[..4], &[0, 1, 0, 0], "{ros_type}: little-endian CDR encapsulation header");
@@ -58,16 +61,23 @@ fn pdfactor_msgs() {
 
 #[test]
 fn fixture_cloud_decodes_to_the_documented_points() {
-    let index: Value = serde_json::from_str(&std::fs::read_to_string(fixtures().join("values.json")).unwrap()).unwrap();
+    let index: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures().join("values.json")).unwrap())
+            .unwrap();
     let bytes = std::fs::read(fixtures().join("sensor_msgs__PointCloud2.bin")).unwrap();
     let (msg, _) = cdr_encoding::from_bytes::<PointCloud2, LittleEndian>(&bytes[4..]).unwrap();
     let cloud = pdfactor::msgs::convert::cloud_from_msg(&msg, "base_link").unwrap();
     let pts = index["notes"]["pointcloud2_points"].as_array().unwrap();
     assert_eq!(cloud.len(), pts.len());
     for (i, p) in pts.iter().enumerate() {
-        let want = [p["x"].as_f64().unwrap() as f32, p["y"].as_f64().unwrap() as f32, p["z"].as_f64().unwrap() as f32];
+        let want = [
+            p["x"].as_f64().unwrap() as f32,
+            p["y"].as_f64().unwrap() as f32,
+            p["z"].as_f64().unwrap() as f32,
+        ];
         assert_eq!(cloud.xyz[i], want);
-        let rgb: Vec<u8> = p["rgb"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u8).collect();
+        let rgb: Vec<u8> =
+            p["rgb"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u8).collect();
         assert_eq!(cloud.rgb[i].to_vec(), rgb);
     }
     assert_eq!(cloud.grid.as_ref().map(|g| (g.height, g.width)), Some((2, 2)));

@@ -9,7 +9,9 @@
 use std::path::{Path, PathBuf};
 
 use pdfactor::core::text::clip_encoder::ClipTextEncoder;
-use pdfactor::core::text::{detect_family, load_encoder, EncoderFamily, LanguageEncoder, TextError};
+use pdfactor::core::text::{
+    detect_family, load_encoder, EncoderFamily, LanguageEncoder, TextError,
+};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
@@ -24,35 +26,22 @@ fn fixtures() -> PathBuf {
 }
 
 fn f32s(st: &SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
     assert_eq!(t.dtype(), Dtype::F32, "{name}");
-    let v = t
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let v =
+        t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     (t.shape().to_vec(), v)
 }
 
 fn ids(st: &SafeTensors<'_>, name: &str) -> Vec<u32> {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
     assert_eq!(t.dtype(), Dtype::I32, "{name}");
-    t.data()
-        .chunks_exact(4)
-        .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32)
-        .collect()
+    t.data().chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32).collect()
 }
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 fn reference() -> Vec<u8> {
@@ -73,11 +62,7 @@ fn clip_matches_torch_reference() {
         let mut enc = ClipTextEncoder::load(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         let mut boxed = load_encoder(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(enc.dim(), 32);
-        assert!(
-            boxed.describe().contains("CLIP text model"),
-            "{}",
-            boxed.describe()
-        );
+        assert!(boxed.describe().contains("CLIP text model"), "{}", boxed.describe());
         let hf = meta.get(&format!("{name}.hf_max_abs_diff"));
         let mut worst = 0.0f32;
         for (i, text) in texts.iter().enumerate() {
@@ -124,9 +109,7 @@ fn clip_tokenization_and_eos_cut() {
     // Normalizer: case and whitespace do not matter.
     assert_eq!(enc.tokenize("  OPEN   the\tDrawer ").unwrap(), a);
     // Cut after the first end of text.
-    let b = enc
-        .tokenize("open the drawer <|endoftext|> and close")
-        .unwrap();
+    let b = enc.tokenize("open the drawer <|endoftext|> and close").unwrap();
     assert_eq!(b, a);
     // Truncated to the 16 positions, end of text kept.
     let long = enc.tokenize(&"pick up the red block ".repeat(8)).unwrap();
@@ -140,9 +123,7 @@ fn clip_tokenization_and_eos_cut() {
 fn clip_later_tokens_change_no_earlier_feature() {
     for name in DIRS {
         let mut enc = ClipTextEncoder::load(&fixtures().join(name)).unwrap();
-        let ids = enc
-            .tokenize("slide the block to the target and pick up the red block")
-            .unwrap();
+        let ids = enc.tokenize("slide the block to the target and pick up the red block").unwrap();
         let n = ids.len();
         assert!(n >= 10);
         let full = enc.forward_ids(&ids).unwrap();
@@ -158,10 +139,7 @@ fn clip_later_tokens_change_no_earlier_feature() {
         let before = max_abs_diff(&g.data[..(n - 2) * 32], &full.data[..(n - 2) * 32]);
         assert!(before < 1e-5, "{name}: earlier rows changed by {before}");
         let at = max_abs_diff(&g.data[(n - 2) * 32..], &full.data[(n - 2) * 32..]);
-        assert!(
-            at > 1e-2,
-            "{name}: the changed token's own row moved only {at}"
-        );
+        assert!(at > 1e-2, "{name}: the changed token's own row moved only {at}");
     }
 }
 
@@ -173,11 +151,7 @@ fn copy_dir(
 ) -> tempfile::TempDir {
     let src = fixtures().join(name);
     let tmp = tempfile::tempdir().unwrap();
-    std::fs::copy(
-        src.join("tokenizer.json"),
-        tmp.path().join("tokenizer.json"),
-    )
-    .unwrap();
+    std::fs::copy(src.join("tokenizer.json"), tmp.path().join("tokenizer.json")).unwrap();
     let mut cfg: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(src.join("config.json")).unwrap()).unwrap();
     config(&mut cfg);
@@ -267,15 +241,6 @@ fn clip_config_and_tensor_errors_are_clear() {
     );
     // Empty instruction, out-of-vocabulary id, too many tokens.
     assert!(matches!(a.encode(" "), Err(TextError::Empty)));
-    assert!(matches!(
-        a.forward_ids(&[0, 100_000]),
-        Err(TextError::Tokenizer(_))
-    ));
-    assert!(matches!(
-        a.forward_ids(&[0; 17]),
-        Err(TextError::TooLong {
-            tokens: 17,
-            max: 16
-        })
-    ));
+    assert!(matches!(a.forward_ids(&[0, 100_000]), Err(TextError::Tokenizer(_))));
+    assert!(matches!(a.forward_ids(&[0; 17]), Err(TextError::TooLong { tokens: 17, max: 16 })));
 }

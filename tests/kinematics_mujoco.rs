@@ -15,7 +15,10 @@ use serde_json::Value;
 fn pose(v: &Value) -> Isometry3<f64> {
     let p: Vec<f64> = v["p"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     let q: Vec<f64> = v["q_xyzw"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-    Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])))
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
+    )
 }
 
 #[test]
@@ -57,7 +60,10 @@ fn fk_matches_mujoco_for_100_random_configurations() {
             let got = k.tcp_in_base_link(&q);
             let dt = (got.translation.vector - want.translation.vector).norm();
             let dr = got.rotation.angle_to(&want.rotation).to_degrees();
-            assert!(dt <= 1e-4 && dr <= 0.01, "{name} at q {q:?}: {dt:.2e} m, {dr:.2e} deg\n rust {got}\n mujoco {want}");
+            assert!(
+                dt <= 1e-4 && dr <= 0.01,
+                "{name} at q {q:?}: {dt:.2e} m, {dr:.2e} deg\n rust {got}\n mujoco {want}"
+            );
             max_dt = max_dt.max(dt);
             max_dr = max_dr.max(dr);
         }
@@ -66,9 +72,13 @@ fn fk_matches_mujoco_for_100_random_configurations() {
         let w3 = f.translation.vector - f.rotation * Vector3::z() * flange.dh.d[5];
         let dw = (w3 - pose(&s["wrist_3_link"]).translation.vector).norm();
         assert!(dw <= 1e-4, "wrist_3_link at q {q:?}: {dw:.2e} m");
-        spread = spread.max((f.translation.vector - pose(&samples[0]["tool0"]).translation.vector).norm());
+        spread = spread
+            .max((f.translation.vector - pose(&samples[0]["tool0"]).translation.vector).norm());
     }
     // The samples must actually cover the workspace (a dump that ignored q would fail here).
     assert!(spread > 0.3, "samples barely move the flange: {spread} m");
-    eprintln!("FK vs MuJoCo over {} configurations: max {max_dt:.2e} m, {max_dr:.2e} deg", samples.len());
+    eprintln!(
+        "FK vs MuJoCo over {} configurations: max {max_dt:.2e} m, {max_dr:.2e} deg",
+        samples.len()
+    );
 }

@@ -14,8 +14,8 @@ use std::process::Command;
 
 use pdfactor::core::cloud::SceneBounds;
 use pdfactor::core::kinematics::ur::{UrKinematics, UrModel};
-use pdfactor::logic::node::params::NodeParams;
 use pdfactor::core::safety::Checker;
+use pdfactor::logic::node::params::NodeParams;
 use serde_json::Value;
 
 fn arr<const N: usize>(v: &Value) -> [f64; N] {
@@ -41,7 +41,11 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
         let out = dir.path().join("kf.json");
         let mut cmd = Command::new(&py);
         cmd.arg(root.join("tests/sim/expert_safety_dump.py"))
-            .args(["--seed", &std::env::var("PDFACTOR_EXPERT_SEED").unwrap_or_else(|_| "3".into()), "--out"])
+            .args([
+                "--seed",
+                &std::env::var("PDFACTOR_EXPERT_SEED").unwrap_or_else(|_| "3".into()),
+                "--out",
+            ])
             .arg(&out)
             .env("MUJOCO_GL", "egl");
         if noise {
@@ -55,7 +59,10 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
         let cfg = params.safety_config();
         let bounds: SceneBounds = params.scene_bounds().unwrap();
         let kin = UrKinematics::new(UrModel::Ur5e, doc["tcp_offset_z"].as_f64().unwrap());
-        assert_eq!(kin.tcp_offset_z, params.tcp_offset_z, "sim.yaml and the sim disagree on the TCP");
+        assert_eq!(
+            kin.tcp_offset_z, params.tcp_offset_z,
+            "sim.yaml and the sim disagree on the TCP"
+        );
         let mut n = 0;
         let mut worst_ms = 0.0f64;
         let mut failures = Vec::new();
@@ -67,25 +74,37 @@ fn expert_keyframes_pass_default_checks_and_perturbed_ones_fail() {
                 let q = arr::<6>(&kf["q"]);
                 let p = arr::<3>(&kf["target_p"]);
                 let o = arr::<4>(&kf["target_q_xyzw"]);
-                let cloud: Vec<[f32; 3]> = kf["cloud"].as_array().unwrap().iter().map(|v| arr::<3>(v).map(|x| x as f32)).collect();
+                let cloud: Vec<[f32; 3]> = kf["cloud"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| arr::<3>(v).map(|x| x as f32))
+                    .collect();
                 assert!(cloud.len() > 1000, "{task}/{name}: cloud too small");
                 let c = Checker::new(&cfg, bounds, &kin, q, &cloud);
                 let t0 = std::time::Instant::now();
                 let first = c.check(p, o);
                 worst_ms = worst_ms.max(t0.elapsed().as_secs_f64() * 1e3);
                 if let Err(r) = first {
-                    failures.push(format!("{task}/{name} (noise {noise}): {} check: {r}", r.check()));
+                    failures
+                        .push(format!("{task}/{name} (noise {noise}): {} check: {r}", r.check()));
                 }
                 // The same target 3 cm into the table: the fingertips reach below the table top
                 // (cloud points, z ≈ 0) or below the scene floor.
                 let low = [p[0], p[1], -0.03];
-                let r = c.check(low, o).expect_err(&format!("{task}/{name}: target inside the table accepted"));
+                let r = c
+                    .check(low, o)
+                    .expect_err(&format!("{task}/{name}: target inside the table accepted"));
                 assert!(matches!(r.check(), "collision" | "table"), "{task}/{name}: {r}");
                 n += 1;
             }
         }
         assert!(n >= 15, "only {n} keyframes");
         eprintln!("noise {noise}: {n} expert keyframes checked; slowest first check (cloud indexing included) {worst_ms:.2} ms");
-        assert!(failures.is_empty(), "expert keyframes refused by the default checks:\n{}", failures.join("\n"));
+        assert!(
+            failures.is_empty(),
+            "expert keyframes refused by the default checks:\n{}",
+            failures.join("\n")
+        );
     }
 }

@@ -14,7 +14,10 @@ use serde_json::Value;
 fn pose(v: &Value) -> Isometry3<f64> {
     let p: Vec<f64> = v["p"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     let q: Vec<f64> = v["q_xyzw"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-    Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])))
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
+    )
 }
 
 #[test]
@@ -54,10 +57,16 @@ fn sim_urdf_matches_mujoco_for_100_random_configurations() {
             let want = pose(&s[name]);
             let dt = (got.translation.vector - want.translation.vector).norm();
             let dr = got.rotation.angle_to(&want.rotation).to_degrees();
-            assert!(dt <= 1e-4 && dr <= 0.01, "{name} at q {q:?}: {dt:.2e} m, {dr:.2e} deg\n urdf {got}\n mujoco {want}");
+            assert!(
+                dt <= 1e-4 && dr <= 0.01,
+                "{name} at q {q:?}: {dt:.2e} m, {dr:.2e} deg\n urdf {got}\n mujoco {want}"
+            );
             max_dt = max_dt.max(dt);
             max_dr = max_dr.max(dr);
         }
     }
-    eprintln!("sim URDF vs MuJoCo over {} configurations: max {max_dt:.2e} m, {max_dr:.2e} deg", samples.len());
+    eprintln!(
+        "sim URDF vs MuJoCo over {} configurations: max {max_dt:.2e} m, {max_dr:.2e} deg",
+        samples.len()
+    );
 }

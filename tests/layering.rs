@@ -73,7 +73,13 @@ fn decision_logic_talks_no_dds_and_opens_no_bag() {
 fn only_the_ros_edge_uses_ros2_client() {
     let found: Vec<String> = uses("adapters", &["ros2_client", "rustdds"])
         .into_iter()
-        .filter(|l| !l.contains(&format!("adapters{}ros{}", std::path::MAIN_SEPARATOR, std::path::MAIN_SEPARATOR)))
+        .filter(|l| {
+            !l.contains(&format!(
+                "adapters{}ros{}",
+                std::path::MAIN_SEPARATOR,
+                std::path::MAIN_SEPARATOR
+            ))
+        })
         .collect();
     assert!(found.is_empty(), "ros2-client outside adapters/ros:\n{}", found.join("\n"));
 }

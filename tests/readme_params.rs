@@ -12,13 +12,19 @@ fn readme() -> String {
 #[test]
 fn readme_has_the_node_parameter_table() {
     let table = NodeParams::markdown_table();
-    assert!(readme().contains(table.trim()), "README.md's node table differs from `pdfactor params --markdown`:\n{table}");
+    assert!(
+        readme().contains(table.trim()),
+        "README.md's node table differs from `pdfactor params --markdown`:\n{table}"
+    );
 }
 
 #[test]
 fn readme_has_the_bridge_parameter_table() {
     let table = BridgeParams::markdown_table();
-    assert!(readme().contains(table.trim()), "README.md's bridge table differs from `pdfactor params --markdown --bridge`:\n{table}");
+    assert!(
+        readme().contains(table.trim()),
+        "README.md's bridge table differs from `pdfactor params --markdown --bridge`:\n{table}"
+    );
 }
 
 /// Every shipped params file loads and validates (unknown keys and bad values are errors), so a

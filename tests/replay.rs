@@ -14,14 +14,17 @@ use std::path::PathBuf;
 use pdfactor::adapters::bag::{Bag, BagWriter};
 use pdfactor::core::kinematics::ur::UR_JOINT_NAMES;
 use pdfactor::logic::node::params::NodeParams;
-use pdfactor::msgs::{Header, JointState, KeyframeAction, PointCloud2, PointField, PolicyStatus, StringMsg, Time};
+use pdfactor::msgs::{
+    Header, JointState, KeyframeAction, PointCloud2, PointField, PolicyStatus, StringMsg, Time,
+};
 
 const T0: i64 = 1_700_000_000_000_000_000;
 const MS: i64 = 1_000_000;
 
 fn params() -> Option<NodeParams> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut p = NodeParams::load(&root.join("config/test.yaml"), "pdfactor").expect("config/test.yaml");
+    let mut p =
+        NodeParams::load(&root.join("config/test.yaml"), "pdfactor").expect("config/test.yaml");
     if pdfactor::core::text::default_minilm_dir().is_none_or(|d| !d.is_dir()) {
         if std::env::var_os("PDFACTOR_REQUIRE_TEXT_MODEL").is_some_and(|v| !v.is_empty()) {
             panic!("PDFACTOR_REQUIRE_TEXT_MODEL is set but no text encoder was found");
@@ -70,7 +73,11 @@ fn joints(t_ms: i64) -> JointState {
     let home = [q0, -1.57, 1.57, -1.57, -1.57, 0.0];
     JointState {
         header: Header { stamp: Time::from_nanos(T0 + t_ms * MS), frame_id: String::new() },
-        name: UR_JOINT_NAMES.iter().map(|s| s.to_string()).chain(["finger_joint".to_string()]).collect(),
+        name: UR_JOINT_NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .chain(["finger_joint".to_string()])
+            .collect(),
         position: home.iter().copied().chain([0.0]).collect(),
         velocity: [if moving { 0.5 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0].to_vec(),
         effort: vec![],
@@ -83,7 +90,11 @@ fn replay_follows_the_node_rules_in_bag_time() {
     let tmp = tempfile::tempdir().unwrap();
     let bag_dir = tmp.path().join("synthetic");
     let mut w = BagWriter::create(&bag_dir).unwrap();
-    let (tc, tj, ti) = (w.add_topic::<PointCloud2>(&p.topic_points).unwrap(), w.add_topic::<JointState>(&p.topic_joint_states).unwrap(), w.add_topic::<StringMsg>(&p.topic_instruction).unwrap());
+    let (tc, tj, ti) = (
+        w.add_topic::<PointCloud2>(&p.topic_points).unwrap(),
+        w.add_topic::<JointState>(&p.topic_joint_states).unwrap(),
+        w.add_topic::<StringMsg>(&p.topic_instruction).unwrap(),
+    );
     for t in (0..6000).step_by(10) {
         if !(4500..5500).contains(&t) {
             w.write(tj, T0 + t * MS, &joints(t)).unwrap();
@@ -98,25 +109,48 @@ fn replay_follows_the_node_rules_in_bag_time() {
     }
     w.finish().unwrap();
 
-    let policy = pdfactor::logic::node::build_policy::build_policy(&p, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
+    let policy = pdfactor::logic::node::build_policy::build_policy(
+        &p,
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml"),
+    )
+    .unwrap();
     let out = tmp.path().join("out");
     let run = pdfactor::adapters::replay::driver::run(&p, policy, &bag_dir, Some(&out)).unwrap();
-    let used: Vec<i64> = run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
+    let used: Vec<i64> =
+        run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
     let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
     // 255: before the instruction; 2255, 2755: moving; 3255 is taken 255 ms after the motion
     // ended (settled from 3200); 5255 waits for fresh joint states (stale 4490 → 5500).
-    assert_eq!(used, vec![755, 1255, 1755, 3255, 3755, 4255, 4755, 5255, 5755], "decided at {decided:?}");
+    assert_eq!(
+        used,
+        vec![755, 1255, 1755, 3255, 3755, 4255, 4755, 5255, 5755],
+        "decided at {decided:?}"
+    );
     assert_eq!(decided, vec![755, 1255, 1755, 3255, 3755, 4255, 4755, 5500, 5755]);
-    assert_eq!(run.actions.iter().map(|a| a.action.keyframe_index).collect::<Vec<_>>(), (0..9).collect::<Vec<u32>>());
+    assert_eq!(
+        run.actions.iter().map(|a| a.action.keyframe_index).collect::<Vec<_>>(),
+        (0..9).collect::<Vec<u32>>()
+    );
     assert!(run.rejections.is_empty(), "{:?}", run.rejections);
 
     let bag = Bag::open(&out).unwrap();
     let msgs = bag.read(None).into_result().unwrap();
-    let statuses: Vec<PolicyStatus> = msgs.iter().filter(|m| m.topic == p.topic_status).map(|m| m.decode(&bag).unwrap()).collect();
-    let actions: Vec<KeyframeAction> = msgs.iter().filter(|m| m.topic == p.topic_action).map(|m| m.decode(&bag).unwrap()).collect();
+    let statuses: Vec<PolicyStatus> = msgs
+        .iter()
+        .filter(|m| m.topic == p.topic_status)
+        .map(|m| m.decode(&bag).unwrap())
+        .collect();
+    let actions: Vec<KeyframeAction> = msgs
+        .iter()
+        .filter(|m| m.topic == p.topic_action)
+        .map(|m| m.decode(&bag).unwrap())
+        .collect();
     assert_eq!(actions.len(), 9);
     assert_eq!(statuses.len() as u64, run.statuses);
-    let stale = statuses.iter().find(|s| s.reason.contains("joint states are stale")).expect("a stale-joints status");
+    let stale = statuses
+        .iter()
+        .find(|s| s.reason.contains("joint states are stale"))
+        .expect("a stale-joints status");
     let at = (stale.header.stamp.to_nanos() - T0) / MS;
     assert!((4990..5500).contains(&at), "stale reported at {at} ms");
     assert!(statuses.iter().any(|s| s.reason.contains("waiting for the arm to come to rest")));
@@ -126,7 +160,10 @@ fn replay_follows_the_node_rules_in_bag_time() {
     assert_eq!(report.actions, 9);
     // Demonstration keyframes from the joint states: the end of the first rest and the last frame.
     assert!(report.demo_keyframes >= 1);
-    assert!(report.rows[..3].iter().all(|r| r.target_position.is_some()), "the first rest's clouds answer the motion");
+    assert!(
+        report.rows[..3].iter().all(|r| r.target_position.is_some()),
+        "the first rest's clouds answer the motion"
+    );
     assert!(report.table().contains("actions: 9 "));
 
     // trigger.retry_s = 2: the arm stays still after 755 and 3255, so the next action waits for
@@ -134,9 +171,14 @@ fn replay_follows_the_node_rules_in_bag_time() {
     // states return at 5500).
     let mut p2 = p.clone();
     p2.retry_s = 2.0;
-    let policy = pdfactor::logic::node::build_policy::build_policy(&p2, &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml")).unwrap();
+    let policy = pdfactor::logic::node::build_policy::build_policy(
+        &p2,
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml"),
+    )
+    .unwrap();
     let run = pdfactor::adapters::replay::driver::run(&p2, policy, &bag_dir, None).unwrap();
-    let used: Vec<i64> = run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
+    let used: Vec<i64> =
+        run.actions.iter().map(|a| (a.action.header.stamp.to_nanos() - T0) / MS).collect();
     let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
     assert_eq!(used, vec![755, 3255, 5255], "decided at {decided:?}");
     assert_eq!(decided, vec![755, 3255, 5500]);

@@ -38,27 +38,17 @@ fn model_dir() -> Option<PathBuf> {
 }
 
 fn f32s(st: &SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
     assert_eq!(t.dtype(), Dtype::F32, "{name}");
-    let v = t
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let v =
+        t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     (t.shape().to_vec(), v)
 }
 
 fn i32s(st: &SafeTensors<'_>, name: &str) -> Vec<i32> {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
     assert_eq!(t.dtype(), Dtype::I32, "{name}");
-    t.data()
-        .chunks_exact(4)
-        .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
+    t.data().chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
 fn fixture() -> Vec<u8> {
@@ -73,11 +63,7 @@ fn minilm_matches_sentence_transformers() {
     let t0 = Instant::now();
     let mut enc =
         MiniLmEncoder::load(&dir).unwrap_or_else(|e| panic!("loading {}: {e}", dir.display()));
-    eprintln!(
-        "loaded {} in {:.0} ms",
-        enc.describe(),
-        t0.elapsed().as_secs_f64() * 1e3
-    );
+    eprintln!("loaded {} in {:.0} ms", enc.describe(), t0.elapsed().as_secs_f64() * 1e3);
     assert_eq!(enc.dim(), 384);
 
     let bytes = fixture();
@@ -90,10 +76,8 @@ fn minilm_matches_sentence_transformers() {
 
     let (mut worst_tok, mut worst_pool) = (0.0f32, 0.0f32);
     for (i, text) in texts.iter().enumerate() {
-        let ids_ref: Vec<u32> = i32s(&st, &format!("ids.{i}"))
-            .into_iter()
-            .map(|v| v as u32)
-            .collect();
+        let ids_ref: Vec<u32> =
+            i32s(&st, &format!("ids.{i}")).into_iter().map(|v| v as u32).collect();
         let ids = enc.tokenize(text).expect("tokenize");
         assert_eq!(ids, ids_ref, "token ids of {text:?}");
 
@@ -114,11 +98,8 @@ fn minilm_matches_sentence_transformers() {
         let (_, pooled_ref) = f32s(&st, &format!("pooled.{i}"));
         let pooled = enc.sentence_embedding(text).expect("pooled");
         assert_eq!(pooled, mean_pool_normalize(&f));
-        let d_pool = pooled
-            .iter()
-            .zip(&pooled_ref)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
+        let d_pool =
+            pooled.iter().zip(&pooled_ref).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         eprintln!(
             "{i}: {:3} tokens  token max|Δ| {d_tok:.2e}  pooled max|Δ| {d_pool:.2e}",
             ids.len()
@@ -138,10 +119,7 @@ fn minilm_matches_sentence_transformers() {
     let mut boxed = load_encoder(&dir).expect("load_encoder");
     assert_eq!(boxed.dim(), 384);
     for text in &texts {
-        assert_eq!(
-            boxed.encode(text).expect("encode"),
-            enc.encode(text).expect("encode")
-        );
+        assert_eq!(boxed.encode(text).expect("encode"), enc.encode(text).expect("encode"));
     }
 }
 
@@ -150,11 +128,7 @@ fn minilm_missing_files_are_named() {
     let Some(dir) = model_dir() else { return };
     let tmp = tempfile::tempdir().unwrap();
     // Everything but tokenizer.json (the big weights as a symlink where possible).
-    for f in [
-        "config.json",
-        "model.safetensors",
-        "sentence_bert_config.json",
-    ] {
+    for f in ["config.json", "model.safetensors", "sentence_bert_config.json"] {
         let src = dir.join(f);
         let dst = tmp.path().join(f);
         #[cfg(unix)]
@@ -166,18 +140,10 @@ fn minilm_missing_files_are_named() {
     assert!(e.to_string().contains("missing tokenizer.json"), "{e}");
 
     // Truncated weights.
-    std::fs::copy(
-        dir.join("tokenizer.json"),
-        tmp.path().join("tokenizer.json"),
-    )
-    .unwrap();
+    std::fs::copy(dir.join("tokenizer.json"), tmp.path().join("tokenizer.json")).unwrap();
     std::fs::remove_file(tmp.path().join("model.safetensors")).unwrap();
     let full = std::fs::read(dir.join("model.safetensors")).unwrap();
-    std::fs::write(
-        tmp.path().join("model.safetensors"),
-        &full[..full.len() / 3],
-    )
-    .unwrap();
+    std::fs::write(tmp.path().join("model.safetensors"), &full[..full.len() / 3]).unwrap();
     let e = MiniLmEncoder::load(tmp.path()).unwrap_err();
     assert!(e.to_string().contains("model.safetensors"), "{e}");
     eprintln!("truncated weights: {e}");

@@ -52,19 +52,21 @@ use safetensors::tensor::{Dtype, TensorView};
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::logic::data::keyframes::{find_keyframes, JointFrame, KeyframeConfig, KeyframeReason, Keyframes};
 use crate::adapters::bag::{Bag, BagError, RawMessage};
 use crate::core::cloud::SceneBounds;
 use crate::core::kinematics::arm::ArmModel;
+use crate::core::kinematics::arm::ArmModelError;
 use crate::core::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
 use crate::core::model::pdfactor_policy::proprio_vector;
-use crate::core::kinematics::arm::ArmModelError;
-use crate::logic::node::params::{NodeParams, ParamError};
 use crate::core::policy::Proprioception;
 use crate::core::pose::rot6d_from_matrix;
+use crate::core::text::LanguageEncoder;
+use crate::logic::data::keyframes::{
+    find_keyframes, JointFrame, KeyframeConfig, KeyframeReason, Keyframes,
+};
+use crate::logic::node::params::{NodeParams, ParamError};
 use crate::msgs::convert::cloud_from_msg;
 use crate::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
-use crate::core::text::LanguageEncoder;
 
 /// Topic of the scripted expert's keyframes in sim recordings (`scripts/record_demos.py`).
 pub const EXPERT_TOPIC: &str = "/expert/keyframe";
@@ -76,7 +78,9 @@ pub enum ExtractError {
     Bag(#[from] BagError),
     #[error("{path}: {reason}")]
     Io { path: PathBuf, reason: String },
-    #[error("no rosbag2 bags under {0} (a bag is a directory with metadata.yaml, or a .mcap/.db3 file)")]
+    #[error(
+        "no rosbag2 bags under {0} (a bag is a directory with metadata.yaml, or a .mcap/.db3 file)"
+    )]
     NoBags(PathBuf),
     #[error("parameters: {0}")]
     Params(#[from] ParamError),
@@ -162,14 +166,18 @@ impl ExtractReport {
 
     /// Human-readable per-episode table.
     pub fn table(&self) -> String {
-        let mut s = String::from("episode                          kf  expert  matched  samples  tcp-err\n");
+        let mut s = String::from(
+            "episode                          kf  expert  matched  samples  tcp-err\n",
+        );
         for e in &self.episodes {
             if let Some(err) = &e.error {
                 s.push_str(&format!("{:<32} SKIPPED: {err}\n", e.bag));
                 continue;
             }
             let ex = e.expert_keyframes.map_or("-".to_string(), |n| n.to_string());
-            let err = e.matched_position_error_m.map_or("-".to_string(), |m| format!("{:.1} mm", m * 1e3));
+            let err = e
+                .matched_position_error_m
+                .map_or("-".to_string(), |m| format!("{:.1} mm", m * 1e3));
             s.push_str(&format!(
                 "{:<32} {:>3} {:>7} {:>8} {:>8}  {err}\n",
                 e.bag,
@@ -203,20 +211,22 @@ impl ExtractReport {
 /// The bags under `dir`: `dir` itself when it is a bag, else its entries that are bags (a
 /// directory with metadata.yaml or with .mcap/.db3 files, or such a file), sorted.
 pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
-    let is_bag_file = |p: &Path| p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("mcap" | "db3"));
+    let is_bag_file = |p: &Path| {
+        p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("mcap" | "db3"))
+    };
     if dir.join("metadata.yaml").is_file() || is_bag_file(dir) {
         return Ok(vec![dir.to_path_buf()]);
     }
-    let rd = std::fs::read_dir(dir).map_err(|e| ExtractError::Io {
-        path: dir.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    let rd = std::fs::read_dir(dir)
+        .map_err(|e| ExtractError::Io { path: dir.to_path_buf(), reason: e.to_string() })?;
     let mut out: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.join("metadata.yaml").is_file()
                 || is_bag_file(p)
-                || (p.is_dir() && std::fs::read_dir(p).is_ok_and(|mut rd| rd.any(|e| e.is_ok_and(|e| is_bag_file(&e.path())))))
+                || (p.is_dir()
+                    && std::fs::read_dir(p)
+                        .is_ok_and(|mut rd| rd.any(|e| e.is_ok_and(|e| is_bag_file(&e.path())))))
         })
         .collect();
     out.sort();
@@ -229,7 +239,12 @@ pub fn find_bags(dir: &Path) -> Result<Vec<PathBuf>, ExtractError> {
 /// A demonstration frame from a joint state logged at `t_ns`: the six UR joints (by name; None
 /// when the message lacks them), their velocities when given for every joint, and the gripper
 /// opening (`prev`'s when this message has no usable gripper joint; open without a gripper).
-pub fn joint_frame(s: &JointState, t_ns: i64, p: &NodeParams, prev: Option<&JointFrame>) -> Option<JointFrame> {
+pub fn joint_frame(
+    s: &JointState,
+    t_ns: i64,
+    p: &NodeParams,
+    prev: Option<&JointFrame>,
+) -> Option<JointFrame> {
     let q = arm_joints(&s.name, &s.position).ok()?;
     let qd = if s.velocity.len() == s.name.len() {
         let mut v = [0.0; 6];
@@ -281,10 +296,7 @@ struct Ctx<'a> {
 }
 
 fn ep_err(bag: &Path, reason: impl Into<String>) -> ExtractError {
-    ExtractError::Episode {
-        bag: bag.to_path_buf(),
-        reason: reason.into(),
-    }
+    ExtractError::Episode { bag: bag.to_path_buf(), reason: reason.into() }
 }
 
 /// Latest index with `times[i] <= t` (else None).
@@ -317,8 +329,12 @@ fn episode(
     *bytes += read.bytes;
     let msgs = read.into_result()?;
 
-    let (mut js, mut clouds, mut instr, mut expert): (Vec<&RawMessage>, Vec<&RawMessage>, Vec<&RawMessage>, Vec<&RawMessage>) =
-        Default::default();
+    let (mut js, mut clouds, mut instr, mut expert): (
+        Vec<&RawMessage>,
+        Vec<&RawMessage>,
+        Vec<&RawMessage>,
+        Vec<&RawMessage>,
+    ) = Default::default();
     for m in &msgs {
         if m.topic == p.topic_joint_states {
             js.push(m);
@@ -372,10 +388,12 @@ fn episode(
     // Match against the expert: expert keyframe j is reached when the expert sends its next
     // command (the last one: at the end of the bag).
     let last_t = frames[frames.len() - 1].t_ns;
-    let expert_reached_t: Vec<i64> = (0..experts.len()).map(|j| experts.get(j + 1).map_or(last_t, |e| e.0)).collect();
+    let expert_reached_t: Vec<i64> =
+        (0..experts.len()).map(|j| experts.get(j + 1).map_or(last_t, |e| e.0)).collect();
     let mut matched_expert: Vec<Option<usize>> = vec![None; keyframes.len()];
     if has_expert {
-        let tol = (crate::logic::data::keyframes::median_period_s(&frames) * 1e9) as i64 + 1_000_000;
+        let tol =
+            (crate::logic::data::keyframes::median_period_s(&frames) * 1e9) as i64 + 1_000_000;
         let mut used = vec![false; keyframes.len()];
         let mut err_sum = 0.0;
         for (j, &reference) in expert_reached_t.iter().enumerate() {
@@ -389,7 +407,8 @@ fn episode(
                 matched_expert[i] = Some(j);
                 let tcp = ctx.kin.tcp_in_base_link(&frames[k.frame].q).translation.vector;
                 let e = &experts[j].1.pose.position;
-                err_sum += ((tcp.x - e.x).powi(2) + (tcp.y - e.y).powi(2) + (tcp.z - e.z).powi(2)).sqrt();
+                err_sum +=
+                    ((tcp.x - e.x).powi(2) + (tcp.y - e.y).powi(2) + (tcp.z - e.z).powi(2)).sqrt();
                 report.matched += 1;
             }
         }
@@ -400,8 +419,17 @@ fn episode(
     }
     if let Some(dir) = &ctx.opts.plot_dir {
         let name = report.bag.trim_end_matches(".mcap").trim_end_matches(".db3");
-        let path = dir.join(format!("{}.png", if name.is_empty() { format!("episode_{episode_index}") } else { name.to_string() }));
-        let plot = crate::logic::data::plot::EpisodePlot { frames: &frames, origin, keyframes: &keyframes, expert_t_ns: &expert_reached_t, rest_velocity: ctx.opts.keyframes.rest_velocity };
+        let path = dir.join(format!(
+            "{}.png",
+            if name.is_empty() { format!("episode_{episode_index}") } else { name.to_string() }
+        ));
+        let plot = crate::logic::data::plot::EpisodePlot {
+            frames: &frames,
+            origin,
+            keyframes: &keyframes,
+            expert_t_ns: &expert_reached_t,
+            rest_velocity: ctx.opts.keyframes.rest_velocity,
+        };
         // A plot that cannot be written is not a reason to drop the episode's samples.
         match crate::logic::data::plot::write_episode_png(&plot, &path) {
             Ok(()) => report.plot = Some(path.display().to_string()),
@@ -429,7 +457,8 @@ fn episode(
         let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
         if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(ci) {
             let msg: PointCloud2 = clouds[ci].decode(&bag)?;
-            let cloud = cloud_from_msg(&msg, &p.base_frame).map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
+            let cloud = cloud_from_msg(&msg, &p.base_frame)
+                .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
             let hw = [msg.height as i32, msg.width as i32];
             slot.insert((cloud.crop(&ctx.bounds), hw));
         }
@@ -488,11 +517,19 @@ fn episode(
     Ok(samples)
 }
 
-fn le<T: Copy, const N: usize>(v: impl IntoIterator<Item = T>, f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+fn le<T: Copy, const N: usize>(
+    v: impl IntoIterator<Item = T>,
+    f: impl Fn(T) -> [u8; N],
+) -> Vec<u8> {
     v.into_iter().flat_map(f).collect()
 }
 
-fn write_shard(path: &Path, samples: &[Sample], lang_dim: usize, bounds: &SceneBounds) -> Result<(), ExtractError> {
+fn write_shard(
+    path: &Path,
+    samples: &[Sample],
+    lang_dim: usize,
+    bounds: &SceneBounds,
+) -> Result<(), ExtractError> {
     let s = samples.len();
     let p: usize = samples.iter().map(|x| x.xyz.len()).sum();
     let t: usize = samples.iter().map(|x| x.lang_tokens).sum();
@@ -574,10 +611,7 @@ fn write_shard(path: &Path, samples: &[Sample], lang_dim: usize, bounds: &SceneB
         "cloud_stamp_ns",
         (Dtype::I64, vec![s], le(samples.iter().map(|x| x.stamp_ns), i64::to_le_bytes)),
     );
-    let werr = |reason: String| ExtractError::Write {
-        path: path.to_path_buf(),
-        reason,
-    };
+    let werr = |reason: String| ExtractError::Write { path: path.to_path_buf(), reason };
     let views = tensors
         .iter()
         .map(|(n, (dt, shape, b))| {
@@ -605,18 +639,11 @@ pub fn extract(
 ) -> Result<ExtractReport, ExtractError> {
     let start = Instant::now();
     let bounds = params.scene_bounds()?;
-    let ctx = Ctx {
-        params,
-        bounds,
-        kin: params.arm_model()?,
-        opts,
-    };
+    let ctx = Ctx { params, bounds, kin: params.arm_model()?, opts };
     let list = find_bags(bags)?;
     for dir in std::iter::once(out).chain(opts.plot_dir.as_deref()) {
-        std::fs::create_dir_all(dir).map_err(|e| ExtractError::Io {
-            path: dir.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| ExtractError::Io { path: dir.to_path_buf(), reason: e.to_string() })?;
     }
     let per_shard = opts.samples_per_shard.max(1);
     let mut episodes = Vec::new();
@@ -624,7 +651,10 @@ pub fn extract(
     let mut shards: Vec<(String, usize)> = Vec::new();
     let mut bytes = 0u64;
     let mut total = 0usize;
-    let flush = |pending: &mut Vec<Sample>, shards: &mut Vec<(String, usize)>, all: bool| -> Result<(), ExtractError> {
+    let flush = |pending: &mut Vec<Sample>,
+                 shards: &mut Vec<(String, usize)>,
+                 all: bool|
+     -> Result<(), ExtractError> {
         while pending.len() >= per_shard || (all && !pending.is_empty()) {
             let n = pending.len().min(per_shard);
             let chunk: Vec<Sample> = pending.drain(..n).collect();
@@ -638,10 +668,7 @@ pub fn extract(
         let name = b
             .file_name()
             .map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned());
-        let mut rep = EpisodeReport {
-            bag: name,
-            ..EpisodeReport::default()
-        };
+        let mut rep = EpisodeReport { bag: name, ..EpisodeReport::default() };
         match episode(&ctx, b, i, encoder, &mut rep, &mut bytes) {
             Ok(samples) => {
                 total += samples.len();
@@ -656,11 +683,8 @@ pub fn extract(
         episodes.push(rep);
     }
     flush(&mut pending, &mut shards, true)?;
-    let expert_keyframes: usize = episodes
-        .iter()
-        .filter(|e| e.error.is_none())
-        .filter_map(|e| e.expert_keyframes)
-        .sum();
+    let expert_keyframes: usize =
+        episodes.iter().filter(|e| e.error.is_none()).filter_map(|e| e.expert_keyframes).sum();
     let matched: usize = episodes.iter().filter(|e| e.error.is_none()).map(|e| e.matched).sum();
     let any_expert = episodes.iter().any(|e| e.expert_keyframes.is_some());
     let report = ExtractReport {
@@ -668,7 +692,8 @@ pub fn extract(
         shards: shards.iter().map(|s| s.0.clone()).collect(),
         expert_keyframes,
         matched,
-        match_rate: (any_expert && expert_keyframes > 0).then(|| matched as f64 / expert_keyframes as f64),
+        match_rate: (any_expert && expert_keyframes > 0)
+            .then(|| matched as f64 / expert_keyframes as f64),
         bytes_read: bytes,
         seconds: start.elapsed().as_secs_f64(),
         episodes,
@@ -704,20 +729,13 @@ pub fn extract(
         "episodes": report.episodes,
     });
     let mpath = out.join("manifest.json");
-    let text = serde_json::to_string_pretty(&manifest).map_err(|e| ExtractError::Write {
-        path: mpath.clone(),
-        reason: e.to_string(),
-    })?;
-    std::fs::write(&mpath, text).map_err(|e| ExtractError::Write {
-        path: mpath.clone(),
-        reason: e.to_string(),
-    })?;
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| ExtractError::Write { path: mpath.clone(), reason: e.to_string() })?;
+    std::fs::write(&mpath, text)
+        .map_err(|e| ExtractError::Write { path: mpath.clone(), reason: e.to_string() })?;
     Ok(report)
 }
 
 fn encoder_dim_of(samples: &[Sample]) -> usize {
-    samples
-        .iter()
-        .find(|s| s.lang_tokens > 0)
-        .map_or(0, |s| s.lang.len() / s.lang_tokens)
+    samples.iter().find(|s| s.lang_tokens > 0).map_or(0, |s| s.lang.len() / s.lang_tokens)
 }

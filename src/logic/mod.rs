@@ -6,3 +6,4 @@
 pub mod bridge;
 pub mod data;
 pub mod node;
+pub mod params;

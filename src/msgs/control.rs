@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{RosType, ros_type, Duration, Header, Quaternion, Vector3};
+use super::{ros_type, Duration, Header, Quaternion, RosType, Vector3};
 
 /// trajectory_msgs/JointTrajectoryPoint
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -161,10 +161,15 @@ mod tests {
         let t = JointTrajectory {
             header: Header { frame_id: "a".into(), ..Header::default() },
             joint_names: vec!["j".into()],
-            points: vec![JointTrajectoryPoint { positions: vec![1.0], time_from_start: duration_from_secs(0.5), ..Default::default() }],
+            points: vec![JointTrajectoryPoint {
+                positions: vec![1.0],
+                time_from_start: duration_from_secs(0.5),
+                ..Default::default()
+            }],
         };
         let bytes = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&t).unwrap();
-        let back: JointTrajectory = cdr_encoding::from_bytes::<_, byteorder::LittleEndian>(&bytes).unwrap().0;
+        let back: JointTrajectory =
+            cdr_encoding::from_bytes::<_, byteorder::LittleEndian>(&bytes).unwrap().0;
         assert_eq!(back, t);
     }
 
@@ -173,13 +178,21 @@ mod tests {
         // The layout against rclpy is what tests/ros/test_bridge.py checks (the sim's action server).
         let g = FollowJointTrajectoryGoal {
             trajectory: JointTrajectory { joint_names: vec!["j".into()], ..Default::default() },
-            goal_tolerance: vec![JointTolerance { name: "j".into(), position: 0.01, ..Default::default() }],
+            goal_tolerance: vec![JointTolerance {
+                name: "j".into(),
+                position: 0.01,
+                ..Default::default()
+            }],
             goal_time_tolerance: duration_from_secs(2.0),
             ..Default::default()
         };
         let bytes = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&g).unwrap();
-        let back: FollowJointTrajectoryGoal = cdr_encoding::from_bytes::<_, byteorder::LittleEndian>(&bytes).unwrap().0;
+        let back: FollowJointTrajectoryGoal =
+            cdr_encoding::from_bytes::<_, byteorder::LittleEndian>(&bytes).unwrap().0;
         assert_eq!(back, g);
-        assert_eq!(FollowJointTrajectoryResult { error_code: -5, error_string: String::new() }.code_name(), "GOAL_TOLERANCE_VIOLATED");
+        assert_eq!(
+            FollowJointTrajectoryResult { error_code: -5, error_string: String::new() }.code_name(),
+            "GOAL_TOLERANCE_VIOLATED"
+        );
     }
 }

@@ -2,14 +2,19 @@
 
 use crate::core::cloud::{decode_point_cloud, CloudError, FieldDesc, PointCloud, RawCloud};
 
-use super::{PointCloud2, Pose, Quaternion, Point};
+use super::{Point, PointCloud2, Pose, Quaternion};
 
 /// Decodes a `sensor_msgs/PointCloud2` that must be in `base_frame`.
 pub fn cloud_from_msg(msg: &PointCloud2, base_frame: &str) -> Result<PointCloud, CloudError> {
     let fields: Vec<FieldDesc> = msg
         .fields
         .iter()
-        .map(|f| FieldDesc { name: f.name.clone(), offset: f.offset, datatype: f.datatype, count: f.count })
+        .map(|f| FieldDesc {
+            name: f.name.clone(),
+            offset: f.offset,
+            datatype: f.datatype,
+            count: f.count,
+        })
         .collect();
     let raw = RawCloud {
         frame_id: &msg.header.frame_id,

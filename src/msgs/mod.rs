@@ -36,7 +36,10 @@ pub struct Time {
 
 impl Time {
     pub fn from_nanos(ns: i64) -> Self {
-        Self { sec: ns.div_euclid(1_000_000_000) as i32, nanosec: ns.rem_euclid(1_000_000_000) as u32 }
+        Self {
+            sec: ns.div_euclid(1_000_000_000) as i32,
+            nanosec: ns.rem_euclid(1_000_000_000) as u32,
+        }
     }
     pub fn to_nanos(self) -> i64 {
         self.sec as i64 * 1_000_000_000 + self.nanosec as i64

@@ -53,10 +53,7 @@ impl Channels {
 }
 
 fn io_err(path: &Path, e: impl ToString) -> BagError {
-    BagError::Io {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    }
+    BagError::Io { path: path.to_path_buf(), reason: e.to_string() }
 }
 
 /// Topics of one MCAP file: from its summary section when it has one (a seek to the end, no
@@ -113,7 +110,12 @@ fn summary_channels(path: &Path) -> std::io::Result<Option<Channels>> {
 
 /// Reads the messages of the kept topics. Ok(bytes) or Err((bytes, fault)); messages before a
 /// fault are pushed.
-pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &mut Vec<RawMessage>) -> Result<u64, (u64, BagError)> {
+pub(super) fn read(
+    path: &Path,
+    file: usize,
+    keep: &dyn Fn(&str) -> bool,
+    out: &mut Vec<RawMessage>,
+) -> Result<u64, (u64, BagError)> {
     let mut src = McapSource::open(path, file).map_err(|e| (0, e))?;
     loop {
         match src.next(&mut |t| keep(t)) {
@@ -124,7 +126,13 @@ pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &
     }
 }
 
-fn walk(path: &Path, file: usize, keep: &mut dyn FnMut(&str) -> bool, out: &mut Vec<RawMessage>, ch: &mut Channels) -> Result<u64, (u64, BagError)> {
+fn walk(
+    path: &Path,
+    file: usize,
+    keep: &mut dyn FnMut(&str) -> bool,
+    out: &mut Vec<RawMessage>,
+    ch: &mut Channels,
+) -> Result<u64, (u64, BagError)> {
     let mut src = McapSource::open(path, file).map_err(|e| (0, e))?;
     let r = loop {
         match src.next(keep) {
@@ -182,7 +190,11 @@ impl McapSource {
 
     fn truncated(&mut self, at: u64, reason: &str) -> BagError {
         self.state = SourceState::Done;
-        BagError::Truncated { path: self.path.clone(), at: Location::Offset(at), reason: reason.to_string() }
+        BagError::Truncated {
+            path: self.path.clone(),
+            at: Location::Offset(at),
+            reason: reason.to_string(),
+        }
     }
 
     fn corrupt(&mut self, at: u64, what: &'static str, reason: String) -> BagError {
@@ -190,7 +202,14 @@ impl McapSource {
         BagError::Corrupt { path: self.path.clone(), at: Location::Offset(at), what, reason }
     }
 
-    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8], at: u64, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+    fn message(
+        &mut self,
+        channel_id: u16,
+        log_time: u64,
+        data: &[u8],
+        at: u64,
+        keep: &mut dyn FnMut(&str) -> bool,
+    ) -> Result<Option<RawMessage>, BagError> {
         let Some((topic, sid, _)) = self.ch.channels.get(&channel_id) else {
             return Err(self.corrupt(at, "message", format!("unknown channel {channel_id}")));
         };
@@ -209,7 +228,10 @@ impl McapSource {
 
     /// The next kept message, None at the end of the data section, or the fault that stops the
     /// file (after which it returns None).
-    pub(super) fn next(&mut self, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+    pub(super) fn next(
+        &mut self,
+        keep: &mut dyn FnMut(&str) -> bool,
+    ) -> Result<Option<RawMessage>, BagError> {
         loop {
             if let Some(m) = self.pending.pop_front() {
                 return Ok(Some(m));
@@ -226,7 +248,11 @@ impl McapSource {
                         return Err(io_err(&self.path, e));
                     }
                     if &magic != MAGIC {
-                        return Err(self.corrupt(0, "header", "not an MCAP file (bad magic)".into()));
+                        return Err(self.corrupt(
+                            0,
+                            "header",
+                            "not an MCAP file (bad magic)".into(),
+                        ));
                     }
                     self.pos = 8;
                     self.state = SourceState::Records;
@@ -234,7 +260,9 @@ impl McapSource {
                 SourceState::Records => {
                     let pos = self.pos;
                     if pos == self.len {
-                        return Err(self.truncated(pos, "file ends before the data-end/footer record"));
+                        return Err(
+                            self.truncated(pos, "file ends before the data-end/footer record")
+                        );
                     }
                     if pos + 9 > self.len {
                         return Err(self.truncated(pos, "record header cut off"));
@@ -266,14 +294,22 @@ impl McapSource {
         }
     }
 
-    fn record(&mut self, op: u8, body: &[u8], pos: u64, keep: &mut dyn FnMut(&str) -> bool) -> Result<Option<RawMessage>, BagError> {
+    fn record(
+        &mut self,
+        op: u8,
+        body: &[u8],
+        pos: u64,
+        keep: &mut dyn FnMut(&str) -> bool,
+    ) -> Result<Option<RawMessage>, BagError> {
         let rec = match mcap::parse_record(op, body) {
             Ok(r) => r,
             Err(e) => return Err(self.corrupt(pos, "record", e.to_string())),
         };
         match rec {
             Record::Schema { .. } | Record::Channel(_) => self.ch.take(&rec),
-            Record::Message { header, data } => return self.message(header.channel_id, header.log_time, &data, pos, keep),
+            Record::Message { header, data } => {
+                return self.message(header.channel_id, header.log_time, &data, pos, keep)
+            }
             Record::Chunk { header, data } => {
                 let reader = match mcap::read::ChunkReader::new(header, &data) {
                     Ok(r) => r,
@@ -290,7 +326,9 @@ impl McapSource {
                     match r {
                         Record::Schema { .. } | Record::Channel(_) => self.ch.take(&r),
                         Record::Message { header, data } => {
-                            if let Some(m) = self.message(header.channel_id, header.log_time, &data, pos, keep)? {
+                            if let Some(m) =
+                                self.message(header.channel_id, header.log_time, &data, pos, keep)?
+                            {
                                 got.push(m);
                             }
                         }

@@ -65,33 +65,13 @@ pub enum BagError {
     #[error("{path}: truncated at {at}: {reason}")]
     Truncated { path: PathBuf, at: Location, reason: String },
     #[error("{path}: corrupt {what} at {at}: {reason}")]
-    Corrupt {
-        path: PathBuf,
-        at: Location,
-        what: &'static str,
-        reason: String,
-    },
+    Corrupt { path: PathBuf, at: Location, what: &'static str, reason: String },
     #[error("{path}: topic '{topic}' has type {found}, not {expected}")]
-    WrongType {
-        path: PathBuf,
-        topic: String,
-        expected: &'static str,
-        found: String,
-    },
+    WrongType { path: PathBuf, topic: String, expected: &'static str, found: String },
     #[error("{path} at {at}: topic '{topic}' ({ty}): cannot decode CDR: {source}")]
-    Decode {
-        path: PathBuf,
-        at: Location,
-        topic: String,
-        ty: String,
-        source: CdrError,
-    },
+    Decode { path: PathBuf, at: Location, topic: String, ty: String, source: CdrError },
     #[error("{path}: topic '{topic}' not in the bag (topics: {available:?})")]
-    MissingTopic {
-        path: PathBuf,
-        topic: String,
-        available: Vec<String>,
-    },
+    MissingTopic { path: PathBuf, topic: String, available: Vec<String> },
 }
 
 /// Storage plugin of a bag file.
@@ -106,10 +86,7 @@ impl Storage {
         match id {
             "mcap" => Ok(Storage::Mcap),
             "sqlite3" => Ok(Storage::Sqlite3),
-            _ => Err(BagError::UnknownStorage {
-                path: path.to_path_buf(),
-                id: id.to_string(),
-            }),
+            _ => Err(BagError::UnknownStorage { path: path.to_path_buf(), id: id.to_string() }),
         }
     }
     fn from_extension(path: &Path) -> Result<Self, BagError> {
@@ -231,10 +208,7 @@ impl Bag {
     /// Opens a bag directory or a single `.mcap` / `.db3` file and reads its topic list.
     pub fn open(path: impl AsRef<Path>) -> Result<Bag, BagError> {
         let path = path.as_ref().to_path_buf();
-        let io = |reason: String| BagError::Io {
-            path: path.clone(),
-            reason,
-        };
+        let io = |reason: String| BagError::Io { path: path.clone(), reason };
         let meta = path.join("metadata.yaml");
         let (storage, files, mut topics) = if path.is_dir() && meta.is_file() {
             read_metadata(&path, &meta)?
@@ -272,7 +246,10 @@ impl Bag {
                     Some(existing) if existing.ty != t.ty => {
                         return Err(BagError::Metadata {
                             path: f.clone(),
-                            reason: format!("topic '{}' has type {} here but {} elsewhere", t.name, t.ty, existing.ty),
+                            reason: format!(
+                                "topic '{}' has type {} here but {} elsewhere",
+                                t.name, t.ty, existing.ty
+                            ),
                         })
                     }
                     Some(_) => {}
@@ -282,12 +259,7 @@ impl Bag {
                 }
             }
         }
-        Ok(Bag {
-            path,
-            storage,
-            files,
-            topics,
-        })
+        Ok(Bag { path, storage, files, topics })
     }
 
     pub fn topics(&self) -> impl Iterator<Item = &TopicInfo> {
@@ -349,10 +321,7 @@ type BagLayout = (Storage, Vec<PathBuf>, BTreeMap<String, TopicInfo>);
 
 fn read_metadata(dir: &Path, meta: &Path) -> Result<BagLayout, BagError> {
     use serde_norway::Value;
-    let err = |reason: String| BagError::Metadata {
-        path: dir.to_path_buf(),
-        reason,
-    };
+    let err = |reason: String| BagError::Metadata { path: dir.to_path_buf(), reason };
     let text = std::fs::read_to_string(meta).map_err(|e| err(e.to_string()))?;
     let doc: Value = serde_norway::from_str(&text).map_err(|e| err(e.to_string()))?;
     let info = doc
@@ -364,7 +333,10 @@ fn read_metadata(dir: &Path, meta: &Path) -> Result<BagLayout, BagError> {
         .ok_or_else(|| err("no storage_identifier".into()))?;
     let storage = Storage::from_id(id, dir)?;
     if let Some(mode) = info.get("compression_mode").and_then(Value::as_str) {
-        if !mode.is_empty() && !mode.eq_ignore_ascii_case("none") && !mode.eq_ignore_ascii_case("message") {
+        if !mode.is_empty()
+            && !mode.eq_ignore_ascii_case("none")
+            && !mode.eq_ignore_ascii_case("message")
+        {
             return Err(BagError::Unsupported {
                 path: dir.to_path_buf(),
                 reason: format!("compression_mode '{mode}' (whole-file compression); decompress the files first"),
@@ -426,9 +398,15 @@ mod tests {
         assert_eq!(decode_cdr::<crate::msgs::StringMsg>(&le).unwrap().data, "hi");
         let be = [0u8, 0, 0, 0, 0, 0, 0, 3, b'h', b'i', 0];
         assert_eq!(decode_cdr::<crate::msgs::StringMsg>(&be).unwrap().data, "hi");
-        assert!(decode_cdr::<crate::msgs::StringMsg>(&le[..3]).unwrap_err().to_string().contains("encapsulation"));
+        assert!(decode_cdr::<crate::msgs::StringMsg>(&le[..3])
+            .unwrap_err()
+            .to_string()
+            .contains("encapsulation"));
         let xcdr2 = [0u8, 7, 0, 0, 3, 0, 0, 0, b'h', b'i', 0];
-        assert!(decode_cdr::<crate::msgs::StringMsg>(&xcdr2).unwrap_err().to_string().contains("unsupported"));
+        assert!(decode_cdr::<crate::msgs::StringMsg>(&xcdr2)
+            .unwrap_err()
+            .to_string()
+            .contains("unsupported"));
         // A length running past the payload is an error, not a panic.
         let cut = [0u8, 1, 0, 0, 200, 0, 0, 0, b'h'];
         assert!(decode_cdr::<crate::msgs::StringMsg>(&cut).is_err());
@@ -445,6 +423,10 @@ mod tests {
         let m = dir.path().join("x.mcap");
         std::fs::write(&m, b"not an mcap file at all").unwrap();
         let r = Bag::open(&m).unwrap().read(None);
-        assert!(matches!(&r.errors[..], [BagError::Corrupt { at: Location::Offset(0), .. }]), "{:?}", r.errors);
+        assert!(
+            matches!(&r.errors[..], [BagError::Corrupt { at: Location::Offset(0), .. }]),
+            "{:?}",
+            r.errors
+        );
     }
 }

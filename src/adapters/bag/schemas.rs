@@ -2,13 +2,17 @@
 //! rosbag2's MCAP storage (and PyPI `rosbags`) uses: the type's own definition, then every
 //! nested type once, each after a line of 80 `=` and `MSG: pkg/Type`.
 
-const SEP: &str = "================================================================================\n";
+const SEP: &str =
+    "================================================================================\n";
 
 const TIME: (&str, &str) = ("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n");
-const HEADER: (&str, &str) = ("std_msgs/Header", "builtin_interfaces/Time stamp\nstring frame_id\n");
-const POSE: (&str, &str) = ("geometry_msgs/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n");
+const HEADER: (&str, &str) =
+    ("std_msgs/Header", "builtin_interfaces/Time stamp\nstring frame_id\n");
+const POSE: (&str, &str) =
+    ("geometry_msgs/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n");
 const POINT: (&str, &str) = ("geometry_msgs/Point", "float64 x\nfloat64 y\nfloat64 z\n");
-const QUATERNION: (&str, &str) = ("geometry_msgs/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n");
+const QUATERNION: (&str, &str) =
+    ("geometry_msgs/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n");
 
 const POINT_FIELD: (&str, &str) = (
     "sensor_msgs/PointField",
@@ -49,9 +53,14 @@ fn with_deps(own: &str, deps: &[(&str, &str)]) -> String {
 /// writer does not know the type.
 pub fn definition(ty: &str) -> Option<String> {
     Some(match ty {
-        "pdfactor_msgs/msg/KeyframeAction" => with_deps(KEYFRAME_ACTION_MSG, &[HEADER, TIME, POSE, POINT, QUATERNION]),
+        "pdfactor_msgs/msg/KeyframeAction" => {
+            with_deps(KEYFRAME_ACTION_MSG, &[HEADER, TIME, POSE, POINT, QUATERNION])
+        }
         "pdfactor_msgs/msg/PolicyStatus" => with_deps(POLICY_STATUS_MSG, &[HEADER, TIME]),
-        "geometry_msgs/msg/PoseStamped" => with_deps("std_msgs/Header header\ngeometry_msgs/Pose pose\n", &[HEADER, TIME, POSE, POINT, QUATERNION]),
+        "geometry_msgs/msg/PoseStamped" => with_deps(
+            "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+            &[HEADER, TIME, POSE, POINT, QUATERNION],
+        ),
         "std_msgs/msg/String" => "string data\n".to_string(),
         "std_msgs/msg/Empty" => String::new(),
         "sensor_msgs/msg/PointCloud2" => with_deps(POINT_CLOUD2, &[HEADER, TIME, POINT_FIELD]),
@@ -68,7 +77,10 @@ mod tests {
     fn definitions_keep_constants_and_fields_and_list_dependencies() {
         let d = definition("pdfactor_msgs/msg/PolicyStatus").unwrap();
         assert!(d.starts_with("uint8 STATE_IDLE=0\n"), "{d}");
-        assert!(d.contains("\nfloat32 latency_total_ms\n") && d.contains("MSG: builtin_interfaces/Time\nint32 sec\n"));
+        assert!(
+            d.contains("\nfloat32 latency_total_ms\n")
+                && d.contains("MSG: builtin_interfaces/Time\nint32 sec\n")
+        );
         assert!(!d.contains('#'));
         let k = definition("pdfactor_msgs/msg/KeyframeAction").unwrap();
         assert_eq!(k.matches("MSG: ").count(), 5);

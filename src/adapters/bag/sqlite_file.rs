@@ -10,32 +10,24 @@ use super::{BagError, Location, RawMessage, TopicInfo};
 
 fn open(path: &Path) -> Result<Connection, BagError> {
     if !path.is_file() {
-        return Err(BagError::Io {
-            path: path.to_path_buf(),
-            reason: "no such file".into(),
-        });
+        return Err(BagError::Io { path: path.to_path_buf(), reason: "no such file".into() });
     }
-    Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX).map_err(|e| BagError::Io {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+    Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(|e| BagError::Io { path: path.to_path_buf(), reason: e.to_string() })
 }
 
 fn corrupt(path: &Path, at: Location, e: impl ToString) -> BagError {
     let reason = e.to_string();
-    if reason.contains("malformed") || reason.contains("not a database") || reason.contains("short read") {
-        BagError::Truncated {
-            path: path.to_path_buf(),
-            at,
-            reason,
-        }
+    if reason.contains("malformed")
+        || reason.contains("not a database")
+        || reason.contains("short read")
+    {
+        BagError::Truncated { path: path.to_path_buf(), at, reason }
     } else {
-        BagError::Corrupt {
-            path: path.to_path_buf(),
-            at,
-            what: "database",
-            reason,
-        }
+        BagError::Corrupt { path: path.to_path_buf(), at, what: "database", reason }
     }
 }
 
@@ -72,7 +64,12 @@ pub(super) fn topics(path: &Path) -> Result<Vec<TopicInfo>, BagError> {
     Ok(v)
 }
 
-pub(super) fn read(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool, out: &mut Vec<RawMessage>) -> Result<u64, (u64, BagError)> {
+pub(super) fn read(
+    path: &Path,
+    file: usize,
+    keep: &dyn Fn(&str) -> bool,
+    out: &mut Vec<RawMessage>,
+) -> Result<u64, (u64, BagError)> {
     let mut src = SqliteSource::open(path, file, keep).map_err(|e| (0, e))?;
     loop {
         match src.next() {
@@ -103,13 +100,28 @@ pub(super) struct SqliteSource {
 }
 
 impl SqliteSource {
-    pub(super) fn open(path: &Path, file: usize, keep: &dyn Fn(&str) -> bool) -> Result<SqliteSource, BagError> {
+    pub(super) fn open(
+        path: &Path,
+        file: usize,
+        keep: &dyn Fn(&str) -> bool,
+    ) -> Result<SqliteSource, BagError> {
         let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
         let conn = open(path)?;
         let topics = topic_table(path, &conn)?;
-        let wanted: Vec<i64> = topics.iter().filter(|(_, t)| keep(&t.name)).map(|(id, _)| *id).collect();
+        let wanted: Vec<i64> =
+            topics.iter().filter(|(_, t)| keep(&t.name)).map(|(id, _)| *id).collect();
         let ids = wanted.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",");
-        Ok(SqliteSource { path: path.to_path_buf(), file, conn: (!wanted.is_empty()).then_some(conn), topics, ids, after: None, pending: Default::default(), fault: None, bytes })
+        Ok(SqliteSource {
+            path: path.to_path_buf(),
+            file,
+            conn: (!wanted.is_empty()).then_some(conn),
+            topics,
+            ids,
+            after: None,
+            pending: Default::default(),
+            fault: None,
+            bytes,
+        })
     }
 
     /// The next kept message in time order, None at the end, or the fault that stops the file.
@@ -121,12 +133,21 @@ impl SqliteSource {
             return Err(e);
         }
         let Some(conn) = &self.conn else { return Ok(None) };
-        let (batch, fault) = fetch(&self.path, conn, &self.ids, self.after, &self.topics, self.file);
+        let (batch, fault) =
+            fetch(&self.path, conn, &self.ids, self.after, &self.topics, self.file);
         if fault.is_some() || batch.is_empty() {
             self.conn = None;
         }
         self.fault = fault;
-        self.after = batch.last().map(|m| (m.log_time_ns, match m.at { Location::Row(r) => r, Location::Offset(o) => o as i64 }));
+        self.after = batch.last().map(|m| {
+            (
+                m.log_time_ns,
+                match m.at {
+                    Location::Row(r) => r,
+                    Location::Offset(o) => o as i64,
+                },
+            )
+        });
         self.pending.extend(batch);
         match self.pending.pop_front() {
             Some(m) => Ok(Some(m)),
@@ -136,7 +157,14 @@ impl SqliteSource {
 }
 
 /// Up to BATCH rows after `after`, and the fault that stopped the query, if any.
-fn fetch(path: &Path, conn: &Connection, ids: &str, after: Option<(i64, i64)>, topics: &HashMap<i64, TopicInfo>, file: usize) -> (Vec<RawMessage>, Option<BagError>) {
+fn fetch(
+    path: &Path,
+    conn: &Connection,
+    ids: &str,
+    after: Option<(i64, i64)>,
+    topics: &HashMap<i64, TopicInfo>,
+    file: usize,
+) -> (Vec<RawMessage>, Option<BagError>) {
     let mut out = Vec::new();
     let mut last = after.map_or(0, |a| a.1);
     let (t, i) = after.unwrap_or((i64::MIN, i64::MIN));
@@ -155,18 +183,37 @@ fn fetch(path: &Path, conn: &Connection, ids: &str, after: Option<(i64, i64)>, t
         let row = match rows.next() {
             Ok(Some(r)) => r,
             Ok(None) => return (out, None),
-            Err(e) => return (out, Some(corrupt(path, Location::Row(last), format!("after row {last}: {e}")))),
+            Err(e) => {
+                return (
+                    out,
+                    Some(corrupt(path, Location::Row(last), format!("after row {last}: {e}"))),
+                )
+            }
         };
-        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> { Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?)) };
+        let get = || -> rusqlite::Result<(i64, i64, i64, Vec<u8>)> {
+            Ok((row.get(0)?, row.get(1)?, row.get(2)?, row.get(3)?))
+        };
         let (id, topic_id, ts, data) = match get() {
             Ok(v) => v,
             Err(e) => return (out, Some(corrupt(path, Location::Row(last + 1), e))),
         };
         last = id;
         let Some(t) = topics.get(&topic_id) else {
-            let e = BagError::Corrupt { path: path.to_path_buf(), at: Location::Row(id), what: "message", reason: format!("unknown topic_id {topic_id}") };
+            let e = BagError::Corrupt {
+                path: path.to_path_buf(),
+                at: Location::Row(id),
+                what: "message",
+                reason: format!("unknown topic_id {topic_id}"),
+            };
             return (out, Some(e));
         };
-        out.push(RawMessage { topic: t.name.clone(), ty: t.ty.clone(), log_time_ns: ts, data, file, at: Location::Row(id) });
+        out.push(RawMessage {
+            topic: t.name.clone(),
+            ty: t.ty.clone(),
+            log_time_ns: ts,
+            data,
+            file,
+            at: Location::Row(id),
+        });
     }
 }

@@ -34,7 +34,10 @@ impl MessageStream {
         for (i, f) in bag.files.iter().enumerate() {
             let s = match bag.storage {
                 Storage::Mcap => McapSource::open(f, i).map(Source::Mcap),
-                Storage::Sqlite3 => SqliteSource::open(f, i, &|t| keep.as_ref().is_none_or(|k| k.iter().any(|x| x == t))).map(Source::Sqlite),
+                Storage::Sqlite3 => SqliteSource::open(f, i, &|t| {
+                    keep.as_ref().is_none_or(|k| k.iter().any(|x| x == t))
+                })
+                .map(Source::Sqlite),
             };
             match s {
                 Ok(s) => sources.push(Some(s)),
@@ -91,7 +94,9 @@ impl Iterator for MessageStream {
         if !self.faults.is_empty() {
             return Some(Err(self.faults.remove(0)));
         }
-        let best = (0..self.heads.len()).filter(|&i| self.heads[i].is_some()).min_by_key(|&i| self.heads[i].as_ref().map(|m| m.log_time_ns))?;
+        let best = (0..self.heads.len())
+            .filter(|&i| self.heads[i].is_some())
+            .min_by_key(|&i| self.heads[i].as_ref().map(|m| m.log_time_ns))?;
         let m = self.heads[best].take();
         self.advance(best);
         m.map(Ok)
@@ -116,7 +121,8 @@ mod tests {
                 w.write(t, ns, &StringMsg { data: format!("{ns}") }).unwrap();
             }
             w.finish().unwrap();
-            std::fs::rename(d.join(format!("{name}_0.mcap")), bag.join(format!("{name}.mcap"))).unwrap();
+            std::fs::rename(d.join(format!("{name}_0.mcap")), bag.join(format!("{name}.mcap")))
+                .unwrap();
         }
         bag
     }
@@ -128,14 +134,21 @@ mod tests {
         let times: Vec<i64> = bag.stream(None).map(|m| m.unwrap().log_time_ns).collect();
         assert_eq!(times.len(), 100);
         assert!(times.windows(2).all(|w| w[0] < w[1]), "{times:?}");
-        let read: Vec<i64> = bag.read(None).into_result().unwrap().iter().map(|m| m.log_time_ns).collect();
+        let read: Vec<i64> =
+            bag.read(None).into_result().unwrap().iter().map(|m| m.log_time_ns).collect();
         assert_eq!(read, times);
-        let odd: Vec<String> = bag.stream(Some(&["/odd"])).map(|m| m.unwrap().decode::<StringMsg>(&bag).unwrap().data).collect();
+        let odd: Vec<String> = bag
+            .stream(Some(&["/odd"]))
+            .map(|m| m.unwrap().decode::<StringMsg>(&bag).unwrap().data)
+            .collect();
         assert_eq!(odd.len(), 50);
         assert_eq!(odd[0], "1010");
         let mut s = bag.stream(Some(&["/odd"]));
         s.by_ref().for_each(drop);
-        assert_eq!(s.bytes_read(), bag.files.iter().map(|f| std::fs::metadata(f).unwrap().len()).sum::<u64>());
+        assert_eq!(
+            s.bytes_read(),
+            bag.files.iter().map(|f| std::fs::metadata(f).unwrap().len()).sum::<u64>()
+        );
     }
 
     #[test]
@@ -150,7 +163,8 @@ mod tests {
         let faults: Vec<&BagError> = items.iter().filter_map(|r| r.as_ref().err()).collect();
         assert_eq!(faults.len(), 1, "{faults:?}");
         assert!(faults[0].to_string().contains("a.mcap: truncated at offset"), "{}", faults[0]);
-        let odd = items.iter().filter_map(|r| r.as_ref().ok()).filter(|m| m.topic == "/odd").count();
+        let odd =
+            items.iter().filter_map(|r| r.as_ref().ok()).filter(|m| m.topic == "/odd").count();
         assert_eq!(odd, 50, "the intact file is read to its end");
     }
 }

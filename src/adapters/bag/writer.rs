@@ -46,13 +46,17 @@ impl BagWriter {
 
     /// As [`BagWriter::create`], with the chunk compression given (None = uncompressed chunks,
     /// what `ros2 bag record` writes by default).
-    pub fn create_with(dir: impl AsRef<Path>, compression: Option<mcap::Compression>) -> Result<BagWriter, BagError> {
+    pub fn create_with(
+        dir: impl AsRef<Path>,
+        compression: Option<mcap::Compression>,
+    ) -> Result<BagWriter, BagError> {
         let dir = dir.as_ref().to_path_buf();
         if dir.exists() {
             return Err(werr(&dir, "already exists; choose a new output bag directory"));
         }
         std::fs::create_dir_all(&dir).map_err(|e| werr(&dir, e))?;
-        let stem = dir.file_name().map_or_else(|| "bag".to_string(), |n| n.to_string_lossy().into_owned());
+        let stem =
+            dir.file_name().map_or_else(|| "bag".to_string(), |n| n.to_string_lossy().into_owned());
         let file_name = format!("{stem}_0.mcap");
         let path = dir.join(&file_name);
         let f = File::create(&path).map_err(|e| werr(&path, e))?;
@@ -62,7 +66,15 @@ impl BagWriter {
             .compression(compression)
             .create(BufWriter::new(f))
             .map_err(|e| werr(&path, e))?;
-        Ok(BagWriter { dir, file_name, mcap: Some(mcap), topics: BTreeMap::new(), sequence: 0, first_ns: None, last_ns: None })
+        Ok(BagWriter {
+            dir,
+            file_name,
+            mcap: Some(mcap),
+            topics: BTreeMap::new(),
+            sequence: 0,
+            first_ns: None,
+            last_ns: None,
+        })
     }
 
     /// The bag directory.
@@ -82,23 +94,44 @@ impl BagWriter {
     /// Adds a topic of type `T` (schema: its full message definition).
     pub fn add_topic<T: RosType>(&mut self, name: &str) -> Result<TopicId, BagError> {
         let path = self.path();
-        let def = schemas::definition(T::TYPE_NAME).ok_or_else(|| BagError::Unsupported { path: path.clone(), reason: format!("no message definition for {}", T::TYPE_NAME) })?;
+        let def = schemas::definition(T::TYPE_NAME).ok_or_else(|| BagError::Unsupported {
+            path: path.clone(),
+            reason: format!("no message definition for {}", T::TYPE_NAME),
+        })?;
         let w = self.mcap()?;
-        let schema = w.add_schema(T::TYPE_NAME, "ros2msg", def.as_bytes()).map_err(|e| werr(&path, e))?;
+        let schema =
+            w.add_schema(T::TYPE_NAME, "ros2msg", def.as_bytes()).map_err(|e| werr(&path, e))?;
         let meta = BTreeMap::from([("offered_qos_profiles".to_string(), String::new())]);
         let id = w.add_channel(schema, name, "cdr", &meta).map_err(|e| werr(&path, e))?;
-        self.topics.insert(id, TopicStats { name: name.to_string(), ty: T::TYPE_NAME.to_string(), count: 0 });
+        self.topics.insert(
+            id,
+            TopicStats { name: name.to_string(), ty: T::TYPE_NAME.to_string(), count: 0 },
+        );
         Ok(TopicId(id))
     }
 
     /// Writes `msg` as little-endian CDR (with its encapsulation header) at `log_time_ns`.
-    pub fn write<T: RosType + Serialize>(&mut self, topic: TopicId, log_time_ns: i64, msg: &T) -> Result<(), BagError> {
+    pub fn write<T: RosType + Serialize>(
+        &mut self,
+        topic: TopicId,
+        log_time_ns: i64,
+        msg: &T,
+    ) -> Result<(), BagError> {
         let path = self.path();
         let mut data = vec![0u8, 1, 0, 0];
-        data.extend(cdr_encoding::to_vec::<T, byteorder::LittleEndian>(msg).map_err(|e| werr(&path, format!("serialising {}: {e}", T::TYPE_NAME)))?);
-        let t = u64::try_from(log_time_ns).map_err(|_| werr(&path, format!("negative log time {log_time_ns}")))?;
+        data.extend(
+            cdr_encoding::to_vec::<T, byteorder::LittleEndian>(msg)
+                .map_err(|e| werr(&path, format!("serialising {}: {e}", T::TYPE_NAME)))?,
+        );
+        let t = u64::try_from(log_time_ns)
+            .map_err(|_| werr(&path, format!("negative log time {log_time_ns}")))?;
         self.sequence = self.sequence.wrapping_add(1);
-        let header = mcap::records::MessageHeader { channel_id: topic.0, sequence: self.sequence, log_time: t, publish_time: t };
+        let header = mcap::records::MessageHeader {
+            channel_id: topic.0,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
         self.mcap()?.write_to_known_channel(&header, &data).map_err(|e| werr(&path, e))?;
         if let Some(s) = self.topics.get_mut(&topic.0) {
             s.count += 1;
@@ -122,7 +155,9 @@ impl BagWriter {
         let start = self.first_ns.unwrap_or(0);
         let duration = self.last_ns.unwrap_or(start) - start;
         let total: u64 = self.topics.values().map(|s| s.count).sum();
-        let mut y = String::from("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n");
+        let mut y = String::from(
+            "rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n",
+        );
         y += &format!("  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {start}\n");
         y += &format!("  message_count: {total}\n  topics_with_message_count:\n");
         for s in self.topics.values() {
@@ -166,10 +201,15 @@ mod tests {
         let a = w.add_topic::<KeyframeAction>("/pdfactor/action").unwrap();
         let s = w.add_topic::<PolicyStatus>("/pdfactor/status").unwrap();
         for i in 0..3 {
-            let act = KeyframeAction { sequence: i, instruction: "pick it's".into(), ..KeyframeAction::default() };
+            let act = KeyframeAction {
+                sequence: i,
+                instruction: "pick it's".into(),
+                ..KeyframeAction::default()
+            };
             w.write(a, 1_000 + i as i64, &act).unwrap();
         }
-        w.write(s, 999, &PolicyStatus { reason: "waiting".into(), ..PolicyStatus::default() }).unwrap();
+        w.write(s, 999, &PolicyStatus { reason: "waiting".into(), ..PolicyStatus::default() })
+            .unwrap();
         assert_eq!(w.count(a), 3);
         w.finish().unwrap();
         assert!(BagWriter::create(&dir).is_err(), "existing directories are not overwritten");

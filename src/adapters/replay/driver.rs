@@ -13,13 +13,16 @@ use std::time::Instant;
 use tracing::warn;
 
 use crate::adapters::bag::{Bag, BagError, BagWriter, RawMessage, TopicId};
-use crate::logic::node::params::NodeParams;
+use crate::adapters::extract::{joint_frame, EXPERT_TOPIC};
 use crate::core::policy::Policy;
+use crate::logic::data::keyframes::JointFrame;
 use crate::logic::node::core::{Inputs, NodeCore, Outputs, PublishError, State};
 use crate::logic::node::inputs::JointTracker;
-use crate::msgs::{Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, StringMsg, Time};
-use crate::adapters::extract::{joint_frame, EXPERT_TOPIC};
-use crate::logic::data::keyframes::JointFrame;
+use crate::logic::node::params::NodeParams;
+use crate::msgs::{
+    Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
+    StringMsg, Time,
+};
 
 use super::ReplayError;
 
@@ -92,7 +95,11 @@ impl BagOutputs {
 impl Outputs for BagOutputs {
     fn action(&mut self, action: &KeyframeAction) -> Result<(), PublishError> {
         self.log(0, action)?;
-        self.actions.push(ReplayedAction { action: action.clone(), decided_ns: self.now_ns, latency: Latency::default() });
+        self.actions.push(ReplayedAction {
+            action: action.clone(),
+            decided_ns: self.now_ns,
+            latency: Latency::default(),
+        });
         Ok(())
     }
     fn target_pose(&mut self, pose: &PoseStamped) {
@@ -122,7 +129,12 @@ impl Outputs for BagOutputs {
 
 /// Replays `bag` through the node's core with `policy`; writes actions, statuses and target
 /// poses to a new bag at `out` when given. Topic names come from `params`.
-pub fn run(params: &NodeParams, policy: Box<dyn Policy>, bag_path: &Path, out: Option<&Path>) -> Result<ReplayRun, ReplayError> {
+pub fn run(
+    params: &NodeParams,
+    policy: Box<dyn Policy>,
+    bag_path: &Path,
+    out: Option<&Path>,
+) -> Result<ReplayRun, ReplayError> {
     let start = Instant::now();
     let bag = Bag::open(bag_path)?;
     let has_points = bag.check_type::<PointCloud2>(&params.topic_points)?;
@@ -130,24 +142,52 @@ pub fn run(params: &NodeParams, policy: Box<dyn Policy>, bag_path: &Path, out: O
     let has_instruction = bag.check_type::<StringMsg>(&params.topic_instruction)?;
     bag.check_type::<Empty>(&params.topic_trigger)?;
     bag.check_type::<KeyframeAction>(EXPERT_TOPIC)?;
-    for (topic, present) in [(&params.topic_points, has_points), (&params.topic_instruction, has_instruction)] {
+    for (topic, present) in
+        [(&params.topic_points, has_points), (&params.topic_instruction, has_instruction)]
+    {
         if !present {
-            return Err(BagError::MissingTopic { path: bag.path.clone(), topic: topic.clone(), available: bag.topics().map(|t| t.name.clone()).collect() }.into());
+            return Err(BagError::MissingTopic {
+                path: bag.path.clone(),
+                topic: topic.clone(),
+                available: bag.topics().map(|t| t.name.clone()).collect(),
+            }
+            .into());
         }
     }
     let writer = match out {
         Some(dir) => {
             let mut w = BagWriter::create(dir)?;
-            let ids = [w.add_topic::<KeyframeAction>(&params.topic_action)?, w.add_topic::<PolicyStatus>(&params.topic_status)?, w.add_topic::<PoseStamped>(&params.topic_target_pose)?];
+            let ids = [
+                w.add_topic::<KeyframeAction>(&params.topic_action)?,
+                w.add_topic::<PolicyStatus>(&params.topic_status)?,
+                w.add_topic::<PoseStamped>(&params.topic_target_pose)?,
+            ];
             Some((w, ids))
         }
         None => None,
     };
     let mut core = NodeCore::new(params.clone(), policy)?;
-    let mut outs = BagOutputs { writer, now_ns: 0, actions: Vec::new(), rejections: Vec::new(), statuses: 0, error: None };
-    let mut run = ReplayRun { bag: bag_path.to_path_buf(), policy: core.policy_description().to_string(), ..ReplayRun::default() };
+    let mut outs = BagOutputs {
+        writer,
+        now_ns: 0,
+        actions: Vec::new(),
+        rejections: Vec::new(),
+        statuses: 0,
+        error: None,
+    };
+    let mut run = ReplayRun {
+        bag: bag_path.to_path_buf(),
+        policy: core.policy_description().to_string(),
+        ..ReplayRun::default()
+    };
 
-    let topics = [params.topic_points.as_str(), params.topic_joint_states.as_str(), params.topic_instruction.as_str(), params.topic_trigger.as_str(), EXPERT_TOPIC];
+    let topics = [
+        params.topic_points.as_str(),
+        params.topic_joint_states.as_str(),
+        params.topic_instruction.as_str(),
+        params.topic_trigger.as_str(),
+        EXPERT_TOPIC,
+    ];
     let mut stream = bag.stream(Some(&topics));
     let mut joints = JointTracker::new(params);
     let mut cloud: Option<(PointCloud2, f64)> = None;
@@ -175,7 +215,9 @@ pub fn run(params: &NodeParams, policy: Box<dyn Policy>, bag_path: &Path, out: O
         if m.topic == params.topic_points {
             match m.decode::<PointCloud2>(&bag) {
                 Ok(c) => {
-                    let reset = cloud.as_ref().is_some_and(|(old, _)| c.header.stamp.to_nanos() < old.header.stamp.to_nanos());
+                    let reset = cloud.as_ref().is_some_and(|(old, _)| {
+                        c.header.stamp.to_nanos() < old.header.stamp.to_nanos()
+                    });
                     if reset {
                         core.on_cloud_clock_reset();
                     }
@@ -208,7 +250,8 @@ pub fn run(params: &NodeParams, policy: Box<dyn Policy>, bag_path: &Path, out: O
             // The expert's topic is not a node input: no decision on it.
             continue;
         }
-        let inputs = Inputs { now_s, stamp, cloud: cloud.as_ref().map(|(c, t)| (c, *t)), joints: &joints };
+        let inputs =
+            Inputs { now_s, stamp, cloud: cloud.as_ref().map(|(c, t)| (c, *t)), joints: &joints };
         core.tick(&inputs, &mut outs);
         if let Some(e) = outs.error.take() {
             return Err(ReplayError::Write(e));

@@ -10,8 +10,8 @@ use std::path::Path;
 use thiserror::Error;
 
 use crate::adapters::bag::BagError;
-use crate::logic::node::params::NodeParams;
 use crate::core::policy::Policy;
+use crate::logic::node::params::NodeParams;
 
 pub use driver::{ReplayRun, ReplayedAction};
 pub use report::ReplayReport;
@@ -29,7 +29,12 @@ pub enum ReplayError {
 }
 
 /// Replays `bag` and evaluates the actions against its demonstration.
-pub fn replay(params: &NodeParams, policy: Box<dyn Policy>, bag: &Path, out: Option<&Path>) -> Result<ReplayReport, ReplayError> {
+pub fn replay(
+    params: &NodeParams,
+    policy: Box<dyn Policy>,
+    bag: &Path,
+    out: Option<&Path>,
+) -> Result<ReplayReport, ReplayError> {
     let run = driver::run(params, policy, bag, out)?;
     Ok(report::evaluate(&run, params)?)
 }

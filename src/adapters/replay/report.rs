@@ -15,9 +15,9 @@
 
 use serde::Serialize;
 
-use crate::logic::node::params::NodeParams;
 use crate::adapters::extract::ExtractOptions;
 use crate::logic::data::keyframes::find_keyframes;
+use crate::logic::node::params::NodeParams;
 
 use super::driver::{Latency, ReplayRun};
 
@@ -73,7 +73,13 @@ impl Stats {
         let mut v = values.to_vec();
         v.sort_by(f64::total_cmp);
         let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-        Some(Stats { n: v.len(), mean: v.iter().sum::<f64>() / v.len() as f64, median: q(0.5), p90: q(0.9), max: v[v.len() - 1] })
+        Some(Stats {
+            n: v.len(),
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            median: q(0.5),
+            p90: q(0.9),
+            max: v[v.len() - 1],
+        })
     }
 }
 
@@ -123,8 +129,15 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
+/// A demonstration target an action is compared with: (source, index, position,
+/// orientation xyzw, gripper_open, collision flag if the source has one).
+type DemoTarget = (TargetSource, usize, [f64; 3], [f64; 4], bool, Option<bool>);
+
 /// Compares a replay's actions with the demonstration in its bag.
-pub fn evaluate(run: &ReplayRun, params: &NodeParams) -> Result<ReplayReport, crate::core::kinematics::arm::ArmModelError> {
+pub fn evaluate(
+    run: &ReplayRun,
+    params: &NodeParams,
+) -> Result<ReplayReport, crate::core::kinematics::arm::ArmModelError> {
     let kin = params.arm_model()?;
     let kcfg = ExtractOptions::from_params(params).keyframes;
     let kf = find_keyframes(&run.frames, &kcfg).keyframes;
@@ -141,9 +154,10 @@ pub fn evaluate(run: &ReplayRun, params: &NodeParams) -> Result<ReplayReport, cr
         let p = &act.pose;
         let position = [p.position.x, p.position.y, p.position.z];
         let orientation = [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w];
-        // (source, index, position, orientation, gripper_open, collision)
-        let mut target: Option<(TargetSource, usize, [f64; 3], [f64; 4], bool, Option<bool>)> = None;
-        if let Some((j, (_, e))) = run.experts.iter().enumerate().find(|(_, (_, e))| e.header.stamp.to_nanos() == c_ns) {
+        let mut target: Option<DemoTarget> = None;
+        if let Some((j, (_, e))) =
+            run.experts.iter().enumerate().find(|(_, (_, e))| e.header.stamp.to_nanos() == c_ns)
+        {
             let ep = &e.pose;
             target = Some((
                 TargetSource::Expert,
@@ -187,7 +201,8 @@ pub fn evaluate(run: &ReplayRun, params: &NodeParams) -> Result<ReplayReport, cr
             latency: a.latency,
         });
     }
-    let vals = |f: &dyn Fn(&ActionRow) -> Option<f64>| rows.iter().filter_map(f).collect::<Vec<f64>>();
+    let vals =
+        |f: &dyn Fn(&ActionRow) -> Option<f64>| rows.iter().filter_map(f).collect::<Vec<f64>>();
     let acc = |f: &dyn Fn(&ActionRow) -> Option<bool>| {
         let v: Vec<bool> = rows.iter().filter_map(f).collect();
         (!v.is_empty()).then(|| v.iter().filter(|x| **x).count() as f64 / v.len() as f64)
@@ -226,10 +241,27 @@ impl ReplayReport {
     pub fn table(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let opt = |v: Option<f64>, prec: usize| v.map_or_else(|| "-".to_string(), |x| format!("{x:.prec$}"));
+        let opt = |v: Option<f64>, prec: usize| {
+            v.map_or_else(|| "-".to_string(), |x| format!("{x:.prec$}"))
+        };
         let yn = |v: Option<bool>| v.map_or("-", |b| if b { "yes" } else { "NO" });
         let _ = writeln!(s, "replay of {} with {}", self.bag, self.policy);
-        let _ = writeln!(s, "{:>4} {:>3} {:>3} {:>8} {:>26} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>9}", "seq", "ep", "kf", "cloud_s", "position (m)", "gripper", "target", "err_cm", "err_deg", "grip_ok", "coll_ok", "total_ms");
+        let _ = writeln!(
+            s,
+            "{:>4} {:>3} {:>3} {:>8} {:>26} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>9}",
+            "seq",
+            "ep",
+            "kf",
+            "cloud_s",
+            "position (m)",
+            "gripper",
+            "target",
+            "err_cm",
+            "err_deg",
+            "grip_ok",
+            "coll_ok",
+            "total_ms"
+        );
         for r in &self.rows {
             let target = match (r.target, r.target_index) {
                 (Some(TargetSource::Expert), Some(i)) => format!("exp{i}"),
@@ -240,18 +272,49 @@ impl ReplayReport {
             let _ = writeln!(
                 s,
                 "{:>4} {:>3} {:>3} {:>8.3} {:>26} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>9.1}",
-                r.sequence, r.episode_id, r.keyframe_index, r.cloud_t_s, pos, if r.gripper_open { "open" } else { "closed" }, target,
-                opt(r.translation_error_cm, 2), opt(r.rotation_error_deg, 1), yn(r.gripper_correct), yn(r.collision_correct), r.latency.total_ms
+                r.sequence,
+                r.episode_id,
+                r.keyframe_index,
+                r.cloud_t_s,
+                pos,
+                if r.gripper_open { "open" } else { "closed" },
+                target,
+                opt(r.translation_error_cm, 2),
+                opt(r.rotation_error_deg, 1),
+                yn(r.gripper_correct),
+                yn(r.collision_correct),
+                r.latency.total_ms
             );
         }
-        let st = |x: &Option<Stats>, unit: &str| x.map_or_else(|| "-".into(), |x| format!("mean {:.2} {unit}, median {:.2}, p90 {:.2}, max {:.2} (n {})", x.mean, x.median, x.p90, x.max, x.n));
+        let st = |x: &Option<Stats>, unit: &str| {
+            x.map_or_else(
+                || "-".into(),
+                |x| {
+                    format!(
+                        "mean {:.2} {unit}, median {:.2}, p90 {:.2}, max {:.2} (n {})",
+                        x.mean, x.median, x.p90, x.max, x.n
+                    )
+                },
+            )
+        };
         let pct = |x: Option<f64>| x.map_or_else(|| "-".into(), |x| format!("{:.0}%", x * 100.0));
         let _ = writeln!(s, "actions: {} ({} compared with the demonstration; {} demo keyframes, {} expert keyframes)", self.actions, self.compared, self.demo_keyframes, self.expert_keyframes);
         let _ = writeln!(s, "translation error: {}", st(&self.translation_error_cm, "cm"));
         let _ = writeln!(s, "rotation error: {}", st(&self.rotation_error_deg, "deg"));
-        let _ = writeln!(s, "gripper accuracy: {}, collision-flag accuracy: {}", pct(self.gripper_accuracy), pct(self.collision_accuracy));
+        let _ = writeln!(
+            s,
+            "gripper accuracy: {}, collision-flag accuracy: {}",
+            pct(self.gripper_accuracy),
+            pct(self.collision_accuracy)
+        );
         let _ = writeln!(s, "latency total: {}", st(&self.latency_total_ms, "ms"));
-        let _ = writeln!(s, "latency encode: {}; sample: {}; safety: {}", st(&self.latency_encode_ms, "ms"), st(&self.latency_sample_ms, "ms"), st(&self.latency_safety_ms, "ms"));
+        let _ = writeln!(
+            s,
+            "latency encode: {}; sample: {}; safety: {}",
+            st(&self.latency_encode_ms, "ms"),
+            st(&self.latency_sample_ms, "ms"),
+            st(&self.latency_safety_ms, "ms")
+        );
         let _ = writeln!(
             s,
             "replayed {:.2} s of bag in {:.2} s wall ({:.2}x), {} messages, {:.1} MB; {} statuses, {} rejections, {} skipped messages",
@@ -279,6 +342,9 @@ mod tests {
         let id = [0.0, 0.0, 0.0, 1.0];
         let h = std::f64::consts::FRAC_1_SQRT_2;
         assert!((rotation_deg(id, [0.0, 0.0, h, h]) - 90.0).abs() < 1e-9);
-        assert!(rotation_deg(id, [0.0, 0.0, 0.0, -1.0]).abs() < 1e-6, "q and -q are the same rotation");
+        assert!(
+            rotation_deg(id, [0.0, 0.0, 0.0, -1.0]).abs() < 1e-6,
+            "q and -q are the same rotation"
+        );
     }
 }

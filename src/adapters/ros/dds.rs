@@ -6,9 +6,9 @@ use std::future::Future;
 use std::pin::Pin;
 use std::time::Duration;
 
-use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::dds::rustdds::Topic;
 use ros2_client::names::NameError;
+use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{Context, ContextOptions, Name, Node, QosProfile, Spinner};
 use thiserror::Error;
 use tracing::warn;
@@ -49,13 +49,18 @@ pub fn domain_id_from_env() -> Result<u16, DdsError> {
 }
 
 fn parse_domain_id(s: &str) -> Result<u16, DdsError> {
-    s.trim().parse::<u16>().ok().filter(|d| *d <= 232).ok_or_else(|| DdsError::DomainId(s.to_string()))
+    s.trim()
+        .parse::<u16>()
+        .ok()
+        .filter(|d| *d <= 232)
+        .ok_or_else(|| DdsError::DomainId(s.to_string()))
 }
 
 /// A DDS context on the domain of `ROS_DOMAIN_ID`, and that domain id.
 pub fn context_from_env() -> Result<(Context, u16), DdsError> {
     let domain_id = domain_id_from_env()?;
-    let context = Context::with_options(ContextOptions::new().domain_id(domain_id)).map_err(|e| DdsError::create("the DDS context", e))?;
+    let context = Context::with_options(ContextOptions::new().domain_id(domain_id))
+        .map_err(|e| DdsError::create("the DDS context", e))?;
     Ok((context, domain_id))
 }
 
@@ -75,13 +80,20 @@ pub fn sensor_qos() -> QosProfile {
 /// Reliable, keep the newest `depth`; a full history blocks a write for at most 100 ms.
 pub fn reliable_qos(depth: usize) -> QosProfile {
     QosProfile::publisher_default()
-        .reliability(Reliability::Reliable { when_full: WhenFull::Wait(Duration::from_millis(100)) })
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(100)),
+        })
         .history(History::KeepLast { depth })
 }
 
 /// The topic `name` of message type `T` (its DDS type name from [`RosType::TYPE_NAME`]).
-pub fn create_topic<T: RosType>(node: &Node, name: &str, qos: &QosProfile) -> Result<Topic, DdsError> {
-    node.create_topic(&topic_name(name)?, type_name_of::<T>(), qos).map_err(|e| DdsError::create(format!("topic {name}"), e))
+pub fn create_topic<T: RosType>(
+    node: &Node,
+    name: &str,
+    qos: &QosProfile,
+) -> Result<Topic, DdsError> {
+    node.create_topic(&topic_name(name)?, type_name_of::<T>(), qos)
+        .map_err(|e| DdsError::create(format!("topic {name}"), e))
 }
 
 /// A task of the DDS thread (a subscription stream loop).
@@ -90,7 +102,11 @@ pub type DdsTask = Pin<Box<dyn Future<Output = ()>>>;
 /// Starts the thread `name` that runs the node's spinner and the tasks `make_tasks` builds
 /// (on that thread: subscription streams are not `Send`) on one local executor, until the
 /// process ends. A spinner that stops is logged.
-pub fn spawn_dds_thread(name: &str, spinner: Spinner, make_tasks: impl FnOnce() -> Vec<DdsTask> + Send + 'static) -> Result<(), DdsError> {
+pub fn spawn_dds_thread(
+    name: &str,
+    spinner: Spinner,
+    make_tasks: impl FnOnce() -> Vec<DdsTask> + Send + 'static,
+) -> Result<(), DdsError> {
     std::thread::Builder::new()
         .name(name.into())
         .spawn(move || {

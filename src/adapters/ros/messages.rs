@@ -8,8 +8,9 @@ use crate::msgs::control::{
     JointTrajectory, JointTrajectoryPoint,
 };
 use crate::msgs::{
-    ColorRGBA, CompressedImage, Duration, Empty, Header, JointState, KeyframeAction, Marker, MarkerArray, MeshFile, Point,
-    PointCloud2, PointField, PolicyStatus, Pose, PoseStamped, Quaternion, RosType, StringMsg, Time, UvCoordinate, Vector3,
+    ColorRGBA, CompressedImage, Duration, Empty, Header, JointState, KeyframeAction, Marker,
+    MarkerArray, MeshFile, Point, PointCloud2, PointField, PolicyStatus, Pose, PoseStamped,
+    Quaternion, RosType, StringMsg, Time, UvCoordinate, Vector3,
 };
 
 macro_rules! ros_message {
@@ -17,10 +18,33 @@ macro_rules! ros_message {
 }
 
 ros_message!(
-    Time, Duration, Header, StringMsg, Empty, ColorRGBA, Point, Vector3, Quaternion, Pose, PoseStamped,
-    PointField, PointCloud2, JointState, CompressedImage, UvCoordinate, MeshFile, Marker, MarkerArray,
-    KeyframeAction, PolicyStatus, JointTrajectoryPoint, JointTrajectory, Float64, FollowJointTrajectoryGoal,
-    FollowJointTrajectoryResult, FollowJointTrajectoryFeedback,
+    Time,
+    Duration,
+    Header,
+    StringMsg,
+    Empty,
+    ColorRGBA,
+    Point,
+    Vector3,
+    Quaternion,
+    Pose,
+    PoseStamped,
+    PointField,
+    PointCloud2,
+    JointState,
+    CompressedImage,
+    UvCoordinate,
+    MeshFile,
+    Marker,
+    MarkerArray,
+    KeyframeAction,
+    PolicyStatus,
+    JointTrajectoryPoint,
+    JointTrajectory,
+    Float64,
+    FollowJointTrajectoryGoal,
+    FollowJointTrajectoryResult,
+    FollowJointTrajectoryFeedback,
 );
 
 /// The DDS type name of a message struct, from its one [`RosType::TYPE_NAME`].

@@ -79,44 +79,79 @@ pub struct PlayStats {
 fn type_name(ty: &str) -> Option<MessageTypeName> {
     let mut parts = ty.split('/');
     match (parts.next(), parts.next(), parts.next(), parts.next()) {
-        (Some(pkg), Some("msg"), Some(name), None) if !pkg.is_empty() && !name.is_empty() => Some(MessageTypeName::new(pkg, name)),
-        (Some(pkg), Some(name), None, None) if !pkg.is_empty() && !name.is_empty() => Some(MessageTypeName::new(pkg, name)),
+        (Some(pkg), Some("msg"), Some(name), None) if !pkg.is_empty() && !name.is_empty() => {
+            Some(MessageTypeName::new(pkg, name))
+        }
+        (Some(pkg), Some(name), None, None) if !pkg.is_empty() && !name.is_empty() => {
+            Some(MessageTypeName::new(pkg, name))
+        }
         _ => None,
     }
 }
 
 /// Publishes the bag until its end (or forever with `repeat`) or until `shutdown`.
-pub fn play(bag_path: &std::path::Path, opts: &PlayOptions, shutdown: &AtomicBool) -> Result<PlayStats, PlayError> {
+pub fn play(
+    bag_path: &std::path::Path,
+    opts: &PlayOptions,
+    shutdown: &AtomicBool,
+) -> Result<PlayStats, PlayError> {
     if !(opts.rate.is_finite() && opts.rate > 0.0) {
         return Err(PlayError::Rate(opts.rate));
     }
     let bag = Bag::open(bag_path)?;
     let available: Vec<String> = bag.topics().map(|t| t.name.clone()).collect();
-    let selected: Vec<String> = if opts.topics.is_empty() { available.clone() } else { opts.topics.clone() };
+    let selected: Vec<String> =
+        if opts.topics.is_empty() { available.clone() } else { opts.topics.clone() };
     for t in &selected {
         if !available.contains(t) {
-            return Err(BagError::MissingTopic { path: bag.path.clone(), topic: t.clone(), available: available.clone() }.into());
+            return Err(BagError::MissingTopic {
+                path: bag.path.clone(),
+                topic: t.clone(),
+                available: available.clone(),
+            }
+            .into());
         }
     }
     let (context, _) = context_from_env()?;
-    let node_name = NodeName::new("/", "pdfactor_play").map_err(|source| DdsError::NodeName { name: "pdfactor_play".into(), source })?;
-    let mut node: Node = context.new_node(node_name, NodeOptions::new().enable_rosout(false)).map_err(|e| DdsError::create("the node", e))?;
-    let qos = QosProfile::publisher_default().reliability(Reliability::Reliable { when_full: WhenFull::Wait(Duration::from_millis(500)) }).history(History::KeepLast { depth: 10 });
+    let node_name = NodeName::new("/", "pdfactor_play")
+        .map_err(|source| DdsError::NodeName { name: "pdfactor_play".into(), source })?;
+    let mut node: Node = context
+        .new_node(node_name, NodeOptions::new().enable_rosout(false))
+        .map_err(|e| DdsError::create("the node", e))?;
+    let qos = QosProfile::publisher_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(500)),
+        })
+        .history(History::KeepLast { depth: 10 });
     let mut pubs: Vec<(String, Publisher<RawCdr>)> = Vec::new();
     for t in &selected {
         let ty = bag.type_of(t).unwrap_or_default();
-        let tn = type_name(ty).ok_or_else(|| PlayError::Topic { topic: t.clone(), reason: format!("cannot derive a ROS type name from '{ty}'") })?;
-        let topic = node.create_topic(&topic_name(t)?, tn, &qos).map_err(|e| DdsError::create(format!("topic {t}"), e))?;
-        let p = node.create_publisher::<RawCdr>(&topic, Some(qos.clone())).map_err(|e| DdsError::create(format!("the publisher of {t}"), e))?;
+        let tn = type_name(ty).ok_or_else(|| PlayError::Topic {
+            topic: t.clone(),
+            reason: format!("cannot derive a ROS type name from '{ty}'"),
+        })?;
+        let topic = node
+            .create_topic(&topic_name(t)?, tn, &qos)
+            .map_err(|e| DdsError::create(format!("topic {t}"), e))?;
+        let p = node
+            .create_publisher::<RawCdr>(&topic, Some(qos.clone()))
+            .map_err(|e| DdsError::create(format!("the publisher of {t}"), e))?;
         pubs.push((t.clone(), p));
     }
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     spawn_dds_thread("pdfactor-play-dds", spinner, Vec::new)?;
     let wait_until = Instant::now() + Duration::from_secs_f64(opts.wait_for_subscribers_s.max(0.0));
-    while Instant::now() < wait_until && !shutdown.load(Ordering::SeqCst) && pubs.iter().any(|(_, p)| p.get_subscription_count(&node) == 0) {
+    while Instant::now() < wait_until
+        && !shutdown.load(Ordering::SeqCst)
+        && pubs.iter().any(|(_, p)| p.get_subscription_count(&node) == 0)
+    {
         std::thread::sleep(Duration::from_millis(50));
     }
-    let unmatched: Vec<&str> = pubs.iter().filter(|(_, p)| p.get_subscription_count(&node) == 0).map(|(t, _)| t.as_str()).collect();
+    let unmatched: Vec<&str> = pubs
+        .iter()
+        .filter(|(_, p)| p.get_subscription_count(&node) == 0)
+        .map(|(t, _)| t.as_str())
+        .collect();
     if !unmatched.is_empty() {
         info!("no subscriber yet on {unmatched:?}; playing anyway");
     }
@@ -141,7 +176,10 @@ pub fn play(bag_path: &std::path::Path, opts: &PlayOptions, shutdown: &AtomicBoo
             }
             let Some((_, p)) = pubs.iter().find(|(t, _)| *t == m.topic) else { continue };
             if m.data.len() < 4 || m.data[0] != 0 || m.data[1] != 1 {
-                return Err(PlayError::Topic { topic: m.topic.clone(), reason: format!("message at {} is not little-endian plain CDR", m.at) });
+                return Err(PlayError::Topic {
+                    topic: m.topic.clone(),
+                    reason: format!("message at {} is not little-endian plain CDR", m.at),
+                });
             }
             if let Err(e) = p.publish(RawCdr(m.data[4..].to_vec())) {
                 warn!("{}: publish failed: {e}", m.topic);
@@ -168,9 +206,16 @@ mod tests {
 
     #[test]
     fn raw_cdr_reproduces_the_recorded_body() {
-        let js = JointState { header: Header { stamp: Time { sec: 3, nanosec: 7 }, frame_id: "x".into() }, name: vec!["a".into()], position: vec![1.5], velocity: vec![], effort: vec![] };
+        let js = JointState {
+            header: Header { stamp: Time { sec: 3, nanosec: 7 }, frame_id: "x".into() },
+            name: vec!["a".into()],
+            position: vec![1.5],
+            velocity: vec![],
+            effort: vec![],
+        };
         let body = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&js).unwrap();
-        let again = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&RawCdr(body.clone())).unwrap();
+        let again =
+            cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&RawCdr(body.clone())).unwrap();
         assert_eq!(again, body);
         assert!(type_name("sensor_msgs/msg/PointCloud2").is_some());
         assert!(type_name("nonsense").is_none());

@@ -16,13 +16,18 @@ use ros2_client::{Node, NodeName, NodeOptions, ParameterValue, Publisher};
 use thiserror::Error;
 use tracing::{info, warn};
 
-use crate::logic::node::params::{NodeParams, ParamValue as PV};
 use crate::core::policy::Policy;
+use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
-use super::dds::{context_from_env, create_topic, reliable_qos, sensor_qos, spawn_dds_thread, DdsError, DdsTask};
+use super::dds::{
+    context_from_env, create_topic, reliable_qos, sensor_qos, spawn_dds_thread, DdsError, DdsTask,
+};
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
-use crate::msgs::{Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, StringMsg, Time};
+use crate::msgs::{
+    Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
+    StringMsg, Time,
+};
 
 pub use crate::logic::node::core::State;
 
@@ -82,7 +87,10 @@ fn ros_param(v: PV) -> ParameterValue {
 }
 
 fn wall_time() -> Time {
-    let ns = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as i64).unwrap_or(0);
+    let ns = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0);
     Time::from_nanos(ns)
 }
 
@@ -95,7 +103,11 @@ struct Outputs {
 }
 
 /// Runs the node until `shutdown` becomes true.
-pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<AtomicBool>) -> Result<(), NodeError> {
+pub fn run_node(
+    params: NodeParams,
+    policy: Box<dyn Policy>,
+    shutdown: Arc<AtomicBool>,
+) -> Result<(), NodeError> {
     let (context, domain_id) = context_from_env()?;
 
     let mut options = NodeOptions::new().enable_rosout(true).start_parameter_services(true);
@@ -108,13 +120,17 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
     let frozen = params_frozen.clone();
     options = options.parameter_validator(Box::new(move |name, _| {
         if frozen.load(Ordering::SeqCst) {
-            Err(format!("parameter '{name}' is read-only; edit the params file and restart the node"))
+            Err(format!(
+                "parameter '{name}' is read-only; edit the params file and restart the node"
+            ))
         } else {
             Ok(())
         }
     }));
-    let node_name = NodeName::new("/", "pdfactor").map_err(|source| DdsError::NodeName { name: "pdfactor".into(), source })?;
-    let mut node: Node = context.new_node(node_name, options).map_err(|e| DdsError::create("the node", e))?;
+    let node_name = NodeName::new("/", "pdfactor")
+        .map_err(|source| DdsError::NodeName { name: "pdfactor".into(), source })?;
+    let mut node: Node =
+        context.new_node(node_name, options).map_err(|e| DdsError::create("the node", e))?;
     params_frozen.store(true, Ordering::SeqCst);
 
     let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;
@@ -129,19 +145,42 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
     // fragmented samples from FastDDS stalls, measured on loopback) and for joint states, which a
     // reliable publisher can still feed.
-    let sub_points = node.create_subscription::<PointCloud2>(&t_points, Some(sensor_qos())).map_err(|e| DdsError::create("points", e))?;
-    let sub_instr = node.create_subscription::<StringMsg>(&t_instr, Some(reliable_qos(10))).map_err(|e| DdsError::create("instruction", e))?;
-    let sub_joints = node.create_subscription::<JointState>(&t_joints, Some(sensor_qos())).map_err(|e| DdsError::create("joint_states", e))?;
-    let sub_trigger = node.create_subscription::<Empty>(&t_trigger, Some(reliable_qos(10))).map_err(|e| DdsError::create("trigger", e))?;
+    let sub_points = node
+        .create_subscription::<PointCloud2>(&t_points, Some(sensor_qos()))
+        .map_err(|e| DdsError::create("points", e))?;
+    let sub_instr = node
+        .create_subscription::<StringMsg>(&t_instr, Some(reliable_qos(10)))
+        .map_err(|e| DdsError::create("instruction", e))?;
+    let sub_joints = node
+        .create_subscription::<JointState>(&t_joints, Some(sensor_qos()))
+        .map_err(|e| DdsError::create("joint_states", e))?;
+    let sub_trigger = node
+        .create_subscription::<Empty>(&t_trigger, Some(reliable_qos(10)))
+        .map_err(|e| DdsError::create("trigger", e))?;
     let outputs = Outputs {
-        action: node.create_publisher(&t_action, Some(reliable_qos(10))).map_err(|e| DdsError::create("action", e))?,
-        target_pose: node.create_publisher(&t_pose, Some(reliable_qos(1))).map_err(|e| DdsError::create("target_pose", e))?,
-        markers: node.create_publisher(&t_markers, Some(reliable_qos(1))).map_err(|e| DdsError::create("markers", e))?,
-        status: node.create_publisher(&t_status, Some(reliable_qos(10))).map_err(|e| DdsError::create("status", e))?,
+        action: node
+            .create_publisher(&t_action, Some(reliable_qos(10)))
+            .map_err(|e| DdsError::create("action", e))?,
+        target_pose: node
+            .create_publisher(&t_pose, Some(reliable_qos(1)))
+            .map_err(|e| DdsError::create("target_pose", e))?,
+        markers: node
+            .create_publisher(&t_markers, Some(reliable_qos(1)))
+            .map_err(|e| DdsError::create("markers", e))?,
+        status: node
+            .create_publisher(&t_status, Some(reliable_qos(10)))
+            .map_err(|e| DdsError::create("status", e))?,
     };
 
     let shared = Arc::new(Shared {
-        inbox: Mutex::new(Inbox { cloud: None, cloud_clock_reset: false, joints: JointTracker::new(&params), instructions: VecDeque::new(), triggers: 0, changed: false }),
+        inbox: Mutex::new(Inbox {
+            cloud: None,
+            cloud_clock_reset: false,
+            joints: JointTracker::new(&params),
+            instructions: VecDeque::new(),
+            triggers: 0,
+            changed: false,
+        }),
         wake: Condvar::new(),
         started: Instant::now(),
     });
@@ -150,68 +189,68 @@ pub fn run_node(params: NodeParams, policy: Box<dyn Policy>, shutdown: Arc<Atomi
     let rx_params = params.clone();
     let rx_shared = shared.clone();
     spawn_dds_thread("pdfactor-dds", spinner, move || {
-            let mut tasks: Vec<DdsTask> = Vec::new();
-            let s = rx_shared.clone();
-            tasks.push(Box::pin(async move {
-                let mut stream = std::pin::pin!(sub_points.async_stream());
-                let mut last_stamp: Option<i64> = None;
-                while let Some(r) = stream.next().await {
-                    match r {
-                        Ok((msg, _)) => {
-                            let stamp = msg.header.stamp.to_nanos();
-                            let reset = last_stamp.is_some_and(|l| stamp < l);
-                            last_stamp = Some(stamp);
-                            let now = s.now_s();
-                            s.with(|i| {
-                                i.cloud = Some((Arc::new(msg), now));
-                                i.cloud_clock_reset |= reset;
-                            });
-                        }
-                        Err(e) => warn!("points: {e}"),
+        let mut tasks: Vec<DdsTask> = Vec::new();
+        let s = rx_shared.clone();
+        tasks.push(Box::pin(async move {
+            let mut stream = std::pin::pin!(sub_points.async_stream());
+            let mut last_stamp: Option<i64> = None;
+            while let Some(r) = stream.next().await {
+                match r {
+                    Ok((msg, _)) => {
+                        let stamp = msg.header.stamp.to_nanos();
+                        let reset = last_stamp.is_some_and(|l| stamp < l);
+                        last_stamp = Some(stamp);
+                        let now = s.now_s();
+                        s.with(|i| {
+                            i.cloud = Some((Arc::new(msg), now));
+                            i.cloud_clock_reset |= reset;
+                        });
                     }
+                    Err(e) => warn!("points: {e}"),
                 }
-            }));
-            let s = rx_shared.clone();
-            tasks.push(Box::pin(async move {
-                let mut stream = std::pin::pin!(sub_instr.async_stream());
-                while let Some(r) = stream.next().await {
-                    match r {
-                        Ok((msg, _)) => {
-                            let now = s.now_s();
-                            s.with(|i| {
-                                if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
-                                    i.instructions.pop_front();
-                                }
-                                i.instructions.push_back((msg.data, now));
-                            })
-                        }
-                        Err(e) => warn!("instruction: {e}"),
+            }
+        }));
+        let s = rx_shared.clone();
+        tasks.push(Box::pin(async move {
+            let mut stream = std::pin::pin!(sub_instr.async_stream());
+            while let Some(r) = stream.next().await {
+                match r {
+                    Ok((msg, _)) => {
+                        let now = s.now_s();
+                        s.with(|i| {
+                            if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
+                                i.instructions.pop_front();
+                            }
+                            i.instructions.push_back((msg.data, now));
+                        })
                     }
+                    Err(e) => warn!("instruction: {e}"),
                 }
-            }));
-            let s = rx_shared.clone();
-            tasks.push(Box::pin(async move {
-                let mut stream = std::pin::pin!(sub_trigger.async_stream());
-                while let Some(r) = stream.next().await {
-                    if r.is_ok() {
-                        s.with(|i| i.triggers += 1);
+            }
+        }));
+        let s = rx_shared.clone();
+        tasks.push(Box::pin(async move {
+            let mut stream = std::pin::pin!(sub_trigger.async_stream());
+            while let Some(r) = stream.next().await {
+                if r.is_ok() {
+                    s.with(|i| i.triggers += 1);
+                }
+            }
+        }));
+        let s = rx_shared.clone();
+        tasks.push(Box::pin(async move {
+            let mut stream = std::pin::pin!(sub_joints.async_stream());
+            while let Some(r) = stream.next().await {
+                match r {
+                    Ok((msg, _)) => {
+                        let now = s.now_s();
+                        s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
                     }
+                    Err(e) => warn!("joint_states: {e}"),
                 }
-            }));
-            let s = rx_shared.clone();
-            tasks.push(Box::pin(async move {
-                let mut stream = std::pin::pin!(sub_joints.async_stream());
-                while let Some(r) = stream.next().await {
-                    match r {
-                        Ok((msg, _)) => {
-                            let now = s.now_s();
-                            s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
-                        }
-                        Err(e) => warn!("joint_states: {e}"),
-                    }
-                }
-            }));
-            tasks
+            }
+        }));
+        tasks
     })?;
 
     info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
@@ -263,12 +302,21 @@ impl Worker {
             let (instructions, triggers, cloud, joints, reset) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
                 if !g.changed {
-                    let (ng, _) = shared.wake.wait_timeout(g, StdDuration::from_millis(50)).unwrap_or_else(|e| e.into_inner());
+                    let (ng, _) = shared
+                        .wake
+                        .wait_timeout(g, StdDuration::from_millis(50))
+                        .unwrap_or_else(|e| e.into_inner());
                     g = ng;
                 }
                 g.changed = false;
                 let reset = std::mem::take(&mut g.cloud_clock_reset);
-                (std::mem::take(&mut g.instructions), std::mem::take(&mut g.triggers), g.cloud.clone(), g.joints.clone(), reset)
+                (
+                    std::mem::take(&mut g.instructions),
+                    std::mem::take(&mut g.triggers),
+                    g.cloud.clone(),
+                    g.joints.clone(),
+                    reset,
+                )
             };
             if reset {
                 self.core.on_cloud_clock_reset();
@@ -279,7 +327,12 @@ impl Worker {
             for _ in 0..triggers {
                 self.core.on_trigger();
             }
-            let inputs = Inputs { now_s: shared.now_s(), stamp: wall_time(), cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)), joints: &joints };
+            let inputs = Inputs {
+                now_s: shared.now_s(),
+                stamp: wall_time(),
+                cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)),
+                joints: &joints,
+            };
             self.core.tick(&inputs, &mut self.out);
         }
         info!("shutting down");

@@ -19,7 +19,6 @@ pub mod datatype {
     pub const UINT32: u8 = 6;
     pub const FLOAT32: u8 = 7;
     pub const FLOAT64: u8 = 8;
-
 }
 
 /// One `sensor_msgs/PointField`.
@@ -55,7 +54,9 @@ pub enum CloudError {
     MissingField(&'static str),
     #[error("field '{name}' has unsupported datatype {datatype} (x/y/z need FLOAT32 or FLOAT64; rgb/rgba FLOAT32 or UINT32; r/g/b UINT8)")]
     UnsupportedDatatype { name: String, datatype: u8 },
-    #[error("field '{name}' (offset {offset}, {size} bytes) does not fit in point_step {point_step}")]
+    #[error(
+        "field '{name}' (offset {offset}, {size} bytes) does not fit in point_step {point_step}"
+    )]
     FieldOutsidePoint { name: String, offset: u32, size: usize, point_step: u32 },
     #[error("point_step is 0")]
     ZeroPointStep,
@@ -109,7 +110,9 @@ fn coord(fields: &[FieldDesc], name: &'static str, point_step: u32) -> Result<Sc
 fn color(fields: &[FieldDesc], point_step: u32) -> Result<Color, CloudError> {
     if let Some(f) = find(fields, "rgb").or_else(|| find(fields, "rgba")) {
         return match f.datatype {
-            datatype::FLOAT32 | datatype::UINT32 => Ok(Color::Packed(check_fits(f, 4, point_step)?)),
+            datatype::FLOAT32 | datatype::UINT32 => {
+                Ok(Color::Packed(check_fits(f, 4, point_step)?))
+            }
             dt => Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: dt }),
         };
     }
@@ -117,7 +120,10 @@ fn color(fields: &[FieldDesc], point_step: u32) -> Result<Color, CloudError> {
         (Some(r), Some(g), Some(b)) => {
             for f in [r, g, b] {
                 if f.datatype != datatype::UINT8 {
-                    return Err(CloudError::UnsupportedDatatype { name: f.name.clone(), datatype: f.datatype });
+                    return Err(CloudError::UnsupportedDatatype {
+                        name: f.name.clone(),
+                        datatype: f.datatype,
+                    });
                 }
             }
             Ok(Color::Separate(
@@ -162,9 +168,15 @@ fn canonical_frame(frame: &str) -> &str {
 }
 
 /// Decodes and validates a cloud that must be expressed in `expected_frame`.
-pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<PointCloud, CloudError> {
+pub fn decode_point_cloud(
+    raw: &RawCloud<'_>,
+    expected_frame: &str,
+) -> Result<PointCloud, CloudError> {
     if canonical_frame(raw.frame_id) != canonical_frame(expected_frame) {
-        return Err(CloudError::WrongFrame { got: raw.frame_id.to_string(), expected: expected_frame.to_string() });
+        return Err(CloudError::WrongFrame {
+            got: raw.frame_id.to_string(),
+            expected: expected_frame.to_string(),
+        });
     }
     if raw.width == 0 || raw.height == 0 {
         return Err(CloudError::Empty { width: raw.width, height: raw.height });
@@ -179,13 +191,22 @@ pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<Po
 
     let min_row = raw.width as u64 * raw.point_step as u64;
     if (raw.row_step as u64) < min_row {
-        return Err(CloudError::RowStepTooSmall { row_step: raw.row_step, width: raw.width, point_step: raw.point_step });
+        return Err(CloudError::RowStepTooSmall {
+            row_step: raw.row_step,
+            width: raw.width,
+            point_step: raw.point_step,
+        });
     }
     // The last row only needs width*point_step bytes, but REP/rclpy always send row_step*height:
     // demanding the full size catches truncation early and precisely.
     let needed = raw.row_step as u64 * raw.height as u64;
     if (raw.data.len() as u64) < needed {
-        return Err(CloudError::Truncated { got: raw.data.len(), needed, row_step: raw.row_step, height: raw.height });
+        return Err(CloudError::Truncated {
+            got: raw.data.len(),
+            needed,
+            row_step: raw.row_step,
+            height: raw.height,
+        });
     }
 
     let (w, h) = (raw.width as usize, raw.height as usize);
@@ -200,7 +221,8 @@ pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<Po
     for row in 0..h {
         let row_bytes = &raw.data[row * rs..row * rs + w * ps];
         for (colidx, p) in row_bytes.chunks_exact(ps).enumerate() {
-            let (px, py, pz) = (read_scalar(p, x, big), read_scalar(p, y, big), read_scalar(p, z, big));
+            let (px, py, pz) =
+                (read_scalar(p, x, big), read_scalar(p, y, big), read_scalar(p, z, big));
             let (fx, fy, fz) = (px as f32, py as f32, pz as f32);
             // Cast first: a finite f64 beyond f32's range becomes inf and is dropped too.
             if !(fx.is_finite() && fy.is_finite() && fz.is_finite()) {
@@ -226,7 +248,7 @@ pub fn decode_point_cloud(raw: &RawCloud<'_>, expected_frame: &str) -> Result<Po
     Ok(PointCloud {
         xyz,
         rgb,
-        grid: organized.then(|| Grid { height: h, width: w, pixel }),
+        grid: organized.then_some(Grid { height: h, width: w, pixel }),
         frame_id: canonical_frame(raw.frame_id).to_string(),
         stamp_ns: raw.stamp_ns,
     })

@@ -44,7 +44,11 @@ impl PointCloud {
         let mut out = PointCloud {
             xyz: Vec::with_capacity(self.xyz.len()),
             rgb: Vec::with_capacity(self.xyz.len()),
-            grid: self.grid.as_ref().map(|g| Grid { height: g.height, width: g.width, pixel: Vec::new() }),
+            grid: self.grid.as_ref().map(|g| Grid {
+                height: g.height,
+                width: g.width,
+                pixel: Vec::new(),
+            }),
             frame_id: self.frame_id.clone(),
             stamp_ns: self.stamp_ns,
         };

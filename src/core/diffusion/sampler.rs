@@ -48,11 +48,7 @@ pub struct SamplerConfig {
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        Self {
-            steps: 10,
-            eta: 0.0,
-            clip_sample: Some(1.0),
-        }
+        Self { steps: 10, eta: 0.0, clip_sample: Some(1.0) }
     }
 }
 
@@ -87,9 +83,7 @@ pub fn linspace_timesteps(train_steps: usize, steps: usize) -> Vec<usize> {
         return vec![train_steps.saturating_sub(1)];
     }
     let last = (train_steps - 1) as f64;
-    (0..steps)
-        .map(|i| (last * (1.0 - i as f64 / (steps - 1) as f64)).round() as usize)
-        .collect()
+    (0..steps).map(|i| (last * (1.0 - i as f64 / (steps - 1) as f64)).round() as usize).collect()
 }
 
 impl DdimSampler {
@@ -109,9 +103,7 @@ impl DdimSampler {
         }
         if let Some(c) = cfg.clip_sample {
             if !(c.is_finite() && c > 0.0) {
-                return Err(DiffusionError::Config(format!(
-                    "clip_sample must be > 0, got {c}"
-                )));
+                return Err(DiffusionError::Config(format!("clip_sample must be > 0, got {c}")));
             }
         }
         let ts = linspace_timesteps(big_t, cfg.steps);
@@ -120,11 +112,7 @@ impl DdimSampler {
             .iter()
             .enumerate()
             .map(|(i, &t)| {
-                let next: isize = if i + 1 < ts.len() {
-                    ts[i + 1] as isize
-                } else {
-                    -1
-                };
+                let next: isize = if i + 1 < ts.len() { ts[i + 1] as isize } else { -1 };
                 let ab = schedule.alpha_bar(t as isize);
                 let ab_next = schedule.alpha_bar(next);
                 let var = ((1.0 - ab_next) / (1.0 - ab) * (1.0 - ab / ab_next)).max(0.0);
@@ -140,11 +128,7 @@ impl DdimSampler {
                 }
             })
             .collect();
-        Ok(Self {
-            steps,
-            clip: cfg.clip_sample,
-            eta: cfg.eta,
-        })
+        Ok(Self { steps, clip: cfg.clip_sample, eta: cfg.eta })
     }
 
     /// Training timesteps visited, highest first.
@@ -247,9 +231,8 @@ mod tests {
                 let logw: Vec<f64> = (0..k)
                     .map(|c| {
                         let v = ab * self.stds[c].powi(2) + 1.0 - ab;
-                        let sq: f64 = (0..self.d)
-                            .map(|j| (x[j] as f64 - a * self.means[c][j]).powi(2))
-                            .sum();
+                        let sq: f64 =
+                            (0..self.d).map(|j| (x[j] as f64 - a * self.means[c][j]).powi(2)).sum();
                         self.weights[c].ln() - 0.5 * self.d as f64 * v.ln() - 0.5 * sq / v
                     })
                     .collect();
@@ -285,26 +268,14 @@ mod tests {
     /// ~20% narrower and ~6% closer to the origin, at 50 steps ~10% narrower. The tolerances
     /// below allow for that and would still catch a wrong schedule, spacing or update.
     fn check_statistics(steps: usize, eta: f32, kind: ScheduleKind) {
-        let (mean_tol, std_lo, std_hi) = if steps >= 50 {
-            (0.025, 0.8, 1.1)
-        } else {
-            (0.05, 0.65, 1.1)
-        };
-        let schedule = NoiseSchedule::new(&DiffusionConfig {
-            schedule: kind,
-            ..DiffusionConfig::default()
-        })
-        .unwrap();
+        let (mean_tol, std_lo, std_hi) =
+            if steps >= 50 { (0.025, 0.8, 1.1) } else { (0.05, 0.65, 1.1) };
+        let schedule =
+            NoiseSchedule::new(&DiffusionConfig { schedule: kind, ..DiffusionConfig::default() })
+                .unwrap();
         let mut model = mixture(schedule.clone());
-        let sampler = DdimSampler::new(
-            &schedule,
-            &SamplerConfig {
-                steps,
-                eta,
-                clip_sample: None,
-            },
-        )
-        .unwrap();
+        let sampler =
+            DdimSampler::new(&schedule, &SamplerConfig { steps, eta, clip_sample: None }).unwrap();
         let n = 4000;
         let mut x = vec![0.0f32; n * 3];
         let mut rng = ChaCha8Rng::seed_from_u64(7 + steps as u64);
@@ -316,11 +287,8 @@ mod tests {
         let mut sumsq = [[0.0f64; 3]; 2];
         for i in 0..n {
             let p = &x[i * 3..i * 3 + 3];
-            let dist = |c: usize| {
-                (0..3)
-                    .map(|j| (p[j] as f64 - model.means[c][j]).powi(2))
-                    .sum::<f64>()
-            };
+            let dist =
+                |c: usize| (0..3).map(|j| (p[j] as f64 - model.means[c][j]).powi(2)).sum::<f64>();
             let c = if dist(0) < dist(1) { 0 } else { 1 };
             count[c] += 1;
             for j in 0..3 {
@@ -367,19 +335,10 @@ mod tests {
     #[test]
     fn eta_one_full_steps_is_ddpm_posterior() {
         let schedule = NoiseSchedule::new(&DiffusionConfig::default()).unwrap();
-        let s = DdimSampler::new(
-            &schedule,
-            &SamplerConfig {
-                steps: 100,
-                eta: 1.0,
-                clip_sample: None,
-            },
-        )
-        .unwrap();
-        assert_eq!(
-            s.timesteps().collect::<Vec<_>>(),
-            (0..100).rev().collect::<Vec<_>>()
-        );
+        let s =
+            DdimSampler::new(&schedule, &SamplerConfig { steps: 100, eta: 1.0, clip_sample: None })
+                .unwrap();
+        assert_eq!(s.timesteps().collect::<Vec<_>>(), (0..100).rev().collect::<Vec<_>>());
         for c in &s.steps[..99] {
             let p = schedule.posterior(c.t);
             // x_s = √ᾱ_s x̂0 + dir·(x_t − √ᾱ_t x̂0)/√(1−ᾱ_t) + σ z  ⇒ coefficients of x_t and x̂0.
@@ -388,11 +347,7 @@ mod tests {
                 c.sqrt_ab_next as f64 - c.dir as f64 * c.sqrt_ab as f64 / c.sqrt_1m_ab as f64;
             assert!((coef_xt - p.coef_xt).abs() < 1e-5, "t={}", c.t);
             assert!((coef_x0 - p.coef_x0).abs() < 1e-5, "t={}", c.t);
-            assert!(
-                ((c.sigma as f64).powi(2) - p.variance).abs() < 1e-6,
-                "t={}",
-                c.t
-            );
+            assert!(((c.sigma as f64).powi(2) - p.variance).abs() < 1e-6, "t={}", c.t);
         }
         // Last step lands on the clean sample without noise.
         assert_eq!(s.steps[99].sigma, 0.0);
@@ -401,53 +356,27 @@ mod tests {
 
     #[test]
     fn linspace_spacing() {
-        assert_eq!(
-            linspace_timesteps(100, 10),
-            vec![99, 88, 77, 66, 55, 44, 33, 22, 11, 0]
-        );
+        assert_eq!(linspace_timesteps(100, 10), vec![99, 88, 77, 66, 55, 44, 33, 22, 11, 0]);
         assert_eq!(linspace_timesteps(100, 1), vec![99]);
         let t50 = linspace_timesteps(100, 50);
         assert_eq!((t50[0], t50[1], t50[49]), (99, 97, 0));
         assert_eq!(linspace_timesteps(1000, 3), vec![999, 500, 0]);
-        assert_eq!(
-            linspace_timesteps(100, 100),
-            (0..100).rev().collect::<Vec<_>>()
-        );
+        assert_eq!(linspace_timesteps(100, 100), (0..100).rev().collect::<Vec<_>>());
     }
 
     #[test]
     fn rejects_bad_settings() {
         let schedule = NoiseSchedule::new(&DiffusionConfig::default()).unwrap();
+        assert!(
+            DdimSampler::new(&schedule, &SamplerConfig { steps: 0, ..Default::default() }).is_err()
+        );
+        assert!(DdimSampler::new(&schedule, &SamplerConfig { steps: 101, ..Default::default() })
+            .is_err());
+        assert!(DdimSampler::new(&schedule, &SamplerConfig { eta: -1.0, ..Default::default() })
+            .is_err());
         assert!(DdimSampler::new(
             &schedule,
-            &SamplerConfig {
-                steps: 0,
-                ..Default::default()
-            }
-        )
-        .is_err());
-        assert!(DdimSampler::new(
-            &schedule,
-            &SamplerConfig {
-                steps: 101,
-                ..Default::default()
-            }
-        )
-        .is_err());
-        assert!(DdimSampler::new(
-            &schedule,
-            &SamplerConfig {
-                eta: -1.0,
-                ..Default::default()
-            }
-        )
-        .is_err());
-        assert!(DdimSampler::new(
-            &schedule,
-            &SamplerConfig {
-                clip_sample: Some(0.0),
-                ..Default::default()
-            }
+            &SamplerConfig { clip_sample: Some(0.0), ..Default::default() }
         )
         .is_err());
     }
@@ -459,22 +388,12 @@ mod tests {
         model.means = vec![vec![2.0, 2.0, 2.0], vec![-2.0, 0.0, 0.0]];
         let s = DdimSampler::new(
             &schedule,
-            &SamplerConfig {
-                steps: 10,
-                eta: 0.0,
-                clip_sample: Some(1.0),
-            },
+            &SamplerConfig { steps: 10, eta: 0.0, clip_sample: Some(1.0) },
         )
         .unwrap();
         let mut x = vec![0.0f32; 300];
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        s.sample(
-            &mut model,
-            &mut x,
-            100,
-            &mut rng,
-            &mut SamplerWorkspace::default(),
-        );
+        s.sample(&mut model, &mut x, 100, &mut rng, &mut SamplerWorkspace::default());
         assert!(x.iter().all(|v| v.abs() <= 1.0 + 1e-5));
     }
 }

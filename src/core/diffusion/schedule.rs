@@ -70,9 +70,7 @@ impl NoiseSchedule {
     pub fn new(cfg: &DiffusionConfig) -> Result<Self, DiffusionError> {
         let t = cfg.train_steps;
         if t == 0 {
-            return Err(DiffusionError::Config(
-                "train_steps must be at least 1".into(),
-            ));
+            return Err(DiffusionError::Config("train_steps must be at least 1".into()));
         }
         let betas = match cfg.schedule {
             ScheduleKind::Linear | ScheduleKind::ScaledLinear => {
@@ -92,9 +90,7 @@ impl NoiseSchedule {
                 if cfg.schedule == ScheduleKind::Linear {
                     (0..t).map(|i| lin(b0, b1, i)).collect()
                 } else {
-                    (0..t)
-                        .map(|i| lin(b0.sqrt(), b1.sqrt(), i).powi(2))
-                        .collect()
+                    (0..t).map(|i| lin(b0.sqrt(), b1.sqrt(), i).powi(2)).collect()
                 }
             }
             ScheduleKind::SquaredcosCapV2 => (0..t)
@@ -118,10 +114,7 @@ impl NoiseSchedule {
                 acc
             })
             .collect();
-        Self {
-            betas,
-            alphas_cumprod,
-        }
+        Self { betas, alphas_cumprod }
     }
 
     pub fn train_steps(&self) -> usize {
@@ -160,12 +153,7 @@ mod tests {
     use super::*;
 
     fn cfg(kind: ScheduleKind, t: usize, b0: f64, b1: f64) -> DiffusionConfig {
-        DiffusionConfig {
-            train_steps: t,
-            schedule: kind,
-            beta_start: b0,
-            beta_end: b1,
-        }
+        DiffusionConfig { train_steps: t, schedule: kind, beta_start: b0, beta_end: b1 }
     }
 
     #[test]
@@ -192,11 +180,7 @@ mod tests {
             assert!((s.beta(i) - r * r).abs() < 1e-15);
         }
         // diffusers' value for ᾱ at t=999 of Stable Diffusion's schedule: 0.0046...
-        assert!(
-            (s.alpha_bar(999) - 0.004660).abs() < 2e-5,
-            "{}",
-            s.alpha_bar(999)
-        );
+        assert!((s.alpha_bar(999) - 0.004660).abs() < 2e-5, "{}", s.alpha_bar(999));
     }
 
     #[test]
@@ -206,10 +190,7 @@ mod tests {
             // Uncapped steps: the product telescopes to ᾱ((i+1)/T)/ᾱ(0).
             for i in 0..t - 1 {
                 let want = cosine_alpha_bar((i + 1) as f64 / t as f64) / cosine_alpha_bar(0.0);
-                assert!(
-                    (s.alpha_bar(i as isize) - want).abs() < 1e-12,
-                    "T={t} i={i}"
-                );
+                assert!((s.alpha_bar(i as isize) - want).abs() < 1e-12, "T={t} i={i}");
                 assert!(s.beta(i) < 0.999);
             }
             // The last step would be β = 1 (ᾱ(1) = 0) and is capped.
@@ -219,11 +200,7 @@ mod tests {
         }
         let s = NoiseSchedule::new(&cfg(ScheduleKind::SquaredcosCapV2, 100, 0.0, 0.0)).unwrap();
         // A known value: ᾱ at t=49 of T=100 is cos²((0.5+0.008)/1.008·π/2)/cos²(0.008/1.008·π/2).
-        assert!(
-            (s.alpha_bar(49) - 0.4937).abs() < 1e-3,
-            "{}",
-            s.alpha_bar(49)
-        );
+        assert!((s.alpha_bar(49) - 0.4937).abs() < 1e-3, "{}", s.alpha_bar(49));
     }
 
     #[test]

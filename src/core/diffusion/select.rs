@@ -19,10 +19,7 @@ pub struct ModeRanking {
 pub fn rank_by_density(points: &[[f64; 3]], radius: f64) -> ModeRanking {
     let n = points.len();
     let r2 = radius * radius;
-    let finite: Vec<bool> = points
-        .iter()
-        .map(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
+    let finite: Vec<bool> = points.iter().map(|p| p.iter().all(|v| v.is_finite())).collect();
     let mut count = vec![0usize; n];
     let mut mean_dist = vec![f64::INFINITY; n];
     for i in 0..n {
@@ -46,15 +43,9 @@ pub fn rank_by_density(points: &[[f64; 3]], radius: f64) -> ModeRanking {
     }
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| {
-        count[b]
-            .cmp(&count[a])
-            .then(mean_dist[a].total_cmp(&mean_dist[b]))
-            .then(a.cmp(&b))
+        count[b].cmp(&count[a]).then(mean_dist[a].total_cmp(&mean_dist[b])).then(a.cmp(&b))
     });
-    let density = count
-        .iter()
-        .map(|&c| if n == 0 { 0.0 } else { c as f32 / n as f32 })
-        .collect();
+    let density = count.iter().map(|&c| if n == 0 { 0.0 } else { c as f32 / n as f32 }).collect();
     ModeRanking { order, density }
 }
 

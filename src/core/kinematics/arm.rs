@@ -70,18 +70,26 @@ impl ArmModel {
         if urdf.trim().is_empty() {
             return Ok(Self::closed_form(m, tcp_offset_z));
         }
-        let description = UrdfModel::from_file(Path::new(urdf)).map_err(|source| ArmModelError::Urdf { path: urdf.to_string(), source })?;
+        let description = UrdfModel::from_file(Path::new(urdf))
+            .map_err(|source| ArmModelError::Urdf { path: urdf.to_string(), source })?;
         Self::with_description(m, tcp_offset_z, description, urdf)
     }
 
     /// With an already parsed description; `origin` names it in errors.
-    pub fn with_description(model: UrModel, tcp_offset_z: f64, description: UrdfModel, origin: &str) -> Result<Self, ArmModelError> {
+    pub fn with_description(
+        model: UrModel,
+        tcp_offset_z: f64,
+        description: UrdfModel,
+        origin: &str,
+    ) -> Result<Self, ArmModelError> {
         let closed_form = UrKinematics::new(model, tcp_offset_z);
-        let tcp = description
-            .link_index(TCP_LINK)
-            .ok_or_else(|| ArmModelError::Urdf { path: origin.to_string(), source: UrdfError::NoFrame(TCP_LINK.to_string()) })?;
+        let tcp = description.link_index(TCP_LINK).ok_or_else(|| ArmModelError::Urdf {
+            path: origin.to_string(),
+            source: UrdfError::NoFrame(TCP_LINK.to_string()),
+        })?;
         for q in CHECK_Q {
-            let (dt, dr) = pose_error(&description.link_poses(&q)[tcp], &closed_form.tcp_in_base_link(&q));
+            let (dt, dr) =
+                pose_error(&description.link_poses(&q)[tcp], &closed_form.tcp_in_base_link(&q));
             if dt > AGREE_M || dr > AGREE_RAD {
                 return Err(ArmModelError::Disagrees {
                     path: origin.to_string(),
@@ -118,7 +126,9 @@ impl ArmModel {
     /// What the proprioception comes from, for logs.
     pub fn describe(&self) -> String {
         match &self.urdf {
-            Some((d, _)) => format!("URDF '{}' ({TCP_LINK} link), checked against the closed form", d.name),
+            Some((d, _)) => {
+                format!("URDF '{}' ({TCP_LINK} link), checked against the closed form", d.name)
+            }
             None => "UR closed form (no robot.urdf)".to_string(),
         }
     }
@@ -134,15 +144,19 @@ mod tests {
 
     #[test]
     fn urdf_fk_is_the_closed_form_for_the_shipped_descriptions() {
-        for (file, model, offset) in [("ur5e_2f85.urdf", "ur5e", 0.152), ("ur5.urdf", "ur5", 0.152)] {
+        for (file, model, offset) in [("ur5e_2f85.urdf", "ur5e", 0.152), ("ur5.urdf", "ur5", 0.152)]
+        {
             let arm = match ArmModel::from_params(model, offset, &shipped(file)) {
                 Ok(a) => a,
-                Err(ArmModelError::Disagrees { tcp_offset_z, mm, .. }) => panic!("{file}: {mm} mm at offset {tcp_offset_z}"),
+                Err(ArmModelError::Disagrees { tcp_offset_z, mm, .. }) => {
+                    panic!("{file}: {mm} mm at offset {tcp_offset_z}")
+                }
                 Err(e) => panic!("{file}: {e}"),
             };
             assert!(arm.description().is_some());
             let q = [0.4, -1.0, 1.1, -1.6, -1.4, 0.9];
-            let (dt, dr) = pose_error(&arm.tcp_in_base_link(&q), &arm.closed_form.tcp_in_base_link(&q));
+            let (dt, dr) =
+                pose_error(&arm.tcp_in_base_link(&q), &arm.closed_form.tcp_in_base_link(&q));
             assert!(dt < 1e-9 && dr < 1e-9, "{file}: {dt} m / {dr} rad");
         }
     }
@@ -154,17 +168,25 @@ mod tests {
             ArmModelError::Disagrees { mm, .. } => assert!((mm - 52.0).abs() < 0.01, "{mm}"),
             other => panic!("{other}"),
         }
-        assert!(matches!(ArmModel::from_params("ur5", 0.152, &shipped("ur5e_2f85.urdf")), Err(ArmModelError::Disagrees { .. })));
+        assert!(matches!(
+            ArmModel::from_params("ur5", 0.152, &shipped("ur5e_2f85.urdf")),
+            Err(ArmModelError::Disagrees { .. })
+        ));
         assert!(matches!(ArmModel::from_params("ur10", 0.152, ""), Err(ArmModelError::Model(_))));
-        let missing = ArmModel::from_params("ur5e", 0.152, "/nonexistent/robot.urdf").unwrap_err().to_string();
+        let missing = ArmModel::from_params("ur5e", 0.152, "/nonexistent/robot.urdf")
+            .unwrap_err()
+            .to_string();
         assert!(missing.contains("/nonexistent/robot.urdf"), "{missing}");
     }
 
     #[test]
     fn a_description_without_a_tcp_link_is_refused() {
-        let text = std::fs::read_to_string(shipped("ur5e_2f85.urdf")).unwrap().replace("\"tcp\"", "\"pads\"");
+        let text = std::fs::read_to_string(shipped("ur5e_2f85.urdf"))
+            .unwrap()
+            .replace("\"tcp\"", "\"pads\"");
         let d = UrdfModel::from_urdf_str(&text).unwrap();
-        let e = ArmModel::with_description(UrModel::Ur5e, 0.152, d, "edited").unwrap_err().to_string();
+        let e =
+            ArmModel::with_description(UrModel::Ur5e, 0.152, d, "edited").unwrap_err().to_string();
         assert!(e.contains("'tcp'"), "{e}");
     }
 

@@ -80,15 +80,24 @@ impl UrKinematics {
     /// Flange pose in the controller's `base` frame for a TCP target in `base_link`.
     fn flange_target(&self, tcp_in_base_link: &Isometry3<f64>) -> Isometry3<f64> {
         let base_from_base_link = Isometry3::rotation(Vector3::z() * PI).inverse();
-        base_from_base_link * tcp_in_base_link * Isometry3::translation(0.0, 0.0, -self.tcp_offset_z)
+        base_from_base_link
+            * tcp_in_base_link
+            * Isometry3::translation(0.0, 0.0, -self.tcp_offset_z)
     }
 
     /// Every closed-form IK branch (at most 8) reaching `tcp_in_base_link`, angles in (−π, π].
     /// `q6_hint` is used for θ6 when the wrist is singular (sin θ5 ≈ 0), where θ6 is free.
     /// Branches are verified by FK; an error when none reaches the target.
-    pub fn ik_branches(&self, tcp_in_base_link: &Isometry3<f64>, q6_hint: f64) -> Result<Vec<[f64; 6]>, IkError> {
+    pub fn ik_branches(
+        &self,
+        tcp_in_base_link: &Isometry3<f64>,
+        q6_hint: f64,
+    ) -> Result<Vec<[f64; 6]>, IkError> {
         let t = tcp_in_base_link;
-        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite()) && q6_hint.is_finite()) {
+        if !(t.translation.vector.iter().all(|v| v.is_finite())
+            && t.rotation.coords.iter().all(|v| v.is_finite())
+            && q6_hint.is_finite())
+        {
             return Err(IkError::NonFinite);
         }
         let dh = &self.dh;
@@ -100,7 +109,9 @@ impl UrKinematics {
         let p05 = p - z6 * d6;
         let rxy = p05.x.hypot(p05.y);
         if rxy < d4 {
-            return Err(IkError::Unreachable("wrist centre inside the shoulder offset cylinder (|p05_xy| < d4)"));
+            return Err(IkError::Unreachable(
+                "wrist centre inside the shoulder offset cylinder (|p05_xy| < d4)",
+            ));
         }
         let phi = p05.y.atan2(p05.x);
         let asin = (d4 / rxy).clamp(-1.0, 1.0).asin();
@@ -160,7 +171,12 @@ impl UrKinematics {
     /// The IK solution within `limits` nearest (Euclidean in joint space) to `current`, over
     /// every branch and every 2π-equivalent of each joint angle. This is what the arm would
     /// move to for a TCP target in `base_link`.
-    pub fn ik_nearest(&self, tcp_in_base_link: &Isometry3<f64>, current: &[f64; 6], limits: &JointLimits) -> Result<[f64; 6], IkError> {
+    pub fn ik_nearest(
+        &self,
+        tcp_in_base_link: &Isometry3<f64>,
+        current: &[f64; 6],
+        limits: &JointLimits,
+    ) -> Result<[f64; 6], IkError> {
         if !current.iter().all(|v| v.is_finite()) {
             return Err(IkError::NonFinite);
         }
@@ -196,7 +212,10 @@ fn nearest_equivalent(a: f64, near: f64, lo: f64, hi: f64) -> Option<f64> {
     let mut best: Option<f64> = None;
     for dk in [-1.0, 0.0, 1.0] {
         let v = a + (k + dk) * TAU;
-        if v >= lo - 1e-12 && v <= hi + 1e-12 && best.is_none_or(|b| (v - near).abs() < (b - near).abs()) {
+        if v >= lo - 1e-12
+            && v <= hi + 1e-12
+            && best.is_none_or(|b| (v - near).abs() < (b - near).abs())
+        {
             best = Some(v.clamp(lo, hi));
         }
     }
@@ -226,7 +245,13 @@ mod tests {
             let (mut max_dt, mut max_dr, mut exact) = (0.0f64, 0.0f64, 0);
             let t0 = std::time::Instant::now();
             for _ in 0..1000 {
-                let q: [f64; 6] = std::array::from_fn(|i| if i == 2 { (u() * 2.0 - 1.0) * 3.1 } else { (u() * 2.0 - 1.0) * 6.2 });
+                let q: [f64; 6] = std::array::from_fn(|i| {
+                    if i == 2 {
+                        (u() * 2.0 - 1.0) * 3.1
+                    } else {
+                        (u() * 2.0 - 1.0) * 6.2
+                    }
+                });
                 let target = k.tcp_in_base_link(&q);
                 let cur: [f64; 6] = std::array::from_fn(|i| q[i] + (u() - 0.5) * 0.2);
                 let sol = k.ik_nearest(&target, &cur, &limits).expect("FK pose must be reachable");
@@ -235,15 +260,25 @@ mod tests {
                 max_dt = max_dt.max(dt);
                 max_dr = max_dr.max(dr);
                 // q itself is a solution within the limits, so the chosen one is at least as near.
-                let dist = |a: &[f64; 6]| (0..6).map(|i| (a[i] - cur[i]).powi(2)).sum::<f64>().sqrt();
-                assert!(dist(&sol) <= dist(&q) + 1e-6, "{model:?}: {sol:?} farther from {cur:?} than {q:?}");
+                let dist =
+                    |a: &[f64; 6]| (0..6).map(|i| (a[i] - cur[i]).powi(2)).sum::<f64>().sqrt();
+                assert!(
+                    dist(&sol) <= dist(&q) + 1e-6,
+                    "{model:?}: {sol:?} farther from {cur:?} than {q:?}"
+                );
                 if (0..6).all(|i| (sol[i] - q[i]).abs() < 1e-6) {
                     exact += 1;
                 }
             }
-            assert!(max_dt <= 1e-6 && max_dr <= 1e-6, "{model:?}: round trip {max_dt} m {max_dr} rad");
+            assert!(
+                max_dt <= 1e-6 && max_dr <= 1e-6,
+                "{model:?}: round trip {max_dt} m {max_dr} rad"
+            );
             // Away from branch-merging singularities the nearest solution is q itself.
-            assert!(exact >= 900, "{model:?}: nearest branch was the sampled q only {exact}/1000 times");
+            assert!(
+                exact >= 900,
+                "{model:?}: nearest branch was the sampled q only {exact}/1000 times"
+            );
             eprintln!("{model:?}: IK round trip max {max_dt:.2e} m {max_dr:.2e} rad, {exact}/1000 = sampled q, {:.1} us/solve (test profile)", t0.elapsed().as_secs_f64() * 1e6 / 1000.0);
         }
     }
@@ -276,7 +311,10 @@ mod tests {
         let far = Isometry3::from_parts(Vector3::new(2.0, 0.0, 0.3).into(), rot);
         assert!(matches!(k.ik_nearest(&far, &cur, &l), Err(IkError::Unreachable(_))));
         // Wrist centre on the base axis (inside the d4 cylinder).
-        let axis = Isometry3::from_parts(Vector3::new(0.0, 0.0, 0.6 + 0.0996 + 0.152).into(), UnitQuaternion::identity());
+        let axis = Isometry3::from_parts(
+            Vector3::new(0.0, 0.0, 0.6 + 0.0996 + 0.152).into(),
+            UnitQuaternion::identity(),
+        );
         assert!(matches!(k.ik_nearest(&axis, &cur, &l), Err(IkError::Unreachable(_))));
         let nan = Isometry3::from_parts(Vector3::new(f64::NAN, 0.0, 0.3).into(), rot);
         assert_eq!(k.ik_nearest(&nan, &cur, &l), Err(IkError::NonFinite));

@@ -55,18 +55,27 @@ impl UrDh {
     pub fn of(model: UrModel) -> Self {
         let alpha = [FRAC_PI_2, 0.0, 0.0, FRAC_PI_2, -FRAC_PI_2, 0.0];
         match model {
-            UrModel::Ur5 => Self { d: [0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823], a: [0.0, -0.425, -0.39225, 0.0, 0.0, 0.0], alpha },
-            UrModel::Ur5e => Self { d: [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996], a: [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0], alpha },
+            UrModel::Ur5 => Self {
+                d: [0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823],
+                a: [0.0, -0.425, -0.39225, 0.0, 0.0, 0.0],
+                alpha,
+            },
+            UrModel::Ur5e => Self {
+                d: [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996],
+                a: [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0],
+                alpha,
+            },
         }
     }
 
     /// Flange (`tool0`) pose in the controller's `base` frame.
     pub fn flange_in_base(&self, q: &[f64; 6]) -> Isometry3<f64> {
         let mut t = Isometry3::identity();
-        for i in 0..6 {
-            let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i]);
+        for (i, &qi) in q.iter().enumerate() {
+            let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), qi);
             let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.alpha[i]);
-            t = t * Isometry3::from_parts(Translation3::new(0.0, 0.0, self.d[i]), rz)
+            t = t
+                * Isometry3::from_parts(Translation3::new(0.0, 0.0, self.d[i]), rz)
                 * Isometry3::from_parts(Translation3::new(self.a[i], 0.0, 0.0), rx);
         }
         t
@@ -77,10 +86,11 @@ impl UrDh {
     #[allow(clippy::needless_range_loop)] // i indexes q, d, a, alpha and out together
     pub fn frames_in_base(&self, q: &[f64; 6]) -> [Isometry3<f64>; 7] {
         let mut out = [Isometry3::identity(); 7];
-        for i in 0..6 {
-            let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i]);
+        for (i, &qi) in q.iter().enumerate() {
+            let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), qi);
             let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.alpha[i]);
-            out[i + 1] = out[i] * Isometry3::from_parts(Translation3::new(0.0, 0.0, self.d[i]), rz)
+            out[i + 1] = out[i]
+                * Isometry3::from_parts(Translation3::new(0.0, 0.0, self.d[i]), rz)
                 * Isometry3::from_parts(Translation3::new(self.a[i], 0.0, 0.0), rx);
         }
         out
@@ -107,7 +117,9 @@ impl UrKinematics {
 
     pub fn tcp_in_base_link(&self, q: &[f64; 6]) -> Isometry3<f64> {
         let base_link_from_base = Isometry3::rotation(Vector3::z() * PI);
-        base_link_from_base * self.dh.flange_in_base(q) * Isometry3::translation(0.0, 0.0, self.tcp_offset_z)
+        base_link_from_base
+            * self.dh.flange_in_base(q)
+            * Isometry3::translation(0.0, 0.0, self.tcp_offset_z)
     }
 }
 
@@ -179,8 +191,11 @@ mod tests {
             let (c5, s5) = (q[4].cos(), q[4].sin());
             let q23 = q[1] + q[2];
             let q234 = q23 + q[3];
-            let x = c1 * (a2 * q[1].cos() + a3 * q23.cos() + d5 * q234.sin()) + s1 * (d4 + d6 * c5) - d6 * c1 * q234.cos() * s5;
-            let y = s1 * (a2 * q[1].cos() + a3 * q23.cos() + d5 * q234.sin()) - c1 * (d4 + d6 * c5) - d6 * s1 * q234.cos() * s5;
+            let x = c1 * (a2 * q[1].cos() + a3 * q23.cos() + d5 * q234.sin()) + s1 * (d4 + d6 * c5)
+                - d6 * c1 * q234.cos() * s5;
+            let y = s1 * (a2 * q[1].cos() + a3 * q23.cos() + d5 * q234.sin())
+                - c1 * (d4 + d6 * c5)
+                - d6 * s1 * q234.cos() * s5;
             let z = d1 + a2 * q[1].sin() + a3 * q23.sin() - d5 * q234.cos() - d6 * q234.sin() * s5;
             let p = dh.flange_in_base(&q).translation.vector;
             assert!((p - Vector3::new(x, y, z)).norm() < 1e-9, "q {q:?}: {p:?} vs {x} {y} {z}");
@@ -213,8 +228,18 @@ mod tests {
 
     #[test]
     fn joints_matched_by_name_not_index() {
-        let names: Vec<String> = ["finger_joint", "wrist_3_joint", "elbow_joint", "shoulder_pan_joint", "wrist_2_joint", "shoulder_lift_joint", "wrist_1_joint"]
-            .iter().map(|s| s.to_string()).collect();
+        let names: Vec<String> = [
+            "finger_joint",
+            "wrist_3_joint",
+            "elbow_joint",
+            "shoulder_pan_joint",
+            "wrist_2_joint",
+            "shoulder_lift_joint",
+            "wrist_1_joint",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         let pos = vec![0.8, 6.0, 3.0, 1.0, 5.0, 2.0, 4.0];
         assert_eq!(arm_joints(&names, &pos).unwrap(), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         let bad: Vec<String> = vec!["joint_a".into(), "joint_b".into()];

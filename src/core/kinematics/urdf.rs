@@ -32,10 +32,17 @@ pub enum UrdfError {
 #[derive(Debug, Clone, PartialEq)]
 pub enum GeomShape {
     /// Half extents along the local axes (m).
-    Box { half_extents: [f64; 3] },
+    Box {
+        half_extents: [f64; 3],
+    },
     /// Along the local z axis, centred on the origin (m).
-    Cylinder { radius: f64, length: f64 },
-    Sphere { radius: f64 },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
 }
 
 /// One `<collision>` element.
@@ -52,7 +59,10 @@ pub struct CollisionGeom {
 enum Motion {
     Fixed,
     /// Rotation about `axis` by arm joint `joint` (index into UR_JOINT_NAMES).
-    Revolute { axis: Unit<Vector3<f64>>, joint: usize },
+    Revolute {
+        axis: Unit<Vector3<f64>>,
+        joint: usize,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -92,13 +102,17 @@ fn pose_of(p: &urdf_rs::Pose) -> Isometry3<f64> {
 impl UrdfModel {
     /// Reads and checks a URDF file.
     pub fn from_file(path: &Path) -> Result<Self, UrdfError> {
-        let text = std::fs::read_to_string(path).map_err(|e| UrdfError::Read { path: path.display().to_string(), reason: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| UrdfError::Read {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
         Self::from_urdf_str(&text)
     }
 
     /// Parses URDF text.
     pub fn from_urdf_str(text: &str) -> Result<Self, UrdfError> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| UrdfError::Invalid(e.to_string()))?;
+        let robot =
+            urdf_rs::read_from_string(text).map_err(|e| UrdfError::Invalid(e.to_string()))?;
         Self::from_robot(&robot)
     }
 
@@ -111,19 +125,33 @@ impl UrdfModel {
         }
         let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
         for j in &robot.joints {
-            if !link_names.contains(&j.child.link.as_str()) || !link_names.contains(&j.parent.link.as_str()) {
-                return Err(UrdfError::Invalid(format!("joint '{}' names a link that does not exist", j.name)));
+            if !link_names.contains(&j.child.link.as_str())
+                || !link_names.contains(&j.parent.link.as_str())
+            {
+                return Err(UrdfError::Invalid(format!(
+                    "joint '{}' names a link that does not exist",
+                    j.name
+                )));
             }
             if parent_joint.insert(j.child.link.as_str(), j).is_some() {
-                return Err(UrdfError::Invalid(format!("link '{}' has two parent joints", j.child.link)));
+                return Err(UrdfError::Invalid(format!(
+                    "link '{}' has two parent joints",
+                    j.child.link
+                )));
             }
         }
-        let roots: Vec<&str> = link_names.iter().copied().filter(|l| !parent_joint.contains_key(l)).collect();
+        let roots: Vec<&str> =
+            link_names.iter().copied().filter(|l| !parent_joint.contains_key(l)).collect();
         let [root] = roots[..] else {
             return Err(UrdfError::Invalid(format!("expected one root link, found {roots:?}")));
         };
         // Breadth-first from the root so parents precede children.
-        let mut links = vec![LinkNode { name: root.to_string(), parent: None, origin: Isometry3::identity(), motion: Motion::Fixed }];
+        let mut links = vec![LinkNode {
+            name: root.to_string(),
+            parent: None,
+            origin: Isometry3::identity(),
+            motion: Motion::Fixed,
+        }];
         let mut index = HashMap::from([(root.to_string(), 0usize)]);
         let mut seen_joints = [false; 6];
         let mut limits = JointLimits::ur();
@@ -138,41 +166,76 @@ impl UrdfModel {
                             return Err(UrdfError::Invalid(format!("movable joint '{}' is not a UR arm joint (supported: {UR_JOINT_NAMES:?})", j.name)));
                         };
                         if std::mem::replace(&mut seen_joints[ji], true) {
-                            return Err(UrdfError::Invalid(format!("joint '{}' appears twice", j.name)));
+                            return Err(UrdfError::Invalid(format!(
+                                "joint '{}' appears twice",
+                                j.name
+                            )));
                         }
                         let a = Vector3::from(j.axis.xyz.0);
                         let n = a.norm();
                         if n.is_nan() || n <= 1e-9 {
-                            return Err(UrdfError::Invalid(format!("joint '{}' has a zero axis", j.name)));
+                            return Err(UrdfError::Invalid(format!(
+                                "joint '{}' has a zero axis",
+                                j.name
+                            )));
                         }
-                        if j.joint_type == urdf_rs::JointType::Revolute && j.limit.lower.is_finite() && j.limit.upper.is_finite() {
+                        if j.joint_type == urdf_rs::JointType::Revolute
+                            && j.limit.lower.is_finite()
+                            && j.limit.upper.is_finite()
+                        {
                             limits.lower[ji] = j.limit.lower;
                             limits.upper[ji] = j.limit.upper;
                         }
                         Motion::Revolute { axis: Unit::new_normalize(a), joint: ji }
                     }
-                    ref other => return Err(UrdfError::Invalid(format!("joint '{}' has unsupported type {other:?}", j.name))),
+                    ref other => {
+                        return Err(UrdfError::Invalid(format!(
+                            "joint '{}' has unsupported type {other:?}",
+                            j.name
+                        )))
+                    }
                 };
                 index.insert(j.child.link.clone(), links.len());
-                links.push(LinkNode { name: j.child.link.clone(), parent: Some(k), origin: pose_of(&j.origin), motion });
+                links.push(LinkNode {
+                    name: j.child.link.clone(),
+                    parent: Some(k),
+                    origin: pose_of(&j.origin),
+                    motion,
+                });
             }
             k += 1;
         }
         if links.len() != link_names.len() {
-            return Err(UrdfError::Invalid("the joints do not connect every link to the root (a cycle?)".into()));
+            return Err(UrdfError::Invalid(
+                "the joints do not connect every link to the root (a cycle?)".into(),
+            ));
         }
         if let Some(missing) = (0..6).find(|i| !seen_joints[*i]) {
-            return Err(UrdfError::Invalid(format!("no joint named '{}'", UR_JOINT_NAMES[missing])));
+            return Err(UrdfError::Invalid(format!(
+                "no joint named '{}'",
+                UR_JOINT_NAMES[missing]
+            )));
         }
         let mut collisions = Vec::new();
         for l in &robot.links {
-            let li = *index.get(&l.name).ok_or_else(|| UrdfError::Invalid(format!("link '{}' is not connected to the root", l.name)))?;
+            let li = *index.get(&l.name).ok_or_else(|| {
+                UrdfError::Invalid(format!("link '{}' is not connected to the root", l.name))
+            })?;
             for c in &l.collision {
                 let shape = match &c.geometry {
-                    urdf_rs::Geometry::Box { size } => GeomShape::Box { half_extents: [size.0[0] / 2.0, size.0[1] / 2.0, size.0[2] / 2.0] },
-                    urdf_rs::Geometry::Cylinder { radius, length } => GeomShape::Cylinder { radius: *radius, length: *length },
+                    urdf_rs::Geometry::Box { size } => GeomShape::Box {
+                        half_extents: [size.0[0] / 2.0, size.0[1] / 2.0, size.0[2] / 2.0],
+                    },
+                    urdf_rs::Geometry::Cylinder { radius, length } => {
+                        GeomShape::Cylinder { radius: *radius, length: *length }
+                    }
                     urdf_rs::Geometry::Sphere { radius } => GeomShape::Sphere { radius: *radius },
-                    other => return Err(UrdfError::Invalid(format!("link '{}': unsupported collision geometry {other:?}", l.name))),
+                    other => {
+                        return Err(UrdfError::Invalid(format!(
+                            "link '{}': unsupported collision geometry {other:?}",
+                            l.name
+                        )))
+                    }
                 };
                 collisions.push(CollisionGeom { link: li, origin: pose_of(&c.origin), shape });
             }
@@ -236,7 +299,9 @@ impl UrdfModel {
             let parent = l.parent.map_or(Isometry3::identity(), |p| out[p]);
             let local = match &l.motion {
                 Motion::Fixed => l.origin,
-                Motion::Revolute { axis, joint } => l.origin * UnitQuaternion::from_axis_angle(axis, q[*joint]),
+                Motion::Revolute { axis, joint } => {
+                    l.origin * UnitQuaternion::from_axis_angle(axis, q[*joint])
+                }
             };
             out.push(parent * local);
         }
@@ -251,7 +316,12 @@ impl UrdfModel {
 
     /// Pose of the named frame from a JointState-like (names, positions) pair, joints matched
     /// by name: the policy's proprioception when `frame` is the TCP.
-    pub fn frame_from_joint_state(&self, frame: &str, names: &[String], positions: &[f64]) -> Result<Isometry3<f64>, UrdfError> {
+    pub fn frame_from_joint_state(
+        &self,
+        frame: &str,
+        names: &[String],
+        positions: &[f64],
+    ) -> Result<Isometry3<f64>, UrdfError> {
         let q = arm_joints(names, positions)?;
         self.frame_pose(frame, &q)
     }
@@ -264,7 +334,8 @@ mod tests {
     use std::f64::consts::PI;
 
     fn load(name: &str) -> UrdfModel {
-        UrdfModel::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("urdf").join(name)).expect("shipped URDF loads")
+        UrdfModel::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("urdf").join(name))
+            .expect("shipped URDF loads")
     }
 
     fn rnd_q(seed: &mut u64) -> [f64; 6] {
@@ -287,12 +358,18 @@ mod tests {
             for _ in 0..500 {
                 let q = rnd_q(&mut seed);
                 for (frame, k) in [("tool0", &flange), ("tcp", &tcp)] {
-                    let (dt, dr) = crate::core::kinematics::ik::pose_error(&m.frame_pose(frame, &q).unwrap(), &k.tcp_in_base_link(&q));
+                    let (dt, dr) = crate::core::kinematics::ik::pose_error(
+                        &m.frame_pose(frame, &q).unwrap(),
+                        &k.tcp_in_base_link(&q),
+                    );
                     max_dt = max_dt.max(dt);
                     max_dr = max_dr.max(dr);
                 }
                 // The controller's `base` frame is Rz(π) of base_link, whatever q.
-                let (dt, dr) = crate::core::kinematics::ik::pose_error(&m.frame_pose("base", &q).unwrap(), &UrKinematics::base_link_from_base());
+                let (dt, dr) = crate::core::kinematics::ik::pose_error(
+                    &m.frame_pose("base", &q).unwrap(),
+                    &UrKinematics::base_link_from_base(),
+                );
                 assert!(dt < 1e-12 && dr < 1e-12);
             }
             assert!(max_dt < 1e-9 && max_dr < 1e-9, "{file}: {max_dt:e} m {max_dr:e} rad");
@@ -314,9 +391,17 @@ mod tests {
         let q = [0.0; 6];
         let poses = m.link_poses(&q);
         let tool0 = poses[m.link_index("tool0").unwrap()];
-        let fingers: Vec<_> = m.collisions.iter().filter(|c| c.link == gripper && matches!(c.shape, GeomShape::Box { half_extents } if half_extents[0] < 0.02)).collect();
+        let fingers: Vec<_> = m
+            .collisions
+            .iter()
+            .filter(|c| {
+                c.link == gripper
+                    && matches!(c.shape, GeomShape::Box { half_extents } if half_extents[0] < 0.02)
+            })
+            .collect();
         assert_eq!(fingers.len(), 2);
-        let mid = (fingers[0].origin.translation.vector + fingers[1].origin.translation.vector) / 2.0;
+        let mid =
+            (fingers[0].origin.translation.vector + fingers[1].origin.translation.vector) / 2.0;
         let tcp_local = tool0.inverse() * poses[tcp];
         assert!((mid.xy() - tcp_local.translation.vector.xy()).norm() < 1e-12);
     }
@@ -324,22 +409,47 @@ mod tests {
     #[test]
     fn joints_come_from_joint_state_by_name() {
         let m = load("ur5.urdf");
-        let names: Vec<String> = ["finger_joint", "wrist_3_joint", "elbow_joint", "shoulder_pan_joint", "wrist_2_joint", "shoulder_lift_joint", "wrist_1_joint"].iter().map(|s| s.to_string()).collect();
+        let names: Vec<String> = [
+            "finger_joint",
+            "wrist_3_joint",
+            "elbow_joint",
+            "shoulder_pan_joint",
+            "wrist_2_joint",
+            "shoulder_lift_joint",
+            "wrist_1_joint",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         let pos = [0.8, 0.6, 0.3, 0.1, 0.5, -1.2, 0.4];
         let q = [0.1, -1.2, 0.3, 0.4, 0.5, 0.6];
         let got = m.frame_from_joint_state("tcp", &names, &pos).unwrap();
         let want = m.frame_pose("tcp", &q).unwrap();
         assert!(crate::core::kinematics::ik::pose_error(&got, &want).0 < 1e-15);
-        assert!(matches!(m.frame_from_joint_state("tcp", &names[..2], &pos[..2]), Err(UrdfError::Joints(_))));
+        assert!(matches!(
+            m.frame_from_joint_state("tcp", &names[..2], &pos[..2]),
+            Err(UrdfError::Joints(_))
+        ));
         assert!(matches!(m.frame_pose("nope", &q), Err(UrdfError::NoFrame(_))));
     }
 
     #[test]
     fn malformed_descriptions_are_errors() {
-        assert!(UrdfModel::from_urdf_str("<robot name='x'><link name='a'/></robot>").unwrap_err().to_string().contains("shoulder_pan_joint"));
+        assert!(UrdfModel::from_urdf_str("<robot name='x'><link name='a'/></robot>")
+            .unwrap_err()
+            .to_string()
+            .contains("shoulder_pan_joint"));
         let prismatic = "<robot name='x'><link name='a'/><link name='b'/><joint name='p' type='prismatic'><parent link='a'/><child link='b'/><limit lower='0' upper='1' effort='1' velocity='1'/></joint></robot>";
-        assert!(UrdfModel::from_urdf_str(prismatic).unwrap_err().to_string().contains("unsupported"));
+        assert!(UrdfModel::from_urdf_str(prismatic)
+            .unwrap_err()
+            .to_string()
+            .contains("unsupported"));
         assert!(UrdfModel::from_urdf_str("not xml").is_err());
-        assert!(UrdfModel::from_urdf_str("<robot name='x'><link name='a'/><link name='a'/></robot>").unwrap_err().to_string().contains("twice"));
+        assert!(UrdfModel::from_urdf_str(
+            "<robot name='x'><link name='a'/><link name='a'/></robot>"
+        )
+        .unwrap_err()
+        .to_string()
+        .contains("twice"));
     }
 }

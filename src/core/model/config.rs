@@ -147,8 +147,7 @@ impl ModelConfig {
 
     /// Field grids (rows, cols) per plane: token grid × `field_upsample`.
     pub fn field_grids(&self) -> [(usize, usize); 3] {
-        self.plane_token_grids()
-            .map(|(a, b)| (a * self.field_upsample, b * self.field_upsample))
+        self.plane_token_grids().map(|(a, b)| (a * self.field_upsample, b * self.field_upsample))
     }
 
     /// Plane grids (rows, cols) of the projected point features: HW, DH, WD.
@@ -201,19 +200,16 @@ impl ModelConfig {
         }
         let field_cells: usize = self.field_grids().iter().map(|(r, c)| r * c).sum();
         if field_cells.saturating_mul(self.field_dim) > 1 << 30 {
-            return bad(format!("field of {field_cells} cells x {} channels is too large", self.field_dim));
+            return bad(format!(
+                "field of {field_cells} cells x {} channels is too large",
+                self.field_dim
+            ));
         }
         if !self.width.is_multiple_of(self.heads) {
-            return bad(format!(
-                "width {} is not a multiple of heads {}",
-                self.width, self.heads
-            ));
+            return bad(format!("width {} is not a multiple of heads {}", self.width, self.heads));
         }
         if self.head_dim() < 6 {
-            return bad(format!(
-                "head dim {} too small for 3D RoPE (need >= 6)",
-                self.head_dim()
-            ));
+            return bad(format!("head dim {} too small for 3D RoPE (need >= 6)", self.head_dim()));
         }
         for (a, &r) in self.plane_res.iter().enumerate() {
             if r == 0 || r % self.patch != 0 {
@@ -235,8 +231,7 @@ impl ModelConfig {
         if !(self.ln_eps.is_finite() && self.ln_eps > 0.0) {
             return bad(format!("ln_eps must be > 0, got {}", self.ln_eps));
         }
-        crate::core::diffusion::NoiseSchedule::new(&self.diffusion)
-            ?;
+        crate::core::diffusion::NoiseSchedule::new(&self.diffusion)?;
         Ok(())
     }
 }
@@ -264,18 +259,10 @@ mod tests {
     fn validation_names_the_problem() {
         let mut c = ModelConfig::micro();
         c.plane_res = [32, 30, 32];
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("plane_res[1]"));
+        assert!(c.validate().unwrap_err().to_string().contains("plane_res[1]"));
         let mut c = ModelConfig::micro();
         c.heads = 3;
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("multiple of heads"));
+        assert!(c.validate().unwrap_err().to_string().contains("multiple of heads"));
         let mut c = ModelConfig::micro();
         c.width = 1 << 20;
         assert!(c.validate().unwrap_err().to_string().contains("sanity limit"));

@@ -12,8 +12,8 @@
 //! `fc2(GELU(fc1(input)))` of the same width.
 
 use crate::core::cloud::Grid;
-use crate::core::nn::layers::{gelu_inplace, Linear};
 use crate::core::model::ModelError;
+use crate::core::nn::layers::{gelu_inplace, Linear};
 use crate::multiversion;
 
 /// Largest organized image accepted (the pixel maps are dense): 64 Mpixel.
@@ -85,10 +85,7 @@ impl FeaturizerKernels {
     ) -> Result<(), ModelError> {
         let n = xyz_norm.len();
         if rgb.len() != n {
-            return Err(ModelError::Input(format!(
-                "{} colours for {n} points",
-                rgb.len()
-            )));
+            return Err(ModelError::Input(format!("{} colours for {n} points", rgb.len())));
         }
         let c = self.out_dim();
         grow(&mut ws.inputs, n * 6);
@@ -101,8 +98,7 @@ impl FeaturizerKernels {
                 grow(&mut ws.y1, CHUNK * hid);
                 for start in (0..n).step_by(CHUNK) {
                     let m = CHUNK.min(n - start);
-                    self.mlp1
-                        .forward(&ws.inputs[start * 6..(start + m) * 6], m, &mut ws.y1);
+                    self.mlp1.forward(&ws.inputs[start * 6..(start + m) * 6], m, &mut ws.y1);
                     gelu_inplace(&mut ws.y1[..m * hid]);
                     self.mlp2.forward(
                         &ws.y1[..m * hid],
@@ -122,14 +118,9 @@ impl FeaturizerKernels {
         ws: &mut FeaturizeWorkspace,
     ) -> Result<(), ModelError> {
         let (h, w) = (g.height, g.width);
-        let npix = h
-            .checked_mul(w)
-            .filter(|&n| n <= MAX_GRID_PIXELS)
-            .ok_or_else(|| {
-                ModelError::Input(format!(
-                    "organized grid {h}x{w} exceeds {MAX_GRID_PIXELS} pixels"
-                ))
-            })?;
+        let npix = h.checked_mul(w).filter(|&n| n <= MAX_GRID_PIXELS).ok_or_else(|| {
+            ModelError::Input(format!("organized grid {h}x{w} exceeds {MAX_GRID_PIXELS} pixels"))
+        })?;
         if g.pixel.len() != n {
             return Err(ModelError::Input(format!(
                 "grid has {} pixel indices for {n} points",
@@ -143,9 +134,7 @@ impl FeaturizerKernels {
         for (i, &p) in g.pixel.iter().enumerate() {
             let p = p as usize;
             if p >= npix {
-                return Err(ModelError::Input(format!(
-                    "pixel index {p} outside the {h}x{w} grid"
-                )));
+                return Err(ModelError::Input(format!("pixel index {p} outside the {h}x{w} grid")));
             }
             ws.pix_map[p] = i as i32;
         }
@@ -180,11 +169,7 @@ impl FeaturizerKernels {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
                 gather_3x3(q as usize, h, w, 6, &ws.pix_map, &ws.inputs, dst);
             }
-            self.conv1.forward(
-                &ws.cols[..m * k],
-                m,
-                &mut ws.y1[start * c1..(start + m) * c1],
-            );
+            self.conv1.forward(&ws.cols[..m * k], m, &mut ws.y1[start * c1..(start + m) * c1]);
         }
         gelu_inplace(&mut ws.y1[..n1 * c1]);
         // conv2 at the kept pixels.
@@ -195,11 +180,7 @@ impl FeaturizerKernels {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
                 gather_3x3(p as usize, h, w, c1, &ws.s1_map, &ws.y1, dst);
             }
-            self.conv2.forward(
-                &ws.cols[..m * k],
-                m,
-                &mut ws.feats[start * c..(start + m) * c],
-            );
+            self.conv2.forward(&ws.cols[..m * k], m, &mut ws.feats[start * c..(start + m) * c]);
         }
         Ok(())
     }
@@ -264,11 +245,7 @@ pub fn scatter_max(
         plane.resize(cells * c, f32::NEG_INFINITY);
     }
     for (i, p) in xyz_norm.iter().enumerate() {
-        let (hi, wi, di) = (
-            cell_index(p[0], rh),
-            cell_index(p[1], rw),
-            cell_index(p[2], rd),
-        );
+        let (hi, wi, di) = (cell_index(p[0], rh), cell_index(p[1], rw), cell_index(p[2], rd));
         let f = &feats[i * c..(i + 1) * c];
         let cells = [hi * rw + wi, di * rh + hi, wi * rd + di];
         for (plane, &cell) in planes.iter_mut().zip(&cells) {
@@ -335,10 +312,7 @@ mod tests {
         // HW: point 0 and 1 share cell (h0, w0) → max per channel.
         assert_eq!(&planes[0][0..2], &[3.0, -2.0]);
         // point 2: h=3, w=1
-        assert_eq!(
-            &planes[0][(3 * rw + 1) * 2..(3 * rw + 1) * 2 + 2],
-            &[0.5, 7.0]
-        );
+        assert_eq!(&planes[0][(3 * rw + 1) * 2..(3 * rw + 1) * 2 + 2], &[0.5, 7.0]);
         // DH plane [D×H]: point 0 at d=7, h=0.
         assert_eq!(&planes[1][(7 * rh) * 2..(7 * rh) * 2 + 2], &[3.0, -2.0]);
         // WD plane [W×D]: point 2 at w=1, d=0.
@@ -402,9 +376,7 @@ mod tests {
             *v = rng.random_range(-0.5..0.5);
         }
         // Keep about half of the pixels, in a random order.
-        let mut pixels: Vec<u32> = (0..(h * w) as u32)
-            .filter(|_| rng.random_bool(0.5))
-            .collect();
+        let mut pixels: Vec<u32> = (0..(h * w) as u32).filter(|_| rng.random_bool(0.5)).collect();
         pixels.reverse();
         let n = pixels.len();
         let xyz: Vec<[f32; 3]> = (0..n)
@@ -416,14 +388,9 @@ mod tests {
                 ]
             })
             .collect();
-        let rgb: Vec<[u8; 3]> = (0..n)
-            .map(|_| [rng.random(), rng.random(), rng.random()])
-            .collect();
-        let grid = Grid {
-            height: h,
-            width: w,
-            pixel: pixels.clone(),
-        };
+        let rgb: Vec<[u8; 3]> =
+            (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
+        let grid = Grid { height: h, width: w, pixel: pixels.clone() };
         let k = FeaturizerKernels {
             conv1: conv1.to_linear_kkc(),
             conv2: conv2.to_linear_kkc(),
@@ -448,18 +415,11 @@ mod tests {
             for o in 0..c {
                 let got = ws.feats[i * c + o];
                 let want = y2[p as usize * c + o];
-                assert!(
-                    (got - want).abs() < 1e-4,
-                    "point {i} ch {o}: {got} vs {want}"
-                );
+                assert!((got - want).abs() < 1e-4, "point {i} ch {o}: {got} vs {want}");
             }
         }
         // Bad pixel index → error, not panic.
-        let bad = Grid {
-            height: h,
-            width: w,
-            pixel: vec![(h * w) as u32; n],
-        };
+        let bad = Grid { height: h, width: w, pixel: vec![(h * w) as u32; n] };
         assert!(k.run(&xyz, &rgb, Some(&bad), &mut ws).is_err());
     }
 }

@@ -49,11 +49,7 @@ impl Field {
     pub fn new(cfg: &ModelConfig) -> Self {
         let grids = cfg.field_grids();
         let dim = cfg.field_dim;
-        Self {
-            dim,
-            grids,
-            planes: grids.map(|(r, c)| vec![0.0; r * c * dim]),
-        }
+        Self { dim, grids, planes: grids.map(|(r, c)| vec![0.0; r * c * dim]) }
     }
 
     /// Adds the bilinear sample of plane `k` at (row coord `a`, col coord `b`) to `out`.
@@ -92,10 +88,7 @@ impl Field {
     pub fn sample_rows(&self, points: &[f32], stride: usize, n: usize, out: &mut [f32]) {
         for i in 0..n {
             let p = &points[i * stride..i * stride + 3];
-            self.sample(
-                [p[0], p[1], p[2]],
-                &mut out[i * self.dim..(i + 1) * self.dim],
-            );
+            self.sample([p[0], p[1], p[2]], &mut out[i * self.dim..(i + 1) * self.dim]);
         }
     }
 
@@ -133,20 +126,14 @@ mod tests {
             let (r, c) = grids[k];
             (0..r * c).map(|i| f(k, i / c, i % c)).collect()
         });
-        Field {
-            dim: 1,
-            grids,
-            planes,
-        }
+        Field { dim: 1, grids, planes }
     }
 
     #[test]
     fn bilinear_is_exact_on_linear_functions_and_uses_torch_coordinates() {
         // Plane values linear in the pixel coordinates: bilinear interpolation reproduces them.
         let grids = [(4, 6), (8, 4), (6, 8)];
-        let fld = field_1ch(grids, |k, r, c| {
-            (k as f32 + 1.0) * (r as f32 * 2.0 + c as f32 * 0.5)
-        });
+        let fld = field_1ch(grids, |k, r, c| (k as f32 + 1.0) * (r as f32 * 2.0 + c as f32 * 0.5));
         let pix = |v: f32, res: usize| {
             (((v + 1.0) * res as f32 - 1.0) / 2.0).clamp(0.0, res as f32 - 1.0)
         };
@@ -159,10 +146,7 @@ mod tests {
             assert!((out[0] - want).abs() < 1e-4, "{p:?}: {} vs {want}", out[0]);
         }
         // Cell centres: v = -1 + (2i+1)/R hits pixel i exactly.
-        let only_hw = field_1ch(
-            grids,
-            |k, r, c| if k == 0 { (r * 10 + c) as f32 } else { 0.0 },
-        );
+        let only_hw = field_1ch(grids, |k, r, c| if k == 0 { (r * 10 + c) as f32 } else { 0.0 });
         only_hw.sample([-1.0 + 3.0 / 4.0, -1.0 + 5.0 / 6.0, 0.0], &mut out);
         assert!((out[0] - 12.0).abs() < 1e-5);
         // Border padding: far outside reads the corner.

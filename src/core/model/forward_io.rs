@@ -42,9 +42,9 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use crate::core::cloud::Grid;
 use crate::core::model::config::PROPRIO_DIM;
 use crate::core::model::featurize::scatter_max;
-use crate::core::nn::layers::silu_inplace;
 use crate::core::model::network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model};
 use crate::core::model::{Field, ModelError};
+use crate::core::nn::layers::silu_inplace;
 use crate::core::pose::ACTION_DIM;
 
 fn input_err(m: impl Into<String>) -> ModelError {
@@ -52,8 +52,7 @@ fn input_err(m: impl Into<String>) -> ModelError {
 }
 
 fn tensor<'a>(st: &'a SafeTensors<'a>, name: &str) -> Result<TensorView<'a>, ModelError> {
-    st.tensor(name)
-        .map_err(|_| input_err(format!("inputs lack tensor {name:?}")))
+    st.tensor(name).map_err(|_| input_err(format!("inputs lack tensor {name:?}")))
 }
 
 fn check_shape(name: &str, got: &[usize], want: &[Option<usize>]) -> Result<(), ModelError> {
@@ -62,14 +61,9 @@ fn check_shape(name: &str, got: &[usize], want: &[Option<usize>]) -> Result<(), 
     if ok {
         Ok(())
     } else {
-        let want: Vec<String> = want
-            .iter()
-            .map(|w| w.map_or("_".to_string(), |v| v.to_string()))
-            .collect();
-        Err(input_err(format!(
-            "tensor {name:?} has shape {got:?}, expected [{}]",
-            want.join(", ")
-        )))
+        let want: Vec<String> =
+            want.iter().map(|w| w.map_or("_".to_string(), |v| v.to_string())).collect();
+        Err(input_err(format!("tensor {name:?} has shape {got:?}, expected [{}]", want.join(", "))))
     }
 }
 
@@ -80,21 +74,13 @@ fn f32s(
 ) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
     let t = tensor(st, name)?;
     if t.dtype() != Dtype::F32 {
-        return Err(input_err(format!(
-            "tensor {name:?} has dtype {:?}, expected F32",
-            t.dtype()
-        )));
+        return Err(input_err(format!("tensor {name:?} has dtype {:?}, expected F32", t.dtype())));
     }
     check_shape(name, t.shape(), shape)?;
-    let v: Vec<f32> = t
-        .data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
+    let v: Vec<f32> =
+        t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(input_err(format!(
-            "tensor {name:?}: non-finite value at element {i}"
-        )));
+        return Err(input_err(format!("tensor {name:?}: non-finite value at element {i}")));
     }
     Ok((t.shape().to_vec(), v))
 }
@@ -105,10 +91,9 @@ fn ints(st: &SafeTensors<'_>, name: &str, shape: &[Option<usize>]) -> Result<Vec
     check_shape(name, t.shape(), shape)?;
     let d = t.data();
     Ok(match t.dtype() {
-        Dtype::I64 => d
-            .chunks_exact(8)
-            .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
-            .collect(),
+        Dtype::I64 => {
+            d.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()
+        }
         Dtype::I32 => d
             .chunks_exact(4)
             .map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64)
@@ -148,19 +133,14 @@ impl Outputs {
             .map(|(n, (dt, s, b))| {
                 TensorView::new(*dt, s.clone(), b)
                     .map(|v| (n.clone(), v))
-                    .map_err(|e| ModelError::Tensor {
-                        name: n.clone(),
-                        reason: e.to_string(),
-                    })
+                    .map_err(|e| ModelError::Tensor { name: n.clone(), reason: e.to_string() })
             })
             .collect::<Result<Vec<_>, _>>()?;
         let meta = HashMap::from([("format".to_string(), "pdfactor-forward-v1".to_string())]);
         let bytes = safetensors::serialize(views, Some(meta))
             .map_err(|e| ModelError::Format(e.to_string()))?;
-        std::fs::write(path, bytes).map_err(|e| ModelError::Io {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })
+        std::fs::write(path, bytes)
+            .map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })
     }
 }
 
@@ -186,10 +166,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let cfg = model.config();
     let (xyz_shape, xyz_flat) = f32s(st, "xyz_norm", &[None, Some(3)])?;
     let n_points = xyz_shape[0];
-    let xyz: Vec<[f32; 3]> = xyz_flat
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    let xyz: Vec<[f32; 3]> = xyz_flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
     let rgb_t = tensor(st, "rgb")?;
     if rgb_t.dtype() != Dtype::U8 {
         return Err(input_err(format!(
@@ -198,11 +175,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
         )));
     }
     check_shape("rgb", rgb_t.shape(), &[Some(n_points), Some(3)])?;
-    let rgb: Vec<[u8; 3]> = rgb_t
-        .data()
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    let rgb: Vec<[u8; 3]> = rgb_t.data().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
 
     let names = st.names();
     let has = |n: &str| names.contains(&n);
@@ -221,11 +194,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
                         .map_err(|_| input_err(format!("grid_pixel value {p} out of range")))
                 })
                 .collect::<Result<Vec<u32>, _>>()?;
-            Some(Grid {
-                height: hw[0] as usize,
-                width: hw[1] as usize,
-                pixel,
-            })
+            Some(Grid { height: hw[0] as usize, width: hw[1] as usize, pixel })
         }
         _ => return Err(input_err("grid_hw and grid_pixel go together")),
     };
@@ -260,25 +229,11 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let mut field = Field::new(cfg);
     model.encode(&input, &mut ws, &mut field)?;
     let c = cfg.point_dim;
-    outs.f32(
-        "point_feats",
-        vec![n_points, c],
-        &ws.featurize.feats[..n_points * c],
-    );
+    outs.f32("point_feats", vec![n_points, c], &ws.featurize.feats[..n_points * c]);
     let mut planes = [Vec::new(), Vec::new(), Vec::new()];
-    scatter_max(
-        &xyz,
-        &ws.featurize.feats[..n_points * c],
-        c,
-        cfg.plane_res,
-        &mut planes,
-    );
+    scatter_max(&xyz, &ws.featurize.feats[..n_points * c], c, cfg.plane_res, &mut planes);
     for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
-        outs.f32(
-            &format!("planes.{}", PLANE_NAMES[k]),
-            vec![rows, cols, c],
-            &planes[k],
-        );
+        outs.f32(&format!("planes.{}", PLANE_NAMES[k]), vec![rows, cols, c], &planes[k]);
     }
     let p = model.params();
     let mut hidden = vec![0.0f32; cfg.width];
@@ -314,11 +269,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     for (t, rows) in groups {
         let x: Vec<f32> = rows
             .iter()
-            .flat_map(|&i| {
-                actions[i * ACTION_DIM..(i + 1) * ACTION_DIM]
-                    .iter()
-                    .copied()
-            })
+            .flat_map(|&i| actions[i * ACTION_DIM..(i + 1) * ACTION_DIM].iter().copied())
             .collect();
         let mut e = vec![0.0f32; rows.len() * ACTION_DIM];
         model.denoise_eps(&field, &x, rows.len(), t as usize, &mut dws, &mut e);
@@ -337,9 +288,7 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     outs.f32("collision_logit", vec![n_q], &coll);
 
     let sched = model.schedule();
-    let ab: Vec<f64> = (0..sched.train_steps())
-        .map(|t| sched.alpha_bar(t as isize))
-        .collect();
+    let ab: Vec<f64> = (0..sched.train_steps()).map(|t| sched.alpha_bar(t as isize)).collect();
     outs.f64("alphas_cumprod", vec![ab.len()], &ab);
     Ok(outs)
 }
@@ -390,9 +339,7 @@ mod tests {
         let model = Model::random_dense(cfg.clone(), 7).unwrap();
         model.save(&wpath).unwrap();
         let n = 20;
-        let xyz: Vec<f32> = (0..n * 3)
-            .map(|i| ((i * 37 % 19) as f32 / 9.5) - 1.0)
-            .collect();
+        let xyz: Vec<f32> = (0..n * 3).map(|i| ((i * 37 % 19) as f32 / 9.5) - 1.0).collect();
         let rgb: Vec<u8> = (0..n * 3).map(|i| (i * 53 % 256) as u8).collect();
         let lang: Vec<f32> = (0..5 * 6).map(|i| (i as f32 * 0.1).sin()).collect();
         let actions: Vec<f32> = (0..3 * 9).map(|i| (i as f32 * 0.3).cos() * 0.8).collect();
@@ -410,13 +357,7 @@ mod tests {
             vec![3],
             [5i64, 17, 5].iter().flat_map(|t| t.to_le_bytes()).collect(),
         );
-        put(
-            &mut m,
-            "query_points",
-            Dtype::F32,
-            vec![2, 3],
-            f32b(&queries),
-        );
+        put(&mut m, "query_points", Dtype::F32, vec![2, 3], f32b(&queries));
         let ipath = dir.path().join("in.safetensors");
         Outputs(m.clone()).write(&ipath).unwrap();
         let opath = dir.path().join("out.safetensors");
@@ -462,10 +403,7 @@ mod tests {
         model.head_logits(&field, &queries, 3, 2, &mut dws, &mut open, &mut coll);
         assert_eq!(get("open_logit"), open);
         assert_eq!(get("collision_logit"), coll);
-        assert_eq!(
-            o.tensor("alphas_cumprod").unwrap().shape(),
-            &[cfg.diffusion.train_steps]
-        );
+        assert_eq!(o.tensor("alphas_cumprod").unwrap().shape(), &[cfg.diffusion.train_steps]);
 
         // Bad inputs name the tensor.
         let mut bad = m.clone();
@@ -474,29 +412,20 @@ mod tests {
             "timesteps",
             Dtype::I64,
             vec![3],
-            [5i64, 100, 5]
-                .iter()
-                .flat_map(|t| t.to_le_bytes())
-                .collect(),
+            [5i64, 100, 5].iter().flat_map(|t| t.to_le_bytes()).collect(),
         );
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath)
-            .unwrap_err()
-            .to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
         assert!(err.contains("timestep 100"), "{err}");
         let mut bad = m.clone();
         put(&mut bad, "lang", Dtype::F32, vec![5, 5], f32b(&lang[..25]));
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath)
-            .unwrap_err()
-            .to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
         assert!(err.contains("\"lang\"") && err.contains("[5, 5]"), "{err}");
         let mut bad = m;
         bad.remove("proprio");
         Outputs(bad).write(&ipath).unwrap();
-        let err = forward_from_files(&wpath, &ipath, &opath)
-            .unwrap_err()
-            .to_string();
+        let err = forward_from_files(&wpath, &ipath, &opath).unwrap_err().to_string();
         assert!(err.contains("proprio"), "{err}");
     }
 }

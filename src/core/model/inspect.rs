@@ -153,24 +153,11 @@ pub fn inspect_report(cfg: &ModelConfig) -> String {
             100.0 * *n as f64 / total as f64
         );
     }
-    let _ = writeln!(
-        s,
-        "  {:<22} {:>10}  ({total})",
-        "total",
-        human(total as f64)
-    );
+    let _ = writeln!(s, "  {:<22} {:>10}  ({total})", "total", human(total as f64));
     if let Some(paper) = paper_params(&cfg.name) {
         let dev = (total as f64 - paper) / paper * 100.0;
-        let verdict = if dev.abs() <= 25.0 {
-            "within"
-        } else {
-            "OUTSIDE"
-        };
-        let _ = writeln!(
-            s,
-            "  paper Table 1: {} -> {dev:+.1}% ({verdict} +-25%)",
-            human(paper)
-        );
+        let verdict = if dev.abs() <= 25.0 { "within" } else { "OUTSIDE" };
+        let _ = writeln!(s, "  paper Table 1: {} -> {dev:+.1}% ({verdict} +-25%)", human(paper));
         let _ = writeln!(s, "  (the paper gives no per-part breakdown; ours: DiT blocks with adaLN from the proprio\n   condition, 18w^2 each, and a MAR-style denoiser with no hidden expansion, ~20w^2; the\n   remaining gap is parts the paper leaves unspecified, e.g. a wider denoiser or decoder)");
     }
     let _ = writeln!(s, "\nFLOPs (2 per multiply-add, products only):");
@@ -182,21 +169,10 @@ pub fn inspect_report(cfg: &ModelConfig) -> String {
         let _ = writeln!(s, "  [{label}]");
         let _ = writeln!(s, "    featurizer           {}", human(f.featurizer as f64));
         let _ = writeln!(s, "    tokenize             {}", human(f.tokenize as f64));
-        let _ = writeln!(
-            s,
-            "    transformer+field    {}",
-            human(f.transformer as f64)
-        );
-        let _ = writeln!(
-            s,
-            "    denoise step / cand. {}",
-            human(f.denoise_step_per_candidate as f64)
-        );
-        let _ = writeln!(
-            s,
-            "    heads / cand.        {}",
-            human(f.heads_per_candidate as f64)
-        );
+        let _ = writeln!(s, "    transformer+field    {}", human(f.transformer as f64));
+        let _ =
+            writeln!(s, "    denoise step / cand. {}", human(f.denoise_step_per_candidate as f64));
+        let _ = writeln!(s, "    heads / cand.        {}", human(f.heads_per_candidate as f64));
         let _ = writeln!(
             s,
             "    one forward (encoder + 1 step, 1 candidate) {}",
@@ -258,14 +234,7 @@ pub fn sgemm_gflops(n: usize) -> f64 {
     let b = Mat::<f32>::from_fn(n, n, |i, j| ((i + j * 3) % 11) as f32 * 0.1);
     let mut c = Mat::<f32>::zeros(n, n);
     let ms = median_ms(1.0, || {
-        matmul(
-            c.as_mut(),
-            Accum::Replace,
-            a.as_ref(),
-            b.as_ref(),
-            1.0,
-            Par::rayon(0),
-        )
+        matmul(c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0, Par::rayon(0))
     });
     2.0 * (n as f64).powi(3) / (ms * 1e-3) / 1e9
 }
@@ -285,11 +254,7 @@ impl LanguageEncoder for SyntheticTokens {
         let data = (0..self.tokens * self.dim)
             .map(|i| ((i * 2654435761usize) % 1000) as f32 / 500.0 - 1.0)
             .collect();
-        Ok(TokenFeatures {
-            n_tokens: self.tokens,
-            dim: self.dim,
-            data,
-        })
+        Ok(TokenFeatures { n_tokens: self.tokens, dim: self.dim, data })
     }
     fn describe(&self) -> String {
         "synthetic bench tokens".into()
@@ -300,10 +265,7 @@ impl LanguageEncoder for SyntheticTokens {
 pub fn synthetic_cloud(bounds: &SceneBounds, n: usize) -> PointCloud {
     let w = ((n as f64 * 1.25).sqrt()).ceil() as usize;
     let h = n.div_ceil(w);
-    let mut c = PointCloud {
-        frame_id: "base_link".into(),
-        ..Default::default()
-    };
+    let mut c = PointCloud { frame_id: "base_link".into(), ..Default::default() };
     let mut pixel = Vec::with_capacity(n);
     let (lo, size) = (bounds.min, bounds.size());
     for i in 0..n {
@@ -311,19 +273,11 @@ pub fn synthetic_cloud(bounds: &SceneBounds, n: usize) -> PointCloud {
         let u = col as f32 / w as f32;
         let v = r as f32 / h as f32;
         let z = 0.1 + 0.3 * (((r / 8) + (col / 8)) % 2) as f32;
-        c.xyz.push([
-            lo[0] + size[0] * u,
-            lo[1] + size[1] * v,
-            lo[2] + size[2] * z,
-        ]);
+        c.xyz.push([lo[0] + size[0] * u, lo[1] + size[1] * v, lo[2] + size[2] * z]);
         c.rgb.push([(u * 255.0) as u8, (v * 255.0) as u8, 100]);
         pixel.push(i as u32);
     }
-    c.grid = Some(Grid {
-        height: h,
-        width: w,
-        pixel,
-    });
+    c.grid = Some(Grid { height: h, width: w, pixel });
     c
 }
 
@@ -340,17 +294,11 @@ pub fn quick_bench_with_budget(
 ) -> Result<BenchReport, ModelError> {
     let model = Model::random_dense(cfg.clone(), 0)?;
     let tokens = tokens.clamp(1, cfg.max_lang_tokens);
-    let bounds =
-        SceneBounds::new([-0.3, -0.5, 0.6], [0.7, 0.5, 1.6])?;
+    let bounds = SceneBounds::new([-0.3, -0.5, 0.6], [0.7, 0.5, 1.6])?;
     let cloud = synthetic_cloud(&bounds, 20_000);
     let xyz: Vec<[f32; 3]> = cloud.xyz.iter().map(|p| bounds.normalize(*p)).collect();
-    let mut enc = SyntheticTokens {
-        dim: cfg.lang_dim,
-        tokens,
-    };
-    let lang = enc
-        .encode("bench")
-        .map_err(|e| ModelError::Input(e.to_string()))?;
+    let mut enc = SyntheticTokens { dim: cfg.lang_dim, tokens };
+    let lang = enc.encode("bench").map_err(|e| ModelError::Input(e.to_string()))?;
     let input = EncoderInput {
         xyz_norm: &xyz,
         rgb: &cloud.rgb,
@@ -366,24 +314,16 @@ pub fn quick_bench_with_budget(
     let flops = FlopCounts::new(cfg, tokens, 0, false).transformer as f64;
     let n = 32;
     let mut dws = DenoiserWorkspace::new(cfg, n);
-    let x: Vec<f32> = (0..n * ACTION_DIM)
-        .map(|i| ((i * 37) % 100) as f32 / 50.0 - 1.0)
-        .collect();
+    let x: Vec<f32> = (0..n * ACTION_DIM).map(|i| ((i * 37) % 100) as f32 / 50.0 - 1.0).collect();
     let mut eps = vec![0.0; n * ACTION_DIM];
-    let denoise_step_ms = median_ms(budget, || {
-        model.denoise_eps(&field, &x, n, 50, &mut dws, &mut eps)
-    });
-    let sampler = DdimSampler::new(model.schedule(), &SamplerConfig::default())
-        ?;
+    let denoise_step_ms =
+        median_ms(budget, || model.denoise_eps(&field, &x, n, 50, &mut dws, &mut eps));
+    let sampler = DdimSampler::new(model.schedule(), &SamplerConfig::default())?;
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let mut sws = SamplerWorkspace::default();
     let mut actions = vec![0.0; n * ACTION_DIM];
     let sample_10x32_ms = median_ms(budget, || {
-        let mut m = FieldEps {
-            model: &model,
-            field: &field,
-            ws: &mut dws,
-        };
+        let mut m = FieldEps { model: &model, field: &field, ws: &mut dws };
         sampler.sample(&mut m, &mut actions, n, &mut rng, &mut sws);
     });
     let mut pcfg = PolicyConfig::new(bounds);
@@ -393,11 +333,7 @@ pub fn quick_bench_with_budget(
         tcp_in_base: nalgebra::Isometry3::translation(0.2, 0.0, 1.1),
         gripper_open: 1.0,
     };
-    let obs = Observation {
-        cloud: &cloud,
-        instruction: "bench",
-        proprio: &proprio,
-    };
+    let obs = Observation { cloud: &cloud, instruction: "bench", proprio: &proprio };
     let mut failed = None;
     let end_to_end_ms = median_ms(3.0 * budget, || {
         if let Err(e) = policy.act(&obs) {
@@ -429,17 +365,10 @@ mod tests {
             let total: usize = param_counts(&cfg).values().sum();
             let paper = paper_params(name).unwrap();
             let dev = (total as f64 - paper) / paper;
-            assert!(
-                dev.abs() <= 0.25,
-                "{name}: {total} vs {paper} ({:+.1}%)",
-                dev * 100.0
-            );
+            assert!(dev.abs() <= 0.25, "{name}: {total} vs {paper} ({:+.1}%)", dev * 100.0);
         }
         let r = inspect_report(&ModelConfig::tiny());
-        assert!(
-            r.contains("within") && r.contains("transformer") && r.contains("FLOPs"),
-            "{r}"
-        );
+        assert!(r.contains("within") && r.contains("transformer") && r.contains("FLOPs"), "{r}");
     }
 
     #[test]
@@ -449,10 +378,7 @@ mod tests {
         let f = FlopCounts::new(&cfg, 16, 1000, true);
         assert_eq!(f.featurizer, model.featurizer_flops(1000, true));
         assert_eq!(f.tokenize + f.transformer, model.encoder_flops(16));
-        assert_eq!(
-            f.time_mlp + 32 * f.denoise_step_per_candidate,
-            model.denoise_step_flops(32)
-        );
+        assert_eq!(f.time_mlp + 32 * f.denoise_step_per_candidate, model.denoise_step_flops(32));
     }
 
     #[test]

@@ -43,15 +43,17 @@ use std::path::Path;
 use crate::core::cloud::Grid;
 use crate::core::diffusion::NoiseSchedule;
 use crate::core::model::config::{ModelConfig, PROPRIO_DIM};
-use crate::core::model::featurize::{gather_patches, scatter_max, FeaturizeWorkspace, FeaturizerKernels};
+use crate::core::model::featurize::{
+    gather_patches, scatter_max, FeaturizeWorkspace, FeaturizerKernels,
+};
 use crate::core::model::field::Field;
+use crate::core::model::rope::{token_positions, RopeTable};
+use crate::core::model::weights::Params;
+use crate::core::model::ModelError;
 use crate::core::nn::layers::{
     attention, attention_flops, gated_residual, gelu_inplace, layer_norm_modulate, silu,
     silu_inplace, AttentionScratch, Linear, Modulation, Par, StridedRows,
 };
-use crate::core::model::rope::{token_positions, RopeTable};
-use crate::core::model::weights::Params;
-use crate::core::model::ModelError;
 use crate::core::pose::ACTION_DIM;
 
 /// Where the weights came from.
@@ -114,9 +116,7 @@ impl EncoderWorkspace {
         let patch_k = cfg.patch * cfg.patch * cfg.point_dim;
         Self {
             featurize: FeaturizeWorkspace::default(),
-            planes: cfg
-                .plane_grids()
-                .map(|(r, c)| vec![0.0; r * c * cfg.point_dim]),
+            planes: cfg.plane_grids().map(|(r, c)| vec![0.0; r * c * cfg.point_dim]),
             patches: vec![0.0; nv * patch_k],
             tokens: vec![0.0; l * w],
             x: vec![0.0; l * w],
@@ -252,29 +252,14 @@ impl Model {
         }
         ada_w.extend_from_slice(&params.denoiser.final_adaln.weight);
         ada_b.extend_from_slice(params.denoiser.final_adaln.bias.as_deref().unwrap_or(&[]));
-        let den_ada = Linear {
-            in_dim: dw,
-            out_dim: ada_b.len(),
-            weight: ada_w,
-            bias: Some(ada_b),
-        };
+        let den_ada = Linear { in_dim: dw, out_dim: ada_b.len(), weight: ada_w, bias: Some(ada_b) };
         let rope = RopeTable::new(
             &token_positions(&cfg, cfg.max_lang_tokens),
             cfg.rope_axis_dims(),
             cfg.rope_theta,
         );
-        let schedule =
-            NoiseSchedule::new(&cfg.diffusion)?;
-        Ok(Self {
-            cfg,
-            params,
-            featurizer,
-            patch,
-            den_ada,
-            rope,
-            schedule,
-            source,
-        })
+        let schedule = NoiseSchedule::new(&cfg.diffusion)?;
+        Ok(Self { cfg, params, featurizer, patch, den_ada, rope, schedule, source })
     }
 
     /// Seeded random weights with the training initialisation (adaLN modulations and the ε
@@ -351,15 +336,8 @@ impl Model {
         if input.proprio.iter().any(|v| !v.is_finite()) {
             return Err(ModelError::Input("non-finite proprioception".into()));
         }
-        self.featurizer
-            .run(input.xyz_norm, input.rgb, input.grid, &mut ws.featurize)?;
-        scatter_max(
-            input.xyz_norm,
-            &ws.featurize.feats,
-            c,
-            cfg.plane_res,
-            &mut ws.planes,
-        );
+        self.featurizer.run(input.xyz_norm, input.rgb, input.grid, &mut ws.featurize)?;
+        scatter_max(input.xyz_norm, &ws.featurize.feats, c, cfg.plane_res, &mut ws.planes);
         // Plane tokens.
         let pk = p * p * c;
         let mut row = 0;
@@ -376,8 +354,7 @@ impl Model {
             row += nt;
         }
         let nv = row;
-        self.patch
-            .forward(&ws.patches[..nv * pk], nv, &mut ws.tokens[..nv * w]);
+        self.patch.forward(&ws.patches[..nv * pk], nv, &mut ws.tokens[..nv * w]);
         let mut row = 0;
         for (k, (rows, cols)) in cfg.plane_grids().into_iter().enumerate() {
             let nt = (rows / p) * (cols / p);
@@ -398,13 +375,9 @@ impl Model {
         );
         ws.n_tokens = nv + nl;
         // Condition.
-        self.params
-            .proprio_fc1
-            .forward(&input.proprio, 1, &mut ws.cond_hidden);
+        self.params.proprio_fc1.forward(&input.proprio, 1, &mut ws.cond_hidden);
         silu_inplace(&mut ws.cond_hidden);
-        self.params
-            .proprio_fc2
-            .forward(&ws.cond_hidden, 1, &mut ws.cond);
+        self.params.proprio_fc2.forward(&ws.cond_hidden, 1, &mut ws.cond);
         silu(&ws.cond, &mut ws.silu_cond);
         Ok(())
     }
@@ -417,11 +390,7 @@ impl Model {
         let hd = cfg.head_dim();
         let rw = cfg.mlp_ratio * w;
         let eps = cfg.ln_eps;
-        let attn_par = if rayon::current_num_threads() > 1 {
-            Par::rayon(0)
-        } else {
-            Par::Seq
-        };
+        let attn_par = if rayon::current_num_threads() > 1 { Par::rayon(0) } else { Par::Seq };
         ws.x[..l * w].copy_from_slice(&ws.tokens[..l * w]);
         for b in &self.params.blocks {
             b.adaln.forward(&ws.silu_cond, 1, &mut ws.mods);
@@ -432,29 +401,16 @@ impl Model {
                 &ws.x[..l * w],
                 &mut ws.h,
                 w,
-                Modulation {
-                    shift: sh1,
-                    scale: sc1,
-                    row_stride: 0,
-                },
+                Modulation { shift: sh1, scale: sc1, row_stride: 0 },
                 eps,
             );
             b.qkv.forward(&ws.h[..l * w], l, &mut ws.qkv);
             self.rope.apply(&mut ws.qkv, 3 * w, l, cfg.heads, hd);
             self.rope.apply(&mut ws.qkv[w..], 3 * w, l, cfg.heads, hd);
             attention(
-                StridedRows {
-                    data: &ws.qkv,
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &ws.qkv[w..],
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &ws.qkv[2 * w..],
-                    stride: 3 * w,
-                },
+                StridedRows { data: &ws.qkv, stride: 3 * w },
+                StridedRows { data: &ws.qkv[w..], stride: 3 * w },
+                StridedRows { data: &ws.qkv[2 * w..], stride: 3 * w },
                 l,
                 l,
                 cfg.heads,
@@ -470,11 +426,7 @@ impl Model {
                 &ws.x[..l * w],
                 &mut ws.h,
                 w,
-                Modulation {
-                    shift: sh2,
-                    scale: sc2,
-                    row_stride: 0,
-                },
+                Modulation { shift: sh2, scale: sc2, row_stride: 0 },
                 eps,
             );
             b.fc1.forward(&ws.h[..l * w], l, &mut ws.hidden);
@@ -483,24 +435,16 @@ impl Model {
             gated_residual(&mut ws.x[..l * w], &ws.y, g2, 0, w);
         }
         let nv = cfg.num_plane_tokens();
-        self.params
-            .final_adaln
-            .forward(&ws.silu_cond, 1, &mut ws.mods[..2 * w]);
+        self.params.final_adaln.forward(&ws.silu_cond, 1, &mut ws.mods[..2 * w]);
         let (sh, sc) = ws.mods[..2 * w].split_at(w);
         layer_norm_modulate(
             &ws.x[..nv * w],
             &mut ws.h,
             w,
-            Modulation {
-                shift: sh,
-                scale: sc,
-                row_stride: 0,
-            },
+            Modulation { shift: sh, scale: sc, row_stride: 0 },
             eps,
         );
-        self.params
-            .field_proj
-            .forward(&ws.h[..nv * w], nv, &mut ws.field_tmp);
+        self.params.field_proj.forward(&ws.h[..nv * w], nv, &mut ws.field_tmp);
         field.fill_from_tokens(&ws.field_tmp, cfg.field_upsample);
     }
 
@@ -538,26 +482,21 @@ impl Model {
         let lnp = cfg.ln_eps;
         field.sample_rows(x_t, ACTION_DIM, n, &mut ws.z[..n * f]);
         timestep_features(t as f32, &mut ws.freq);
-        d.time_fc1
-            .forward_par(&ws.freq, 1, &mut ws.temb_h, Par::Seq);
+        d.time_fc1.forward_par(&ws.freq, 1, &mut ws.temb_h, Par::Seq);
         silu_inplace(&mut ws.temb_h);
-        d.time_fc2
-            .forward_par(&ws.temb_h, 1, &mut ws.temb, Par::Seq);
+        d.time_fc2.forward_par(&ws.temb_h, 1, &mut ws.temb, Par::Seq);
         // Sequential: these products are small (batch = candidates) and a thread hand-off
         // costs more than it saves; it also keeps the sampling loop allocation-free.
         let par = Par::Seq;
-        d.cond_proj
-            .forward_par(&ws.z[..n * f], n, &mut ws.cond[..n * dw], par);
+        d.cond_proj.forward_par(&ws.z[..n * f], n, &mut ws.cond[..n * dw], par);
         for row in ws.cond[..n * dw].chunks_exact_mut(dw) {
             for (c, t) in row.iter_mut().zip(&ws.temb) {
                 *c += *t;
             }
         }
         silu(&ws.cond[..n * dw], &mut ws.silu[..n * dw]);
-        self.den_ada
-            .forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par);
-        d.input_proj
-            .forward_par(&x_t[..n * ACTION_DIM], n, &mut ws.h[..n * dw], Par::Seq);
+        self.den_ada.forward_par(&ws.silu[..n * dw], n, &mut ws.mods[..n * stride], par);
+        d.input_proj.forward_par(&x_t[..n * ACTION_DIM], n, &mut ws.h[..n * dw], Par::Seq);
         for (j, b) in d.blocks.iter().enumerate() {
             let off = j * 3 * dw;
             let m = Modulation {
@@ -566,11 +505,9 @@ impl Model {
                 row_stride: stride,
             };
             layer_norm_modulate(&ws.h[..n * dw], &mut ws.y[..n * dw], dw, m, lnp);
-            b.fc1
-                .forward_par(&ws.y[..n * dw], n, &mut ws.y1[..n * dw], par);
+            b.fc1.forward_par(&ws.y[..n * dw], n, &mut ws.y1[..n * dw], par);
             silu_inplace(&mut ws.y1[..n * dw]);
-            b.fc2
-                .forward_par(&ws.y1[..n * dw], n, &mut ws.y[..n * dw], par);
+            b.fc2.forward_par(&ws.y1[..n * dw], n, &mut ws.y[..n * dw], par);
             gated_residual(
                 &mut ws.h[..n * dw],
                 &ws.y[..n * dw],
@@ -580,14 +517,10 @@ impl Model {
             );
         }
         let off = 3 * cfg.denoiser_blocks * dw;
-        let m = Modulation {
-            shift: &ws.mods[off..],
-            scale: &ws.mods[off + dw..],
-            row_stride: stride,
-        };
+        let m =
+            Modulation { shift: &ws.mods[off..], scale: &ws.mods[off + dw..], row_stride: stride };
         layer_norm_modulate(&ws.h[..n * dw], &mut ws.y[..n * dw], dw, m, lnp);
-        d.out
-            .forward_par(&ws.y[..n * dw], n, &mut eps[..n * ACTION_DIM], Par::Seq);
+        d.out.forward_par(&ws.y[..n * dw], n, &mut eps[..n * ACTION_DIM], Par::Seq);
     }
 
     /// Gripper-open and collision logits at the translations (first 3 numbers of each row of
@@ -607,15 +540,12 @@ impl Model {
         ws.ensure(cfg, n);
         let f = cfg.field_dim;
         field.sample_rows(points, stride, n, &mut ws.z[..n * f]);
-        for (head, out) in [
-            (&self.params.open_head, &mut *open),
-            (&self.params.collision_head, &mut *collision),
-        ] {
-            head.fc1
-                .forward_par(&ws.z[..n * f], n, &mut ws.h[..n * f], Par::Seq);
+        for (head, out) in
+            [(&self.params.open_head, &mut *open), (&self.params.collision_head, &mut *collision)]
+        {
+            head.fc1.forward_par(&ws.z[..n * f], n, &mut ws.h[..n * f], Par::Seq);
             gelu_inplace(&mut ws.h[..n * f]);
-            head.fc2
-                .forward_par(&ws.h[..n * f], n, &mut ws.logit[..n], Par::Seq);
+            head.fc2.forward_par(&ws.h[..n * f], n, &mut ws.logit[..n], Par::Seq);
             out[..n].copy_from_slice(&ws.logit[..n]);
         }
     }
@@ -683,12 +613,8 @@ mod tests {
                 ]
             })
             .collect();
-        let rgb = (0..n)
-            .map(|_| [rng.random(), rng.random(), rng.random()])
-            .collect();
-        let lang = (0..n_lang * cfg.lang_dim)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
+        let rgb = (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
+        let lang = (0..n_lang * cfg.lang_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
         (xyz, rgb, lang)
     }
 
@@ -718,29 +644,11 @@ mod tests {
         // The instruction changes the field.
         let lang2: Vec<f32> = lang.iter().map(|v| -v).collect();
         let mut f3 = Field::new(&cfg);
-        model
-            .encode(
-                &EncoderInput {
-                    lang: &lang2,
-                    ..input
-                },
-                &mut ws,
-                &mut f3,
-            )
-            .unwrap();
+        model.encode(&EncoderInput { lang: &lang2, ..input }, &mut ws, &mut f3).unwrap();
         assert_ne!(f1, f3);
         // The proprioception too.
         let mut f4 = Field::new(&cfg);
-        model
-            .encode(
-                &EncoderInput {
-                    proprio: [0.5; 10],
-                    ..input
-                },
-                &mut ws,
-                &mut f4,
-            )
-            .unwrap();
+        model.encode(&EncoderInput { proprio: [0.5; 10], ..input }, &mut ws, &mut f4).unwrap();
         assert_ne!(f1, f4);
     }
 
@@ -763,16 +671,7 @@ mod tests {
         model.encode(&input, &mut ws, &mut fa).unwrap();
         let mut fb = Field::new(&cfg);
         let lang2 = vec![0.3; lang.len()];
-        model
-            .encode(
-                &EncoderInput {
-                    lang: &lang2,
-                    ..input
-                },
-                &mut ws,
-                &mut fb,
-            )
-            .unwrap();
+        model.encode(&EncoderInput { lang: &lang2, ..input }, &mut ws, &mut fb).unwrap();
         for (a, b) in fa.planes.iter().flatten().zip(fb.planes.iter().flatten()) {
             assert!((a - b).abs() < 1e-5);
         }
@@ -834,9 +733,7 @@ mod tests {
         let back = Model::load_expecting(&path, &cfg).unwrap();
         assert_eq!(back.params(), model.params());
         assert!(matches!(back.source(), WeightsSource::File(_)));
-        let e = Model::load(&dir.path().join("missing.safetensors"))
-            .unwrap_err()
-            .to_string();
+        let e = Model::load(&dir.path().join("missing.safetensors")).unwrap_err().to_string();
         assert!(e.contains("missing.safetensors"), "{e}");
     }
 }

@@ -14,7 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::core::cloud::SceneBounds;
-use crate::core::diffusion::{rank_by_density, DdimSampler, EpsModel, SamplerConfig, SamplerWorkspace};
+use crate::core::diffusion::{
+    rank_by_density, DdimSampler, EpsModel, SamplerConfig, SamplerWorkspace,
+};
 use crate::core::model::config::{ModelConfig, PROPRIO_DIM};
 use crate::core::model::field::Field;
 use crate::core::model::network::{
@@ -151,8 +153,7 @@ impl PdfactorPolicy {
             )));
         }
         SceneBounds::new(cfg.bounds.min, cfg.bounds.max)?;
-        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler)
-            ?;
+        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler)?;
         let n = cfg.candidates;
         Ok(Self {
             enc_ws: EncoderWorkspace::new(&mcfg),
@@ -207,18 +208,8 @@ impl PdfactorPolicy {
     /// (allocation-free in steady state).
     fn sample(&mut self) {
         let n = self.cfg.candidates;
-        let mut eps = FieldEps {
-            model: &self.model,
-            field: &self.field,
-            ws: &mut self.den_ws,
-        };
-        self.sampler.sample(
-            &mut eps,
-            &mut self.actions,
-            n,
-            &mut self.rng,
-            &mut self.samp_ws,
-        );
+        let mut eps = FieldEps { model: &self.model, field: &self.field, ws: &mut self.den_ws };
+        self.sampler.sample(&mut eps, &mut self.actions, n, &mut self.rng, &mut self.samp_ws);
     }
 
     fn act_inner(&mut self, obs: &Observation<'_>) -> Result<ActionProposal, PolicyError> {
@@ -229,9 +220,7 @@ impl PdfactorPolicy {
         let bounds = self.cfg.bounds;
         let proprio = proprio_vector(&bounds, obs.proprio);
         if proprio.iter().any(|v| !v.is_finite()) {
-            return Err(PolicyError::InvalidObservation(
-                "non-finite proprioception".into(),
-            ));
+            return Err(PolicyError::InvalidObservation("non-finite proprioception".into()));
         }
         if obs.cloud.rgb.len() != obs.cloud.xyz.len() {
             return Err(PolicyError::InvalidObservation(format!(
@@ -254,12 +243,8 @@ impl PdfactorPolicy {
             return Err(PolicyError::EmptySceneAfterCrop);
         }
         self.xyz_norm.clear();
-        self.xyz_norm
-            .extend(cloud.xyz.iter().map(|p| bounds.normalize(*p)));
-        let lang = self
-            .encoder
-            .encode(obs.instruction)
-            ?;
+        self.xyz_norm.extend(cloud.xyz.iter().map(|p| bounds.normalize(*p)));
+        let lang = self.encoder.encode(obs.instruction)?;
         let mcfg = self.model.config();
         if lang.dim != mcfg.lang_dim || lang.data.len() < lang.n_tokens * lang.dim {
             return Err(PolicyError::LanguageShape(format!(
@@ -327,11 +312,8 @@ impl PdfactorPolicy {
         for (c, d) in candidates.iter_mut().zip(&ranking.density) {
             c.density = *d;
         }
-        let ordered: Vec<Candidate> = ranking
-            .order
-            .iter()
-            .map(|&i| candidates[i].clone())
-            .collect();
+        let ordered: Vec<Candidate> =
+            ranking.order.iter().map(|&i| candidates[i].clone()).collect();
         let chosen = ordered[0].clone();
         let sample_ms = ms(t2);
         Ok(ActionProposal {
@@ -340,11 +322,7 @@ impl PdfactorPolicy {
             confidence: chosen.density,
             chosen,
             candidates: ordered,
-            timing: InferenceTiming {
-                prepare_ms,
-                encode_ms,
-                sample_ms,
-            },
+            timing: InferenceTiming { prepare_ms, encode_ms, sample_ms },
         })
     }
 }
@@ -414,23 +392,14 @@ pub(crate) mod test_support {
                     h = (h ^ b as u64).wrapping_mul(0x100000001b3);
                 }
                 for _ in 0..self.dim {
-                    h = h
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
+                    h = h.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
                     data.push(((h >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0);
                 }
             }
-            Ok(crate::core::text::TokenFeatures {
-                n_tokens: n,
-                dim: self.dim,
-                data,
-            })
+            Ok(crate::core::text::TokenFeatures { n_tokens: n, dim: self.dim, data })
         }
         fn describe(&self) -> String {
-            format!(
-                "hash stand-in encoder ({}-d, not a language model)",
-                self.dim
-            )
+            format!("hash stand-in encoder ({}-d, not a language model)", self.dim)
         }
     }
 }
@@ -464,11 +433,7 @@ mod tests {
             }
         }
         if organized {
-            c.grid = Some(Grid {
-                height: h,
-                width: w,
-                pixel,
-            });
+            c.grid = Some(Grid { height: h, width: w, pixel });
         }
         c.frame_id = "base_link".into();
         c
@@ -545,11 +510,7 @@ mod tests {
         let c = cloud(true);
         let pr = proprio();
         let a = p
-            .act(&Observation {
-                cloud: &c,
-                instruction: "open the drawer",
-                proprio: &pr,
-            })
+            .act(&Observation { cloud: &c, instruction: "open the drawer", proprio: &pr })
             .unwrap();
         assert_eq!(a.candidates.len(), 16);
         let info = p.info();
@@ -563,11 +524,7 @@ mod tests {
         let pr = proprio();
         let c = cloud(false);
         assert!(matches!(
-            p.act(&Observation {
-                cloud: &c,
-                instruction: "  ",
-                proprio: &pr
-            }),
+            p.act(&Observation { cloud: &c, instruction: "  ", proprio: &pr }),
             Err(PolicyError::EmptyInstruction)
         ));
         let mut far = c.clone();
@@ -575,46 +532,26 @@ mod tests {
             q[2] += 10.0;
         }
         assert!(matches!(
-            p.act(&Observation {
-                cloud: &far,
-                instruction: "pick",
-                proprio: &pr
-            }),
+            p.act(&Observation { cloud: &far, instruction: "pick", proprio: &pr }),
             Err(PolicyError::EmptySceneAfterCrop)
         ));
         let mut broken = cloud(true);
         broken.grid.as_mut().unwrap().pixel.pop();
         assert!(matches!(
-            p.act(&Observation {
-                cloud: &broken,
-                instruction: "pick",
-                proprio: &pr
-            }),
+            p.act(&Observation { cloud: &broken, instruction: "pick", proprio: &pr }),
             Err(PolicyError::InvalidObservation(_))
         ));
         let mut out_of_grid = cloud(true);
-        let inside = out_of_grid
-            .xyz
-            .iter()
-            .position(|q| bounds().contains(q))
-            .unwrap();
+        let inside = out_of_grid.xyz.iter().position(|q| bounds().contains(q)).unwrap();
         out_of_grid.grid.as_mut().unwrap().pixel[inside] = 1_000_000;
         assert!(matches!(
-            p.act(&Observation {
-                cloud: &out_of_grid,
-                instruction: "pick",
-                proprio: &pr
-            }),
+            p.act(&Observation { cloud: &out_of_grid, instruction: "pick", proprio: &pr }),
             Err(PolicyError::InvalidObservation(_))
         ));
         let mut nan = proprio();
         nan.gripper_open = f32::NAN;
         assert!(matches!(
-            p.act(&Observation {
-                cloud: &c,
-                instruction: "pick",
-                proprio: &nan
-            }),
+            p.act(&Observation { cloud: &c, instruction: "pick", proprio: &nan }),
             Err(PolicyError::InvalidObservation(_))
         ));
     }
@@ -642,12 +579,7 @@ mod tests {
         let mut p = policy(4, true);
         let c = cloud(false);
         let pr = proprio();
-        p.act(&Observation {
-            cloud: &c,
-            instruction: "stack the blocks",
-            proprio: &pr,
-        })
-        .unwrap();
+        p.act(&Observation { cloud: &c, instruction: "stack the blocks", proprio: &pr }).unwrap();
         p.sample(); // warm-up of any lazily grown buffer
         let before = crate::core::model::alloc_counter::count();
         p.sample();

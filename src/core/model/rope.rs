@@ -70,23 +70,14 @@ impl RopeTable {
                 }
             }
         }
-        Self {
-            axis_dims,
-            n_tokens: positions.len(),
-            cos,
-            sin,
-        }
+        Self { axis_dims, n_tokens: positions.len(), cos, sin }
     }
 
     /// Rotates the first `n` rows of `x` in place: row `t` holds `heads` heads of `head_dim`
     /// numbers starting at `t * row_stride` (e.g. the q or k part of a fused qkv buffer).
     pub fn apply(&self, x: &mut [f32], row_stride: usize, n: usize, heads: usize, head_dim: usize) {
         let half = self.axis_dims / 2;
-        assert!(
-            n <= self.n_tokens,
-            "RoPE table holds {} tokens, asked for {n}",
-            self.n_tokens
-        );
+        assert!(n <= self.n_tokens, "RoPE table holds {} tokens, asked for {n}", self.n_tokens);
         assert!(3 * self.axis_dims <= head_dim);
         for t in 0..n {
             let cs = &self.cos[t * 3 * half..(t + 1) * 3 * half];

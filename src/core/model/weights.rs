@@ -58,8 +58,8 @@ use rand_distr::{Distribution, Normal};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::core::model::config::{ModelConfig, POINT_IN_DIM, PROPRIO_DIM};
-use crate::core::nn::layers::Linear;
 use crate::core::model::ModelError;
+use crate::core::nn::layers::Linear;
 use crate::core::pose::ACTION_DIM;
 
 /// Value of the `format` metadata entry.
@@ -103,12 +103,7 @@ impl Conv2d {
                 }
             }
         }
-        Linear {
-            in_dim: c * k * k,
-            out_dim: o,
-            weight: w,
-            bias: Some(self.bias.clone()),
-        }
+        Linear { in_dim: c * k * k, out_dim: o, weight: w, bias: Some(self.bias.clone()) }
     }
 }
 
@@ -215,28 +210,14 @@ pub fn part_of(name: &str) -> &'static str {
 fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut TensorVisitor<'_>) {
     let (fi, fo) = (l.in_dim, l.out_dim);
     let init = if zero_in_training {
-        Init::ZeroInTraining {
-            fan_in: fi,
-            fan_out: fo,
-        }
+        Init::ZeroInTraining { fan_in: fi, fan_out: fo }
     } else {
-        Init::Xavier {
-            fan_in: fi,
-            fan_out: fo,
-        }
+        Init::Xavier { fan_in: fi, fan_out: fo }
     };
-    f(
-        &format!("{prefix}.weight"),
-        vec![fo, fi],
-        init,
-        &mut l.weight,
-    );
+    f(&format!("{prefix}.weight"), vec![fo, fi], init, &mut l.weight);
     if let Some(b) = l.bias.as_mut() {
         let init = if zero_in_training {
-            Init::ZeroInTraining {
-                fan_in: 0,
-                fan_out: 0,
-            }
+            Init::ZeroInTraining { fan_in: 0, fan_out: 0 }
         } else {
             Init::Zero
         };
@@ -246,22 +227,9 @@ fn lin_visit(prefix: &str, l: &mut Linear, zero_in_training: bool, f: &mut Tenso
 
 fn conv_visit(prefix: &str, c: &mut Conv2d, f: &mut TensorVisitor<'_>) {
     let kk = c.k * c.k;
-    let init = Init::Xavier {
-        fan_in: c.in_ch * kk,
-        fan_out: c.out_ch * kk,
-    };
-    f(
-        &format!("{prefix}.weight"),
-        vec![c.out_ch, c.in_ch, c.k, c.k],
-        init,
-        &mut c.weight,
-    );
-    f(
-        &format!("{prefix}.bias"),
-        vec![c.out_ch],
-        Init::Zero,
-        &mut c.bias,
-    );
+    let init = Init::Xavier { fan_in: c.in_ch * kk, fan_out: c.out_ch * kk };
+    f(&format!("{prefix}.weight"), vec![c.out_ch, c.in_ch, c.k, c.k], init, &mut c.weight);
+    f(&format!("{prefix}.bias"), vec![c.out_ch], Init::Zero, &mut c.bias);
 }
 
 impl Params {
@@ -329,12 +297,7 @@ impl Params {
         lin_visit("featurizer.point_mlp.fc2", &mut fz.mlp2, false, f);
         conv_visit("patch_embed", &mut self.patch_embed, f);
         let w = self.plane_embed.len() / 3;
-        f(
-            "plane_embed",
-            vec![3, w],
-            Init::Normal(0.02),
-            &mut self.plane_embed,
-        );
+        f("plane_embed", vec![3, w], Init::Normal(0.02), &mut self.plane_embed);
         lin_visit("lang_proj", &mut self.lang_proj, false, f);
         lin_visit("proprio_embed.fc1", &mut self.proprio_fc1, false, f);
         lin_visit("proprio_embed.fc2", &mut self.proprio_fc2, false, f);
@@ -442,10 +405,7 @@ impl Params {
             .map(|(n, s, b)| {
                 TensorView::new(Dtype::F32, s.clone(), b)
                     .map(|v| (n.clone(), v))
-                    .map_err(|e| ModelError::Tensor {
-                        name: n.clone(),
-                        reason: e.to_string(),
-                    })
+                    .map_err(|e| ModelError::Tensor { name: n.clone(), reason: e.to_string() })
             })
             .collect::<Result<Vec<_>, _>>()?;
         let config_json =
@@ -537,11 +497,7 @@ impl Params {
         if let Some(e) = err {
             return Err(e);
         }
-        let mut extra: Vec<&str> = st
-            .names()
-            .into_iter()
-            .filter(|n| !seen.contains(*n))
-            .collect();
+        let mut extra: Vec<&str> = st.names().into_iter().filter(|n| !seen.contains(*n)).collect();
         extra.sort();
         if let Some(first) = extra.first() {
             return Err(ModelError::Tensor {
@@ -554,10 +510,8 @@ impl Params {
 
     pub fn save(&mut self, cfg: &ModelConfig, path: &Path) -> Result<(), ModelError> {
         let bytes = self.to_safetensors(cfg)?;
-        std::fs::write(path, bytes).map_err(|e| ModelError::Io {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })
+        std::fs::write(path, bytes)
+            .map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })
     }
 
     pub fn load(
@@ -569,10 +523,7 @@ impl Params {
             reason: e.to_string(),
         })?;
         Self::from_safetensors(&bytes, expected).map_err(|e| match e {
-            ModelError::Format(m) => ModelError::Io {
-                path: path.display().to_string(),
-                reason: m,
-            },
+            ModelError::Format(m) => ModelError::Io { path: path.display().to_string(), reason: m },
             other => other,
         })
     }
@@ -604,35 +555,23 @@ mod tests {
         let mut bad = p.clone();
         bad.blocks[2].fc1 = Linear::zeros(cfg.width, 100, true);
         let bytes = bad.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("blocks.2.mlp.fc1.weight") && e.contains("[100, 128]"),
-            "{e}"
-        );
+        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
+        assert!(e.contains("blocks.2.mlp.fc1.weight") && e.contains("[100, 128]"), "{e}");
 
         // Missing tensors: a file written for a shallower net but labelled with this config.
         let mut shallow_cfg = cfg.clone();
         shallow_cfg.depth = 3;
         let mut shallow = Params::random(&shallow_cfg, 1, false);
         let mut bytes = shallow.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("blocks.3.adaln.weight") && e.contains("missing"),
-            "{e}"
-        );
+        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
+        assert!(e.contains("blocks.3.adaln.weight") && e.contains("missing"), "{e}");
 
         // Extra tensors.
         let mut deep_cfg = cfg.clone();
         deep_cfg.depth = 5;
         let mut deep = Params::random(&deep_cfg, 1, false);
         bytes = deep.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None)
-            .unwrap_err()
-            .to_string();
+        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
         assert!(e.contains("blocks.4.") && e.contains("unexpected"), "{e}");
 
         // Garbage.
@@ -645,23 +584,15 @@ mod tests {
         let mut p = Params::random(&cfg, 5, false);
         p.lang_proj.weight[7] = f32::NAN;
         let bytes = p.to_safetensors(&cfg).unwrap();
-        let e = Params::from_safetensors(&bytes, None)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("lang_proj.weight") && e.contains("non-finite"),
-            "{e}"
-        );
+        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
+        assert!(e.contains("lang_proj.weight") && e.contains("non-finite"), "{e}");
     }
 
     #[test]
     fn training_init_zeroes_the_gates() {
         let cfg = ModelConfig::micro();
         let p = Params::random(&cfg, 1, false);
-        assert!(p
-            .blocks
-            .iter()
-            .all(|b| b.adaln.weight.iter().all(|&v| v == 0.0)));
+        assert!(p.blocks.iter().all(|b| b.adaln.weight.iter().all(|&v| v == 0.0)));
         assert!(p.denoiser.out.weight.iter().all(|&v| v == 0.0));
         assert!(p.blocks[0].qkv.weight.iter().any(|&v| v != 0.0));
         let q = Params::random(&cfg, 1, true);

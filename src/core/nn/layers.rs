@@ -53,9 +53,7 @@ fn for_row_blocks(x: &mut [f32], dim: usize, f: impl Fn(usize, &mut [f32]) + Syn
         return;
     }
     let rows_per = rows.div_ceil(threads);
-    x.par_chunks_mut(rows_per * dim)
-        .enumerate()
-        .for_each(|(i, chunk)| f(i * rows_per, chunk));
+    x.par_chunks_mut(rows_per * dim).enumerate().for_each(|(i, chunk)| f(i * rows_per, chunk));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -75,22 +73,7 @@ pub fn gemm_nt(
     accumulate: bool,
     par: Par,
 ) {
-    gemm_strided(
-        out,
-        n,
-        a,
-        k,
-        Op::N,
-        b,
-        k,
-        Op::T,
-        m,
-        n,
-        k,
-        1.0,
-        accumulate,
-        par,
-    );
+    gemm_strided(out, n, a, k, Op::N, b, k, Op::T, m, n, k, 1.0, accumulate, par);
 }
 
 /// `out[m×n] (=|+=) a[m×k] · b[k×n]`, all row-major and dense.
@@ -105,22 +88,7 @@ pub fn gemm_nn(
     accumulate: bool,
     par: Par,
 ) {
-    gemm_strided(
-        out,
-        n,
-        a,
-        k,
-        Op::N,
-        b,
-        n,
-        Op::N,
-        m,
-        n,
-        k,
-        1.0,
-        accumulate,
-        par,
-    );
+    gemm_strided(out, n, a, k, Op::N, b, n, Op::N, m, n, k, 1.0, accumulate, par);
 }
 
 /// Whether an operand is used as stored (`N`) or transposed (`T`).
@@ -163,11 +131,7 @@ pub fn gemm_strided(
         Op::N => MatRef::from_row_major_slice_with_stride(b, k, n, b_stride),
         Op::T => MatRef::from_row_major_slice_with_stride(b, n, k, b_stride).transpose(),
     };
-    let beta = if accumulate {
-        Accum::Add
-    } else {
-        Accum::Replace
-    };
+    let beta = if accumulate { Accum::Add } else { Accum::Replace };
     matmul(dst, beta, lhs, rhs, alpha, par);
 }
 
@@ -180,10 +144,7 @@ fn row_major_mut(
     cols: usize,
     row_stride: usize,
 ) -> MatMut<'_, f32> {
-    assert!(
-        cols <= row_stride || rows <= 1,
-        "row stride {row_stride} < cols {cols}"
-    );
+    assert!(cols <= row_stride || rows <= 1, "row stride {row_stride} < cols {cols}");
     if rows > 0 && cols > 0 {
         assert!(
             slice.len() >= (rows - 1) * row_stride + cols,
@@ -508,21 +469,9 @@ pub fn layer_norm_modulate(x: &[f32], out: &mut [f32], dim: usize, m: Modulation
     let rows = x.len() / dim;
     let per_rows = rows.div_ceil(rayon::current_num_threads());
     let per = per_rows * dim;
-    out.par_chunks_mut(per)
-        .zip(x.par_chunks(per))
-        .enumerate()
-        .for_each(|(i, (o, xi))| {
-            ln_modulate_rows(
-                xi,
-                o,
-                dim,
-                m.shift,
-                m.scale,
-                m.row_stride,
-                i * per_rows,
-                eps,
-            )
-        });
+    out.par_chunks_mut(per).zip(x.par_chunks(per)).enumerate().for_each(|(i, (o, xi))| {
+        ln_modulate_rows(xi, o, dim, m.shift, m.scale, m.row_stride, i * per_rows, eps)
+    });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -776,10 +725,7 @@ pub fn attention_masked(
     if threads == 1 {
         run(0, &mut scratch.buf[..per]);
     } else {
-        scratch.buf[..threads * per]
-            .par_chunks_mut(per)
-            .enumerate()
-            .for_each(|(t, s)| run(t, s));
+        scratch.buf[..threads * per].par_chunks_mut(per).enumerate().for_each(|(t, s)| run(t, s));
     }
 }
 
@@ -837,10 +783,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let dim = 37;
         let n = 5;
-        let x: Vec<f32> = rand_vec(&mut rng, n * dim)
-            .iter()
-            .map(|v| v * 3.0 + 1.0)
-            .collect();
+        let x: Vec<f32> = rand_vec(&mut rng, n * dim).iter().map(|v| v * 3.0 + 1.0).collect();
         let w = rand_vec(&mut rng, dim);
         let b = rand_vec(&mut rng, dim);
         let mut y = vec![0.0; n * dim];
@@ -852,11 +795,7 @@ mod tests {
             &x,
             &mut z,
             dim,
-            Modulation {
-                shift: &shift,
-                scale: &scale,
-                row_stride: dim,
-            },
+            Modulation { shift: &shift, scale: &scale, row_stride: dim },
             1e-5,
         );
         let mut z0 = vec![0.0; n * dim];
@@ -864,11 +803,7 @@ mod tests {
             &x,
             &mut z0,
             dim,
-            Modulation {
-                shift: &shift[..dim],
-                scale: &scale[..dim],
-                row_stride: 0,
-            },
+            Modulation { shift: &shift[..dim], scale: &scale[..dim], row_stride: 0 },
             1e-5,
         );
         for r in 0..n {
@@ -899,11 +834,7 @@ mod tests {
             &x,
             &mut a,
             dim,
-            Modulation {
-                shift: &shift,
-                scale: &scale,
-                row_stride: 0,
-            },
+            Modulation { shift: &shift, scale: &scale, row_stride: 0 },
             1e-6,
         );
         let mut b = vec![0.0; n * dim];
@@ -963,36 +894,20 @@ mod tests {
     #[test]
     fn attention_matches_naive() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        for &(n, heads, hd, par) in &[
-            (5, 2, 8, Par::Seq),
-            (150, 3, 16, Par::rayon(2)),
-            (70, 4, 6, Par::rayon(3)),
-        ] {
+        for &(n, heads, hd, par) in
+            &[(5, 2, 8, Par::Seq), (150, 3, 16, Par::rayon(2)), (70, 4, 6, Par::rayon(3))]
+        {
             let w = heads * hd;
-            let qkv: Vec<f32> = rand_vec(&mut rng, n * 3 * w)
-                .iter()
-                .map(|v| v * 2.0)
-                .collect();
-            let bias: Vec<f32> = (0..n)
-                .map(|j| if j % 7 == 3 { -1e4 } else { 0.0 })
-                .collect();
+            let qkv: Vec<f32> = rand_vec(&mut rng, n * 3 * w).iter().map(|v| v * 2.0).collect();
+            let bias: Vec<f32> = (0..n).map(|j| if j % 7 == 3 { -1e4 } else { 0.0 }).collect();
             for b in [None, Some(bias.as_slice())] {
                 let want = naive_attention(&qkv, n, heads, hd, b);
                 let mut out = vec![0.0; n * w];
                 let mut scratch = AttentionScratch::new();
                 attention(
-                    StridedRows {
-                        data: &qkv,
-                        stride: 3 * w,
-                    },
-                    StridedRows {
-                        data: &qkv[w..],
-                        stride: 3 * w,
-                    },
-                    StridedRows {
-                        data: &qkv[2 * w..],
-                        stride: 3 * w,
-                    },
+                    StridedRows { data: &qkv, stride: 3 * w },
+                    StridedRows { data: &qkv[w..], stride: 3 * w },
+                    StridedRows { data: &qkv[2 * w..], stride: 3 * w },
                     n,
                     n,
                     heads,
@@ -1020,10 +935,7 @@ mod tests {
             (40, 13, 3, 5, Par::rayon(2)),
         ] {
             let w = heads * hd;
-            let qkv: Vec<f32> = rand_vec(&mut rng, n_kv * 3 * w)
-                .iter()
-                .map(|v| v * 2.0)
-                .collect();
+            let qkv: Vec<f32> = rand_vec(&mut rng, n_kv * 3 * w).iter().map(|v| v * 2.0).collect();
             let off = n_kv - n_q;
             let mut want = vec![0.0f32; n_q * w];
             for h in 0..heads {
@@ -1055,18 +967,9 @@ mod tests {
             let mut out = vec![f32::NAN; n_q * w];
             let mut scratch = AttentionScratch::new();
             attention_masked(
-                StridedRows {
-                    data: &qkv[off * 3 * w..],
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &qkv[w..],
-                    stride: 3 * w,
-                },
-                StridedRows {
-                    data: &qkv[2 * w..],
-                    stride: 3 * w,
-                },
+                StridedRows { data: &qkv[off * 3 * w..], stride: 3 * w },
+                StridedRows { data: &qkv[w..], stride: 3 * w },
+                StridedRows { data: &qkv[2 * w..], stride: 3 * w },
                 n_q,
                 n_kv,
                 heads,
@@ -1076,11 +979,7 @@ mod tests {
                 &mut scratch,
                 par,
             );
-            let worst = out
-                .iter()
-                .zip(&want)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let worst = out.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
             assert!(worst < 1e-5, "n_kv {n_kv} n_q {n_q}: max abs diff {worst}");
             // The first query of a self-attention sees only itself: its output is its value.
             if off == 0 {
@@ -1096,10 +995,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         for &(n, dim) in &[(3, 37), (400, 384)] {
             let x = rand_vec(&mut rng, n * dim);
-            let d: Vec<f32> = rand_vec(&mut rng, n * dim)
-                .iter()
-                .map(|v| v * 5.0)
-                .collect();
+            let d: Vec<f32> = rand_vec(&mut rng, n * dim).iter().map(|v| v * 5.0).collect();
             let w = rand_vec(&mut rng, dim);
             let b = rand_vec(&mut rng, dim);
             let sum: Vec<f32> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
@@ -1120,10 +1016,7 @@ mod tests {
         quick_gelu_inplace(&mut y);
         for (&x, &g) in xs.iter().zip(&y) {
             let want = x as f64 / (1.0 + (-1.702 * x as f64).exp());
-            assert!(
-                (g as f64 - want).abs() < 1e-6 * (1.0 + want.abs()),
-                "x {x}: {g} vs {want}"
-            );
+            assert!((g as f64 - want).abs() < 1e-6 * (1.0 + want.abs()), "x {x}: {g} vs {want}");
         }
         // Differs from the exact GELU (the two are not interchangeable).
         let mut e = xs.clone();

@@ -171,10 +171,7 @@ mod tests {
         while x < 80.0 {
             let got = exp_f32(x) as f64;
             let want = (x as f64).exp();
-            assert!(
-                ((got - want) / want).abs() < 5e-7,
-                "x={x} got={got} want={want}"
-            );
+            assert!(((got - want) / want).abs() < 5e-7, "x={x} got={got} want={want}");
             x += 0.0137;
         }
         assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::NEG_INFINITY) < 1e-37);

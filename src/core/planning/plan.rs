@@ -26,7 +26,12 @@ pub struct PlannerConfig {
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        Self { limits: JointLimits::ur(), check_step_rad: 0.01, rrt: RrtConfig::default(), shortcut_attempts: 150 }
+        Self {
+            limits: JointLimits::ur(),
+            check_step_rad: 0.01,
+            rrt: RrtConfig::default(),
+            shortcut_attempts: 150,
+        }
     }
 }
 
@@ -90,7 +95,13 @@ impl PlanError {
 }
 
 /// Plans from `start` to `goal` in `world`.
-pub fn plan(world: &CollisionWorld<'_>, start: &[f64; 6], goal: &[f64; 6], collision_avoidance: bool, cfg: &PlannerConfig) -> Result<JointPath, PlanError> {
+pub fn plan(
+    world: &CollisionWorld<'_>,
+    start: &[f64; 6],
+    goal: &[f64; 6],
+    collision_avoidance: bool,
+    cfg: &PlannerConfig,
+) -> Result<JointPath, PlanError> {
     let t0 = Instant::now();
     if !(start.iter().chain(goal).all(|v| v.is_finite())) {
         return Err(PlanError::NonFinite);
@@ -107,25 +118,49 @@ pub fn plan(world: &CollisionWorld<'_>, start: &[f64; 6], goal: &[f64; 6], colli
     let step = cfg.check_step_rad;
     let straight = world.segment_hit(start, goal, step);
     match straight {
-        None => return Ok(JointPath { waypoints: vec![*start, *goal], method: PlanMethod::Straight, planning_time: t0.elapsed(), rrt: None }),
-        Some((at, hit)) if !collision_avoidance => return Err(PlanError::StraightBlocked { at, hit }),
+        None => {
+            return Ok(JointPath {
+                waypoints: vec![*start, *goal],
+                method: PlanMethod::Straight,
+                planning_time: t0.elapsed(),
+                rrt: None,
+            })
+        }
+        Some((at, hit)) if !collision_avoidance => {
+            return Err(PlanError::StraightBlocked { at, hit })
+        }
         Some(_) => {}
     }
     let free = |a: &[f64; 6], b: &[f64; 6]| world.segment_hit(a, b, step).is_none();
     let (path, stats) = rrt_connect(start, goal, &cfg.limits, &cfg.rrt, free);
     let Some(path) = path else {
-        return Err(PlanError::NoPath { iterations: stats.iterations, ms: t0.elapsed().as_secs_f64() * 1e3 });
+        return Err(PlanError::NoPath {
+            iterations: stats.iterations,
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+        });
     };
     let raw = path.len();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.rrt.seed ^ 0x5eed);
-    let smooth = shortcut(path, cfg.shortcut_attempts, &mut rng, |a, b| world.segment_hit(a, b, step).is_none());
-    Ok(JointPath { waypoints: smooth, method: PlanMethod::RrtConnect, planning_time: t0.elapsed(), rrt: Some((stats, raw)) })
+    let smooth = shortcut(path, cfg.shortcut_attempts, &mut rng, |a, b| {
+        world.segment_hit(a, b, step).is_none()
+    });
+    Ok(JointPath {
+        waypoints: smooth,
+        method: PlanMethod::RrtConnect,
+        planning_time: t0.elapsed(),
+        rrt: Some((stats, raw)),
+    })
 }
 
 /// Random shortcutting: `attempts` times, pick two waypoints and replace what lies between
 /// them by the straight segment when `free` accepts it; then drop waypoints whose neighbours
 /// connect directly (greedy, from the start). The ends never change.
-pub fn shortcut(mut path: Vec<[f64; 6]>, attempts: usize, rng: &mut impl Rng, free: impl Fn(&[f64; 6], &[f64; 6]) -> bool) -> Vec<[f64; 6]> {
+pub fn shortcut(
+    mut path: Vec<[f64; 6]>,
+    attempts: usize,
+    rng: &mut impl Rng,
+    free: impl Fn(&[f64; 6], &[f64; 6]) -> bool,
+) -> Vec<[f64; 6]> {
     for _ in 0..attempts {
         if path.len() <= 2 {
             break;
@@ -153,9 +188,9 @@ pub fn shortcut(mut path: Vec<[f64; 6]>, attempts: usize, rng: &mut impl Rng, fr
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::kinematics::ur::{UrKinematics, UrModel};
     use crate::core::planning::scene::tests::{box_points, sim_robot, HOME};
     use crate::core::planning::scene::{lerp, SceneConfig};
-    use crate::core::kinematics::ur::{UrKinematics, UrModel};
     use crate::core::pose::isometry;
 
     /// Goal: TCP pointing down at (0.49, -0.25, 0.15); obstacle: a wall between the home TCP
@@ -170,7 +205,13 @@ mod tests {
         let solid = box_points([0.35, -0.09, 0.0], [0.65, -0.03, 0.30], 0.01);
         let shell: Vec<[f32; 3]> = solid
             .into_iter()
-            .filter(|p| (p[0] - 0.35).abs() < 1e-4 || (p[0] - 0.65).abs() < 1e-4 || (p[1] + 0.09).abs() < 1e-4 || (p[1] + 0.03).abs() < 1e-4 || (p[2] - 0.30).abs() < 1e-4)
+            .filter(|p| {
+                (p[0] - 0.35).abs() < 1e-4
+                    || (p[0] - 0.65).abs() < 1e-4
+                    || (p[1] + 0.09).abs() < 1e-4
+                    || (p[1] + 0.03).abs() < 1e-4
+                    || (p[2] - 0.30).abs() < 1e-4
+            })
             .collect();
         (shell, goal)
     }
@@ -182,14 +223,16 @@ mod tests {
         let m = robot.model();
         let tcp = m.frame_pose("tcp", &HOME).unwrap();
         let goal_tcp = m.frame_pose("tcp", &goal).unwrap();
-        let world = CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &tcp, &goal_tcp);
+        let world =
+            CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &tcp, &goal_tcp);
         assert!(world.obstacle_count() > 1000, "{}", world.obstacle_count());
         let cfg = PlannerConfig::default();
         let e = plan(&world, &HOME, &goal, false, &cfg).unwrap_err();
         assert!(matches!(e, PlanError::StraightBlocked { .. }), "{e}");
         // The bridge plans a collision_avoidance = false action as a contact motion: the
         // gripper may pass close to points, not through a wall.
-        let mut contact = CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &tcp, &goal_tcp);
+        let mut contact =
+            CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &tcp, &goal_tcp);
         contact.allow_gripper_contact();
         let e = plan(&contact, &HOME, &goal, false, &cfg).unwrap_err();
         assert!(matches!(e, PlanError::StraightBlocked { .. }), "{e}");
@@ -206,7 +249,13 @@ mod tests {
         }
         let (stats, raw) = p.rrt.unwrap();
         assert!(p.waypoints.len() <= raw, "smoothing never adds waypoints");
-        eprintln!("RRT-Connect around the wall: {} iterations, {} nodes, {raw} -> {} waypoints, {:.1} ms", stats.iterations, stats.nodes, p.waypoints.len(), p.planning_time.as_secs_f64() * 1e3);
+        eprintln!(
+            "RRT-Connect around the wall: {} iterations, {} nodes, {raw} -> {} waypoints, {:.1} ms",
+            stats.iterations,
+            stats.nodes,
+            p.waypoints.len(),
+            p.planning_time.as_secs_f64() * 1e3
+        );
     }
 
     #[test]
@@ -223,13 +272,18 @@ mod tests {
         }
         let mut bad = goal;
         bad[2] = 4.0;
-        assert_eq!(plan(&world, &HOME, &bad, true, &PlannerConfig::default()), Err(PlanError::GoalOutsideLimits));
+        assert_eq!(
+            plan(&world, &HOME, &bad, true, &PlannerConfig::default()),
+            Err(PlanError::GoalOutsideLimits)
+        );
     }
 
     #[test]
     fn shortcut_keeps_ends_and_only_takes_free_segments() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let zig: Vec<[f64; 6]> = (0..10).map(|i| [i as f64 * 0.1, if i % 2 == 0 { 0.0 } else { 0.2 }, 0.0, 0.0, 0.0, 0.0]).collect();
+        let zig: Vec<[f64; 6]> = (0..10)
+            .map(|i| [i as f64 * 0.1, if i % 2 == 0 { 0.0 } else { 0.2 }, 0.0, 0.0, 0.0, 0.0])
+            .collect();
         let out = shortcut(zig.clone(), 50, &mut rng, |_, _| true);
         assert_eq!(out, vec![zig[0], zig[9]]);
         // Nothing is free but consecutive waypoints: unchanged.

@@ -33,7 +33,13 @@ pub struct RrtConfig {
 
 impl Default for RrtConfig {
     fn default() -> Self {
-        Self { step_rad: 0.15, sample_margin_rad: 1.2, max_time: Duration::from_secs(3), max_iterations: 20_000, seed: 0 }
+        Self {
+            step_rad: 0.15,
+            sample_margin_rad: 1.2,
+            max_time: Duration::from_secs(3),
+            max_iterations: 20_000,
+            seed: 0,
+        }
     }
 }
 
@@ -93,11 +99,17 @@ enum Extend {
     Trapped,
 }
 
-fn extend(tree: &mut Tree, target: &[f64; 6], step: f64, free: &mut impl FnMut(&[f64; 6], &[f64; 6]) -> bool) -> Extend {
+fn extend(
+    tree: &mut Tree,
+    target: &[f64; 6],
+    step: f64,
+    free: &mut impl FnMut(&[f64; 6], &[f64; 6]) -> bool,
+) -> Extend {
     let near = tree.nearest(target);
     let from = tree.q[near];
     let d = max_dist(&from, target);
-    let (to, reached) = if d <= step { (*target, true) } else { (lerp(&from, target, step / d), false) };
+    let (to, reached) =
+        if d <= step { (*target, true) } else { (lerp(&from, target, step / d), false) };
     if !free(&from, &to) {
         return Extend::Trapped;
     }
@@ -112,7 +124,13 @@ fn extend(tree: &mut Tree, target: &[f64; 6], step: f64, free: &mut impl FnMut(&
 /// Searches a collision-free path of straight segments from `start` to `goal`. `free(a, b)`
 /// must return whether the segment a → b is collision free (ends included). Returns the
 /// waypoints, start and goal included, or `None` when the budget runs out.
-pub fn rrt_connect(start: &[f64; 6], goal: &[f64; 6], limits: &JointLimits, cfg: &RrtConfig, mut free: impl FnMut(&[f64; 6], &[f64; 6]) -> bool) -> (Option<Vec<[f64; 6]>>, RrtStats) {
+pub fn rrt_connect(
+    start: &[f64; 6],
+    goal: &[f64; 6],
+    limits: &JointLimits,
+    cfg: &RrtConfig,
+    mut free: impl FnMut(&[f64; 6], &[f64; 6]) -> bool,
+) -> (Option<Vec<[f64; 6]>>, RrtStats) {
     let t0 = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut lo = [0.0; 6];
@@ -132,7 +150,9 @@ pub fn rrt_connect(start: &[f64; 6], goal: &[f64; 6], limits: &JointLimits, cfg:
         for k in 0..6 {
             x[k] = if hi[k] > lo[k] { rng.random_range(lo[k]..hi[k]) } else { lo[k] };
         }
-        if let Extend::Advanced(new) | Extend::Reached(new) = extend(&mut a, &x, cfg.step_rad, &mut free) {
+        if let Extend::Advanced(new) | Extend::Reached(new) =
+            extend(&mut a, &x, cfg.step_rad, &mut free)
+        {
             let target = a.q[new];
             // Connect: extend b towards the new node until it gets there or is trapped.
             loop {
@@ -193,7 +213,13 @@ mod tests {
     #[test]
     fn gives_up_when_no_path_exists() {
         let cfg = RrtConfig { max_iterations: 300, ..RrtConfig::default() };
-        let (path, stats) = rrt_connect(&[0.0; 6], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0], &JointLimits::ur(), &cfg, |_, b| b[0] < 0.5);
+        let (path, stats) = rrt_connect(
+            &[0.0; 6],
+            &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &JointLimits::ur(),
+            &cfg,
+            |_, b| b[0] < 0.5,
+        );
         assert!(path.is_none());
         assert_eq!(stats.iterations, 300);
     }

@@ -48,7 +48,15 @@ pub struct SceneConfig {
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { table_z: 0.0, table_band_m: 0.01, clearance_m: 0.015, target_radius_m: 0.06, grasp_radius_m: 0.04, self_filter_m: 0.03, contact_clearance_m: 0.003 }
+        Self {
+            table_z: 0.0,
+            table_band_m: 0.01,
+            clearance_m: 0.015,
+            target_radius_m: 0.06,
+            grasp_radius_m: 0.04,
+            self_filter_m: 0.03,
+            contact_clearance_m: 0.003,
+        }
     }
 }
 
@@ -66,7 +74,11 @@ pub enum Hit {
 impl std::fmt::Display for Hit {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Hit::Obstacle { link, point } => write!(f, "{link} hits the cloud at ({:.3}, {:.3}, {:.3})", point[0], point[1], point[2]),
+            Hit::Obstacle { link, point } => write!(
+                f,
+                "{link} hits the cloud at ({:.3}, {:.3}, {:.3})",
+                point[0], point[1], point[2]
+            ),
             Hit::Table { link, z } => write!(f, "{link} reaches z {z:.3} m, below the table"),
             Hit::SelfCollision { a, b } => write!(f, "{a} hits {b}"),
         }
@@ -87,7 +99,10 @@ struct Primitive {
 fn pose(iso: &Isometry3<f64>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.quaternion();
-    Pose::from_parts(Vector::new(t.x as f32, t.y as f32, t.z as f32), parry3d::math::Rot3::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32))
+    Pose::from_parts(
+        Vector::new(t.x as f32, t.y as f32, t.z as f32),
+        parry3d::math::Rot3::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32),
+    )
 }
 
 /// The robot's collision primitives with the self-collision pairs.
@@ -100,17 +115,30 @@ pub struct RobotShapes {
 impl RobotShapes {
     /// Builds the primitives of every `<collision>` of the model.
     pub fn new(model: UrdfModel) -> Self {
-        let y_to_z = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
+        let y_to_z =
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
         let prims: Vec<Primitive> = model
             .collisions
             .iter()
             .map(|c| {
                 let (shape, local): (Box<dyn Shape>, Isometry3<f64>) = match c.shape {
-                    GeomShape::Box { half_extents: h } => (Box::new(Cuboid::new(Vector::new(h[0] as f32, h[1] as f32, h[2] as f32))), c.origin),
-                    GeomShape::Cylinder { radius, length } => (Box::new(Cylinder::new((length / 2.0) as f32, radius as f32)), c.origin * y_to_z),
+                    GeomShape::Box { half_extents: h } => (
+                        Box::new(Cuboid::new(Vector::new(h[0] as f32, h[1] as f32, h[2] as f32))),
+                        c.origin,
+                    ),
+                    GeomShape::Cylinder { radius, length } => (
+                        Box::new(Cylinder::new((length / 2.0) as f32, radius as f32)),
+                        c.origin * y_to_z,
+                    ),
                     GeomShape::Sphere { radius } => (Box::new(Ball::new(radius as f32)), c.origin),
                 };
-                Primitive { link: c.link, local, shape, table: model.joint_depth(c.link) >= 2, gripper: model.descends_from(c.link, GRIPPER_ROOT) }
+                Primitive {
+                    link: c.link,
+                    local,
+                    shape,
+                    table: model.joint_depth(c.link) >= 2,
+                    gripper: model.descends_from(c.link, GRIPPER_ROOT),
+                }
             })
             .collect();
         let mut pairs = Vec::new();
@@ -167,7 +195,14 @@ pub struct CollisionWorld<'a> {
 impl<'a> CollisionWorld<'a> {
     /// Filters `cloud` (base_link points; non-finite ones are skipped) into obstacles for a
     /// robot now at `current_q` going to a TCP at `goal_tcp`.
-    pub fn new(robot: &'a RobotShapes, config: SceneConfig, cloud: &[[f32; 3]], current_q: &[f64; 6], current_tcp: &Isometry3<f64>, goal_tcp: &Isometry3<f64>) -> Self {
+    pub fn new(
+        robot: &'a RobotShapes,
+        config: SceneConfig,
+        cloud: &[[f32; 3]],
+        current_q: &[f64; 6],
+        current_tcp: &Isometry3<f64>,
+        goal_tcp: &Isometry3<f64>,
+    ) -> Self {
         let now = robot.world_poses(current_q);
         let goal = Point3::from(goal_tcp.translation.vector);
         let cur = Point3::from(current_tcp.translation.vector);
@@ -178,11 +213,16 @@ impl<'a> CollisionWorld<'a> {
                 continue;
             }
             let w = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            if w.z < config.table_z + config.table_band_m || (w - goal).norm() < config.target_radius_m || (w - cur).norm() < config.grasp_radius_m {
+            if w.z < config.table_z + config.table_band_m
+                || (w - goal).norm() < config.target_radius_m
+                || (w - cur).norm() < config.grasp_radius_m
+            {
                 continue;
             }
             let v = Vector::new(p[0], p[1], p[2]);
-            if robot.prims.iter().zip(&now).any(|(pr, (_, ps))| (pr.shape.distance_to_point(ps, v, true) as f64) < config.self_filter_m) {
+            if robot.prims.iter().zip(&now).any(|(pr, (_, ps))| {
+                (pr.shape.distance_to_point(ps, v, true) as f64) < config.self_filter_m
+            }) {
                 continue;
             }
             cells.entry([cell_of(w.x), cell_of(w.y), cell_of(w.z)]).or_default().push(v);
@@ -210,11 +250,16 @@ impl<'a> CollisionWorld<'a> {
     pub fn allow_target_contact(&mut self, goal_q: &[f64; 6]) -> usize {
         let poses = self.robot.world_poses(goal_q);
         let margin = self.config.clearance_m;
-        let gripper: Vec<_> = self.robot.prims.iter().zip(&poses).filter(|(pr, _)| pr.gripper).collect();
+        let gripper: Vec<_> =
+            self.robot.prims.iter().zip(&poses).filter(|(pr, _)| pr.gripper).collect();
         let mut dropped = 0;
         for pts in self.grid.cells.values_mut() {
             let before = pts.len();
-            pts.retain(|v| !gripper.iter().any(|(pr, (_, ps))| (pr.shape.distance_to_point(ps, *v, true) as f64) < margin));
+            pts.retain(|v| {
+                !gripper
+                    .iter()
+                    .any(|(pr, (_, ps))| (pr.shape.distance_to_point(ps, *v, true) as f64) < margin)
+            });
             dropped += before - pts.len();
         }
         self.grid.len -= dropped;
@@ -235,7 +280,8 @@ impl<'a> CollisionWorld<'a> {
         let poses = self.robot.world_poses(q);
         let name = |i: usize| self.robot.model.link_name(self.robot.prims[i].link).to_string();
         for (i, (pr, (_, ps))) in self.robot.prims.iter().zip(&poses).enumerate() {
-            let margin = if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
+            let margin =
+                if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
             let aabb = pr.shape.compute_aabb(ps);
             if pr.table && (aabb.mins.z as f64) < self.config.table_z {
                 return Some(Hit::Table { link: name(i), z: aabb.mins.z as f64 });
@@ -243,15 +289,26 @@ impl<'a> CollisionWorld<'a> {
             if self.grid.len == 0 {
                 continue;
             }
-            let lo = [aabb.mins.x as f64 - margin, aabb.mins.y as f64 - margin, aabb.mins.z as f64 - margin];
-            let hi = [aabb.maxs.x as f64 + margin, aabb.maxs.y as f64 + margin, aabb.maxs.z as f64 + margin];
+            let lo = [
+                aabb.mins.x as f64 - margin,
+                aabb.mins.y as f64 - margin,
+                aabb.mins.z as f64 - margin,
+            ];
+            let hi = [
+                aabb.maxs.x as f64 + margin,
+                aabb.maxs.y as f64 + margin,
+                aabb.maxs.z as f64 + margin,
+            ];
             for cx in cell_of(lo[0])..=cell_of(hi[0]) {
                 for cy in cell_of(lo[1])..=cell_of(hi[1]) {
                     for cz in cell_of(lo[2])..=cell_of(hi[2]) {
                         let Some(pts) = self.grid.cells.get(&[cx, cy, cz]) else { continue };
                         for v in pts {
                             if (pr.shape.distance_to_point(ps, *v, true) as f64) < margin {
-                                return Some(Hit::Obstacle { link: name(i), point: [v.x, v.y, v.z] });
+                                return Some(Hit::Obstacle {
+                                    link: name(i),
+                                    point: [v.x, v.y, v.z],
+                                });
                             }
                         }
                     }
@@ -259,7 +316,12 @@ impl<'a> CollisionWorld<'a> {
             }
         }
         for &(i, j) in &self.robot.pairs {
-            let hit = parry3d::query::intersection_test(&poses[i].1, self.robot.prims[i].shape.as_ref(), &poses[j].1, self.robot.prims[j].shape.as_ref());
+            let hit = parry3d::query::intersection_test(
+                &poses[i].1,
+                self.robot.prims[i].shape.as_ref(),
+                &poses[j].1,
+                self.robot.prims[j].shape.as_ref(),
+            );
             if hit.is_ok_and(|h| h.intersecting) {
                 return Some(Hit::SelfCollision { a: name(i), b: name(j) });
             }
@@ -311,7 +373,11 @@ pub(crate) mod tests {
         for i in 0..=n(0) {
             for j in 0..=n(1) {
                 for k in 0..=n(2) {
-                    out.push([lo[0] + i as f32 * step, lo[1] + j as f32 * step, lo[2] + k as f32 * step]);
+                    out.push([
+                        lo[0] + i as f32 * step,
+                        lo[1] + j as f32 * step,
+                        lo[2] + k as f32 * step,
+                    ]);
                 }
             }
         }
@@ -323,10 +389,14 @@ pub(crate) mod tests {
         let robot = sim_robot();
         let tcp = robot.model().frame_pose("tcp", &HOME).unwrap();
         // The robot's own surface in the cloud: points on every primitive's AABB corners near it.
-        let own: Vec<[f32; 3]> = robot.world_poses(&HOME).iter().map(|(w, _)| {
-            let t = w.translation.vector;
-            [t.x as f32, t.y as f32, t.z as f32]
-        }).collect();
+        let own: Vec<[f32; 3]> = robot
+            .world_poses(&HOME)
+            .iter()
+            .map(|(w, _)| {
+                let t = w.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect();
         let w = CollisionWorld::new(&robot, SceneConfig::default(), &own, &HOME, &tcp, &tcp);
         assert_eq!(w.obstacle_count(), 0);
         assert_eq!(w.collides(&HOME), None);
@@ -344,12 +414,30 @@ pub(crate) mod tests {
         // Elbow folded fully: forearm and wrist into the upper arm.
         let mut folded = HOME;
         folded[2] = 3.1;
-        assert!(matches!(w.collides(&folded), Some(Hit::SelfCollision { .. }) | Some(Hit::Table { .. })), "{:?}", w.collides(&folded));
+        assert!(
+            matches!(
+                w.collides(&folded),
+                Some(Hit::SelfCollision { .. }) | Some(Hit::Table { .. })
+            ),
+            "{:?}",
+            w.collides(&folded)
+        );
         // A block around the home TCP 10 cm below it (the fingers are in it).
         let c = tcp.translation.vector;
-        let block = box_points([c.x as f32 - 0.05, c.y as f32 - 0.05, c.z as f32 - 0.12], [c.x as f32 + 0.05, c.y as f32 + 0.05, c.z as f32 - 0.02], 0.01);
+        let block = box_points(
+            [c.x as f32 - 0.05, c.y as f32 - 0.05, c.z as f32 - 0.12],
+            [c.x as f32 + 0.05, c.y as f32 + 0.05, c.z as f32 - 0.02],
+            0.01,
+        );
         let far_goal = Isometry3::translation(0.5, -0.3, 0.3);
-        let w = CollisionWorld::new(&robot, SceneConfig::default(), &block, &HOME, &Isometry3::translation(9.0, 9.0, 9.0), &far_goal);
+        let w = CollisionWorld::new(
+            &robot,
+            SceneConfig::default(),
+            &block,
+            &HOME,
+            &Isometry3::translation(9.0, 9.0, 9.0),
+            &far_goal,
+        );
         assert!(w.obstacle_count() > 0);
         let mut lower = HOME;
         lower[1] += 0.25;
@@ -359,7 +447,14 @@ pub(crate) mod tests {
         // The same block is the target's neighbourhood when the goal is inside it.
         let cfg = SceneConfig { target_radius_m: 0.2, ..SceneConfig::default() };
         let goal = Isometry3::translation(c.x, c.y, c.z - 0.07);
-        let w = CollisionWorld::new(&robot, cfg, &block, &HOME, &Isometry3::translation(9.0, 9.0, 9.0), &goal);
+        let w = CollisionWorld::new(
+            &robot,
+            cfg,
+            &block,
+            &HOME,
+            &Isometry3::translation(9.0, 9.0, 9.0),
+            &goal,
+        );
         assert_eq!(w.obstacle_count(), 0);
     }
 
@@ -373,18 +468,44 @@ pub(crate) mod tests {
         let mut away = HOME;
         away[0] += 1.5;
         // A slab just under the fingertips: the open gripper's boxes reach into it at HOME.
-        let slab = box_points([c.x as f32 - 0.10, c.y as f32 - 0.10, c.z as f32 - 0.03], [c.x as f32 + 0.10, c.y as f32 + 0.10, c.z as f32 - 0.01], 0.01);
-        let mut w = CollisionWorld::new(&robot, SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() }, &slab, &away, &far, &far);
+        let slab = box_points(
+            [c.x as f32 - 0.10, c.y as f32 - 0.10, c.z as f32 - 0.03],
+            [c.x as f32 + 0.10, c.y as f32 + 0.10, c.z as f32 - 0.01],
+            0.01,
+        );
+        let mut w = CollisionWorld::new(
+            &robot,
+            SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() },
+            &slab,
+            &away,
+            &far,
+            &far,
+        );
         let before = w.obstacle_count();
-        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link.contains("robotiq")), "{:?}", w.collides(&HOME));
+        assert!(
+            matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link.contains("robotiq")),
+            "{:?}",
+            w.collides(&HOME)
+        );
         let dropped = w.allow_target_contact(&HOME);
         assert!(dropped > 0 && dropped < before, "{dropped} of {before}");
         assert_eq!(w.obstacle_count(), before - dropped);
         assert_eq!(w.collides(&HOME), None);
         // Points the arm would be in stay obstacles: a block around the wrist_1 joint.
         let wrist = robot.model().frame_pose("wrist_1_link", &HOME).unwrap().translation.vector;
-        let block = box_points([wrist.x as f32 - 0.02, wrist.y as f32 - 0.02, wrist.z as f32 - 0.02], [wrist.x as f32 + 0.02, wrist.y as f32 + 0.02, wrist.z as f32 + 0.02], 0.01);
-        let mut w = CollisionWorld::new(&robot, SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() }, &block, &away, &far, &far);
+        let block = box_points(
+            [wrist.x as f32 - 0.02, wrist.y as f32 - 0.02, wrist.z as f32 - 0.02],
+            [wrist.x as f32 + 0.02, wrist.y as f32 + 0.02, wrist.z as f32 + 0.02],
+            0.01,
+        );
+        let mut w = CollisionWorld::new(
+            &robot,
+            SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() },
+            &block,
+            &away,
+            &far,
+            &far,
+        );
         w.allow_target_contact(&HOME);
         assert!(w.obstacle_count() > 0 && w.collides(&HOME).is_some(), "{}", w.obstacle_count());
     }
@@ -396,7 +517,8 @@ pub(crate) mod tests {
         let mut out = Vec::new();
         for i in 0..=8 {
             for j in 0..=8 {
-                let p = link * Point3::new(x_link, -0.02 + 0.005 * i as f64, 0.11 + 0.005 * j as f64);
+                let p =
+                    link * Point3::new(x_link, -0.02 + 0.005 * i as f64, 0.11 + 0.005 * j as f64);
                 out.push([p.x as f32, p.y as f32, p.z as f32]);
             }
         }
@@ -404,18 +526,24 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn on_a_contact_motion_the_gripper_may_pass_close_but_not_into_points_and_the_arm_keeps_its_clearance() {
+    fn on_a_contact_motion_the_gripper_may_pass_close_but_not_into_points_and_the_arm_keeps_its_clearance(
+    ) {
         let robot = sim_robot();
         let far = Isometry3::translation(9.0, 9.0, 9.0);
         let mut away = HOME;
         away[0] += 1.5;
         let cfg = SceneConfig { target_radius_m: 0.0, ..SceneConfig::default() };
-        let world = |cloud: &[[f32; 3]]| CollisionWorld::new(&robot, cfg.clone(), cloud, &away, &far, &far);
+        let world =
+            |cloud: &[[f32; 3]]| CollisionWorld::new(&robot, cfg.clone(), cloud, &away, &far, &far);
         // 6 mm outside a finger (a drawer front behind the handle): inside clearance_m, outside
         // contact_clearance_m.
         let mut w = world(&finger_side_patch(&robot, &HOME, 0.0745 + 0.006));
         assert_eq!(w.obstacle_count(), 81);
-        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "robotiq_2f85"), "{:?}", w.collides(&HOME));
+        assert!(
+            matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "robotiq_2f85"),
+            "{:?}",
+            w.collides(&HOME)
+        );
         w.allow_gripper_contact();
         assert_eq!(w.collides(&HOME), None);
         // 1 mm outside, and inside the finger: hits either way.
@@ -433,12 +561,19 @@ pub(crate) mod tests {
             .map(|(p, (wp, _))| (p.shape.compute_local_aabb(), wp))
             .expect("a forearm primitive");
         let r = aabb.maxs.x as f64;
-        let near_arm: Vec<[f32; 3]> = (0..5).map(|k| {
-            let p = wp * Point3::new(r + 0.006, aabb.mins.y as f64 * (0.2 + 0.15 * k as f64), 0.0);
-            [p.x as f32, p.y as f32, p.z as f32]
-        }).collect();
+        let near_arm: Vec<[f32; 3]> = (0..5)
+            .map(|k| {
+                let p =
+                    wp * Point3::new(r + 0.006, aabb.mins.y as f64 * (0.2 + 0.15 * k as f64), 0.0);
+                [p.x as f32, p.y as f32, p.z as f32]
+            })
+            .collect();
         let mut w = world(&near_arm);
         w.allow_gripper_contact();
-        assert!(matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "forearm_link"), "{:?}", w.collides(&HOME));
+        assert!(
+            matches!(w.collides(&HOME), Some(Hit::Obstacle { ref link, .. }) if link == "forearm_link"),
+            "{:?}",
+            w.collides(&HOME)
+        );
     }
 }

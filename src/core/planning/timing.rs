@@ -23,7 +23,10 @@ impl MotionLimits {
     /// The UR5/UR5e's 180°/s on every joint (ur_description joint_limits.yaml) scaled by
     /// `velocity_scale`, and `acceleration` rad/s² on every joint.
     pub fn ur(velocity_scale: f64, acceleration: f64) -> Self {
-        Self { velocity: [std::f64::consts::PI * velocity_scale; 6], acceleration: [acceleration; 6] }
+        Self {
+            velocity: [std::f64::consts::PI * velocity_scale; 6],
+            acceleration: [acceleration; 6],
+        }
     }
 }
 
@@ -97,7 +100,11 @@ impl Profile {
 }
 
 /// Times `waypoints` under `limits`, sampled every `dt` seconds (and at every waypoint).
-pub fn time_parameterise(waypoints: &[[f64; 6]], limits: &MotionLimits, dt: f64) -> Result<Vec<TrajPoint>, TimingError> {
+pub fn time_parameterise(
+    waypoints: &[[f64; 6]],
+    limits: &MotionLimits,
+    dt: f64,
+) -> Result<Vec<TrajPoint>, TimingError> {
     if !(limits.velocity.iter().chain(&limits.acceleration).all(|v| v.is_finite() && *v > 0.0)) {
         return Err(TimingError::BadLimits);
     }
@@ -136,7 +143,12 @@ mod tests {
     use super::*;
 
     fn path() -> Vec<[f64; 6]> {
-        vec![[0.0; 6], [1.0, -0.5, 0.2, 0.0, 0.0, 0.0], [1.0, -0.5, 0.2, 0.0, 0.0, 0.0], [1.02, -0.49, 0.2, 0.3, -2.0, 0.1]]
+        vec![
+            [0.0; 6],
+            [1.0, -0.5, 0.2, 0.0, 0.0, 0.0],
+            [1.0, -0.5, 0.2, 0.0, 0.0, 0.0],
+            [1.02, -0.49, 0.2, 0.3, -2.0, 0.1],
+        ]
     }
 
     #[test]
@@ -156,13 +168,20 @@ mod tests {
 
     #[test]
     fn velocity_and_acceleration_limits_hold_and_are_reached() {
-        let lim = MotionLimits { velocity: [1.0, 0.8, 1.5, 2.0, 2.0, 2.0], acceleration: [2.0, 1.0, 3.0, 4.0, 4.0, 4.0] };
+        let lim = MotionLimits {
+            velocity: [1.0, 0.8, 1.5, 2.0, 2.0, 2.0],
+            acceleration: [2.0, 1.0, 3.0, 4.0, 4.0, 4.0],
+        };
         let tr = time_parameterise(&path(), &lim, 0.005).unwrap();
         let mut peak_ratio: f64 = 0.0;
         for w in tr.windows(2) {
             let dt = w[1].t - w[0].t;
             for k in 0..6 {
-                assert!(w[0].qd[k].abs() <= lim.velocity[k] + 1e-9, "joint {k} speed {}", w[0].qd[k]);
+                assert!(
+                    w[0].qd[k].abs() <= lim.velocity[k] + 1e-9,
+                    "joint {k} speed {}",
+                    w[0].qd[k]
+                );
                 // Finite-difference speed and acceleration (the profile is piecewise quadratic).
                 let v = (w[1].q[k] - w[0].q[k]) / dt;
                 assert!(v.abs() <= lim.velocity[k] + 1e-9, "joint {k} fd speed {v}");
@@ -179,10 +198,12 @@ mod tests {
     fn short_segment_is_triangular_and_duration_matches_closed_form() {
         let lim = MotionLimits::ur(1.0, 2.0);
         // 0.1 rad at a = 2: triangle, T = 2·sqrt(0.1/2).
-        let tr = time_parameterise(&[[0.0; 6], [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]], &lim, 0.001).unwrap();
+        let tr =
+            time_parameterise(&[[0.0; 6], [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]], &lim, 0.001).unwrap();
         assert!((tr.last().unwrap().t - 2.0 * (0.05f64).sqrt()).abs() < 1e-12);
         // 6 rad at v = π, a = 2: trapezoid (π²/2 rad to reach and leave v < 6), T = d/v + v/a.
-        let tr = time_parameterise(&[[0.0; 6], [6.0, 0.0, 0.0, 0.0, 0.0, 0.0]], &lim, 0.01).unwrap();
+        let tr =
+            time_parameterise(&[[0.0; 6], [6.0, 0.0, 0.0, 0.0, 0.0, 0.0]], &lim, 0.01).unwrap();
         let pi = std::f64::consts::PI;
         assert!((tr.last().unwrap().t - (6.0 / pi + pi / 2.0)).abs() < 1e-12);
         assert!(time_parameterise(&[], &lim, 0.01).is_err());

@@ -71,7 +71,11 @@ impl GripperModel {
     fn distance_local(&self, cuboids: &[Cuboid], p: &Point3<f64>) -> (f64, usize) {
         let mut best = (f64::INFINITY, 0);
         for (i, (b, c)) in self.boxes.iter().zip(cuboids).enumerate() {
-            let local = PVec::new((p.x - b.center[0]) as f32, (p.y - b.center[1]) as f32, (p.z - b.center[2]) as f32);
+            let local = PVec::new(
+                (p.x - b.center[0]) as f32,
+                (p.y - b.center[1]) as f32,
+                (p.z - b.center[2]) as f32,
+            );
             let d = c.distance_to_local_point(local, false) as f64;
             if d < best.0 {
                 best = (d, i);
@@ -83,7 +87,13 @@ impl GripperModel {
     fn cuboids(&self, pad: f64) -> Vec<Cuboid> {
         self.boxes
             .iter()
-            .map(|b| Cuboid::new(PVec::new((b.half_extents[0] + pad) as f32, (b.half_extents[1] + pad) as f32, (b.half_extents[2] + pad) as f32)))
+            .map(|b| {
+                Cuboid::new(PVec::new(
+                    (b.half_extents[0] + pad) as f32,
+                    (b.half_extents[1] + pad) as f32,
+                    (b.half_extents[2] + pad) as f32,
+                ))
+            })
             .collect()
     }
 }
@@ -92,7 +102,10 @@ impl GripperModel {
 /// built on the DH frames: base column, shoulder, upper arm (offset along the shoulder-lift
 /// axis by ≈ d4, where the real links sit), elbow, forearm and the three wrist links. Radii
 /// enclose the UR5/UR5e link tubes; used to drop the arm's own points from the cloud.
-pub fn arm_capsules(kin: &crate::core::kinematics::ur::UrKinematics, q: &[f64; 6]) -> Vec<(Point3<f64>, Point3<f64>, f64)> {
+pub fn arm_capsules(
+    kin: &crate::core::kinematics::ur::UrKinematics,
+    q: &[f64; 6],
+) -> Vec<(Point3<f64>, Point3<f64>, f64)> {
     let bl = crate::core::kinematics::ur::UrKinematics::base_link_from_base();
     let f = kin.dh.frames_in_base(q);
     let o = |i: usize| bl * Point3::from(f[i].translation.vector);
@@ -112,7 +125,11 @@ pub fn arm_capsules(kin: &crate::core::kinematics::ur::UrKinematics, q: &[f64; 6
 
 fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
     let ab = b - a;
-    let t = if ab.norm_squared() > 0.0 { ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if ab.norm_squared() > 0.0 {
+        ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (p - (a + ab * t)).norm()
 }
 
@@ -169,7 +186,11 @@ impl Obstacles {
                     continue;
                 }
             }
-            let key = [(p[0] as f64 / cell).floor() as i32, (p[1] as f64 / cell).floor() as i32, (p[2] as f64 / cell).floor() as i32];
+            let key = [
+                (p[0] as f64 / cell).floor() as i32,
+                (p[1] as f64 / cell).floor() as i32,
+                (p[2] as f64 / cell).floor() as i32,
+            ];
             grid.entry(key).or_default().push(*p);
             len += 1;
         }
@@ -187,7 +208,13 @@ impl Obstacles {
 
     /// The first obstacle point closer than `margin` to the gripper at `tcp`, ignoring points
     /// within `grasp_radius` of the TCP (the object being grasped between the fingers).
-    pub fn first_contact(&self, gripper: &GripperModel, tcp: &Isometry3<f64>, margin: f64, grasp_radius: f64) -> Option<Contact> {
+    pub fn first_contact(
+        &self,
+        gripper: &GripperModel,
+        tcp: &Isometry3<f64>,
+        margin: f64,
+        grasp_radius: f64,
+    ) -> Option<Contact> {
         if self.len == 0 {
             return None;
         }
@@ -212,7 +239,11 @@ impl Obstacles {
                         }
                         let (d, bi) = gripper.distance_local(&cuboids, &local);
                         if d < margin {
-                            return Some(Contact { part: gripper.boxes[bi].name, point: *p, distance_m: d });
+                            return Some(Contact {
+                                part: gripper.boxes[bi].name,
+                                point: *p,
+                                distance_m: d,
+                            });
                         }
                     }
                 }
@@ -230,7 +261,10 @@ mod tests {
 
     /// TCP at `p`, approach (tool z) pointing straight down.
     fn down(p: [f64; 3]) -> Isometry3<f64> {
-        Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI))
+        Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
+        )
     }
 
     #[test]
@@ -249,7 +283,10 @@ mod tests {
         assert!(o.first_contact(&g, &tcp, 0.005, 0.03).is_none());
         assert!(o.first_contact(&g, &tcp, 0.010, 0.03).is_some());
         // The palm's far corner: |(0.0425, 0.0375, 0.152)|.
-        assert!((g.reach() - (0.0425f64.powi(2) + 0.0375f64.powi(2) + 0.152f64.powi(2)).sqrt()).abs() < 1e-12);
+        assert!(
+            (g.reach() - (0.0425f64.powi(2) + 0.0375f64.powi(2) + 0.152f64.powi(2)).sqrt()).abs()
+                < 1e-12
+        );
     }
 
     #[test]
@@ -272,7 +309,9 @@ mod tests {
         let wide = [[0.5 - 0.039f32, 0.0, 0.1], [0.5 + 0.039f32, 0.0, 0.1]];
         let o_wide = Obstacles::new(&wide, &g, None);
         assert!(o_wide.first_contact(&g, &tcp, 0.005, 0.04).is_none());
-        let c = o_wide.first_contact(&g, &tcp, 0.005, 0.0).expect("without the exclusion the pads touch it");
+        let c = o_wide
+            .first_contact(&g, &tcp, 0.005, 0.0)
+            .expect("without the exclusion the pads touch it");
         assert!(c.part.ends_with("finger"), "{c:?}");
         // The same cube 8 cm higher is inside the linkage/palm (tool −z is world +z).
         let tcp_low = down([0.5, 0.0, 0.1 - 0.08]);
@@ -285,7 +324,8 @@ mod tests {
         let g = GripperModel::robotiq_2f85();
         let cur = down([0.5, 0.0, 0.3]);
         // Points on the current gripper's boxes (the camera sees the robot).
-        let pts: Vec<[f32; 3]> = g.corners(&cur).map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect();
+        let pts: Vec<[f32; 3]> =
+            g.corners(&cur).map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect();
         let all = Obstacles::new(&pts, &g, None);
         assert_eq!(all.len(), pts.len());
         let f = SelfFilter { tcp: cur, arm: vec![], padding: 0.01, grasp_radius: 0.03 };
@@ -318,6 +358,9 @@ mod tests {
         let o = Obstacles::new(&pts, &g, Some(&f));
         assert_eq!(o.len(), 1);
         // The kept point is inside the palm of a gripper 10 cm above it.
-        assert_eq!(o.first_contact(&g, &Isometry3::translation(0.8, -0.3, 0.2), 0.0, 0.0).map(|c| c.part), Some("palm"));
+        assert_eq!(
+            o.first_contact(&g, &Isometry3::translation(0.8, -0.3, 0.2), 0.0, 0.0).map(|c| c.part),
+            Some("palm")
+        );
     }
 }

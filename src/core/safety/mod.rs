@@ -113,9 +113,23 @@ pub struct Checker<'a> {
 }
 
 impl<'a> Checker<'a> {
-    pub fn new(config: &'a SafetyConfig, bounds: SceneBounds, kinematics: &'a UrKinematics, current_q: [f64; 6], cloud: &'a [[f32; 3]]) -> Self {
+    pub fn new(
+        config: &'a SafetyConfig,
+        bounds: SceneBounds,
+        kinematics: &'a UrKinematics,
+        current_q: [f64; 6],
+        cloud: &'a [[f32; 3]],
+    ) -> Self {
         let current_tcp = kinematics.tcp_in_base_link(&current_q);
-        Self { config, bounds, kinematics, current_q, current_tcp, cloud, obstacles: OnceCell::new() }
+        Self {
+            config,
+            bounds,
+            kinematics,
+            current_q,
+            current_tcp,
+            cloud,
+            obstacles: OnceCell::new(),
+        }
     }
 
     pub fn current_tcp(&self) -> &Isometry3<f64> {
@@ -124,8 +138,14 @@ impl<'a> Checker<'a> {
 
     /// Runs every check on a TCP target (`base_link`, quaternion xyzw). On success returns the
     /// IK solution nearest the current joints (or the current joints when reach is not checked).
-    pub fn check(&self, position: [f64; 3], orientation_xyzw: [f64; 4]) -> Result<[f64; 6], Refusal> {
-        if !(position.iter().all(|v| v.is_finite()) && orientation_xyzw.iter().all(|v| v.is_finite())) {
+    pub fn check(
+        &self,
+        position: [f64; 3],
+        orientation_xyzw: [f64; 4],
+    ) -> Result<[f64; 6], Refusal> {
+        if !(position.iter().all(|v| v.is_finite())
+            && orientation_xyzw.iter().all(|v| v.is_finite()))
+        {
             return Err(Refusal::NonFinite);
         }
         if !self.bounds.contains_f64(&position) {
@@ -135,23 +155,35 @@ impl<'a> Checker<'a> {
         if (n - 1.0).abs() > 1e-3 {
             return Err(Refusal::NotUnitQuaternion(n));
         }
-        let target = crate::core::pose::isometry(position, orientation_xyzw).ok_or(Refusal::NonFinite)?;
+        let target =
+            crate::core::pose::isometry(position, orientation_xyzw).ok_or(Refusal::NonFinite)?;
         let cfg = self.config;
         let q = if cfg.check_reach {
-            self.kinematics.ik_nearest(&target, &self.current_q, &cfg.limits).map_err(Refusal::Unreachable)?
+            self.kinematics
+                .ik_nearest(&target, &self.current_q, &cfg.limits)
+                .map_err(Refusal::Unreachable)?
         } else {
             self.current_q
         };
         let dt = (target.translation.vector - self.current_tcp.translation.vector).norm();
         let dr = target.rotation.angle_to(&self.current_tcp.rotation);
         if dt > cfg.max_step_m || dr > cfg.max_step_rad {
-            return Err(Refusal::StepTooLarge { translation_m: dt, rotation_deg: dr.to_degrees(), max_m: cfg.max_step_m, max_deg: cfg.max_step_rad.to_degrees() });
+            return Err(Refusal::StepTooLarge {
+                translation_m: dt,
+                rotation_deg: dr.to_degrees(),
+                max_m: cfg.max_step_m,
+                max_deg: cfg.max_step_rad.to_degrees(),
+            });
         }
         if cfg.check_collision {
             let table_z = self.bounds.min[2] as f64;
             for (i, c) in cfg.gripper.corners(&target).enumerate() {
                 if c.z < table_z {
-                    return Err(Refusal::BelowTable { part: cfg.gripper.boxes[i / 8].name, z: c.z, table_z });
+                    return Err(Refusal::BelowTable {
+                        part: cfg.gripper.boxes[i / 8].name,
+                        z: c.z,
+                        table_z,
+                    });
                 }
             }
             let obstacles = self.obstacles.get_or_init(|| {
@@ -167,12 +199,22 @@ impl<'a> Checker<'a> {
                 let near: Vec<[f32; 3]> = self
                     .cloud
                     .iter()
-                    .filter(|p| (0..3).all(|a| (p[a] as f64) >= lo[a] as f64 - reach && (p[a] as f64) <= hi[a] as f64 + reach))
+                    .filter(|p| {
+                        (0..3).all(|a| {
+                            (p[a] as f64) >= lo[a] as f64 - reach
+                                && (p[a] as f64) <= hi[a] as f64 + reach
+                        })
+                    })
                     .copied()
                     .collect();
                 Obstacles::new(&near, &cfg.gripper, Some(&filter))
             });
-            if let Some(contact) = obstacles.first_contact(&cfg.gripper, &target, cfg.collision_margin_m, cfg.grasp_radius_m) {
+            if let Some(contact) = obstacles.first_contact(
+                &cfg.gripper,
+                &target,
+                cfg.collision_margin_m,
+                cfg.grasp_radius_m,
+            ) {
                 return Err(Refusal::Collision { contact, margin_m: cfg.collision_margin_m });
             }
         }
@@ -191,7 +233,11 @@ mod tests {
     const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
 
     fn setup() -> (SafetyConfig, SceneBounds, UrKinematics) {
-        (SafetyConfig::default(), SceneBounds::new([0.2, -0.5, -0.05], [1.0, 0.5, 0.6]).unwrap(), UrKinematics::new(UrModel::Ur5e, 0.152))
+        (
+            SafetyConfig::default(),
+            SceneBounds::new([0.2, -0.5, -0.05], [1.0, 0.5, 0.6]).unwrap(),
+            UrKinematics::new(UrModel::Ur5e, 0.152),
+        )
     }
 
     /// Target near the home TCP: same orientation, translated by `d`.
@@ -209,7 +255,10 @@ mod tests {
         let sol = c.check(p, q).expect("a 12 cm move in free space is safe");
         let reached = k.tcp_in_base_link(&sol).translation.vector;
         assert!((reached - Vector3::from(p)).norm() < 1e-6);
-        assert!((0..6).all(|i| (sol[i] - HOME[i]).abs() < 0.5), "nearest branch expected, got {sol:?}");
+        assert!(
+            (0..6).all(|i| (sol[i] - HOME[i]).abs() < 0.5),
+            "nearest branch expected, got {sol:?}"
+        );
     }
 
     #[test]
@@ -228,11 +277,18 @@ mod tests {
         let (pf, qf) = near_home(&k, [0.0, -0.35, 0.0]);
         assert!(c.check(pf, qf).is_ok(), "reachable and in bounds with the default limits");
         let r = ct.check(pf, qf).unwrap_err();
-        assert!(matches!(r, Refusal::StepTooLarge { translation_m, .. } if (translation_m - 0.35).abs() < 1e-9), "{r}");
+        assert!(
+            matches!(r, Refusal::StepTooLarge { translation_m, .. } if (translation_m - 0.35).abs() < 1e-9),
+            "{r}"
+        );
         let t = k.tcp_in_base_link(&HOME);
-        let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), PI / 2.0) * t.rotation.to_rotation_matrix();
+        let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), PI / 2.0)
+            * t.rotation.to_rotation_matrix();
         let r = ct.check(p, quat_xyzw_from_rotation(&rot)).unwrap_err();
-        assert!(matches!(r, Refusal::StepTooLarge { rotation_deg, .. } if (rotation_deg - 90.0).abs() < 1e-6), "{r}");
+        assert!(
+            matches!(r, Refusal::StepTooLarge { rotation_deg, .. } if (rotation_deg - 90.0).abs() < 1e-6),
+            "{r}"
+        );
         assert!(c.check(p, quat_xyzw_from_rotation(&rot)).is_ok(), "90° is within the default");
         // Table: TCP pointing down 1 cm above the scene floor: the fingertips are below it.
         let down = quat_xyzw_from_rotation(&Rotation3::from_axis_angle(&Vector3::x_axis(), PI));
@@ -266,13 +322,23 @@ mod tests {
     fn target_gripper_inside_a_cloud_obstacle_is_refused_but_the_grasped_object_is_not() {
         let (cfg, b, k) = setup();
         let down = quat_xyzw_from_rotation(&Rotation3::from_axis_angle(&Vector3::x_axis(), PI));
-        let start = k.ik_nearest(&crate::core::pose::isometry([0.45, 0.1, 0.3], down).unwrap(), &HOME, &cfg.limits).unwrap();
+        let start = k
+            .ik_nearest(
+                &crate::core::pose::isometry([0.45, 0.1, 0.3], down).unwrap(),
+                &HOME,
+                &cfg.limits,
+            )
+            .unwrap();
         // A block of points 10 cm wide, centred at (0.45, 0.1, 0.1).
         let mut block = Vec::new();
         for i in -10..=10 {
             for j in -10..=10 {
                 for l in -10..=10 {
-                    block.push([0.45 + i as f32 * 0.005, 0.1 + j as f32 * 0.005, 0.1 + l as f32 * 0.005]);
+                    block.push([
+                        0.45 + i as f32 * 0.005,
+                        0.1 + j as f32 * 0.005,
+                        0.1 + l as f32 * 0.005,
+                    ]);
                 }
             }
         }
@@ -283,7 +349,15 @@ mod tests {
         // Just above the block: clear.
         assert!(c.check([0.45, 0.1, 0.17], down).is_ok());
         // A 3 cm cube to be grasped: the target between the fingers is fine.
-        let cube: Vec<[f32; 3]> = block.iter().filter(|p| (p[0] - 0.45).abs() <= 0.015 && (p[1] - 0.1).abs() <= 0.015 && (p[2] - 0.1).abs() <= 0.015).copied().collect();
+        let cube: Vec<[f32; 3]> = block
+            .iter()
+            .filter(|p| {
+                (p[0] - 0.45).abs() <= 0.015
+                    && (p[1] - 0.1).abs() <= 0.015
+                    && (p[2] - 0.1).abs() <= 0.015
+            })
+            .copied()
+            .collect();
         let c = Checker::new(&cfg, b, &k, start, &cube);
         assert!(c.check([0.45, 0.1, 0.1], down).is_ok());
         // …but not when the palm would come down on it.

@@ -159,14 +159,10 @@ impl BertWeights {
         let i = config.intermediate_size;
         let word_embeddings =
             r.get("embeddings.word_embeddings.weight", &[config.vocab_size, h])?;
-        let position_embeddings = r.get(
-            "embeddings.position_embeddings.weight",
-            &[config.max_position_embeddings, h],
-        )?;
-        let token_type_embeddings = r.get(
-            "embeddings.token_type_embeddings.weight",
-            &[config.type_vocab_size, h],
-        )?;
+        let position_embeddings =
+            r.get("embeddings.position_embeddings.weight", &[config.max_position_embeddings, h])?;
+        let token_type_embeddings =
+            r.get("embeddings.token_type_embeddings.weight", &[config.type_vocab_size, h])?;
         let emb_ln = r.layer_norm("embeddings.LayerNorm", h)?;
         let mut layers = Vec::with_capacity(config.num_hidden_layers);
         for l in 0..config.num_hidden_layers {
@@ -184,13 +180,7 @@ impl BertWeights {
                 out_ln: r.layer_norm(&format!("{p}output.LayerNorm"), h)?,
             });
         }
-        Ok(Self {
-            word_embeddings,
-            position_embeddings,
-            token_type_embeddings,
-            emb_ln,
-            layers,
-        })
+        Ok(Self { word_embeddings, position_embeddings, token_type_embeddings, emb_ln, layers })
     }
 }
 
@@ -232,11 +222,7 @@ pub struct BertModel {
 impl BertModel {
     /// A model from a validated config and matching weights.
     pub fn new(config: BertConfig, weights: BertWeights) -> Self {
-        Self {
-            config,
-            weights,
-            par: Par::Seq,
-        }
+        Self { config, weights, par: Par::Seq }
     }
 
     /// Last hidden states `[ids.len(), hidden_size]` (row-major) for one sequence without
@@ -262,14 +248,7 @@ impl BertModel {
                     *o = a + t + b;
                 }
             }
-            layer_norm(
-                emb,
-                &mut hidden,
-                h,
-                Some(&w.emb_ln.weight),
-                Some(&w.emb_ln.bias),
-                eps,
-            );
+            layer_norm(emb, &mut hidden, h, Some(&w.emb_ln.weight), Some(&w.emb_ln.bias), eps);
         }
 
         let heads = c.num_attention_heads;
@@ -278,10 +257,7 @@ impl BertModel {
             let qkv = ensure(&mut scratch.qkv, n * 3 * h);
             layer.qkv.forward_par(&hidden, n, qkv, self.par);
             let ctx = ensure(&mut scratch.ctx, n * h);
-            let rows = |off: usize| StridedRows {
-                data: &qkv[off..],
-                stride: 3 * h,
-            };
+            let rows = |off: usize| StridedRows { data: &qkv[off..], stride: 3 * h };
             attention(
                 rows(0),
                 rows(h),
@@ -297,27 +273,13 @@ impl BertModel {
             );
             let proj = ensure(&mut scratch.proj, n * h);
             layer.attn_out.forward_par(ctx, n, proj, self.par);
-            add_layer_norm(
-                &mut hidden,
-                proj,
-                h,
-                &layer.attn_ln.weight,
-                &layer.attn_ln.bias,
-                eps,
-            );
+            add_layer_norm(&mut hidden, proj, h, &layer.attn_ln.weight, &layer.attn_ln.bias, eps);
 
             let inter = ensure(&mut scratch.inter, n * c.intermediate_size);
             layer.inter.forward_par(&hidden, n, inter, self.par);
             gelu_inplace(inter);
             layer.out.forward_par(inter, n, proj, self.par);
-            add_layer_norm(
-                &mut hidden,
-                proj,
-                h,
-                &layer.out_ln.weight,
-                &layer.out_ln.bias,
-                eps,
-            );
+            add_layer_norm(&mut hidden, proj, h, &layer.out_ln.weight, &layer.out_ln.bias, eps);
         }
         Ok(hidden)
     }
@@ -352,10 +314,7 @@ pub(crate) fn check_ids(
         return Err(TextError::Empty);
     }
     if ids.len() > max_positions {
-        return Err(TextError::TooLong {
-            tokens: ids.len(),
-            max: max_positions,
-        });
+        return Err(TextError::TooLong { tokens: ids.len(), max: max_positions });
     }
     if let Some(&bad) = ids.iter().find(|&&id| id as usize >= vocab_size) {
         return Err(TextError::Tokenizer(format!(

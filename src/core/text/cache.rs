@@ -68,11 +68,7 @@ mod tests {
     #[test]
     fn bounded_and_keyed_by_text() {
         let mut c = FeatureCache::default();
-        let f = |v: f32| TokenFeatures {
-            n_tokens: 1,
-            dim: 1,
-            data: vec![v],
-        };
+        let f = |v: f32| TokenFeatures { n_tokens: 1, dim: 1, data: vec![v] };
         c.insert("a", f(1.0));
         c.insert("b", f(2.0));
         assert_eq!(c.get("a"), Some(&f(1.0)));

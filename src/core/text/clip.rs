@@ -108,10 +108,12 @@ impl ClipTextConfig {
                 .filter_map(|k| v.get(*k))
                 .find(|t| t.is_object())
                 .ok_or("model_type \"clip\" without a text_config object")?,
-            other => return Err(ConfigError(format!(
+            other => {
+                return Err(ConfigError(format!(
                 "model_type {} is not a CLIP text model (expected \"clip_text_model\" or \"clip\")",
                 other.map_or("(none)".to_string(), |t| format!("{t:?}"))
-            ))),
+            )))
+            }
         };
         let c: Self = serde_json::from_value(text.clone()).map_err(|e| e.to_string())?;
         c.validate()?;
@@ -215,17 +217,13 @@ impl ClipTextWeights {
         let i = config.intermediate_size;
         let token_embedding =
             r.get("embeddings.token_embedding.weight", &[config.vocab_size, h])?;
-        let position_embedding = r.get(
-            "embeddings.position_embedding.weight",
-            &[config.max_position_embeddings, h],
-        )?;
+        let position_embedding =
+            r.get("embeddings.position_embedding.weight", &[config.max_position_embeddings, h])?;
         let mut layers = Vec::with_capacity(config.num_hidden_layers);
         for l in 0..config.num_hidden_layers {
             let p = format!("encoder.layers.{l}.");
-            let qkv_names: Vec<String> = ["q", "k", "v"]
-                .iter()
-                .map(|x| format!("{p}self_attn.{x}_proj"))
-                .collect();
+            let qkv_names: Vec<String> =
+                ["q", "k", "v"].iter().map(|x| format!("{p}self_attn.{x}_proj")).collect();
             layers.push(ClipLayerWeights {
                 ln1: r.layer_norm(&format!("{p}layer_norm1"), h)?,
                 qkv: r.fused_linear(&qkv_names, h)?,
@@ -236,12 +234,7 @@ impl ClipTextWeights {
             });
         }
         let final_ln = r.layer_norm("final_layer_norm", h)?;
-        Ok(Self {
-            token_embedding,
-            position_embedding,
-            layers,
-            final_ln,
-        })
+        Ok(Self { token_embedding, position_embedding, layers, final_ln })
     }
 }
 
@@ -274,12 +267,7 @@ impl ClipTextModel {
     pub fn new(config: ClipTextConfig, weights: ClipTextWeights) -> Result<Self, ConfigError> {
         config.validate()?;
         let act = config.activation()?;
-        Ok(Self {
-            config,
-            weights,
-            par: Par::Seq,
-            act,
-        })
+        Ok(Self { config, weights, par: Par::Seq, act })
     }
 
     /// Last hidden states `[ids.len(), hidden_size]` (row-major, after the final layer norm)
@@ -306,21 +294,11 @@ impl ClipTextModel {
         let hd = c.head_dim();
         for layer in &w.layers {
             let normed = ensure(&mut scratch.normed, n * h);
-            layer_norm(
-                &hidden,
-                normed,
-                h,
-                Some(&layer.ln1.weight),
-                Some(&layer.ln1.bias),
-                eps,
-            );
+            layer_norm(&hidden, normed, h, Some(&layer.ln1.weight), Some(&layer.ln1.bias), eps);
             let qkv = ensure(&mut scratch.qkv, n * 3 * h);
             layer.qkv.forward_par(normed, n, qkv, self.par);
             let ctx = ensure(&mut scratch.ctx, n * h);
-            let rows = |off: usize| StridedRows {
-                data: &qkv[off..],
-                stride: 3 * h,
-            };
+            let rows = |off: usize| StridedRows { data: &qkv[off..], stride: 3 * h };
             attention_masked(
                 rows(0),
                 rows(h),
@@ -338,14 +316,7 @@ impl ClipTextModel {
             layer.out_proj.forward_par(ctx, n, proj, self.par);
             add_inplace(&mut hidden, proj);
 
-            layer_norm(
-                &hidden,
-                normed,
-                h,
-                Some(&layer.ln2.weight),
-                Some(&layer.ln2.bias),
-                eps,
-            );
+            layer_norm(&hidden, normed, h, Some(&layer.ln2.weight), Some(&layer.ln2.bias), eps);
             let inter = ensure(&mut scratch.inter, n * c.intermediate_size);
             layer.fc1.forward_par(normed, n, inter, self.par);
             match self.act {
@@ -356,14 +327,7 @@ impl ClipTextModel {
             add_inplace(&mut hidden, proj);
         }
         let mut out = vec![0.0f32; n * h];
-        layer_norm(
-            &hidden,
-            &mut out,
-            h,
-            Some(&w.final_ln.weight),
-            Some(&w.final_ln.bias),
-            eps,
-        );
+        layer_norm(&hidden, &mut out, h, Some(&w.final_ln.weight), Some(&w.final_ln.bias), eps);
         Ok(out)
     }
 
@@ -395,27 +359,16 @@ mod tests {
         let c = ClipTextConfig::from_config_json(&flat).unwrap();
         assert_eq!((c.hidden_size, c.head_dim(), c.eos_token_id), (64, 16, 9));
         // transformers' defaults for what is not given.
-        assert_eq!(
-            (c.vocab_size, c.max_position_embeddings, c.num_hidden_layers),
-            (49408, 77, 12)
-        );
+        assert_eq!((c.vocab_size, c.max_position_embeddings, c.num_hidden_layers), (49408, 77, 12));
         assert_eq!(c.activation(), Ok(ClipActivation::QuickGelu));
         assert_eq!(c.layer_norm_eps, 1e-5);
         let nested = json!({"model_type": "clip", "text_config": {"hidden_act": "gelu"},
                             "vision_config": {"hidden_size": 768}});
         let c = ClipTextConfig::from_config_json(&nested).unwrap();
-        assert_eq!(
-            (c.hidden_size, c.activation()),
-            (512, Ok(ClipActivation::Gelu))
-        );
+        assert_eq!((c.hidden_size, c.activation()), (512, Ok(ClipActivation::Gelu)));
         let legacy = json!({"model_type": "clip", "text_config": null,
                             "text_config_dict": {"hidden_size": 256, "num_attention_heads": 4}});
-        assert_eq!(
-            ClipTextConfig::from_config_json(&legacy)
-                .unwrap()
-                .hidden_size,
-            256
-        );
+        assert_eq!(ClipTextConfig::from_config_json(&legacy).unwrap().hidden_size, 256);
         let e = ClipTextConfig::from_config_json(&json!({"model_type": "bert"})).unwrap_err();
         assert!(e.0.contains("\"bert\""), "{e}");
         let e = ClipTextConfig::from_config_json(&json!({"model_type": "clip_text_model",

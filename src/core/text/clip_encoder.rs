@@ -52,10 +52,8 @@ impl ClipTextEncoder {
         let config_path = required(dir, CONFIG_FILE)?;
         let tokenizer_path = required(dir, TOKENIZER_FILE)?;
         let weights_path = required(dir, WEIGHTS_FILE)?;
-        let config_err = |e: ConfigError| TextError::Config {
-            file: display(&config_path),
-            reason: e.0,
-        };
+        let config_err =
+            |e: ConfigError| TextError::Config { file: display(&config_path), reason: e.0 };
         let json: Value = parse_json(&config_path)?;
         let config = ClipTextConfig::from_config_json(&json).map_err(config_err)?;
 
@@ -95,10 +93,8 @@ impl ClipTextEncoder {
     /// file's post-processor adds them), truncated to the position table, cut after the first
     /// end of text.
     pub fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
-        let enc = self
-            .tokenizer
-            .encode(text, true)
-            .map_err(|e| TextError::Tokenizer(e.to_string()))?;
+        let enc =
+            self.tokenizer.encode(text, true).map_err(|e| TextError::Tokenizer(e.to_string()))?;
         let mut ids = enc.get_ids().to_vec();
         if let Some(eos) = self.model.config.eos_position(&ids) {
             ids.truncate(eos + 1);
@@ -109,11 +105,7 @@ impl ClipTextEncoder {
     /// Last hidden states for given token ids (no cache, no cut at the end of text).
     pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
         let data = self.model.forward(ids, &mut self.scratch)?;
-        Ok(TokenFeatures {
-            n_tokens: ids.len(),
-            dim: self.model.config.hidden_size,
-            data,
-        })
+        Ok(TokenFeatures { n_tokens: ids.len(), dim: self.model.config.hidden_size, data })
     }
 
     /// Parallelism of the linear layers (default sequential).

@@ -24,15 +24,8 @@ pub fn check_dir(dir: &Path) -> Result<(), TextError> {
     if dir.is_dir() {
         return Ok(());
     }
-    let reason = if dir.exists() {
-        "not a directory"
-    } else {
-        "does not exist"
-    };
-    Err(TextError::Load {
-        path: display(dir),
-        reason: reason.into(),
-    })
+    let reason = if dir.exists() { "not a directory" } else { "does not exist" };
+    Err(TextError::Load { path: display(dir), reason: reason.into() })
 }
 
 /// `dir/file`, which must be a file ([`TextError::MissingFile`] otherwise).
@@ -41,33 +34,24 @@ pub fn required(dir: &Path, file: &str) -> Result<PathBuf, TextError> {
     if p.is_file() {
         Ok(p)
     } else {
-        Err(TextError::MissingFile {
-            dir: display(dir),
-            file: file.to_string(),
-        })
+        Err(TextError::MissingFile { dir: display(dir), file: file.to_string() })
     }
 }
 
 /// The file as text.
 pub fn read_text(path: &Path) -> Result<String, TextError> {
-    fs::read_to_string(path).map_err(|e| TextError::Config {
-        file: display(path),
-        reason: e.to_string(),
-    })
+    fs::read_to_string(path)
+        .map_err(|e| TextError::Config { file: display(path), reason: e.to_string() })
 }
 
 /// The file parsed as JSON into `T`.
 pub fn parse_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, TextError> {
-    serde_json::from_str(&read_text(path)?).map_err(|e| TextError::Config {
-        file: display(path),
-        reason: e.to_string(),
-    })
+    serde_json::from_str(&read_text(path)?)
+        .map_err(|e| TextError::Config { file: display(path), reason: e.to_string() })
 }
 
 /// The file's bytes (for safetensors).
 pub fn read_weights(path: &Path) -> Result<Vec<u8>, TextError> {
-    fs::read(path).map_err(|e| TextError::Safetensors {
-        file: display(path),
-        reason: e.to_string(),
-    })
+    fs::read(path)
+        .map_err(|e| TextError::Safetensors { file: display(path), reason: e.to_string() })
 }

@@ -44,10 +44,8 @@ pub fn detect_family(dir: &Path) -> Result<EncoderFamily, TextError> {
     check_dir(dir)?;
     let path = required(dir, CONFIG_FILE)?;
     let v: Value = parse_json(&path)?;
-    EncoderFamily::from_config_json(&v).map_err(|e| TextError::Config {
-        file: display(&path),
-        reason: e.0,
-    })
+    EncoderFamily::from_config_json(&v)
+        .map_err(|e| TextError::Config { file: display(&path), reason: e.0 })
 }
 
 /// Loads the encoder in `dir`, whichever supported family it is.
@@ -67,20 +65,11 @@ mod tests {
     fn families_from_model_type() {
         let f = |v: Value| EncoderFamily::from_config_json(&v);
         assert_eq!(f(json!({"model_type": "bert"})), Ok(EncoderFamily::Bert));
-        assert_eq!(
-            f(json!({"model_type": "clip_text_model"})),
-            Ok(EncoderFamily::ClipText)
-        );
-        assert_eq!(
-            f(json!({"model_type": "clip"})),
-            Ok(EncoderFamily::ClipText)
-        );
+        assert_eq!(f(json!({"model_type": "clip_text_model"})), Ok(EncoderFamily::ClipText));
+        assert_eq!(f(json!({"model_type": "clip"})), Ok(EncoderFamily::ClipText));
         let e = f(json!({"model_type": "t5"})).unwrap_err();
         assert!(e.0.contains("\"t5\"") && e.0.contains("clip_text_model"), "{e}");
-        assert!(f(json!({"hidden_size": 8}))
-            .unwrap_err()
-            .0
-            .contains("no model_type"));
+        assert!(f(json!({"hidden_size": 8})).unwrap_err().0.contains("no model_type"));
         assert!(f(json!({"model_type": 3})).is_err());
     }
 
@@ -91,9 +80,7 @@ mod tests {
         let e = load_encoder(d.path()).err().expect("load should fail");
         let s = e.to_string();
         assert!(s.contains("config.json") && s.contains("roberta"), "{s}");
-        let e = load_encoder(&d.path().join("missing"))
-            .err()
-            .expect("load should fail");
+        let e = load_encoder(&d.path().join("missing")).err().expect("load should fail");
         assert!(e.to_string().contains("does not exist"), "{e}");
         std::fs::remove_file(d.path().join("config.json")).unwrap();
         assert!(matches!(

@@ -63,11 +63,7 @@ pub enum TextError {
     #[error("{file}: missing tensor {tensor}")]
     MissingTensor { file: String, tensor: String },
     #[error("{file}: tensor {tensor}: {reason}")]
-    BadTensor {
-        file: String,
-        tensor: String,
-        reason: String,
-    },
+    BadTensor { file: String, tensor: String, reason: String },
     #[error("tokenizer: {0}")]
     Tokenizer(String),
     #[error("{tokens} tokens exceed the model's {max} positions")]

@@ -22,11 +22,7 @@ impl<'a> TensorReader<'a> {
             file: file.to_string(),
             reason: e.to_string(),
         })?;
-        Ok(Self {
-            st,
-            file: file.to_string(),
-            prefix: String::new(),
-        })
+        Ok(Self { st, file: file.to_string(), prefix: String::new() })
     }
 
     /// Sets the name prefix to the first of `candidates` under which a tensor named `probe`
@@ -49,35 +45,26 @@ impl<'a> TensorReader<'a> {
     /// The tensor `prefix + name` as f32, which must have exactly `shape`.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, TextError> {
         let full = format!("{}{}", self.prefix, name);
-        let view = self
-            .st
-            .tensor(&full)
-            .map_err(|_| TextError::MissingTensor {
-                file: self.file.clone(),
-                tensor: full.clone(),
-            })?;
+        let view = self.st.tensor(&full).map_err(|_| TextError::MissingTensor {
+            file: self.file.clone(),
+            tensor: full.clone(),
+        })?;
         let bad = |reason: String| TextError::BadTensor {
             file: self.file.clone(),
             tensor: full.clone(),
             reason,
         };
         if view.shape() != shape {
-            return Err(bad(format!(
-                "shape {:?}, expected {:?}",
-                view.shape(),
-                shape
-            )));
+            return Err(bad(format!("shape {:?}, expected {:?}", view.shape(), shape)));
         }
         let data = view.data();
         let values: Vec<f32> = match view.dtype() {
-            Dtype::F32 => data
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            Dtype::F16 => data
-                .chunks_exact(2)
-                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                .collect(),
+            Dtype::F32 => {
+                data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            }
+            Dtype::F16 => {
+                data.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect()
+            }
             Dtype::BF16 => data
                 .chunks_exact(2)
                 .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
@@ -114,12 +101,7 @@ impl<'a> TensorReader<'a> {
             weight.extend(part.weight);
             bias.extend(part.bias.unwrap_or_default());
         }
-        Ok(Linear {
-            in_dim: dim,
-            out_dim: names.len() * dim,
-            weight,
-            bias: Some(bias),
-        })
+        Ok(Linear { in_dim: dim, out_dim: names.len() * dim, weight, bias: Some(bias) })
     }
 
     /// A layer norm's `{name}.weight` and `{name}.bias`, each `[dim]`.

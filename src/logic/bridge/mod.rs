@@ -80,18 +80,43 @@ pub struct BridgeCore {
 
 impl BridgeCore {
     /// Checks, plans and times one target from joints `current_q` with the scene `cloud`.
-    pub fn prepare(&self, target: &Target, current_q: &[f64; 6], cloud: &[[f32; 3]]) -> Result<Execution, BridgeError> {
+    pub fn prepare(
+        &self,
+        target: &Target,
+        current_q: &[f64; 6],
+        cloud: &[[f32; 3]],
+    ) -> Result<Execution, BridgeError> {
         let checker = Checker::new(&self.safety, self.bounds, &self.kinematics, *current_q, cloud);
-        let goal_q = checker.check(target.position, target.orientation_xyzw).map_err(BridgeError::Safety)?;
+        let goal_q =
+            checker.check(target.position, target.orientation_xyzw).map_err(BridgeError::Safety)?;
         let current_tcp = *checker.current_tcp();
         let goal_tcp: Isometry3<f64> = self.kinematics.tcp_in_base_link(&goal_q);
-        let mut world = CollisionWorld::new(&self.robot, self.scene.clone(), cloud, current_q, &current_tcp, &goal_tcp);
+        let mut world = CollisionWorld::new(
+            &self.robot,
+            self.scene.clone(),
+            cloud,
+            current_q,
+            &current_tcp,
+            &goal_tcp,
+        );
         world.allow_target_contact(&goal_q);
         if !target.collision_avoidance {
             world.allow_gripper_contact();
         }
-        let path = crate::core::planning::plan::plan(&world, current_q, &goal_q, target.collision_avoidance, &self.planner).map_err(BridgeError::Plan)?;
-        let trajectory = crate::core::planning::timing::time_parameterise(&path.waypoints, &self.limits, self.sample_period_s).map_err(BridgeError::Timing)?;
+        let path = crate::core::planning::plan::plan(
+            &world,
+            current_q,
+            &goal_q,
+            target.collision_avoidance,
+            &self.planner,
+        )
+        .map_err(BridgeError::Plan)?;
+        let trajectory = crate::core::planning::timing::time_parameterise(
+            &path.waypoints,
+            &self.limits,
+            self.sample_period_s,
+        )
+        .map_err(BridgeError::Timing)?;
         Ok(Execution { goal_q, path, trajectory, obstacles: world.obstacle_count() })
     }
 }
@@ -99,8 +124,8 @@ impl BridgeCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::planning::scene::tests::{sim_robot, HOME};
     use crate::core::kinematics::ur::UrModel;
+    use crate::core::planning::scene::tests::{sim_robot, HOME};
     use crate::core::pose::quat_xyzw_from_rotation;
 
     fn core() -> BridgeCore {
@@ -121,7 +146,12 @@ mod tests {
         let c = core();
         let home = c.kinematics.tcp_in_base_link(&HOME);
         let q = quat_xyzw_from_rotation(&home.rotation.to_rotation_matrix());
-        let t = Target { position: [0.55, -0.1, 0.2], orientation_xyzw: q, gripper_open: true, collision_avoidance: false };
+        let t = Target {
+            position: [0.55, -0.1, 0.2],
+            orientation_xyzw: q,
+            gripper_open: true,
+            collision_avoidance: false,
+        };
         let ex = c.prepare(&t, &HOME, &[]).unwrap();
         let end = ex.trajectory.last().unwrap();
         assert_eq!(end.q, ex.goal_q);
@@ -135,7 +165,12 @@ mod tests {
         let c = core();
         let home = c.kinematics.tcp_in_base_link(&HOME);
         let q = quat_xyzw_from_rotation(&home.rotation.to_rotation_matrix());
-        let t = |p: [f64; 3]| Target { position: p, orientation_xyzw: q, gripper_open: true, collision_avoidance: true };
+        let t = |p: [f64; 3]| Target {
+            position: p,
+            orientation_xyzw: q,
+            gripper_open: true,
+            collision_avoidance: true,
+        };
         let class = |p| c.prepare(&t(p), &HOME, &[]).unwrap_err().class();
         assert_eq!(class([1.5, 0.0, 0.2]), "safety:bounds");
         // Fingertips 8.5 mm below the TCP: below scene.min z (-0.05) for the safety check...
@@ -145,11 +180,24 @@ mod tests {
         let mut far = core();
         far.bounds = SceneBounds::new([-2.0, -2.0, -0.05], [2.0, 2.0, 2.0]).unwrap();
         far.safety.max_step_m = f64::INFINITY;
-        assert_eq!(far.prepare(&t([1.5, 0.0, 0.3]), &HOME, &[]).unwrap_err().class(), "safety:reach");
+        assert_eq!(
+            far.prepare(&t([1.5, 0.0, 0.3]), &HOME, &[]).unwrap_err().class(),
+            "safety:reach"
+        );
         let mut tight = core();
         tight.safety.max_step_m = 0.1;
-        assert_eq!(tight.prepare(&t([0.49, -0.2, 0.3]), &HOME, &[]).unwrap_err().class(), "safety:step");
-        let block = crate::core::planning::scene::tests::box_points([0.42, -0.12, 0.0], [0.58, 0.02, 0.12], 0.01);
-        assert_eq!(c.prepare(&t([0.5, -0.05, 0.1]), &HOME, &block).unwrap_err().class(), "safety:collision");
+        assert_eq!(
+            tight.prepare(&t([0.49, -0.2, 0.3]), &HOME, &[]).unwrap_err().class(),
+            "safety:step"
+        );
+        let block = crate::core::planning::scene::tests::box_points(
+            [0.42, -0.12, 0.0],
+            [0.58, 0.02, 0.12],
+            0.01,
+        );
+        assert_eq!(
+            c.prepare(&t([0.5, -0.05, 0.1]), &HOME, &block).unwrap_err().class(),
+            "safety:collision"
+        );
     }
 }

@@ -1,77 +1,63 @@
-//! `pdfactor bridge` parameters: the same table-driven ROS 2 parameters YAML as the node
-//! (`node::params`), in the section `pdfactor_bridge: ros__parameters:`. The `scene.*`,
-//! `robot.*` and `safety.*` keys mean what they mean for the node (the bridge re-runs the
-//! node's safety checks before executing); `planner.*`, `motion.*` and `execution.*` are its own.
-
+//! `pdfactor bridge` parameters: the same table-driven ROS 2 parameters YAML as the node, in the
+//! section `pdfactor_bridge: ros__parameters:`. The cell's keys (`scene.*`, `robot.*`,
+//! `safety.*`, `staleness.*`) are the node's, defined once (`crate::logic::params::cell_params!`):
+//! the bridge re-runs the node's safety checks before executing. `planner.*`, `motion.*` and
+//! `execution.*` are its own.
 
 use serde_norway::Value;
 
-use crate::logic::node::params::{markdown_rows, params, s, scene_bounds, ParamError, ParamType, ParamValue};
+use crate::logic::params::{cell_params, markdown_rows, s, ParamError, ParamType, ParamValue};
 
-params! {
+cell_params! {
     struct BridgeParams;
-    base_frame: String = s("base_link"); "base_frame"; "Frame actions and clouds must be in.";
-    topic_action: String = s("/pdfactor/action"); "topics.action"; "pdfactor_msgs/KeyframeAction input (reliable).";
-    topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input (best effort); joints matched by name.";
-    topic_points: String = s("/points"); "topics.points"; "PointCloud2 obstacles (best effort, base_frame).";
-    topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output of execution.interface topic (UR driver's scaled_joint_trajectory_controller).";
-    topic_follow_joint_trajectory: String = s("/scaled_joint_trajectory_controller/follow_joint_trajectory"); "topics.follow_joint_trajectory"; "control_msgs/FollowJointTrajectory action of the UR driver's controller, used when execution.interface is action.";
-    topic_gripper_command: String = s("/gripper_controller/command"); "topics.gripper_command"; "std_msgs/Float64 gripper position command, sent after the arm arrives.";
-    topic_status: String = s("/pdfactor/bridge_status"); "topics.status"; "std_msgs/String JSON status: state planning|executing|gripper|done|failed, reason, sequence, timings.";
-    robot_model: String = s("ur5e"); "robot.model"; "Arm kinematics for IK and the safety checks: ur5 or ur5e.";
-    robot_urdf: String = s("urdf/ur5e_2f85.urdf"); "robot.urdf"; "Robot description whose collision geometry the planner checks (relative paths: from the working directory).";
-    tcp_offset_z: f64 = 0.152; "robot.tcp_offset_z"; "TCP offset from tool0 along its z axis (m); must match the URDF's tcp frame.";
-    gripper_joint: String = s("finger_joint"); "robot.gripper_joint"; "Gripper joint name in joint_states ('' = none).";
-    gripper_open_position: f64 = 0.0; "robot.gripper_open_position"; "Gripper command/joint position when open.";
-    gripper_closed_position: f64 = 0.8; "robot.gripper_closed_position"; "Gripper command/joint position when closed.";
-    scene_min: Vec<f64> = vec![0.2, -0.5, -0.05]; "scene.min"; "Workspace box minimum corner (m); targets outside are refused.";
-    scene_max: Vec<f64> = vec![1.0, 0.5, 0.6]; "scene.max"; "Workspace box maximum corner (m).";
-    safety_check_reach: bool = true; "safety.check_reach"; "As the node's: refuse targets without an IK solution within the joint limits.";
-    safety_max_step_m: f64 = 0.75; "safety.max_step_m"; "As the node's: refuse targets farther than this from the current TCP (m).";
-    safety_max_step_deg: f64 = 150.0; "safety.max_step_deg"; "As the node's: refuse targets rotated more than this from the current TCP (degrees).";
-    safety_check_collision: bool = true; "safety.check_collision"; "As the node's: refuse targets where the gripper reaches below scene.min z or into the cloud.";
-    safety_collision_margin_m: f64 = -0.003; "safety.collision_margin_m"; "As the node's: gripper-box vs cloud-point margin at the target (m, >= -0.01).";
-    safety_grasp_radius_m: f64 = 0.04; "safety.grasp_radius_m"; "As the node's: cloud points this close to the target TCP are the object to grasp (m).";
-    safety_self_filter_m: f64 = 0.01; "safety.self_filter_m"; "As the node's: cloud points this close to the robot at the current joints are the robot (m).";
-    table_z: f64 = 0.0; "planner.table_z"; "Table top z in base_frame (m): moving links must stay above it.";
-    table_band_m: f64 = 0.01; "planner.table_band_m"; "Cloud points below table_z + this are the table, not obstacles (m).";
-    clearance_m: f64 = 0.015; "planner.clearance_m"; "Robot collision geometry must stay this far from every obstacle point along the path (m).";
-    target_radius_m: f64 = 0.06; "planner.target_radius_m"; "Cloud points within this radius of the target TCP are the target object, not obstacles (m).";
-    grasp_radius_m: f64 = 0.04; "planner.grasp_radius_m"; "Cloud points within this radius of the current TCP are what the gripper holds (m).";
-    contact_clearance_m: f64 = 0.003; "planner.contact_clearance_m"; "On the straight path of an action with collision_avoidance false (grasp, push, pull, press) the gripper's geometry needs only this clearance, in (0, planner.clearance_m]; the arm keeps planner.clearance_m (m).";
-    self_filter_m: f64 = 0.03; "planner.self_filter_m"; "Cloud points within this distance of the robot's collision geometry at the current joints are the robot (m).";
-    check_step_rad: f64 = 0.01; "planner.check_step_rad"; "Collision checks along a joint segment every this much of the largest joint motion (rad).";
-    rrt_step_rad: f64 = 0.15; "planner.rrt_step_rad"; "RRT-Connect extension step (rad, max norm).";
-    sample_margin_rad: f64 = 1.2; "planner.sample_margin_rad"; "RRT-Connect samples the joint box around start and goal widened by this (rad).";
-    max_time_s: f64 = 3.0; "planner.max_time_s"; "RRT-Connect time budget (s).";
-    max_iterations: i64 = 20000; "planner.max_iterations"; "RRT-Connect iteration budget.";
-    shortcut_attempts: i64 = 150; "planner.shortcut_attempts"; "Random shortcut attempts on an RRT path.";
-    planner_seed: i64 = 0; "planner.seed"; "RRT-Connect RNG seed (plans are reproducible per seed and scene).";
-    velocity_scale: f64 = 0.5; "motion.velocity_scale"; "Fraction of the UR's 180°/s joint speed limit used, in (0, 1].";
-    acceleration: f64 = 2.0; "motion.acceleration"; "Joint acceleration limit (rad/s²).";
-    sample_period_s: f64 = 0.05; "motion.sample_period_s"; "Trajectory point spacing (s).";
-    interface: String = s("topic"); "execution.interface"; "How trajectories reach the controller: topic (JointTrajectory on topics.trajectory; arrival judged from joint_states) or action (a FollowJointTrajectory goal with goal_tolerance_rad per joint and arrival_timeout_s as goal_time_tolerance; the controller's result decides, then joint_states confirm).";
-    action_timeout_s: f64 = 5.0; "execution.action_timeout_s"; "With interface action: the action server must be found and accept or reject a goal within this (s).";
-    goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
-    arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
-    gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
-    cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
-    execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
-    joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states older than this are not used (s).";
-    cloud_timeout_s: f64 = 2.0; "staleness.cloud_s"; "A cloud older than this is not used (s); without a fresh cloud, actions needing collision checks are refused.";
+    head {
+        base_frame: String = s("base_link"); "base_frame"; "Frame actions and clouds must be in.";
+        topic_action: String = s("/pdfactor/action"); "topics.action"; "pdfactor_msgs/KeyframeAction input (reliable).";
+        topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input (best effort); joints matched by name.";
+        topic_points: String = s("/points"); "topics.points"; "PointCloud2 obstacles (best effort, base_frame).";
+        topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output of execution.interface topic (UR driver's scaled_joint_trajectory_controller).";
+        topic_follow_joint_trajectory: String = s("/scaled_joint_trajectory_controller/follow_joint_trajectory"); "topics.follow_joint_trajectory"; "control_msgs/FollowJointTrajectory action of the UR driver's controller, used when execution.interface is action.";
+        topic_gripper_command: String = s("/gripper_controller/command"); "topics.gripper_command"; "std_msgs/Float64 gripper position command, sent after the arm arrives.";
+        topic_status: String = s("/pdfactor/bridge_status"); "topics.status"; "std_msgs/String JSON status: state planning|executing|gripper|done|failed, reason, sequence, timings.";
+    }
+    robot {
+        robot_urdf: String = s("urdf/ur5e_2f85.urdf"); "robot.urdf"; "Robot description whose collision geometry the planner checks (relative paths: from the working directory).";
+    }
+    safety {}
+    tail {
+        table_z: f64 = 0.0; "planner.table_z"; "Table top z in base_frame (m): moving links must stay above it.";
+        table_band_m: f64 = 0.01; "planner.table_band_m"; "Cloud points below table_z + this are the table, not obstacles (m).";
+        clearance_m: f64 = 0.015; "planner.clearance_m"; "Robot collision geometry must stay this far from every obstacle point along the path (m).";
+        target_radius_m: f64 = 0.06; "planner.target_radius_m"; "Cloud points within this radius of the target TCP are the target object, not obstacles (m).";
+        grasp_radius_m: f64 = 0.04; "planner.grasp_radius_m"; "Cloud points within this radius of the current TCP are what the gripper holds (m).";
+        contact_clearance_m: f64 = 0.003; "planner.contact_clearance_m"; "On the straight path of an action with collision_avoidance false (grasp, push, pull, press) the gripper's geometry needs only this clearance, in (0, planner.clearance_m]; the arm keeps planner.clearance_m (m).";
+        self_filter_m: f64 = 0.03; "planner.self_filter_m"; "Cloud points within this distance of the robot's collision geometry at the current joints are the robot (m).";
+        check_step_rad: f64 = 0.01; "planner.check_step_rad"; "Collision checks along a joint segment every this much of the largest joint motion (rad).";
+        rrt_step_rad: f64 = 0.15; "planner.rrt_step_rad"; "RRT-Connect extension step (rad, max norm).";
+        sample_margin_rad: f64 = 1.2; "planner.sample_margin_rad"; "RRT-Connect samples the joint box around start and goal widened by this (rad).";
+        max_time_s: f64 = 3.0; "planner.max_time_s"; "RRT-Connect time budget (s).";
+        max_iterations: i64 = 20000; "planner.max_iterations"; "RRT-Connect iteration budget.";
+        shortcut_attempts: i64 = 150; "planner.shortcut_attempts"; "Random shortcut attempts on an RRT path.";
+        planner_seed: i64 = 0; "planner.seed"; "RRT-Connect RNG seed (plans are reproducible per seed and scene).";
+        velocity_scale: f64 = 0.5; "motion.velocity_scale"; "Fraction of the UR's 180°/s joint speed limit used, in (0, 1].";
+        acceleration: f64 = 2.0; "motion.acceleration"; "Joint acceleration limit (rad/s²).";
+        sample_period_s: f64 = 0.05; "motion.sample_period_s"; "Trajectory point spacing (s).";
+        interface: String = s("topic"); "execution.interface"; "How trajectories reach the controller: topic (JointTrajectory on topics.trajectory; arrival judged from joint_states) or action (a FollowJointTrajectory goal with goal_tolerance_rad per joint and arrival_timeout_s as goal_time_tolerance; the controller's result decides, then joint_states confirm).";
+        action_timeout_s: f64 = 5.0; "execution.action_timeout_s"; "With interface action: the action server must be found and accept or reject a goal within this (s).";
+        goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
+        arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
+        gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
+        cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
+        execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
+    }
 }
 
 impl BridgeParams {
     /// Checks ranges.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let inv = |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });
-        if self.scene_min.len() != 3 || self.scene_max.len() != 3 {
-            return inv("scene.min", "scene.min and scene.max need 3 numbers each".into());
-        }
-        self.scene_bounds()?;
-        if let Err(e) = self.robot_model.parse::<crate::core::kinematics::ur::UrModel>() {
-            return inv("robot.model", e.to_string());
-        }
+        self.validate_cell()?;
+        let inv =
+            |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });
         for (key, v) in [
             ("planner.check_step_rad", self.check_step_rad),
             ("planner.rrt_step_rad", self.rrt_step_rad),
@@ -81,10 +67,6 @@ impl BridgeParams {
             ("execution.goal_tolerance_rad", self.goal_tolerance_rad),
             ("execution.arrival_timeout_s", self.arrival_timeout_s),
             ("execution.action_timeout_s", self.action_timeout_s),
-            ("staleness.joint_states_s", self.joint_states_timeout_s),
-            ("staleness.cloud_s", self.cloud_timeout_s),
-            ("safety.max_step_m", self.safety_max_step_m),
-            ("safety.max_step_deg", self.safety_max_step_deg),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return inv(key, format!("must be a finite number > 0, got {v}"));
@@ -99,58 +81,54 @@ impl BridgeParams {
             ("planner.sample_margin_rad", self.sample_margin_rad),
             ("execution.gripper_time_s", self.gripper_time_s),
             ("execution.cloud_settle_s", self.cloud_settle_s),
-            ("safety.grasp_radius_m", self.safety_grasp_radius_m),
-            ("safety.self_filter_m", self.safety_self_filter_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return inv(key, format!("must be a finite number >= 0, got {v}"));
             }
         }
         if !(self.contact_clearance_m > 0.0 && self.contact_clearance_m <= self.clearance_m) {
-            return inv("planner.contact_clearance_m", format!("must be in (0, planner.clearance_m = {}], got {}", self.clearance_m, self.contact_clearance_m));
+            return inv(
+                "planner.contact_clearance_m",
+                format!(
+                    "must be in (0, planner.clearance_m = {}], got {}",
+                    self.clearance_m, self.contact_clearance_m
+                ),
+            );
         }
         if !self.table_z.is_finite() {
             return inv("planner.table_z", "must be finite".into());
         }
         if !(self.velocity_scale > 0.0 && self.velocity_scale <= 1.0) {
-            return inv("motion.velocity_scale", format!("must be in (0, 1], got {}", self.velocity_scale));
+            return inv(
+                "motion.velocity_scale",
+                format!("must be in (0, 1], got {}", self.velocity_scale),
+            );
         }
-        if !(self.safety_collision_margin_m.is_finite() && self.safety_collision_margin_m >= -0.01) {
-            return inv("safety.collision_margin_m", format!("must be a finite number >= -0.01, got {}", self.safety_collision_margin_m));
-        }
-        for (key, v) in [("planner.max_iterations", self.max_iterations), ("planner.shortcut_attempts", self.shortcut_attempts), ("planner.seed", self.planner_seed)] {
+        for (key, v) in [
+            ("planner.max_iterations", self.max_iterations),
+            ("planner.shortcut_attempts", self.shortcut_attempts),
+            ("planner.seed", self.planner_seed),
+        ] {
             if v < 0 {
                 return inv(key, format!("must be >= 0, got {v}"));
             }
         }
         if !matches!(self.interface.as_str(), "topic" | "action") {
-            return inv("execution.interface", format!("must be topic or action, got '{}'", self.interface));
+            return inv(
+                "execution.interface",
+                format!("must be topic or action, got '{}'", self.interface),
+            );
         }
         if self.gripper_open_position == self.gripper_closed_position {
-            return inv("robot.gripper_closed_position", "equals robot.gripper_open_position".into());
+            return inv(
+                "robot.gripper_closed_position",
+                "equals robot.gripper_open_position".into(),
+            );
         }
         Ok(())
     }
 
-    /// The scene box of `scene.min` / `scene.max`.
-    pub fn scene_bounds(&self) -> Result<crate::core::cloud::SceneBounds, ParamError> {
-        scene_bounds(&self.scene_min, &self.scene_max)
-    }
-
     /// The node's safety checks with these thresholds.
-    pub fn safety_config(&self) -> crate::core::safety::SafetyConfig {
-        crate::core::safety::SafetyConfig {
-            check_reach: self.safety_check_reach,
-            max_step_m: self.safety_max_step_m,
-            max_step_rad: self.safety_max_step_deg.to_radians(),
-            check_collision: self.safety_check_collision,
-            collision_margin_m: self.safety_collision_margin_m,
-            grasp_radius_m: self.safety_grasp_radius_m,
-            self_filter_m: self.safety_self_filter_m,
-            ..crate::core::safety::SafetyConfig::default()
-        }
-    }
-
     pub fn scene_config(&self) -> crate::core::planning::scene::SceneConfig {
         crate::core::planning::scene::SceneConfig {
             table_z: self.table_z,
@@ -163,7 +141,10 @@ impl BridgeParams {
         }
     }
 
-    pub fn planner_config(&self, limits: crate::core::kinematics::ik::JointLimits) -> crate::core::planning::plan::PlannerConfig {
+    pub fn planner_config(
+        &self,
+        limits: crate::core::kinematics::ik::JointLimits,
+    ) -> crate::core::planning::plan::PlannerConfig {
         crate::core::planning::plan::PlannerConfig {
             limits,
             check_step_rad: self.check_step_rad,
@@ -195,20 +176,81 @@ mod tests {
         assert_eq!(p.clearance_m, 0.02);
         assert_eq!(p.velocity_scale, 0.3);
         assert_eq!(p.topic_trajectory, "/scaled_joint_trajectory_controller/joint_trajectory");
-        let e = BridgeParams::from_yaml_str(&y.replace("clearance_m", "clearence_m"), "pdfactor_bridge", "t.yaml").unwrap_err();
+        let e = BridgeParams::from_yaml_str(
+            &y.replace("clearance_m", "clearence_m"),
+            "pdfactor_bridge",
+            "t.yaml",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("planner.clearence_m"), "{e}");
-        let e = BridgeParams::from_yaml_str(&y.replace("0.3", "1.5"), "pdfactor_bridge", "t.yaml").unwrap_err();
+        let e = BridgeParams::from_yaml_str(&y.replace("0.3", "1.5"), "pdfactor_bridge", "t.yaml")
+            .unwrap_err();
         assert!(e.to_string().contains("motion.velocity_scale"), "{e}");
-        let y_if = "pdfactor_bridge:\n  ros__parameters:\n    execution:\n      interface: service\n";
+        let y_if =
+            "pdfactor_bridge:\n  ros__parameters:\n    execution:\n      interface: service\n";
         let e = BridgeParams::from_yaml_str(y_if, "pdfactor_bridge", "t.yaml").unwrap_err();
-        assert!(e.to_string().contains("execution.interface") && e.to_string().contains("topic or action"), "{e}");
-        assert_eq!(BridgeParams::from_yaml_str(&y_if.replace("service", "action"), "pdfactor_bridge", "t.yaml").unwrap().interface, "action");
+        assert!(
+            e.to_string().contains("execution.interface")
+                && e.to_string().contains("topic or action"),
+            "{e}"
+        );
+        assert_eq!(
+            BridgeParams::from_yaml_str(
+                &y_if.replace("service", "action"),
+                "pdfactor_bridge",
+                "t.yaml"
+            )
+            .unwrap()
+            .interface,
+            "action"
+        );
         for bad in ["0.0", "0.03"] {
             let y = format!("pdfactor_bridge:\n  ros__parameters:\n    planner:\n      contact_clearance_m: {bad}\n");
             let e = BridgeParams::from_yaml_str(&y, "pdfactor_bridge", "t.yaml").unwrap_err();
             assert!(e.to_string().contains("planner.contact_clearance_m"), "{e}");
         }
-        assert!(BridgeParams::from_yaml_str("pdfactor:\n  ros__parameters: {}\n", "pdfactor_bridge", "t.yaml").is_err());
+        assert!(BridgeParams::from_yaml_str(
+            "pdfactor:\n  ros__parameters: {}\n",
+            "pdfactor_bridge",
+            "t.yaml"
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn the_cell_keys_are_the_nodes_own() {
+        use crate::logic::node::params::NodeParams;
+        let cell = |k: &str| {
+            ["scene.", "robot.", "safety.", "staleness."].iter().any(|p| k.starts_with(p))
+        };
+        let node: Vec<_> = NodeParams::TABLE
+            .iter()
+            .zip(NodeParams::default().values())
+            .filter(|(r, _)| cell(r.0))
+            .collect();
+        let bridge: Vec<_> = BridgeParams::TABLE
+            .iter()
+            .zip(BridgeParams::default().values())
+            .filter(|(r, _)| cell(r.0))
+            .collect();
+        // Every cell key the bridge reads is the node's, with the same type, doc and default,
+        // except robot.urdf (the planner needs a description; the node defaults to none).
+        let mut shared = 0;
+        for (row, value) in &bridge {
+            if row.0 == "robot.urdf" {
+                continue;
+            }
+            let (nrow, nvalue) = node
+                .iter()
+                .find(|(r, _)| r.0 == row.0)
+                .unwrap_or_else(|| panic!("{} is not a node key", row.0));
+            assert_eq!((row, value), (nrow, nvalue), "{}", row.0);
+            shared += 1;
+        }
+        assert_eq!(shared, 16);
+        let (p, b) = (NodeParams::default(), BridgeParams::default());
+        assert_eq!(p.safety_config(), b.safety_config());
+        assert_eq!(p.scene_bounds().unwrap(), b.scene_bounds().unwrap());
     }
 
     #[test]
@@ -218,6 +260,9 @@ mod tests {
         let p = BridgeParams::default();
         assert_eq!(p.scene_config().clearance_m, p.clearance_m);
         assert_eq!(p.safety_config().max_step_m, p.safety_max_step_m);
-        assert_eq!(p.planner_config(crate::core::kinematics::ik::JointLimits::ur()).rrt.step_rad, p.rrt_step_rad);
+        assert_eq!(
+            p.planner_config(crate::core::kinematics::ik::JointLimits::ur()).rrt.step_rad,
+            p.rrt_step_rad
+        );
     }
 }

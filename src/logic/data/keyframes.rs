@@ -48,12 +48,7 @@ pub struct KeyframeConfig {
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self {
-            rest_velocity: 0.02,
-            rest_min_s: 0.04,
-            motion_min_s: 0.1,
-            gripper_threshold: 0.5,
-        }
+        Self { rest_velocity: 0.02, rest_min_s: 0.04, motion_min_s: 0.1, gripper_threshold: 0.5 }
     }
 }
 
@@ -108,7 +103,8 @@ pub fn frame_speeds(frames: &[JointFrame]) -> Vec<f64> {
 
 /// Median frame period (s); 1/125 when unknown.
 pub fn median_period_s(frames: &[JointFrame]) -> f64 {
-    let mut d: Vec<i64> = frames.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|d| *d > 0).collect();
+    let mut d: Vec<i64> =
+        frames.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|d| *d > 0).collect();
     if d.is_empty() {
         return 1.0 / 125.0;
     }
@@ -162,11 +158,7 @@ pub fn find_keyframes(frames: &[JointFrame], cfg: &KeyframeConfig) -> Keyframes 
     let moves = motions(frames, cfg);
     let in_motion = |i: usize| moves.iter().any(|&(a, b)| a <= i && i <= b);
     let mut kf: Vec<Keyframe> = Vec::new();
-    let at = |frame: usize, reason| Keyframe {
-        frame,
-        t_ns: frames[frame].t_ns,
-        reason,
-    };
+    let at = |frame: usize, reason| Keyframe { frame, t_ns: frames[frame].t_ns, reason };
 
     // Gripper state changes that hold.
     let open = |i: usize| frames[i].gripper_open >= cfg.gripper_threshold;

@@ -186,7 +186,11 @@ pub fn draw(p: &EpisodePlot<'_>) -> (Canvas, Axes) {
     let t0 = p.frames.first().map_or(0, |f| f.t_ns);
     let t1 = p.frames.last().map_or(1, |f| f.t_ns);
     let peak = speeds.iter().copied().filter(|v| v.is_finite()).fold(0.0f64, f64::max);
-    let ax = Axes { t0_ns: t0, span_ns: (t1 - t0).max(1), v_max: peak.max(p.rest_velocity * 2.0).max(1e-6) * 1.05 };
+    let ax = Axes {
+        t0_ns: t0,
+        span_ns: (t1 - t0).max(1),
+        v_max: peak.max(p.rest_velocity * 2.0).max(1e-6) * 1.05,
+    };
     let (top, bottom) = (MARGIN.2 as i64, (HEIGHT - MARGIN.3) as i64);
     let (left, right) = (MARGIN.0 as i64, (WIDTH - MARGIN.1) as i64);
 
@@ -238,7 +242,11 @@ pub fn draw(p: &EpisodePlot<'_>) -> (Canvas, Axes) {
     let h = (bottom - top) as f64;
     let gy = |g: f32| bottom - (f64::from(g.clamp(0.0, 1.0)) * h).round() as i64;
     for w in p.frames.windows(2) {
-        c.line((ax.x(w[0].t_ns), gy(w[0].gripper_open)), (ax.x(w[1].t_ns), gy(w[1].gripper_open)), ORANGE);
+        c.line(
+            (ax.x(w[0].t_ns), gy(w[0].gripper_open)),
+            (ax.x(w[1].t_ns), gy(w[1].gripper_open)),
+            ORANGE,
+        );
     }
     for (i, w) in p.frames.windows(2).enumerate() {
         c.line((ax.x(w[0].t_ns), ax.y(speeds[i])), (ax.x(w[1].t_ns), ax.y(speeds[i + 1])), BLUE);
@@ -266,7 +274,12 @@ mod tests {
             q[0] += v / 125.0;
             let mut qd = [0.0; 6];
             qd[0] = v;
-            out.push(JointFrame { t_ns: (t * 1e9) as i64, q, qd: Some(qd), gripper_open: if t < 2.5 { 1.0 } else { 0.0 } });
+            out.push(JointFrame {
+                t_ns: (t * 1e9) as i64,
+                q,
+                qd: Some(qd),
+                gripper_open: if t < 2.5 { 1.0 } else { 0.0 },
+            });
         }
         out
     }
@@ -282,7 +295,13 @@ mod tests {
         assert!(k.keyframes.iter().any(|k| k.reason == KeyframeReason::Rest));
         assert_eq!(k.keyframes.last().map(|k| k.reason), Some(KeyframeReason::Last));
         let experts = [frames[250].t_ns];
-        let (c, ax) = draw(&EpisodePlot { frames: &frames, origin: k.origin, keyframes: &k.keyframes, expert_t_ns: &experts, rest_velocity: 0.02 });
+        let (c, ax) = draw(&EpisodePlot {
+            frames: &frames,
+            origin: k.origin,
+            keyframes: &k.keyframes,
+            expert_t_ns: &experts,
+            rest_velocity: 0.02,
+        });
         for kf in &k.keyframes {
             let want = match kf.reason {
                 KeyframeReason::Rest => GREEN,
@@ -310,15 +329,25 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("pdfactor_plot_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("ep.png");
-        let plot = EpisodePlot { frames: &frames, origin: k.origin, keyframes: &k.keyframes, expert_t_ns: &[], rest_velocity: 0.02 };
+        let plot = EpisodePlot {
+            frames: &frames,
+            origin: k.origin,
+            keyframes: &k.keyframes,
+            expert_t_ns: &[],
+            rest_velocity: 0.02,
+        };
         write_episode_png(&plot, &path).unwrap();
         let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
         let mut r = dec.read_info().unwrap();
         let mut buf = vec![0; r.output_buffer_size().unwrap()];
         let info = r.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height, info.color_type), (WIDTH, HEIGHT, png::ColorType::Rgb));
+        assert_eq!(
+            (info.width, info.height, info.color_type),
+            (WIDTH, HEIGHT, png::ColorType::Rgb)
+        );
         assert_eq!(&buf[..info.buffer_size()], &draw(&plot).0.rgb[..]);
-        let e = write_episode_png(&plot, &dir.join("missing").join("x.png")).unwrap_err().to_string();
+        let e =
+            write_episode_png(&plot, &dir.join("missing").join("x.png")).unwrap_err().to_string();
         assert!(e.contains("missing"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }

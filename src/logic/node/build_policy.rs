@@ -47,12 +47,19 @@ fn resolve(path: &str, params_file: &Path) -> PathBuf {
     }
 }
 
-pub fn build_policy(params: &NodeParams, params_file: &Path) -> Result<Box<dyn Policy>, BuildPolicyError> {
+pub fn build_policy(
+    params: &NodeParams,
+    params_file: &Path,
+) -> Result<Box<dyn Policy>, BuildPolicyError> {
     let bounds = params.scene_bounds()?;
     let mut cfg = PolicyConfig::new(bounds);
     cfg.candidates = params.policy_candidates as usize;
     cfg.seed = params.policy_seed as u64;
-    cfg.sampler = SamplerConfig { steps: params.policy_steps as usize, eta: params.policy_eta as f32, ..SamplerConfig::default() };
+    cfg.sampler = SamplerConfig {
+        steps: params.policy_steps as usize,
+        eta: params.policy_eta as f32,
+        ..SamplerConfig::default()
+    };
 
     // Check the weights before loading the (larger) text encoder, so a wrong path fails fast.
     let weights = if params.policy_weights.is_empty() {
@@ -73,10 +80,12 @@ pub fn build_policy(params: &NodeParams, params_file: &Path) -> Result<Box<dyn P
     let encoder = load_encoder(&text_dir)?;
 
     let policy = match weights {
-        Some(w) => PdfactorPolicy::from_weights_file(&w, encoder, cfg)
-            .map_err(|source| BuildPolicyError::Weights { path: w.display().to_string(), source })?,
+        Some(w) => PdfactorPolicy::from_weights_file(&w, encoder, cfg).map_err(|source| {
+            BuildPolicyError::Weights { path: w.display().to_string(), source }
+        })?,
         None => {
-            let model_cfg = ModelConfig::by_name(&params.policy_preset).ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
+            let model_cfg = ModelConfig::by_name(&params.policy_preset)
+                .ok_or_else(|| BuildPolicyError::Preset(params.policy_preset.clone()))?;
             PdfactorPolicy::random(model_cfg, params.policy_seed as u64, encoder, cfg)?
         }
     };

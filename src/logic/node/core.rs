@@ -10,15 +10,17 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 use crate::core::kinematics::arm::{ArmModel, ArmModelError};
+use crate::core::policy::{Candidate, Observation, Policy, Proprioception};
 use crate::logic::node::episode::{Decision, EpisodeMachine, Posture, Snapshot};
 use crate::logic::node::params::{NodeParams, ParamError};
 use crate::logic::node::select::{first_safe_checked, Nudge};
-use crate::core::policy::{Candidate, Observation, Policy, Proprioception};
 
-use crate::msgs::convert::{cloud_from_msg, pose_msg};
 use super::inputs::{JointSample, JointTracker};
 use super::markers::proposal_markers;
-use crate::msgs::{Header, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, Time};
+use crate::msgs::convert::{cloud_from_msg, pose_msg};
+use crate::msgs::{
+    Header, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, Time,
+};
 
 /// PolicyStatus.state values (msg/msg/PolicyStatus.msg).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -107,10 +109,22 @@ impl NodeCore {
         if untrained {
             warn!("UNTRAINED POLICY: {} runs seeded random weights; its actions are for plumbing tests only", info.description);
         }
-        let status = PolicyStatus { policy: info.description.clone(), untrained, cloud_age_s: -1.0, joint_state_age_s: -1.0, instruction_age_s: -1.0, ..PolicyStatus::default() };
+        let status = PolicyStatus {
+            policy: info.description.clone(),
+            untrained,
+            cloud_age_s: -1.0,
+            joint_state_age_s: -1.0,
+            instruction_age_s: -1.0,
+            ..PolicyStatus::default()
+        };
         Ok(Self {
             machine: {
-                let mut m = EpisodeMachine::new(params.auto_trigger, params.max_keyframes as u32, params.cloud_timeout_s, params.joint_states_timeout_s);
+                let mut m = EpisodeMachine::new(
+                    params.auto_trigger,
+                    params.max_keyframes as u32,
+                    params.cloud_timeout_s,
+                    params.joint_states_timeout_s,
+                );
                 m.retry_s = params.retry_s;
                 m.moved_rad = params.moved_rad;
                 m
@@ -176,14 +190,18 @@ impl NodeCore {
             joints_problem: problem,
             at_rest,
             settled_from_ns: inp.joints.settled_from_ns(),
-            posture: joints.map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }),
+            posture: joints
+                .map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }),
         };
         let period = 1.0 / self.params.status_rate_hz;
         let (state, reason) = match self.machine.decide(&snap) {
             Decision::Infer { cloud_stamp_ns, triggered } => {
-                let (Some((msg, received_s)), Some(j)) = (inp.cloud, inp.joints.joints) else { return };
+                let (Some((msg, received_s)), Some(j)) = (inp.cloud, inp.joints.joints) else {
+                    return;
+                };
                 let gripper = inp.joints.gripper_opening.unwrap_or(1.0);
-                let published = self.infer(msg, received_s, &j, gripper, triggered, now, inp.stamp, out);
+                let published =
+                    self.infer(msg, received_s, &j, gripper, triggered, now, inp.stamp, out);
                 self.machine.on_outcome(cloud_stamp_ns, published);
                 return;
             }
@@ -199,37 +217,88 @@ impl NodeCore {
 
     /// Decodes, runs the policy, checks and publishes. Returns whether an action went out.
     #[allow(clippy::too_many_arguments)]
-    fn infer(&mut self, msg: &PointCloud2, received_s: f64, joints: &JointSample, gripper: f32, triggered: bool, now_s: f64, stamp: Time, out: &mut dyn Outputs) -> bool {
+    fn infer(
+        &mut self,
+        msg: &PointCloud2,
+        received_s: f64,
+        joints: &JointSample,
+        gripper: f32,
+        triggered: bool,
+        now_s: f64,
+        stamp: Time,
+        out: &mut dyn Outputs,
+    ) -> bool {
         let t0 = Instant::now();
         let waited_ms = ((now_s - received_s) * 1e3) as f32;
         let cloud = match cloud_from_msg(msg, &self.params.base_frame) {
             Ok(c) => c,
             Err(e) => {
-                self.publish_status(State::Rejected, &format!("point cloud rejected: {e}"), None, true, now_s, stamp, out);
+                self.publish_status(
+                    State::Rejected,
+                    &format!("point cloud rejected: {e}"),
+                    None,
+                    true,
+                    now_s,
+                    stamp,
+                    out,
+                );
                 return false;
             }
         };
         self.status.latency_decode_ms = t0.elapsed().as_secs_f32() * 1e3;
-        self.publish_status(State::Inferring, if triggered { "inferring (triggered)" } else { "inferring" }, None, false, now_s, stamp, out);
-        let proprio = Proprioception { tcp_in_base: self.arm.tcp_in_base_link(&joints.q), gripper_open: gripper };
+        self.publish_status(
+            State::Inferring,
+            if triggered { "inferring (triggered)" } else { "inferring" },
+            None,
+            false,
+            now_s,
+            stamp,
+            out,
+        );
+        let proprio = Proprioception {
+            tcp_in_base: self.arm.tcp_in_base_link(&joints.q),
+            gripper_open: gripper,
+        };
         let Some(episode) = self.machine.episode().cloned() else { return false };
-        let obs = Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
+        let obs =
+            Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
         let proposal = match self.policy.act(&obs) {
             Ok(p) => p,
             Err(e) => {
-                self.publish_status(State::Rejected, &format!("policy: {e}"), None, true, now_s, stamp, out);
+                self.publish_status(
+                    State::Rejected,
+                    &format!("policy: {e}"),
+                    None,
+                    true,
+                    now_s,
+                    stamp,
+                    out,
+                );
                 return false;
             }
         };
         let t_safety = Instant::now();
-        let checker = crate::core::safety::Checker::new(&self.safety, self.bounds, &self.arm.closed_form, joints.q, &cloud.xyz);
+        let checker = crate::core::safety::Checker::new(
+            &self.safety,
+            self.bounds,
+            &self.arm.closed_form,
+            joints.q,
+            &cloud.xyz,
+        );
         let chosen = match first_safe_checked(&proposal.candidates, &checker, &self.nudge) {
-            Ok(ch) => (ch.index, Candidate { position: ch.position, ..ch.candidate.clone() }, ch.nudged_m, ch.best_refusal),
+            Ok(ch) => (
+                ch.index,
+                Candidate { position: ch.position, ..ch.candidate.clone() },
+                ch.nudged_m,
+                ch.best_refusal,
+            ),
             Err(refusal) => {
                 self.status.latency_encode_ms = proposal.timing.encode_ms;
                 self.status.latency_sample_ms = proposal.timing.sample_ms;
                 let (n, check) = (proposal.candidates.len(), refusal.check());
-                let reason = format!("no safe candidate among {n}: best one failed the {check} check: {refusal}");
+                let reason = format!(
+                    "no safe candidate among {n}: best one failed the {check} check: {refusal}"
+                );
                 self.publish_status(State::Rejected, &reason, None, true, now_s, stamp, out);
                 return false;
             }
@@ -237,7 +306,11 @@ impl NodeCore {
         drop(checker);
         let (idx, c, nudged_m, best_refusal) = chosen;
         let safety_ms = t_safety.elapsed().as_secs_f32() * 1e3;
-        let (gripper_open, collision) = if idx == 0 { (proposal.gripper_open, proposal.collision_avoidance) } else { (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5) };
+        let (gripper_open, collision) = if idx == 0 {
+            (proposal.gripper_open, proposal.collision_avoidance)
+        } else {
+            (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5)
+        };
         self.sequence += 1;
         let header = Header { stamp: msg.header.stamp, frame_id: self.params.base_frame.clone() };
         let action = KeyframeAction {
@@ -259,18 +332,33 @@ impl NodeCore {
             shown.collision_avoidance = collision;
         }
         if let Err(e) = out.action(&action) {
-            self.publish_status(State::Error, &format!("publishing the action failed: {e}"), None, true, now_s, stamp, out);
+            self.publish_status(
+                State::Error,
+                &format!("publishing the action failed: {e}"),
+                None,
+                true,
+                now_s,
+                stamp,
+                out,
+            );
             return false;
         }
         let total_ms = waited_ms + t0.elapsed().as_secs_f32() * 1e3;
-        out.target_pose(&PoseStamped { header: header.clone(), pose: pose_msg(c.position, c.orientation_xyzw) });
+        out.target_pose(&PoseStamped {
+            header: header.clone(),
+            pose: pose_msg(c.position, c.orientation_xyzw),
+        });
         out.markers(&proposal_markers(&header, &shown, self.params.publish_candidates));
         self.status.latency_encode_ms = proposal.timing.encode_ms + proposal.timing.prepare_ms;
         self.status.latency_sample_ms = proposal.timing.sample_ms;
         self.status.latency_safety_ms = safety_ms;
         self.status.latency_total_ms = total_ms;
         self.status.last_action_sequence = self.sequence;
-        let nudged = if nudged_m > 0.0 { format!(", nudged {:.1} mm clear of a collision", nudged_m * 1e3) } else { String::new() };
+        let nudged = if nudged_m > 0.0 {
+            format!(", nudged {:.1} mm clear of a collision", nudged_m * 1e3)
+        } else {
+            String::new()
+        };
         let fallback = match (idx, &best_refusal) {
             (0, Some(r)) if nudged_m > 0.0 => format!(" (best candidate{nudged}: {r})"),
             (0, _) => String::new(),
@@ -283,23 +371,45 @@ impl NodeCore {
             if gripper_open { "open" } else { "closed" }, proposal.confidence, fallback
         );
         info!(total_ms, "{reason}");
-        self.publish_status(State::ActionPublished, &reason, Some(episode.keyframes + 1), true, now_s, stamp, out);
+        self.publish_status(
+            State::ActionPublished,
+            &reason,
+            Some(episode.keyframes + 1),
+            true,
+            now_s,
+            stamp,
+            out,
+        );
         true
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn publish_status(&mut self, state: State, reason: &str, keyframes: Option<u32>, log_change: bool, now_s: f64, stamp: Time, out: &mut dyn Outputs) {
-        if log_change && reason != self.last_reason && matches!(state, State::Rejected | State::Error) {
+    fn publish_status(
+        &mut self,
+        state: State,
+        reason: &str,
+        keyframes: Option<u32>,
+        log_change: bool,
+        now_s: f64,
+        stamp: Time,
+        out: &mut dyn Outputs,
+    ) {
+        if log_change
+            && reason != self.last_reason
+            && matches!(state, State::Rejected | State::Error)
+        {
             warn!("{}: {reason}", state.name());
         }
         let ep = self.machine.episode();
         self.status.header = Header { stamp, frame_id: self.params.base_frame.clone() };
         self.status.state = state as u8;
         self.status.state_name = state.name().to_string();
-        self.status.reason = if self.untrained { format!("[UNTRAINED] {reason}") } else { reason.to_string() };
+        self.status.reason =
+            if self.untrained { format!("[UNTRAINED] {reason}") } else { reason.to_string() };
         self.status.instruction = ep.map(|e| e.instruction.clone()).unwrap_or_default();
         self.status.episode_id = ep.map_or(0, |e| e.id);
-        self.status.keyframes_in_episode = keyframes.unwrap_or_else(|| ep.map_or(0, |e| e.keyframes));
+        self.status.keyframes_in_episode =
+            keyframes.unwrap_or_else(|| ep.map_or(0, |e| e.keyframes));
         out.status(&self.status);
         self.last_status_at_s = Some(now_s);
         self.last_reason = reason.to_string();

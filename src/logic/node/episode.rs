@@ -106,7 +106,12 @@ pub struct EpisodeMachine {
 }
 
 impl EpisodeMachine {
-    pub fn new(auto_trigger: bool, max_keyframes: u32, cloud_timeout_s: f64, joints_timeout_s: f64) -> Self {
+    pub fn new(
+        auto_trigger: bool,
+        max_keyframes: u32,
+        cloud_timeout_s: f64,
+        joints_timeout_s: f64,
+    ) -> Self {
         Self {
             auto_trigger,
             max_keyframes,
@@ -140,7 +145,8 @@ impl EpisodeMachine {
                     self.idle_reason.clone()
                 }
                 None => {
-                    self.idle_reason = "empty instruction received; waiting for an instruction".into();
+                    self.idle_reason =
+                        "empty instruction received; waiting for an instruction".into();
                     self.idle_reason.clone()
                 }
             };
@@ -148,7 +154,8 @@ impl EpisodeMachine {
         let id = self.next_id;
         self.next_id += 1;
         self.awaiting_motion = None;
-        self.episode = Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
+        self.episode =
+            Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
         format!("episode {id} started: '{text}'")
     }
 
@@ -163,7 +170,8 @@ impl EpisodeMachine {
             return Decision::Idle(self.idle_reason.clone());
         };
         if self.max_keyframes > 0 && ep.keyframes >= self.max_keyframes {
-            let msg = format!("episode {} ended after max_keyframes = {}", ep.id, self.max_keyframes);
+            let msg =
+                format!("episode {} ended after max_keyframes = {}", ep.id, self.max_keyframes);
             self.episode = None;
             self.idle_reason = msg.clone();
             return Decision::Idle(msg);
@@ -173,10 +181,15 @@ impl EpisodeMachine {
         };
         let cloud_age = s.now_s - cloud_rx;
         if cloud_age > self.cloud_timeout_s {
-            return Decision::Wait(format!("latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)", self.cloud_timeout_s));
+            return Decision::Wait(format!(
+                "latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)",
+                self.cloud_timeout_s
+            ));
         }
         if cloud_rx < ep.started_s {
-            return Decision::Wait("waiting for a point cloud received after the instruction".into());
+            return Decision::Wait(
+                "waiting for a point cloud received after the instruction".into(),
+            );
         }
         if let Some(problem) = &s.joints_problem {
             return Decision::Wait(format!("joint states unusable: {problem}"));
@@ -186,13 +199,18 @@ impl EpisodeMachine {
         };
         let js_age = s.now_s - js_rx;
         if js_age > self.joints_timeout_s {
-            return Decision::Wait(format!("joint states are stale: {js_age:.2} s old (limit {:.2} s)", self.joints_timeout_s));
+            return Decision::Wait(format!(
+                "joint states are stale: {js_age:.2} s old (limit {:.2} s)",
+                self.joints_timeout_s
+            ));
         }
         if self.trigger_pending {
             return Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: true };
         }
         if !self.auto_trigger {
-            return Decision::Wait("automatic triggering is off; waiting for the trigger topic".into());
+            return Decision::Wait(
+                "automatic triggering is off; waiting for the trigger topic".into(),
+            );
         }
         if let Some(p) = self.awaiting_motion {
             let moved = match (p.posture, s.posture) {
@@ -220,7 +238,11 @@ impl EpisodeMachine {
         }
         match s.settled_from_ns {
             Some(from) if cloud_ns >= from => {
-                self.inferring = Some(Pending { settled_from_ns: s.settled_from_ns, cloud_ns, posture: s.posture });
+                self.inferring = Some(Pending {
+                    settled_from_ns: s.settled_from_ns,
+                    cloud_ns,
+                    posture: s.posture,
+                });
                 Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false }
             }
             _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
@@ -230,7 +252,8 @@ impl EpisodeMachine {
     /// Records the outcome of an inference on the cloud stamped `cloud_stamp_ns`. A rejected
     /// cloud (undecodable, unsafe action) is consumed too, so it is not retried forever.
     pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: bool) {
-        self.last_consumed_cloud_ns = Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
+        self.last_consumed_cloud_ns =
+            Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
         self.trigger_pending = false;
         let inferring = self.inferring.take();
         if published {
@@ -254,7 +277,15 @@ mod tests {
     use super::*;
 
     fn ready(now: f64, cloud_ns: i64) -> Snapshot {
-        Snapshot { now_s: now, cloud: Some((cloud_ns, now - 0.1)), joints_received_s: Some(now - 0.01), joints_problem: None, at_rest: true, settled_from_ns: Some(0), posture: None }
+        Snapshot {
+            now_s: now,
+            cloud: Some((cloud_ns, now - 0.1)),
+            joints_received_s: Some(now - 0.01),
+            joints_problem: None,
+            at_rest: true,
+            settled_from_ns: Some(0),
+            posture: None,
+        }
     }
 
     #[test]
@@ -262,7 +293,10 @@ mod tests {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         assert!(matches!(m.decide(&ready(10.0, 5)), Decision::Idle(_)));
         m.on_instruction("pick up the red block", 0.0);
-        assert_eq!(m.decide(&ready(10.0, 5)), Decision::Infer { cloud_stamp_ns: 5, triggered: false });
+        assert_eq!(
+            m.decide(&ready(10.0, 5)),
+            Decision::Infer { cloud_stamp_ns: 5, triggered: false }
+        );
         m.on_outcome(5, true);
         assert!(matches!(m.decide(&ready(10.1, 5)), Decision::Wait(r) if r.contains("newer")));
         assert!(matches!(m.decide(&ready(10.2, 6)), Decision::Infer { cloud_stamp_ns: 6, .. }));
@@ -276,7 +310,9 @@ mod tests {
         let moving = Snapshot { at_rest: false, settled_from_ns: None, ..ready(1.0, 100) };
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("rest")));
         let early = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 100) };
-        assert!(matches!(m.decide(&early), Decision::Wait(r) if r.contains("before the arm settled")));
+        assert!(
+            matches!(m.decide(&early), Decision::Wait(r) if r.contains("before the arm settled"))
+        );
         let ok = Snapshot { settled_from_ns: Some(200), ..ready(1.0, 250) };
         assert!(matches!(m.decide(&ok), Decision::Infer { .. }));
     }
@@ -286,10 +322,18 @@ mod tests {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.on_instruction("open the drawer", 0.0);
         let stale_cloud = Snapshot { cloud: Some((5, 0.0)), ..ready(3.0, 5) };
-        assert!(matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud")));
+        assert!(
+            matches!(m.decide(&stale_cloud), Decision::Wait(r) if r.contains("stale") && r.contains("cloud"))
+        );
         let stale_js = Snapshot { joints_received_s: Some(1.0), ..ready(3.0, 5) };
-        assert!(matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale")));
-        let bad_js = Snapshot { joints_received_s: None, joints_problem: Some("lacks wrist_3_joint".into()), ..ready(3.0, 5) };
+        assert!(
+            matches!(m.decide(&stale_js), Decision::Wait(r) if r.contains("joint states are stale"))
+        );
+        let bad_js = Snapshot {
+            joints_received_s: None,
+            joints_problem: Some("lacks wrist_3_joint".into()),
+            ..ready(3.0, 5)
+        };
         assert!(matches!(m.decide(&bad_js), Decision::Wait(r) if r.contains("wrist_3_joint")));
     }
 
@@ -299,13 +343,17 @@ mod tests {
         m.on_instruction("stack the blocks", 0.0);
         m.on_outcome(1, true);
         m.on_outcome(2, true);
-        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes")));
+        assert!(
+            matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes"))
+        );
         assert!(m.episode().is_none());
         m.on_instruction("stack the blocks again", 0.0);
         assert_eq!(m.episode().unwrap().id, 2);
         assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Infer { .. }));
         m.on_instruction("   ", 0.0);
-        assert!(matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction")));
+        assert!(
+            matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("empty instruction"))
+        );
     }
 
     #[test]
@@ -351,22 +399,40 @@ mod tests {
         m.on_outcome(S, true);
         // The arm has not moved: newer clouds wait, until one stamped retry_s after the action's
         // (the caller's clock does not matter: a replay at any rate decides the same).
-        assert!(matches!(m.decide(&ready(1.2, S + S / 5)), Decision::Wait(ref r) if r.contains("move after the last action")));
+        assert!(
+            matches!(m.decide(&ready(1.2, S + S / 5)), Decision::Wait(ref r) if r.contains("move after the last action"))
+        );
         assert!(matches!(m.decide(&ready(30.0, 2 * S + 9 * S / 10)), Decision::Wait(_)));
-        assert!(matches!(m.decide(&ready(30.1, 3 * S)), Decision::Infer { cloud_stamp_ns, .. } if cloud_stamp_ns == 3 * S));
+        assert!(
+            matches!(m.decide(&ready(30.1, 3 * S)), Decision::Infer { cloud_stamp_ns, .. } if cloud_stamp_ns == 3 * S)
+        );
         m.on_outcome(3 * S, true);
         // It moved and settled again (settled_from changed): the next cloud after settling is used at once.
-        assert!(matches!(m.decide(&Snapshot { at_rest: false, settled_from_ns: None, ..ready(30.3, 3 * S + S / 5) }), Decision::Wait(_)));
-        let settled = Snapshot { settled_from_ns: Some(3 * S + S / 2), ..ready(30.7, 3 * S + 6 * S / 10) };
+        assert!(matches!(
+            m.decide(&Snapshot {
+                at_rest: false,
+                settled_from_ns: None,
+                ..ready(30.3, 3 * S + S / 5)
+            }),
+            Decision::Wait(_)
+        ));
+        let settled =
+            Snapshot { settled_from_ns: Some(3 * S + S / 2), ..ready(30.7, 3 * S + 6 * S / 10) };
         assert!(matches!(m.decide(&settled), Decision::Infer { .. }));
         // A rejected (unpublished) inference does not wait; retry_s = 0 never waits.
         m.on_outcome(3 * S + 6 * S / 10, false);
-        assert!(matches!(m.decide(&Snapshot { cloud: Some((4 * S, 30.8)), ..settled.clone() }), Decision::Infer { .. }));
+        assert!(matches!(
+            m.decide(&Snapshot { cloud: Some((4 * S, 30.8)), ..settled.clone() }),
+            Decision::Infer { .. }
+        ));
         let mut off = EpisodeMachine::new(true, 0, 2.0, 0.5);
         off.on_instruction("push the button", 0.0);
         assert!(matches!(off.decide(&ready(1.0, 100)), Decision::Infer { .. }));
         off.on_outcome(100, true);
-        assert!(matches!(off.decide(&ready(1.2, 120)), Decision::Infer { cloud_stamp_ns: 120, .. }));
+        assert!(matches!(
+            off.decide(&ready(1.2, 120)),
+            Decision::Infer { cloud_stamp_ns: 120, .. }
+        ));
     }
 
     #[test]
@@ -376,8 +442,13 @@ mod tests {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.retry_s = 2.0;
         const S: i64 = 1_000_000_000;
-        let here = Posture { arm_q: [0.1, -1.2, 1.5, -1.9, -1.6, -0.5], gripper_opening: Some(0.2) };
-        let at = |now: f64, cloud_ns: i64, settled: i64, p: Posture| Snapshot { settled_from_ns: Some(settled), posture: Some(p), ..ready(now, cloud_ns) };
+        let here =
+            Posture { arm_q: [0.1, -1.2, 1.5, -1.9, -1.6, -0.5], gripper_opening: Some(0.2) };
+        let at = |now: f64, cloud_ns: i64, settled: i64, p: Posture| Snapshot {
+            settled_from_ns: Some(settled),
+            posture: Some(p),
+            ..ready(now, cloud_ns)
+        };
         m.on_instruction("slide the drawer out", 0.0);
         assert!(matches!(m.decide(&at(1.0, S, 0, here)), Decision::Infer { .. }));
         m.on_outcome(S, true);
@@ -385,19 +456,36 @@ mod tests {
         jitter.arm_q[5] += 0.004;
         jitter.gripper_opening = Some(0.17);
         let blip = at(1.8, S + 8 * S / 10, S + 7 * S / 10, jitter);
-        assert!(matches!(m.decide(&blip), Decision::Wait(ref r) if r.contains("move after the last action")), "{:?}", m.decide(&blip));
+        assert!(
+            matches!(m.decide(&blip), Decision::Wait(ref r) if r.contains("move after the last action")),
+            "{:?}",
+            m.decide(&blip)
+        );
         // Still there at retry_s: retried.
-        assert!(matches!(m.decide(&at(3.0, 3 * S, S + 7 * S / 10, jitter)), Decision::Infer { .. }));
+        assert!(matches!(
+            m.decide(&at(3.0, 3 * S, S + 7 * S / 10, jitter)),
+            Decision::Infer { .. }
+        ));
         m.on_outcome(3 * S, true);
         // Executed: the wrist turned 0.05 rad and the arm settled there.
         let mut there = jitter;
         there.arm_q[0] += 0.05;
-        assert!(matches!(m.decide(&at(3.8, 3 * S + 8 * S / 10, 3 * S + 7 * S / 10, there)), Decision::Infer { .. }));
+        assert!(matches!(
+            m.decide(&at(3.8, 3 * S + 8 * S / 10, 3 * S + 7 * S / 10, there)),
+            Decision::Infer { .. }
+        ));
         m.on_outcome(3 * S + 8 * S / 10, true);
         // A gripper-only action: the opening changed by more than MOVED_GRIPPER.
         let mut opened = there;
         opened.gripper_opening = Some(0.9);
-        assert!(matches!(m.decide(&at(4.6, 4 * S + 6 * S / 10, 4 * S + 5 * S / 10, opened)), Decision::Infer { .. }));
-        assert!(here.moved_to(&there, 0.01) && !here.moved_to(&jitter, 0.01) && !here.moved_to(&there, 0.06));
+        assert!(matches!(
+            m.decide(&at(4.6, 4 * S + 6 * S / 10, 4 * S + 5 * S / 10, opened)),
+            Decision::Infer { .. }
+        ));
+        assert!(
+            here.moved_to(&there, 0.01)
+                && !here.moved_to(&jitter, 0.01)
+                && !here.moved_to(&there, 0.06)
+        );
     }
 }

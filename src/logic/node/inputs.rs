@@ -30,7 +30,12 @@ pub struct JointTracker {
 impl JointTracker {
     /// A tracker with the rest thresholds of `params` (`trigger.rest_velocity`, `settle_time_s`).
     pub fn new(params: &NodeParams) -> Self {
-        Self { joints: None, problem: None, gripper_opening: None, rest: RestDetector::new(params.rest_velocity, params.settle_time_s) }
+        Self {
+            joints: None,
+            problem: None,
+            gripper_opening: None,
+            rest: RestDetector::new(params.rest_velocity, params.settle_time_s),
+        }
     }
 
     /// True when the arm (and gripper) has been still for the settle time.
@@ -62,11 +67,17 @@ impl JointTracker {
         match arm_joints(&msg.name, &msg.position) {
             Ok(q) => {
                 let by_name = msg.velocity.len() == msg.name.len();
-                let arm_vel = if by_name { arm_joints(&msg.name, &msg.velocity).ok() } else { None };
-                let gripper_idx = msg.name.iter().position(|n| !params.gripper_joint.is_empty() && n == &params.gripper_joint);
+                let arm_vel =
+                    if by_name { arm_joints(&msg.name, &msg.velocity).ok() } else { None };
+                let gripper_idx = msg
+                    .name
+                    .iter()
+                    .position(|n| !params.gripper_joint.is_empty() && n == &params.gripper_joint);
                 let mut positions = q.to_vec();
                 let mut velocities = arm_vel.map(|v| v.to_vec());
-                if let Some(k) = gripper_idx.filter(|k| msg.position.get(*k).is_some_and(|p| p.is_finite())) {
+                if let Some(k) =
+                    gripper_idx.filter(|k| msg.position.get(*k).is_some_and(|p| p.is_finite()))
+                {
                     positions.push(msg.position[k]);
                     velocities = match (velocities, by_name) {
                         (Some(mut v), true) => {

@@ -7,7 +7,9 @@ use crate::core::policy::ActionProposal;
 use crate::core::pose;
 
 use crate::msgs::convert::pose_msg;
-use crate::msgs::{marker, ColorRGBA, Duration, Header, Marker, MarkerArray, Point, Pose, Vector3 as V3};
+use crate::msgs::{
+    marker, ColorRGBA, Duration, Header, Marker, MarkerArray, Point, Pose, Vector3 as V3,
+};
 
 const NS: &str = "pdfactor";
 
@@ -23,7 +25,11 @@ fn gripper_segments(open: bool) -> Vec<(Point3<f64>, Point3<f64>)> {
     ]
 }
 
-pub fn proposal_markers(header: &Header, proposal: &ActionProposal, with_candidates: bool) -> MarkerArray {
+pub fn proposal_markers(
+    header: &Header,
+    proposal: &ActionProposal,
+    with_candidates: bool,
+) -> MarkerArray {
     let c = &proposal.chosen;
     let mut markers = Vec::new();
     if let Some(tcp) = pose::isometry(c.position, c.orientation_xyzw) {
@@ -33,7 +39,11 @@ pub fn proposal_markers(header: &Header, proposal: &ActionProposal, with_candida
                 points.push(Point { x: q.x, y: q.y, z: q.z });
             }
         }
-        let colour = if proposal.collision_avoidance { ColorRGBA { r: 1.0, g: 0.6, b: 0.0, a: 1.0 } } else { ColorRGBA { r: 0.1, g: 0.9, b: 0.2, a: 1.0 } };
+        let colour = if proposal.collision_avoidance {
+            ColorRGBA { r: 1.0, g: 0.6, b: 0.0, a: 1.0 }
+        } else {
+            ColorRGBA { r: 0.1, g: 0.9, b: 0.2, a: 1.0 }
+        };
         markers.push(Marker {
             header: header.clone(),
             ns: NS.into(),
@@ -58,7 +68,10 @@ pub fn proposal_markers(header: &Header, proposal: &ActionProposal, with_candida
             pose: Pose::default(),
             scale: V3 { x: 0.008, y: 0.016, z: 0.02 },
             color: ColorRGBA { r: 0.2, g: 0.4, b: 1.0, a: 0.8 },
-            points: vec![Point { x: start.x, y: start.y, z: start.z }, Point { x: c.position[0], y: c.position[1], z: c.position[2] }],
+            points: vec![
+                Point { x: start.x, y: start.y, z: start.z },
+                Point { x: c.position[0], y: c.position[1], z: c.position[2] },
+            ],
             ..Marker::default()
         });
     }
@@ -69,7 +82,10 @@ pub fn proposal_markers(header: &Header, proposal: &ActionProposal, with_candida
             .filter(|k| k.position.iter().all(|v| v.is_finite()))
             .map(|k| {
                 let d = k.density.clamp(0.0, 1.0);
-                (Point { x: k.position[0], y: k.position[1], z: k.position[2] }, ColorRGBA { r: d, g: 0.2, b: 1.0 - d, a: 0.9 })
+                (
+                    Point { x: k.position[0], y: k.position[1], z: k.position[2] },
+                    ColorRGBA { r: d, g: 0.2, b: 1.0 - d, a: 0.9 },
+                )
             })
             .unzip();
         markers.push(Marker {

@@ -13,7 +13,13 @@ pub struct RestDetector {
 impl RestDetector {
     /// `threshold`: max joint speed (rad/s) that counts as still; `settle_s`: how long it must last.
     pub fn new(threshold: f64, settle_s: f64) -> Self {
-        Self { threshold, settle_ns: (settle_s * 1e9) as i64, rest_since_ns: None, last: None, latest_stamp_ns: None }
+        Self {
+            threshold,
+            settle_ns: (settle_s * 1e9) as i64,
+            rest_since_ns: None,
+            last: None,
+            latest_stamp_ns: None,
+        }
     }
 
     /// Feeds one joint sample (arm joints, plus the gripper joint when there is one: a closing

@@ -6,7 +6,12 @@ fn f(name: &str, offset: u32, dt: u8) -> FieldDesc {
 }
 
 fn xyzrgb_fields() -> Vec<FieldDesc> {
-    vec![f("x", 0, datatype::FLOAT32), f("y", 4, datatype::FLOAT32), f("z", 8, datatype::FLOAT32), f("rgb", 12, datatype::FLOAT32)]
+    vec![
+        f("x", 0, datatype::FLOAT32),
+        f("y", 4, datatype::FLOAT32),
+        f("z", 8, datatype::FLOAT32),
+        f("rgb", 12, datatype::FLOAT32),
+    ]
 }
 
 fn pack(points: &[([f32; 3], [u8; 3])], big: bool) -> Vec<u8> {
@@ -21,13 +26,28 @@ fn pack(points: &[([f32; 3], [u8; 3])], big: bool) -> Vec<u8> {
 }
 
 fn raw<'a>(fields: &'a [FieldDesc], data: &'a [u8], w: u32, h: u32, ps: u32) -> RawCloud<'a> {
-    RawCloud { frame_id: "base_link", stamp_ns: 7, height: h, width: w, fields, is_bigendian: false, point_step: ps, row_step: w * ps, data }
+    RawCloud {
+        frame_id: "base_link",
+        stamp_ns: 7,
+        height: h,
+        width: w,
+        fields,
+        is_bigendian: false,
+        point_step: ps,
+        row_step: w * ps,
+        data,
+    }
 }
 
 #[test]
 fn decodes_organized_cloud_dropping_nan_and_keeping_pixels() {
     let nan = f32::NAN;
-    let pts = [([0.1, 0.2, 0.3], [255, 0, 0]), ([nan, nan, nan], [0, 0, 0]), ([1.0, 2.0, 3.0], [1, 2, 3]), ([f32::INFINITY, 0.0, 0.0], [9, 9, 9])];
+    let pts = [
+        ([0.1, 0.2, 0.3], [255, 0, 0]),
+        ([nan, nan, nan], [0, 0, 0]),
+        ([1.0, 2.0, 3.0], [1, 2, 3]),
+        ([f32::INFINITY, 0.0, 0.0], [9, 9, 9]),
+    ];
     let data = pack(&pts, false);
     let fields = xyzrgb_fields();
     let c = decode_point_cloud(&raw(&fields, &data, 2, 2, 16), "base_link").unwrap();
@@ -60,7 +80,14 @@ fn honours_big_endian_and_padding_in_point_and_row_step() {
 
 #[test]
 fn float64_xyz_and_separate_rgb_bytes() {
-    let fields = vec![f("x", 0, datatype::FLOAT64), f("y", 8, datatype::FLOAT64), f("z", 16, datatype::FLOAT64), f("r", 24, datatype::UINT8), f("g", 25, datatype::UINT8), f("b", 26, datatype::UINT8)];
+    let fields = vec![
+        f("x", 0, datatype::FLOAT64),
+        f("y", 8, datatype::FLOAT64),
+        f("z", 16, datatype::FLOAT64),
+        f("r", 24, datatype::UINT8),
+        f("g", 25, datatype::UINT8),
+        f("b", 26, datatype::UINT8),
+    ];
     let mut data = Vec::new();
     for v in [1.25f64, -2.0, 0.125] {
         data.extend_from_slice(&v.to_le_bytes());
@@ -74,7 +101,12 @@ fn float64_xyz_and_separate_rgb_bytes() {
 #[test]
 fn fields_found_by_name_not_position() {
     // z first, then rgba, then x, y: offsets decide, not order.
-    let fields = vec![f("z", 0, datatype::FLOAT32), f("rgba", 4, datatype::UINT32), f("x", 8, datatype::FLOAT32), f("y", 12, datatype::FLOAT32)];
+    let fields = vec![
+        f("z", 0, datatype::FLOAT32),
+        f("rgba", 4, datatype::UINT32),
+        f("x", 8, datatype::FLOAT32),
+        f("y", 12, datatype::FLOAT32),
+    ];
     let mut data = Vec::new();
     for v in [3.0f32.to_bits(), 0x00112233, 1.0f32.to_bits(), 2.0f32.to_bits()] {
         data.extend_from_slice(&v.to_le_bytes());
@@ -89,25 +121,67 @@ fn precise_errors() {
     let fields = xyzrgb_fields();
     let data = pack(&[([0.0, 0.0, 0.0], [0, 0, 0]); 4], false);
     let wrong_frame = RawCloud { frame_id: "camera_link", ..raw(&fields, &data, 2, 2, 16) };
-    assert!(matches!(decode_point_cloud(&wrong_frame, "base_link"), Err(CloudError::WrongFrame { .. })));
-    assert!(decode_point_cloud(&RawCloud { frame_id: "/base_link", ..raw(&fields, &data, 2, 2, 16) }, "base_link").is_ok());
-    assert!(matches!(decode_point_cloud(&raw(&fields, &data, 0, 2, 16), "base_link"), Err(CloudError::Empty { .. })));
-    assert_eq!(decode_point_cloud(&raw(&fields[1..], &data, 2, 2, 16), "base_link"), Err(CloudError::MissingField("x")));
-    assert_eq!(decode_point_cloud(&raw(&fields, &data[..60], 2, 2, 16), "base_link"), Err(CloudError::Truncated { got: 60, needed: 64, row_step: 32, height: 2 }));
+    assert!(matches!(
+        decode_point_cloud(&wrong_frame, "base_link"),
+        Err(CloudError::WrongFrame { .. })
+    ));
+    assert!(decode_point_cloud(
+        &RawCloud { frame_id: "/base_link", ..raw(&fields, &data, 2, 2, 16) },
+        "base_link"
+    )
+    .is_ok());
+    assert!(matches!(
+        decode_point_cloud(&raw(&fields, &data, 0, 2, 16), "base_link"),
+        Err(CloudError::Empty { .. })
+    ));
+    assert_eq!(
+        decode_point_cloud(&raw(&fields[1..], &data, 2, 2, 16), "base_link"),
+        Err(CloudError::MissingField("x"))
+    );
+    assert_eq!(
+        decode_point_cloud(&raw(&fields, &data[..60], 2, 2, 16), "base_link"),
+        Err(CloudError::Truncated { got: 60, needed: 64, row_step: 32, height: 2 })
+    );
     // point_step too small for the rgb field at offset 12.
-    assert!(matches!(decode_point_cloud(&raw(&fields, &data, 2, 2, 12), "base_link"), Err(CloudError::FieldOutsidePoint { .. })));
-    let int_x = vec![f("x", 0, datatype::INT16), f("y", 4, datatype::FLOAT32), f("z", 8, datatype::FLOAT32)];
-    assert!(matches!(decode_point_cloud(&raw(&int_x, &data, 2, 2, 16), "base_link"), Err(CloudError::UnsupportedDatatype { .. })));
+    assert!(matches!(
+        decode_point_cloud(&raw(&fields, &data, 2, 2, 12), "base_link"),
+        Err(CloudError::FieldOutsidePoint { .. })
+    ));
+    let int_x = vec![
+        f("x", 0, datatype::INT16),
+        f("y", 4, datatype::FLOAT32),
+        f("z", 8, datatype::FLOAT32),
+    ];
+    assert!(matches!(
+        decode_point_cloud(&raw(&int_x, &data, 2, 2, 16), "base_link"),
+        Err(CloudError::UnsupportedDatatype { .. })
+    ));
     let nan = pack(&[([f32::NAN, 0.0, 0.0], [0, 0, 0]); 4], false);
-    assert_eq!(decode_point_cloud(&raw(&fields, &nan, 2, 2, 16), "base_link"), Err(CloudError::NoFinitePoints { total: 4 }));
+    assert_eq!(
+        decode_point_cloud(&raw(&fields, &nan, 2, 2, 16), "base_link"),
+        Err(CloudError::NoFinitePoints { total: 4 })
+    );
     let r = RawCloud { row_step: 16, ..raw(&fields, &data, 2, 2, 16) };
     assert!(matches!(decode_point_cloud(&r, "base_link"), Err(CloudError::RowStepTooSmall { .. })));
-    assert_eq!(decode_point_cloud(&raw(&fields, &data, 2, 2, 0), "base_link"), Err(CloudError::ZeroPointStep));
+    assert_eq!(
+        decode_point_cloud(&raw(&fields, &data, 2, 2, 0), "base_link"),
+        Err(CloudError::ZeroPointStep)
+    );
 }
 
 fn arb_field() -> impl Strategy<Value = FieldDesc> {
-    (prop::sample::select(vec!["x", "y", "z", "rgb", "rgba", "r", "g", "b", "intensity"]), 0u32..64, 0u8..10, 0u32..3)
-        .prop_map(|(n, o, d, c)| FieldDesc { name: n.to_string(), offset: o, datatype: d, count: c })
+    (
+        prop::sample::select(vec!["x", "y", "z", "rgb", "rgba", "r", "g", "b", "intensity"]),
+        0u32..64,
+        0u8..10,
+        0u32..3,
+    )
+        .prop_map(|(n, o, d, c)| FieldDesc {
+            name: n.to_string(),
+            offset: o,
+            datatype: d,
+            count: c,
+        })
 }
 
 proptest! {
