@@ -27,4 +27,4 @@ pdfactor:
       weights: models/micro.safetensors
       seed: 0
       candidates: 32
-      steps: 40                  # finer keyframes than 10 (models/README.md, "Node settings": 60.0% vs 53.2% closed loop over two episode sets); ~+12 ms per decision
+      steps: 40                  # finer keyframes than 10 (docs/experiments.md, "Node settings": 60.0% vs 53.2% closed loop over two episode sets); ~+12 ms per decision

@@ -1,6 +1,7 @@
-//! The README's parameter tables are the ones the code declares (`pdfactor params --markdown
-//! [--bridge]`): a parameter added, renamed or re-documented without updating the README fails here,
-//! and so does a shipped config/*.yaml that no longer loads.
+//! The documented parameter tables are the ones the code declares: README.md has the node's
+//! (`pdfactor params --markdown`), docs/bridge.md the bridge's (`... --bridge`). A parameter
+//! added, renamed or re-documented without updating them fails here, and so does a shipped
+//! config/*.yaml that no longer loads.
 
 use pdfactor::logic::bridge::params::BridgeParams;
 use pdfactor::logic::node::params::NodeParams;
@@ -19,11 +20,13 @@ fn readme_has_the_node_parameter_table() {
 }
 
 #[test]
-fn readme_has_the_bridge_parameter_table() {
+fn bridge_docs_have_the_bridge_parameter_table() {
     let table = BridgeParams::markdown_table();
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/bridge.md"))
+        .expect("docs/bridge.md");
     assert!(
-        readme().contains(table.trim()),
-        "README.md's bridge table differs from `pdfactor params --markdown --bridge`:\n{table}"
+        docs.contains(table.trim()),
+        "docs/bridge.md's table differs from `pdfactor params --markdown --bridge`:\n{table}"
     );
 }
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Independent numpy (float64) implementation of the PDFactor forward pass, written from the
-contract in src/model/weights.rs and src/model/network.rs (module docs), not from the Rust
+contract in src/core/model/weights.rs and src/core/model/network.rs (module docs), not from the Rust
 code. Used by the Rust test `model::reference::numpy_reference_agrees` and as a template for
 the PyTorch trainer.
 

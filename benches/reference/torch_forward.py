@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """PyTorch (eager, float32, CPU) implementation of the PDFactor forward pass from the contract
-in src/model/weights.rs / src/model/network.rs, with torch's own ops (Conv2d, grid_sample,
+in src/core/model/weights.rs / src/core/model/network.rs, with torch's own ops (Conv2d, grid_sample,
 scaled_dot_product_attention, GELU). Two uses:
 
 - agreement: `torch_forward.py W.safetensors IN.safetensors OUT.safetensors` writes the same

@@ -61,6 +61,21 @@ impl FeatureCache {
     }
 }
 
+/// An encoder with a [`FeatureCache`]: tokenize + forward on a miss.
+pub(crate) trait CachedEncoder {
+    fn cache_mut(&mut self) -> &mut FeatureCache;
+    /// The features of `text`, computed (no cache).
+    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError>;
+
+    /// [`LanguageEncoder::encode`](super::LanguageEncoder::encode) through the cache.
+    fn encode_cached(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
+        let mut cache = std::mem::take(self.cache_mut());
+        let features = cache.get_or_encode(text, |t| self.compute(t));
+        *self.cache_mut() = cache;
+        features
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

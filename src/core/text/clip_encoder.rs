@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
-use super::cache::FeatureCache;
+use super::cache::{CachedEncoder, FeatureCache};
 use super::clip::{ClipScratch, ClipTextConfig, ClipTextModel, ClipTextWeights};
 use super::files::{
     check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
@@ -129,19 +129,23 @@ impl ClipTextEncoder {
     }
 }
 
+impl CachedEncoder for ClipTextEncoder {
+    fn cache_mut(&mut self) -> &mut FeatureCache {
+        &mut self.cache
+    }
+    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
+        let ids = self.tokenize(text)?;
+        self.forward_ids(&ids)
+    }
+}
+
 impl LanguageEncoder for ClipTextEncoder {
     fn dim(&self) -> usize {
         self.model.config.hidden_size
     }
 
     fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        let mut cache = std::mem::take(&mut self.cache);
-        let features = cache.get_or_encode(text, |t| {
-            let ids = self.tokenize(t)?;
-            self.forward_ids(&ids)
-        });
-        self.cache = cache;
-        features
+        self.encode_cached(text)
     }
 
     fn describe(&self) -> String {

@@ -19,7 +19,7 @@ use serde::Deserialize;
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
 use super::bert::{BertConfig, BertModel, BertScratch, BertWeights};
-use super::cache::FeatureCache;
+use super::cache::{CachedEncoder, FeatureCache};
 use super::files::{
     check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
     WEIGHTS_FILE,
@@ -275,19 +275,23 @@ impl MiniLmEncoder {
     }
 }
 
+impl CachedEncoder for MiniLmEncoder {
+    fn cache_mut(&mut self) -> &mut FeatureCache {
+        &mut self.cache
+    }
+    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
+        let ids = self.tokenize(text)?;
+        self.forward_ids(&ids)
+    }
+}
+
 impl LanguageEncoder for MiniLmEncoder {
     fn dim(&self) -> usize {
         self.model.config.hidden_size
     }
 
     fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        let mut cache = std::mem::take(&mut self.cache);
-        let features = cache.get_or_encode(text, |t| {
-            let ids = self.tokenize(t)?;
-            self.forward_ids(&ids)
-        });
-        self.cache = cache;
-        features
+        self.encode_cached(text)
     }
 
     fn describe(&self) -> String {
