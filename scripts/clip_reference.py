@@ -130,8 +130,8 @@ def random_text_weights(gen, vocab, layers):
         "text_model.final_layer_norm.weight": r(HIDDEN, scale=0.2, offset=1.0),
         "text_model.final_layer_norm.bias": r(HIDDEN, scale=0.1),
     }
-    for l in range(layers):
-        p = f"text_model.encoder.layers.{l}."
+    for layer in range(layers):
+        p = f"text_model.encoder.layers.{layer}."
         for x in ["q", "k", "v", "out"]:
             t[f"{p}self_attn.{x}_proj.weight"] = r(HIDDEN, HIDDEN, scale=0.4)
             t[f"{p}self_attn.{x}_proj.bias"] = r(HIDDEN, scale=0.1)
@@ -169,8 +169,8 @@ def reference_forward(t, cfg, ids, causal=True):
         act = lambda v: 0.5 * v * (1 + torch.erf(v / np.sqrt(2.0)))  # noqa: E731
     else:
         raise ValueError(cfg["hidden_act"])
-    for l in range(cfg["num_hidden_layers"]):
-        p = f"encoder.layers.{l}."
+    for layer in range(cfg["num_hidden_layers"]):
+        p = f"encoder.layers.{layer}."
         y = layer_norm(x, g(p + "layer_norm1.weight"), g(p + "layer_norm1.bias"), eps)
         q, k, v = (lin(y, f"{p}self_attn.{c}_proj").view(n, heads, hd).transpose(0, 1)
                    for c in "qkv")

@@ -40,13 +40,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim.tasks import TASKS
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import numpy as np  # noqa: E402
-
-import sim  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-from sim.tasks import TASKS  # noqa: E402
 
 DEFAULT_TIMEOUT_S = 60.0
 

@@ -36,17 +36,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim import cloud as C
+from sim.expert import run_episode
+from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
+from sim.tasks import TASKS, make_task
+from sim.world import World, WorldConfig
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import numpy as np  # noqa: E402
-
-import sim  # noqa: E402,F401
-from sim import cloud as C  # noqa: E402
-from sim.expert import run_episode  # noqa: E402
-from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT  # noqa: E402
-from sim.tasks import TASKS, make_task  # noqa: E402
-from sim.world import World, WorldConfig  # noqa: E402
 
 KEYFRAME_MSG = ROOT / "msg" / "msg" / "KeyframeAction.msg"
 TOPICS = {

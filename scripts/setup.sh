@@ -12,7 +12,9 @@
 #   3. rewrite of the manylinux build paths in the ROS wheels' CMake files
 #   4. build + install of the interface packages msg/ (pdfactor_msgs) and interfaces/control_msgs
 #      (the FollowJointTrajectory subset of control_msgs: no PyPI wheel ships it) into .venv, no colcon
-#   5. `cargo build --release` (separate step; skip with --no-rust)
+#   5. editable install of the project's Python (pyproject.toml: scripts/sim, scripts/pdfactor_train,
+#      evaluate, ros_harness, ...) into .venv, so they import without sys.path edits
+#   6. `cargo build --release` (separate step; skip with --no-rust)
 # Run as root (or with the Debian packages already installed). Idempotent.
 set -euo pipefail
 
@@ -32,7 +34,7 @@ for arg in "$@"; do
     case "$arg" in
         --no-rust) DO_RUST=0 ;;
         --force) FORCE=1 ;;
-        -h|--help) sed -n '2,15p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "setup.sh: unknown argument: $arg" >&2; exit 2 ;;
     esac
 done
@@ -181,9 +183,39 @@ step_msgs() {
     interface_step control_msgs control_msgs interfaces/control_msgs "$CONTROL_MSGS_BUILD" control_msgs_import_ok
 }
 
+package_import_ok() {
+    # Each module of pyproject.toml resolves to this checkout's scripts/ (found, not imported).
+    # (from /, so that the current directory cannot supply a module)
+    (cd / && "$VENV/bin/python" - "$ROOT/scripts" 2>/dev/null) <<'EOF'
+import importlib.util, os, sys
+want = os.path.realpath(sys.argv[1])
+for name in ("sim", "pdfactor_train", "cdr_reference", "eval_failures", "evaluate", "record_demos", "ros_harness"):
+    spec = importlib.util.find_spec(name)
+    if spec is None or not os.path.realpath(spec.origin).startswith(want + os.sep):
+        sys.exit(1)
+EOF
+}
+
+step_package() {
+    # Editable: the installed distribution points at scripts/, so edits there need no reinstall;
+    # only a changed pyproject.toml (or a pip reinstall) redoes it.
+    local key
+    key="$(hash_files pyproject.toml)-$(cat "$STAMPS/pip" 2>/dev/null || true)"
+    if stamp_ok package "$key" && package_import_ok; then
+        say "pdfactor-tools: up to date (editable)"
+        return
+    fi
+    say "pdfactor-tools: pip install --no-deps -e . (editable, scripts/)"
+    run_logged "$ROOT/build/pip-package.log" "$VENV/bin/python" -m pip install --disable-pip-version-check \
+        --no-input -q --no-deps --no-build-isolation -e "$ROOT"
+    package_import_ok || die "pdfactor-tools installed but its modules do not resolve to $ROOT/scripts"
+    stamp_write package "$key"
+}
+
 step_check() {
     "$VENV/bin/python" - <<'EOF' || die "venv self-check failed"
 import rclpy, mujoco, numpy, rosbags, PIL  # noqa: F401
+import sim, pdfactor_train, evaluate, ros_harness  # noqa: F401
 from rclpy.serialization import serialize_message
 from pdfactor_msgs.msg import KeyframeAction, PolicyStatus
 serialize_message(KeyframeAction()); serialize_message(PolicyStatus())
@@ -192,7 +224,7 @@ from control_msgs.msg import JointTolerance
 serialize_message(FollowJointTrajectory.Goal(goal_tolerance=[JointTolerance(name="j", position=0.01)]))
 serialize_message(FollowJointTrajectory.Result()); serialize_message(FollowJointTrajectory.Feedback())
 EOF
-    say "venv check: rclpy + pdfactor_msgs + control_msgs + mujoco import OK"
+    say "venv check: rclpy + pdfactor_msgs + control_msgs + mujoco + pdfactor-tools import OK"
 }
 
 step_rust() {
@@ -208,6 +240,7 @@ step_sysctl
 step_venv
 step_cmake_paths
 step_msgs
+step_package
 step_check
 if [[ $DO_RUST == 1 ]]; then step_rust; else say "rust: skipped (--no-rust)"; fi
 say "done. Use: source scripts/env.sh"

@@ -22,13 +22,9 @@ import os
 import signal
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import sim  # noqa: E402,F401
-from sim.tasks import TASKS  # noqa: E402
+import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim.tasks import TASKS
 
 
 def main(argv=None):

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # scripts/test.sh — the project's test command (CI runs it through .ci/run):
-#   1. scripts/setup.sh                      (Debian packages, .venv, pdfactor_msgs + control_msgs, cargo build --release)
-#   2. cargo test --release                  (all Rust tests)
-#   3. .venv/bin/python -m pytest tests/sim tests/train tests/ros
+#   1. scripts/setup.sh                      (Debian packages, .venv, pdfactor_msgs + control_msgs, the editable
+#                                             pdfactor-tools install, cargo build --release)
+#   2. .venv/bin/ruff check scripts tests    (Python lint, pyproject.toml [tool.ruff]; any finding fails)
+#   3. cargo test --release                  (all Rust tests)
+#   4. .venv/bin/python -m pytest tests/sim tests/train tests/ros
 #                                            (MuJoCo workcell without ROS, PyTorch mirror + parity, ROS 2;
 #                                             PDFACTOR_REQUIRE_BINARY=1 and PDFACTOR_REQUIRE_TEXT_MODEL=1,
 #                                             so a missing binary or text model fails instead of skipping)
@@ -15,6 +17,10 @@ echo "== setup"
 scripts/setup.sh
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
+
+# Lint first: style findings show in seconds instead of after the Rust build and tests.
+echo "== ruff check"
+.venv/bin/ruff check scripts tests
 
 # In this script nothing may skip for want of a built binary, the venv or the text model.
 export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1

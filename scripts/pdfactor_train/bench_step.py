@@ -1,6 +1,6 @@
 """Training-step time, fp32 against bf16 autocast, side by side in one process.
 
-    PYTHONPATH=scripts .venv/bin/python -m pdfactor_train.bench_step --data DATASET [--preset micro]
+    .venv/bin/python -m pdfactor_train.bench_step --data DATASET [--preset micro]
 
 Times :meth:`pdfactor_train.train.Trainer.train_step` itself (batch drawn and augmented, encoder
 once, ``--k`` noise levels, BCE heads, backward, clipping, AdamW, schedule) for a trainer per

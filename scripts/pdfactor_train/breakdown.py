@@ -1,6 +1,6 @@
 """Held-out error per task and keyframe index: which keyframes a policy gets right.
 
-    PYTHONPATH=scripts .venv/bin/python -m pdfactor_train.breakdown --weights models/micro.safetensors \\
+    .venv/bin/python -m pdfactor_train.breakdown --weights models/micro.safetensors \\
         --data DATASET [--candidates 32] [--steps 10] [--threads 2] [--swap-check config/sim_colors.json]
 
 Samples every keyframe of DATASET (a ``pdfactor extract`` output) as the node does and as

@@ -3,7 +3,7 @@
     .venv/bin/python -m pdfactor_train.train --data DATASET --out runs/micro \\
         [--val VAL_DATASET | --val-fraction 0.1] --preset micro --steps 6000 --export models/micro.safetensors
 
-(run with ``PYTHONPATH=scripts``.) What it does, per step: a batch of keyframes (drawn with
+(scripts/setup.sh installs pdfactor_train into .venv.) What it does, per step: a batch of keyframes (drawn with
 replacement by a seeded generator; uniformly, or each task equally often with
 ``--balance task``), the SE(3) augmentation of :mod:`.data`, one encoder pass, the
 DDPM loss at ``K`` noise levels plus the BCE heads (:mod:`.loss`), AdamW with linear warm-up and
@@ -31,7 +31,6 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 

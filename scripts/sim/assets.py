@@ -63,7 +63,7 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
         rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n, offset=84)
         tri = rec["v"].astype(np.float64).reshape(-1, 3)
     else:  # ASCII STL
-        tri = np.array([[float(x) for x in l.split()[1:4]] for l in raw.decode().splitlines() if l.strip().startswith("vertex")])
+        tri = np.array([[float(x) for x in line.split()[1:4]] for line in raw.decode().splitlines() if line.strip().startswith("vertex")])
     verts, inv = np.unique(np.round(tri, 9), axis=0, return_inverse=True)
     return verts, inv.reshape(-1, 3).astype(np.int64)
 

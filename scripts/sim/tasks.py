@@ -539,8 +539,8 @@ class PickAny(Task):
 
     def lifted(self, world, b):
         p, _ = world.body_pose(b)
-        l, r = world.gripper_touching(b)
-        return p[2] > 0.08 and l and r
+        left, right = world.gripper_touching(b)
+        return p[2] > 0.08 and left and right
 
     def success(self, world):
         return bool(any(self.lifted(world, b) for b in self.targets) and not any(self.lifted(world, b) for b in self.blocks[2:]))

@@ -22,18 +22,16 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+import rclpy
+
+import ros_harness
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import rclpy  # noqa: E402
-
-import ros_harness  # noqa: E402
 
 BINARY = ROOT / "target" / "release" / "pdfactor"
 DEFAULT_PARAMS = "config/test.yaml"

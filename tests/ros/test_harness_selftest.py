@@ -290,8 +290,8 @@ def test_mock_cli_prints_actions(second_context, ros_domain_id):
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
     assert proc.returncode == 0, err
-    lines = [l for l in out.splitlines() if l.startswith("action ")]
+    lines = [line for line in out.splitlines() if line.startswith("action ")]
     assert len(lines) == 2, out
     assert "pos=(0.6250," in lines[0] and "instruction='press the button'" in lines[0]
-    s0, s1 = (int(l.split("seq=")[1].split()[0]) for l in lines)
+    s0, s1 = (int(line.split("seq=")[1].split()[0]) for line in lines)
     assert s1 == s0 + 1 and s0 >= 100

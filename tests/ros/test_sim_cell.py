@@ -7,7 +7,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -64,7 +63,7 @@ def start_cell(context, task="pick_place_bowl", seed=11, **kw):
     cell.add_node(lis.node)
     cell.start()
     cell.reset(seed=seed)
-    assert lis.wait(lambda l: len(l.js) > 5 and len(l.clouds) > 0, 10), "no joint states / clouds from the cell"
+    assert lis.wait(lambda rec: len(rec.js) > 5 and len(rec.clouds) > 0, 10), "no joint states / clouds from the cell"
     return cell, lis
 
 
@@ -85,7 +84,7 @@ def decode_cloud(msg):
 
 
 def newest_cloud_after(lis, stamp_ns, timeout=10.0):
-    assert lis.wait(lambda l: any(from_msg_time(m.header.stamp) >= stamp_ns for _, m in l.clouds), timeout)
+    assert lis.wait(lambda rec: any(from_msg_time(m.header.stamp) >= stamp_ns for _, m in rec.clouds), timeout)
     with lis.lock:
         return [m for _, m in lis.clouds if from_msg_time(m.header.stamp) >= stamp_ns][-1]
 
@@ -226,7 +225,7 @@ def test_trajectory_by_name_with_timing_and_gripper(rclpy_context):
             msg.points.append(pt)
         lis.traj_pub.publish(msg)
         end_ns = cell.clock.ros_ns(t_start + 2.6)
-        assert lis.wait(lambda l: l.js and from_msg_time(l.js[-1][1].header.stamp) > end_ns, 10)
+        assert lis.wait(lambda rec: rec.js and from_msg_time(rec.js[-1][1].header.stamp) > end_ns, 10)
         with lis.lock:
             t, q, v = js_arrays(lis.js, cell.clock)
         # Not moving before the trajectory's start stamp.
@@ -244,9 +243,9 @@ def test_trajectory_by_name_with_timing_and_gripper(rclpy_context):
         assert np.abs(v[-1]).max() < 0.02
 
         lis.grip_pub.publish(Float64(data=0.8))
-        assert lis.wait(lambda l: l.js[-1][1].position[6] > 0.7, 5), "gripper did not close"
+        assert lis.wait(lambda rec: rec.js[-1][1].position[6] > 0.7, 5), "gripper did not close"
         lis.grip_pub.publish(Float64(data=0.0))
-        assert lis.wait(lambda l: l.js[-1][1].position[6] < 0.05, 5), "gripper did not open"
+        assert lis.wait(lambda rec: rec.js[-1][1].position[6] < 0.05, 5), "gripper did not open"
     finally:
         cell.stop()
 
@@ -278,7 +277,7 @@ def latest_cloud_stamp(lis):
 
 
 def wait_result(lis, seq, timeout=15.0):
-    assert lis.wait(lambda l: any(r["sequence"] == seq for r in l.results), timeout), f"no result for {seq}"
+    assert lis.wait(lambda rec: any(r["sequence"] == seq for r in rec.results), timeout), f"no result for {seq}"
     with lis.lock:
         return [r for r in lis.results if r["sequence"] == seq][-1]
 
@@ -328,7 +327,7 @@ def test_direct_mode_executes_keyframes_and_rejects_bad_ones(rclpy_context):
 
         down = K.quat_xyzw_from_matrix(K.top_down(-np.pi / 2))
         time.sleep(0.3)
-        z1 = tcp_z_during(6, pos=[0.45, -0.15, 0.08], quat=down)
+        tcp_z_during(6, pos=[0.45, -0.15, 0.08], quat=down)  # only brings the arm to the start (height unchecked)
         time.sleep(0.3)
         z2 = tcp_z_during(7, pos=[0.55, 0.15, 0.08], quat=down, collision=False)
         time.sleep(0.3)
@@ -342,12 +341,12 @@ def test_direct_mode_executes_keyframes_and_rejects_bad_ones(rclpy_context):
 def test_instruction_published_at_episode_start(rclpy_context):
     cell, lis = start_cell(rclpy_context, "press_button", seed=5)
     try:
-        assert lis.wait(lambda l: len(l.instructions) >= 1, 5)
+        assert lis.wait(lambda rec: len(rec.instructions) >= 1, 5)
         first = cell.episode["instruction"]
         with lis.lock:
             assert lis.instructions[-1] == first
         ep = cell.reset(seed=6)
-        assert lis.wait(lambda l: len(l.instructions) >= 2, 5)
+        assert lis.wait(lambda rec: len(rec.instructions) >= 2, 5)
         with lis.lock:
             assert lis.instructions[-1] == ep["instruction"]
         assert "button" in ep["instruction"]

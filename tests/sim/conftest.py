@@ -1,8 +1,5 @@
 import os
-import sys
-from pathlib import Path
 
-SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
-if str(SCRIPTS) not in sys.path:
-    sys.path.insert(0, str(SCRIPTS))
+# Headless MuJoCo rendering; chosen before mujoco is first imported (scripts/sim/__init__.py does
+# the same for code that imports sim first).
 os.environ.setdefault("MUJOCO_GL", "egl")

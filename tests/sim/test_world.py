@@ -53,7 +53,6 @@ def test_robot_holds_pose_under_gravity_and_tcp_is_between_pads(world):
 
 
 def test_tcp_is_midpoint_of_pads_on_a_4cm_grasp(world):
-    from sim.expert import run_episode
 
     task = world.task
     world.reset(seed=4)

@@ -1,5 +1,5 @@
-"""Shared fixtures of the training-pipeline tests: the Python package on sys.path, the Rust
-forward binary, a small model config, and random model inputs."""
+"""Shared fixtures of the training-pipeline tests: the Rust forward binary, a small model config,
+and random model inputs."""
 
 from __future__ import annotations
 
@@ -11,12 +11,11 @@ from pathlib import Path
 
 import pytest
 
+import torch
+
+from pdfactor_train.config import DiffusionConfig, ModelConfig
+
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
-
-import torch  # noqa: E402
-
-from pdfactor_train.config import DiffusionConfig, ModelConfig  # noqa: E402
 
 # Small tensors: one thread is as fast, and immune to the spin-wait slow-down of OpenMP pools
 # when other processes load the CPU (FINDINGS, "Model and numerics").

@@ -252,7 +252,7 @@ def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
 
 
 def _ddp(dataset: Path, out: Path, cfg: Path, *extra: str) -> subprocess.CompletedProcess:
-    env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
+    env = dict(__import__("os").environ, OMP_NUM_THREADS="1")
     r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
                         "-m", "pdfactor_train.train", "--data", str(dataset), "--val-fraction", "0.5",
                         "--out", str(out), "--config", str(cfg), "--steps", "4", "--batch", "2", "--k", "2",
@@ -299,7 +299,7 @@ def test_ddp_ranks_stop_together_at_the_time_limit(dataset, tmp_path):
         # One file per rank: two ranks printing to one stdout interleave their lines.
         "open(sys.argv[1] + f'.{rank}', 'w').write(f'{Trainer.agreed(me, rank == 0)} {Trainer.agreed(me, rank == 1)}')\n"
         "dist.destroy_process_group()\n")
-    env = dict(__import__("os").environ, PYTHONPATH=str(REPO / "scripts"), OMP_NUM_THREADS="1")
+    env = dict(__import__("os").environ, OMP_NUM_THREADS="1")
     answers = tmp_path / "agreed"
     r = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", str(script),
                         str(answers)], capture_output=True, text=True, env=env, timeout=120)
