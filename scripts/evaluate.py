@@ -177,7 +177,7 @@ def coverage(candidates, answers) -> dict:
     return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
 
 
-def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict,
+def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict,
                 recorder=None):
     w = cell.world
     ep = cell.reset(seed, publish_instruction=False)
@@ -256,7 +256,7 @@ def run_episode(cell, policy, expert, seed: int, episode_id: int, max_keyframes:
     }
 
 
-def evaluate(context, tasks, episodes: int, seed: int, policy: str = "expert", params: str = "config/sim.yaml",
+def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert", params: str = "config/sim.yaml",
              realtime_factor: float = 1.0, timeout_s: float = DEFAULT_TIMEOUT_S, max_keyframes: int | None = None,
              camera_rate_hz: float = 5.0, width: int = 128, height: int = 96, noise: bool = False,
              binary: Path = ROOT / "target" / "release" / "pdfactor", log_dir: Path = ROOT / "out" / "eval",

@@ -135,7 +135,7 @@ def episode_name(task: str, seed: int, variant: int = 0) -> str:
     return f"{task}_{seed}" if variant == 0 else f"{task}_{seed}v{variant}"
 
 
-def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, camera_rate=5.0,
+def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, *, camera_rate=5.0,
                    js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False,
                    variant: int = 0):
     """Simulate one expert episode (the scene of ``seed``, instructing its ``variant``-th target)
@@ -239,8 +239,8 @@ def main(argv=None):
     t_wall = time.perf_counter()
     runs = [(a.seed + i, v) for i in range(a.episodes) for v in range(a.variants)]
     for episode_id, (seed, v) in enumerate(runs):
-        e = record_episode(world, out, seed, episode_id, ts, epoch, a.camera_rate, a.js_rate,
-                           C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed, variant=v)
+        e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
+                           noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed, variant=v)
         epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
         index["episodes"] = [x for x in index["episodes"]
                              if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]

@@ -33,7 +33,7 @@ def make_pointcloud2(xyz, rgb, stamp_ns: int, frame_id: str = "base_link"):
 
 
 class CameraNode:
-    def __init__(self, context, world, clock, cameras=None, rate_hz: float = 5.0, noise: C.DepthNoise | None = None,
+    def __init__(self, context, world, clock, *, cameras=None, rate_hz: float = 5.0, noise: C.DepthNoise | None = None,
                  topic: str = "/points", frame_id: str = "base_link", seed: int = 0, node_name: str = "fake_camera"):
         from rclpy.node import Node
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy

@@ -34,7 +34,7 @@ def camera_specs(names=("front",), width=128, height=96):
 class SimCell:
     CHUNK_STEPS = 4  # physics steps between sim-loop housekeeping (8 ms at dt = 2 ms)
 
-    def __init__(self, context, task: str, cameras=None, camera_rate_hz: float = 5.0, js_rate_hz: float = 125.0,
+    def __init__(self, context, task: str, *, cameras=None, camera_rate_hz: float = 5.0, js_rate_hz: float = 125.0,
                  noise: DepthNoise | None = None, direct_mode: bool = True, allow_untrained: bool = False,
                  realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=()):
         self.context = context

@@ -25,7 +25,7 @@ class EpisodeResult:
     keyframe_log: list = field(default_factory=list)
 
 
-def run_episode(world, seed: int, on_keyframe=None, step_hook=None, after_keyframe=None, stop_on_success=True,
+def run_episode(world, seed: int, *, on_keyframe=None, step_hook=None, after_keyframe=None, stop_on_success=True,
                 chunk: int = 10, reset: bool = True) -> EpisodeResult:
     """on_keyframe(world, index, kf) is called when the expert issues a keyframe (before motion),
     after_keyframe(world, index, kf) when its motion and gripper action are done (before the

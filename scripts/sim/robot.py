@@ -158,7 +158,7 @@ def parse_tolerances(entries, what: str, default: float):
 
 
 class RobotNode:
-    def __init__(self, context, world, clock, js_rate_hz: float = 125.0, direct_mode: bool = True,
+    def __init__(self, context, world, clock, *, js_rate_hz: float = 125.0, direct_mode: bool = True,
                  allow_untrained: bool = False, publish_clock: bool = True, node_name: str = "fake_robot"):
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
