@@ -77,9 +77,10 @@ def stack_first_releases(episodes) -> dict:
         grasp = _first_grasp(e)
         if grasp is None or grasp[1] != e["top"]:
             continue
-        spots = {"over pickup" if k == e["top"] else "over bottom" if k == e["bottom"] else "over third": np.asarray(v[:2])
-                 for k, v in e["bodies"].items()}
-        release = next((r for r in e["results"][grasp[0] + 1:] if r["result"] == "executed" and r["gripper_open"]), None)
+        spots = {"over pickup" if k == e["top"] else "over bottom" if k == e["bottom"] else "over third":
+                 np.asarray(v[:2]) for k, v in e["bodies"].items()}
+        release = next((r for r in e["results"][grasp[0] + 1:] if r["result"] == "executed" and r["gripper_open"]),
+                       None)
         if release is None:
             kind = "none recorded"
         else:
@@ -99,7 +100,8 @@ def pooled(reports, task):
         if t is None:
             continue
         if t["episodes_detail"] and "plan" not in t["episodes_detail"][0]:
-            print(f"{path}: no per-episode plan/results (written before evaluate.py kept them); skipped", file=sys.stderr)
+            print(f"{path}: no per-episode plan/results (written before evaluate.py kept them); skipped",
+                  file=sys.stderr)
             continue
         eps += t["episodes_detail"]
     return eps
@@ -122,9 +124,11 @@ def main(argv=None) -> int:
         print(f"open_drawer successes by pull direction ({len(drawer)} episodes): {fmt(drawer_sides(drawer))}")
     stack = pooled(reports, "stack_blocks")
     if stack:
-        print(f"stack_blocks successes by the block of the first grasp ({len(stack)} episodes): {fmt(stack_first_grasps(stack))}")
+        print(f"stack_blocks successes by the block of the first grasp ({len(stack)} episodes): "
+              f"{fmt(stack_first_grasps(stack))}")
         print(f"stack_blocks after grasping the top block, by the first release: {fmt(stack_first_releases(stack))}")
-    ends = Counter((t, e["end"]) for _, r in reports for t, v in r["tasks"].items() for e in v["episodes_detail"] if not e["success"])
+    ends = Counter((t, e["end"]) for _, r in reports for t, v in r["tasks"].items() for e in v["episodes_detail"]
+                   if not e["success"])
     for (t, end), n in sorted(ends.items()):
         print(f"{t}: {n} failed ({end})")
     return 0

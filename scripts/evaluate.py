@@ -56,7 +56,8 @@ def env_sh_vars() -> dict:
     if not env_sh.exists():
         return {"ROS_DISTRO": "jazzy"}
     out = subprocess.run(["bash", "-c", 'source "$1" >/dev/null && env -0', "bash", str(env_sh)],
-                         check=True, capture_output=True, env={"PATH": os.environ.get("PATH", "/usr/bin:/bin")}).stdout.decode()
+                         check=True, capture_output=True,
+                         env={"PATH": os.environ.get("PATH", "/usr/bin:/bin")}).stdout.decode()
     env = dict(kv.split("=", 1) for kv in out.split("\0") if "=" in kv)
     keep = ("ROS_DISTRO", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE")
     return {k: env[k] for k in keep if k in env}
@@ -131,7 +132,8 @@ def wait_for_policy(cell, proc, timeout_s: float = 30.0):
         if cell.robot.instr_pub.get_subscription_count() > 0 and cell.camera.pub.get_subscription_count() > 0:
             return
         time.sleep(0.05)
-    raise TimeoutError(f"the policy node did not subscribe to /instruction and /points within {timeout_s:.0f} s; log: {proc.log_path}")
+    raise TimeoutError(f"the policy node did not subscribe to /instruction and /points within {timeout_s:.0f} s; "
+                       f"log: {proc.log_path}")
 
 
 #: A candidate "covers" an answer of a multi-answer task when it lies this close to the answer
@@ -177,8 +179,8 @@ def coverage(candidates, answers) -> dict:
     return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
 
 
-def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float, cloud_walls: dict,
-                recorder=None):
+def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float,
+                cloud_walls: dict, recorder=None):
     w = cell.world
     ep = cell.reset(seed, publish_instruction=False)
     first_result = len(cell.robot.results)
@@ -207,7 +209,8 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             busy = w.controller.busy()
             now = w.time
         results = cell.robot.results[first_result:]
-        attempts = [r for r in results if r["result"] == "executed" or not (r["reason"] in ("busy", "duplicate sequence") or r["reason"].startswith("stale"))]
+        attempts = [r for r in results if r["result"] == "executed"
+                    or not (r["reason"] in ("busy", "duplicate sequence") or r["reason"].startswith("stale"))]
         if success:
             reason = "success"
             break
@@ -251,7 +254,8 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
         "plan": plan_kfs,
         "bodies": bodies, "top": ep.get("top"), "bottom": ep.get("bottom"), "target": ep.get("target"),
         "opening": float(w.task.opening(w)) if hasattr(w.task, "opening") else None,
-        "results": [{k: v for k, v in r.items() if k in ("pose", "gripper_open", "result", "reason", "received_sim_time")}
+        "results": [{k: v for k, v in r.items()
+                     if k in ("pose", "gripper_open", "result", "reason", "received_sim_time")}
                     for r in results],
     }
 
@@ -275,8 +279,9 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
         proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", node_args)
     try:
         for task in tasks:
-            cell = SimCell(context, task, cameras=camera_specs(("front",), width, height), camera_rate_hz=camera_rate_hz,
-                           noise=DepthNoise(enabled=noise), realtime_factor=realtime_factor, seed=seed)
+            cell = SimCell(context, task, cameras=camera_specs(("front",), width, height),
+                           camera_rate_hz=camera_rate_hz, noise=DepthNoise(enabled=noise),
+                           realtime_factor=realtime_factor, seed=seed)
             cloud_walls = {}
 
             def remember(stamp, wall, d=cloud_walls):
@@ -311,8 +316,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                     r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
                                     cloud_walls=cloud_walls, recorder=recorder)
                     rows.append(r)
-                    progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} kf {r['keyframes']:2d} "
-                             f"{r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
+                    progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} "
+                             f"kf {r['keyframes']:2d} {r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
             finally:
                 cell.stop()
                 if expert is not None:
@@ -334,19 +339,22 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             cov = [r["coverage"] for r in rows if "coverage" in r]
             if cov:
                 # First action of each episode of a multi-answer task: do the candidates cover every answer?
-                report["tasks"][task]["candidates_cover_all_answers"] = float(np.mean([bool(c and c["covers_all"]) for c in cov]))
+                report["tasks"][task]["candidates_cover_all_answers"] = float(
+                    np.mean([bool(c and c["covers_all"]) for c in cov]))
     finally:
         if proc is not None:
             proc.stop()
     rates = [t["success_rate"] for t in report["tasks"].values()]
     report["mean_success_rate"] = float(np.mean(rates)) if rates else 0.0
-    report["mean_success_ci95"] = list(mean_rate_interval([(t["successes"], t["episodes"]) for t in report["tasks"].values()]))
+    report["mean_success_ci95"] = list(
+        mean_rate_interval([(t["successes"], t["episodes"]) for t in report["tasks"].values()]))
     return report
 
 
 def format_table(report) -> str:
     lines = [f"policy: {report['policy']}   seed: {report['seed']}   episodes/task: {report['episodes_per_task']}",
-             f"{'task':18s} {'success':>8s} {'95% interval':>14s} {'kf/ep':>6s} {'lat med ms':>11s} {'lat p90 ms':>11s}"]
+             f"{'task':18s} {'success':>8s} {'95% interval':>14s} {'kf/ep':>6s} "
+             f"{'lat med ms':>11s} {'lat p90 ms':>11s}"]
     fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11s}"  # noqa: E731
     ci = lambda c: f"{c[0] * 100:5.1f}–{c[1] * 100:5.1f}%" if c else f"{'-':>13s}"  # noqa: E731
     for name, t in report["tasks"].items():

@@ -97,12 +97,16 @@ def arm(m: dict) -> str:
     out += link("wrist_3_link", cyl((0, 0, -0.02), (0, 0, 0), 0.042, 0.04))
     out += link("flange") + link("tool0") + link("base")
     out += joint("base_link-base_link_inertia", "fixed", "base_link", "base_link_inertia", rpy=(0, 0, PI))
-    out += joint("shoulder_pan_joint", "revolute", "base_link_inertia", "shoulder_link", xyz=(0, 0, d1), lower=-tau, upper=tau)
-    out += joint("shoulder_lift_joint", "revolute", "shoulder_link", "upper_arm_link", rpy=(HALF, 0, 0), lower=-tau, upper=tau)
+    out += joint("shoulder_pan_joint", "revolute", "base_link_inertia", "shoulder_link", xyz=(0, 0, d1),
+                 lower=-tau, upper=tau)
+    out += joint("shoulder_lift_joint", "revolute", "shoulder_link", "upper_arm_link", rpy=(HALF, 0, 0),
+                 lower=-tau, upper=tau)
     out += joint("elbow_joint", "revolute", "upper_arm_link", "forearm_link", xyz=(a2, 0, 0), lower=-PI, upper=PI)
     out += joint("wrist_1_joint", "revolute", "forearm_link", "wrist_1_link", xyz=(a3, 0, d4), lower=-tau, upper=tau)
-    out += joint("wrist_2_joint", "revolute", "wrist_1_link", "wrist_2_link", xyz=(0, -d5, 0), rpy=(HALF, 0, 0), lower=-tau, upper=tau)
-    out += joint("wrist_3_joint", "revolute", "wrist_2_link", "wrist_3_link", xyz=(0, d6, 0), rpy=(HALF, PI, PI), lower=-tau, upper=tau)
+    out += joint("wrist_2_joint", "revolute", "wrist_1_link", "wrist_2_link", xyz=(0, -d5, 0), rpy=(HALF, 0, 0),
+                 lower=-tau, upper=tau)
+    out += joint("wrist_3_joint", "revolute", "wrist_2_link", "wrist_3_link", xyz=(0, d6, 0), rpy=(HALF, PI, PI),
+                 lower=-tau, upper=tau)
     out += joint("wrist_3-flange", "fixed", "wrist_3_link", "flange", rpy=(0, -HALF, -HALF))
     out += joint("flange-tool0", "fixed", "flange", "tool0", rpy=(HALF, 0, HALF))
     out += joint("base_link-base_fixed_joint", "fixed", "base_link", "base", rpy=(0, 0, PI))
@@ -134,7 +138,8 @@ def main() -> None:
     # The real cell carries the same 2F-85: the same boxes and tcp frame.
     ur5 += arm(ARMS["ur5"]) + gripper() + "</robot>\n"
     (out / "ur5.urdf").write_text(ur5)
-    sim = HEADER.format(title="Simulated cell: UR5e + Robotiq 2F-85 (scripts/sim/, MuJoCo Menagerie models).", name="ur5e_2f85")
+    sim = HEADER.format(title="Simulated cell: UR5e + Robotiq 2F-85 (scripts/sim/, MuJoCo Menagerie models).",
+                        name="ur5e_2f85")
     sim += arm(ARMS["ur5e"]) + gripper() + "</robot>\n"
     (out / "ur5e_2f85.urdf").write_text(sim)
 

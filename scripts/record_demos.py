@@ -117,7 +117,8 @@ class BagEpisodeWriter:
         T = self.T
         pose = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=float(kf.pos[0]), y=float(kf.pos[1]), z=float(kf.pos[2])),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=float(kf.quat[0]), y=float(kf.quat[1]), z=float(kf.quat[2]), w=float(kf.quat[3])))
+            orientation=T["geometry_msgs/msg/Quaternion"](x=float(kf.quat[0]), y=float(kf.quat[1]), z=float(kf.quat[2]),
+                                                          w=float(kf.quat[3])))
         msg = T["pdfactor_msgs/msg/KeyframeAction"](
             header=self.Header(stamp=self._time(cloud_ns), frame_id="base_link"), pose=pose,
             gripper_open=bool(kf.gripper_open), collision_avoidance=bool(kf.collision_avoidance), confidence=1.0,
@@ -195,9 +196,9 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
         world.step(nsteps=2)
         sample(world)
     bw.close()
-    entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id, "instruction": ep["instruction"],
-             "success": res.success, "keyframes": res.keyframes, "sim_time_s": round(world.time - t0, 3),
-             "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
+    entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id,
+             "instruction": ep["instruction"], "success": res.success, "keyframes": res.keyframes,
+             "sim_time_s": round(world.time - t0, 3), "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
     if not res.success and not keep_failed:
         import shutil
 
@@ -221,7 +222,8 @@ def main(argv=None):
     ap.add_argument("--compress", action="store_true", help="zstd-compressed MCAP chunks")
     ap.add_argument("--keep-failed", action="store_true")
     ap.add_argument("--variants", type=int, default=1,
-                    help="record each scene this many times, each instructing a different object (1..n_variants of the task)")
+                    help="record each scene this many times, each instructing a different object "
+                         "(1..n_variants of the task)")
     a = ap.parse_args(argv)
     n_variants = TASKS[a.task].n_variants
     if not 1 <= a.variants <= n_variants:
@@ -240,7 +242,8 @@ def main(argv=None):
     runs = [(a.seed + i, v) for i in range(a.episodes) for v in range(a.variants)]
     for episode_id, (seed, v) in enumerate(runs):
         e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
-                           noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed, variant=v)
+                           noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
+                           variant=v)
         epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
         index["episodes"] = [x for x in index["episodes"]
                              if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]

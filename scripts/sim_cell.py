@@ -65,9 +65,9 @@ def main(argv=None):
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     cell = SimCell(ctx, a.task, cameras=camera_specs(a.cameras.split(","), a.width, a.height), camera_rate_hz=a.rate,
-                   js_rate_hz=a.js_rate, noise=DepthNoise(enabled=a.noise, dropout=a.dropout), direct_mode=not a.no_direct,
-                   allow_untrained=a.allow_untrained, realtime_factor=a.realtime_factor, seed=a.seed,
-                   obstacles=obstacles)
+                   js_rate_hz=a.js_rate, noise=DepthNoise(enabled=a.noise, dropout=a.dropout),
+                   direct_mode=not a.no_direct, allow_untrained=a.allow_untrained, realtime_factor=a.realtime_factor,
+                   seed=a.seed, obstacles=obstacles)
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
@@ -87,15 +87,17 @@ def main(argv=None):
                 t_ep = w.time - cell.episode["start_sim_time"]
                 success = w.task.success(w)
             if (a.reset_on_success and success) or (a.episode_every > 0 and t_ep > a.episode_every):
-                print(f"[sim_cell] episode seed {seed} ends: {'success' if success else 'no success'} after {t_ep:.1f}s", flush=True)
+                print(f"[sim_cell] episode seed {seed} ends: {'success' if success else 'no success'} "
+                      f"after {t_ep:.1f}s", flush=True)
                 seed += 1
                 ep = cell.reset(seed)
                 print(f"[sim_cell] task {a.task} seed {seed}: '{ep['instruction']}'", flush=True)
             now = time.monotonic() - t_wall0
             if now - last_report > 10.0:
                 last_report = now
-                print(f"[sim_cell] sim {w.time:7.1f}s  clouds {cell.camera.published}  joint_states {cell.robot.js_published}  "
-                      f"actions {len(cell.robot.results)}  success {success}", flush=True)
+                print(f"[sim_cell] sim {w.time:7.1f}s  clouds {cell.camera.published}  "
+                      f"joint_states {cell.robot.js_published}  actions {len(cell.robot.results)}  success {success}",
+                      flush=True)
             if a.duration and now > a.duration:
                 break
     finally:

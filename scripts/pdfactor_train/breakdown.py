@@ -41,7 +41,8 @@ def breakdown(model, ds: KeyframeDataset, candidates: int, steps: int, device="c
                      "trans_cm_median": te.median().item(), "trans_cm_mean": te.mean().item(),
                      "within_2cm": (te < 2.0).float().mean().item(),
                      "rot_deg_median": sc["rot_deg"][ix].median().item(),
-                     "open_acc": sc["open_ok"][ix].mean().item(), "collision_acc": sc["collision_ok"][ix].mean().item()})
+                     "open_acc": sc["open_ok"][ix].mean().item(),
+                     "collision_acc": sc["collision_ok"][ix].mean().item()})
     return rows
 
 
@@ -53,16 +54,19 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--swap-check", metavar="PALETTE_JSON", help="also run the colour-swap test with this palette")
-    ap.add_argument("--json", help="also write the rows here (with --swap-check: {\"keyframes\": rows, \"swap_check\": rows})")
+    ap.add_argument("--json",
+                    help="also write the rows here (with --swap-check: {\"keyframes\": rows, \"swap_check\": rows})")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     model = load_safetensors(a.weights).eval()
     ds = KeyframeDataset(a.data)
     rows = breakdown(model, ds, a.candidates, a.steps)
-    print(f"{'task':16s} {'kf':>2s} {'n':>4s} {'median cm':>9s} {'mean cm':>8s} {'<2 cm':>6s} {'rot° med':>8s} {'open':>5s} {'coll':>5s}")
+    print(f"{'task':16s} {'kf':>2s} {'n':>4s} {'median cm':>9s} {'mean cm':>8s} {'<2 cm':>6s} {'rot° med':>8s} "
+          f"{'open':>5s} {'coll':>5s}")
     for r in rows:
-        print(f"{r['task']:16s} {r['keyframe']:2d} {r['samples']:4d} {r['trans_cm_median']:9.2f} {r['trans_cm_mean']:8.2f} "
-              f"{100 * r['within_2cm']:5.0f}% {r['rot_deg_median']:8.2f} {100 * r['open_acc']:4.0f}% {100 * r['collision_acc']:4.0f}%")
+        print(f"{r['task']:16s} {r['keyframe']:2d} {r['samples']:4d} {r['trans_cm_median']:9.2f} "
+              f"{r['trans_cm_mean']:8.2f} {100 * r['within_2cm']:5.0f}% {r['rot_deg_median']:8.2f} "
+              f"{100 * r['open_acc']:4.0f}% {100 * r['collision_acc']:4.0f}%")
     swap = None
     if a.swap_check:
         from .colors import Palette, policy_predictor, swap_check

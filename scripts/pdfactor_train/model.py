@@ -332,7 +332,8 @@ class PDFactor(nn.Module):
         names += ["final_adaln.weight", "final_adaln.bias"]
         for j in range(self.cfg.denoiser_blocks):
             names += [f"denoiser.blocks.{j}.adaln.weight", f"denoiser.blocks.{j}.adaln.bias"]
-        names += ["denoiser.final_adaln.weight", "denoiser.final_adaln.bias", "denoiser.out.weight", "denoiser.out.bias"]
+        names += ["denoiser.final_adaln.weight", "denoiser.final_adaln.bias",
+                  "denoiser.out.weight", "denoiser.out.bias"]
         return names
 
     @torch.no_grad()

@@ -77,7 +77,8 @@ def parse_keyframes(text: str) -> list[int]:
     except ValueError:
         ks = []
     if not ks or any(k < 0 for k in ks) or len(set(ks)) != len(ks):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct keyframe indices ≥ 0, comma-separated (e.g. 0,3)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected distinct keyframe indices ≥ 0, comma-separated (e.g. 0,3)")
     return sorted(ks)
 
 
@@ -135,7 +136,8 @@ def score_keyframes(model: PDFactor, ds: KeyframeDataset, candidates: int, steps
         lo_open, lo_coll = model.heads(z)
         oa.append(((lo_open > 0).float() == b.open).float())
         ca.append(((lo_coll > 0).float() == b.collision).float())
-    return {"trans_cm": torch.cat(te), "rot_deg": torch.cat(re), "open_ok": torch.cat(oa), "collision_ok": torch.cat(ca)}
+    return {"trans_cm": torch.cat(te), "rot_deg": torch.cat(re), "open_ok": torch.cat(oa),
+            "collision_ok": torch.cat(ca)}
 
 
 def lr_factor(step: int, warmup: int, total: int, floor: float) -> float:
@@ -156,7 +158,8 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="dataset directory written by `pdfactor extract`")
     ap.add_argument("--val", help="held-out dataset directory (default: --val-fraction of --data's episodes)")
-    ap.add_argument("--val-fraction", type=float, default=0.1, help="episodes per task held out when --val is not given")
+    ap.add_argument("--val-fraction", type=float, default=0.1,
+                    help="episodes per task held out when --val is not given")
     ap.add_argument("--out", required=True, help="run directory (metrics, checkpoint, plots)")
     ap.add_argument("--preset", default="micro", help="micro, tiny, small or base")
     ap.add_argument("--config", help="model config JSON instead of --preset")
@@ -338,8 +341,8 @@ class Trainer:
         state = torch.load(path, map_location=self.device, weights_only=False)
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
-        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw", "init",
-                    "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps"):
+        for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw",
+                    "init", "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

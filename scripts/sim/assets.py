@@ -60,10 +60,12 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     raw = path.read_bytes()
     (n,) = struct.unpack_from("<I", raw, 80)
     if 84 + 50 * n == len(raw):
-        rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n, offset=84)
+        rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n,
+                            offset=84)
         tri = rec["v"].astype(np.float64).reshape(-1, 3)
     else:  # ASCII STL
-        tri = np.array([[float(x) for x in line.split()[1:4]] for line in raw.decode().splitlines() if line.strip().startswith("vertex")])
+        tri = np.array([[float(x) for x in line.split()[1:4]] for line in raw.decode().splitlines()
+                        if line.strip().startswith("vertex")])
     verts, inv = np.unique(np.round(tri, 9), axis=0, return_inverse=True)
     return verts, inv.reshape(-1, 3).astype(np.int64)
 
@@ -93,7 +95,8 @@ def cluster_decimate(verts: np.ndarray, faces: np.ndarray, cell: float) -> tuple
 def decimated_mesh(path: Path, scale: np.ndarray, cell: float = DECIMATE_CELL) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (already scaled, metres) and faces of a decimated copy of a mesh file, cached."""
     st = path.stat()
-    key = hashlib.sha1(f"{path}|{st.st_size}|{st.st_mtime_ns}|{cell}|{tuple(np.round(scale, 9))}|v1".encode()).hexdigest()[:16]
+    key = hashlib.sha1(
+        f"{path}|{st.st_size}|{st.st_mtime_ns}|{cell}|{tuple(np.round(scale, 9))}|v1".encode()).hexdigest()[:16]
     cached = cache_dir() / f"{path.stem}-{key}.npz"
     if cached.exists():
         try:

@@ -38,7 +38,8 @@ class SimCell:
                  noise: DepthNoise | None = None, direct_mode: bool = True, allow_untrained: bool = False,
                  realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=()):
         self.context = context
-        self.world = World(make_task(task) if task else None, WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
+        self.world = World(make_task(task) if task else None,
+                           WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
         self.clock = SimClock()
         self.camera = CameraNode(context, self.world, self.clock, rate_hz=camera_rate_hz, noise=noise, seed=seed)
         self.robot = RobotNode(context, self.world, self.clock, js_rate_hz=js_rate_hz, direct_mode=direct_mode,

@@ -40,7 +40,8 @@ class ExpertPolicyNode:
         self.node.create_subscription(JointState, "/joint_states", self._on_js, rel)
         self.node.create_subscription(String, "/instruction", self._on_instruction, latched)
         self.node.create_subscription(String, "/fake_robot/action_result", self._on_result,
-                                      QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50))
+                                      QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                                 history=HistoryPolicy.KEEP_LAST, depth=50))
         self.node.create_timer(0.01, self._tick)
         self.lock = threading.Lock()
         self.sequence = 0
@@ -111,7 +112,8 @@ class ExpertPolicyNode:
             m.header.stamp = to_msg_time(stamp)
             m.header.frame_id = "base_link"
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in kf.pos)
-            (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w) = (float(v) for v in kf.quat)
+            (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+             m.pose.orientation.w) = (float(v) for v in kf.quat)
             m.gripper_open = bool(kf.gripper_open)
             m.collision_avoidance = bool(kf.collision_avoidance)
             m.confidence = 1.0

@@ -149,7 +149,8 @@ def parse_tolerances(entries, what: str, default: float):
         j = ARM_JOINTS.index(e.name)
         for arr, v, field in ((pos, e.position, "position"), (vel, e.velocity, "velocity")):
             if not math.isfinite(v) or (v < 0 and v != -1.0):
-                raise TrajectoryRejected(INVALID_GOAL, f"{what}: {e.name} {field} {v} (> 0, 0 = default or -1 = unlimited)")
+                raise TrajectoryRejected(INVALID_GOAL,
+                                         f"{what}: {e.name} {field} {v} (> 0, 0 = default or -1 = unlimited)")
             if v > 0:
                 arr[j] = v
             elif v == -1.0:
@@ -181,7 +182,8 @@ class RobotNode:
         self.js_pub = self.node.create_publisher(JointState, "/joint_states", reliable)
         self.instr_pub = self.node.create_publisher(String, "/instruction", latched)
         self.result_pub = self.node.create_publisher(
-            String, RESULT_TOPIC, QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50))
+            String, RESULT_TOPIC,
+            QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50))
         self.clock_pub = None
         if publish_clock:
             from rosgraph_msgs.msg import Clock
@@ -213,7 +215,8 @@ class RobotNode:
         try:
             from control_msgs.action import FollowJointTrajectory
         except ImportError as e:
-            raise ImportError("control_msgs is not in .venv: run scripts/setup.sh (it builds interfaces/control_msgs)") from e
+            raise ImportError(
+                "control_msgs is not in .venv: run scripts/setup.sh (it builds interfaces/control_msgs)") from e
         self._FJT = FollowJointTrajectory
         self.goals_received = 0
         self.goal_results = []  # (error_code, error_string, status word) per finished goal, in order
@@ -260,7 +263,8 @@ class RobotNode:
                 elif not busy:
                     self.pending = None
                     self.last_motion_end = sim_time
-                    info.update(result="executed", reason="", tcp_error_m=float(np.linalg.norm(pos - info.pop("_target"))),
+                    info.update(result="executed", reason="",
+                                tcp_error_m=float(np.linalg.norm(pos - info.pop("_target"))),
                                 done_sim_time=sim_time, done_stamp_ns=self.clock.ros_ns(sim_time))
                     self._publish_result(info)
 
@@ -300,8 +304,8 @@ class RobotNode:
         with self.world.lock:
             now = self.world.time
             if start is not None and start + times[-1] < now:
-                raise TrajectoryRejected(OLD_HEADER_TIMESTAMP, f"stamped trajectory ended {now - start - times[-1]:.3f} s "
-                                                               "ago (sim time)")
+                raise TrajectoryRejected(OLD_HEADER_TIMESTAMP,
+                                         f"stamped trajectory ended {now - start - times[-1]:.3f} s ago (sim time)")
             spline = self.world.controller.trajectory(times, pos, velocities, start_time=start)
             gen = self.world.controller.generation
         self.trajectories += 1
@@ -344,7 +348,8 @@ class RobotNode:
         getattr(goal_handle, {"succeeded": "succeed", "aborted": "abort", "canceled": "canceled"}[status])()
         self.goal_results.append((code, why, status))
         log = self.node.get_logger()
-        (log.info if status == "succeeded" else log.warn)(f"follow_joint_trajectory: goal {status} ({code}) {why}".rstrip())
+        (log.info if status == "succeeded" else log.warn)(
+            f"follow_joint_trajectory: goal {status} ({code}) {why}".rstrip())
         return self._FJT.Result(error_code=code, error_string=why)
 
     def _hold_if_current(self, gen):
@@ -395,7 +400,8 @@ class RobotNode:
                     j = int(bad[np.argmax(err[bad] / path_tol[bad])])
                     self._hold_if_current(gen)
                     return self._finish(goal_handle, "aborted", PATH_TOLERANCE_VIOLATED,
-                                        f"path tolerance violated: {ARM_JOINTS[j]} error {err[j]:.4f} rad > {path_tol[j]:.4f} rad")
+                                        f"path tolerance violated: {ARM_JOINTS[j]} error {err[j]:.4f} rad > "
+                                        f"{path_tol[j]:.4f} rad")
                 continue
             err, verr = np.abs(q - target), np.abs(qd)
             if np.all(err <= goal_tol) and np.all(verr <= goal_vtol):
@@ -468,8 +474,10 @@ class RobotNode:
                 return reject("busy")
             stamp_sim = self.clock.sim_time(stamp_ns)
             if stamp_sim < self.last_motion_end - STALE_TOLERANCE_S:
-                return reject(f"stale: cloud stamp {stamp_sim:.3f} s before the last motion ended ({self.last_motion_end:.3f} s)")
-            ok, why = self.executor.plan([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], msg.gripper_open, msg.collision_avoidance)
+                return reject(f"stale: cloud stamp {stamp_sim:.3f} s before the last motion ended "
+                              f"({self.last_motion_end:.3f} s)")
+            ok, why = self.executor.plan([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], msg.gripper_open,
+                                         msg.collision_avoidance)
             self.last_sequence = int(msg.sequence)
             if not ok:
                 return reject(why)

@@ -43,7 +43,8 @@ class Keyframe:
 
     @staticmethod
     def top_down(pos, yaw, gripper_open, collision_avoidance, name=""):
-        return Keyframe(np.asarray(pos, float), quat_xyzw_from_matrix(top_down(yaw)), bool(gripper_open), bool(collision_avoidance), name)
+        return Keyframe(np.asarray(pos, float), quat_xyzw_from_matrix(top_down(yaw)), bool(gripper_open),
+                        bool(collision_avoidance), name)
 
 
 def jitter_color(rng, name):
@@ -215,7 +216,8 @@ def add_cabinet(spec, name="cabinet"):
     j.frictionloss = 0.3
     ix, iy, iz = hx - t - 0.004, hy - t - 0.004, hz - t - 0.006
     front_rgba = [0.3, 0.5, 0.7, 1]
-    box(dr, name + "_front", (0.006, hy - 0.002, hz - 0.003), (-hx - 0.006, 0, 0), front_rgba)  # in front of the carcass
+    # in front of the carcass
+    box(dr, name + "_front", (0.006, hy - 0.002, hz - 0.003), (-hx - 0.006, 0, 0), front_rgba)
     box(dr, name + "_dbottom", (ix, iy, 0.004), (0.0, 0, -iz), mass=0.3)
     box(dr, name + "_dleft", (ix, 0.004, iz), (0.0, iy - 0.004, 0), mass=0.05)
     box(dr, name + "_dright", (ix, 0.004, iz), (0.0, -iy + 0.004, 0), mass=0.05)
@@ -224,7 +226,8 @@ def add_cabinet(spec, name="cabinet"):
     metal = [0.55, 0.55, 0.58, 1]
     box(dr, name + "_handle", (0.007, 0.05, 0.007), (hxp, 0, 0), metal, friction=[1.0, 0.01, 0.001])
     for s in (-1, 1):
-        box(dr, name + f"_standoff{s}", (HANDLE_STANDOFF / 2, 0.005, 0.006), (-hx - 0.012 - HANDLE_STANDOFF / 2, s * 0.045, 0), metal)
+        box(dr, name + f"_standoff{s}", (HANDLE_STANDOFF / 2, 0.005, 0.006),
+            (-hx - 0.012 - HANDLE_STANDOFF / 2, s * 0.045, 0), metal)
     return cab
 
 
@@ -324,7 +327,8 @@ class PickPlaceBowl(Task):
             set_rgba(world, b + "_geom", jitter_color(rng, c))
         k = (int(rng.integers(self.n_blocks)) + self.variant) % self.n_blocks
         self.target = self.blocks[k]
-        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target, "colors": dict(zip(self.blocks, colors))}
+        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target,
+                "colors": dict(zip(self.blocks, colors))}
 
     def success(self, world):
         p, _ = world.body_pose(self.target)
@@ -370,7 +374,8 @@ class Stack(Task):
         for b, c, p in zip(self.blocks, colors, pts):
             set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
             set_rgba(world, b + "_geom", jitter_color(rng, c))
-        i, j = ((int(x) + self.variant % self.n_blocks) % self.n_blocks for x in rng.choice(self.n_blocks, 2, replace=False))
+        i, j = ((int(x) + self.variant % self.n_blocks) % self.n_blocks
+                for x in rng.choice(self.n_blocks, 2, replace=False))
         if self.variant >= self.n_blocks:
             i, j = j, i
         self.top, self.bottom = self.blocks[i], self.blocks[j]
@@ -429,7 +434,8 @@ class PressButton(Task):
         self.target = self.buttons[k]
         self.pressed = {b: False for b in self.buttons}
         self._jadr = {b: world.model.jnt_qposadr[world.model.joint(b + "_press").id] for b in self.buttons}
-        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target, "colors": dict(zip(self.buttons, colors))}
+        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target,
+                "colors": dict(zip(self.buttons, colors))}
 
     def after_settle(self, world):
         self.pressed = {b: False for b in self.buttons}
@@ -535,7 +541,8 @@ class PickAny(Task):
             set_rgba(world, b + "_geom", jitter_color(rng, c))
         self.targets = self.blocks[:2]
         self.choice = self.targets[int(rng.integers(2))]
-        return {"task": self.name, "instruction": self.instruction(rng, c=names[0]), "targets": list(self.targets), "colors": dict(zip(self.blocks, colors))}
+        return {"task": self.name, "instruction": self.instruction(rng, c=names[0]), "targets": list(self.targets),
+                "colors": dict(zip(self.blocks, colors))}
 
     def lifted(self, world, b):
         p, _ = world.body_pose(b)
@@ -543,7 +550,8 @@ class PickAny(Task):
         return p[2] > 0.08 and left and right
 
     def success(self, world):
-        return bool(any(self.lifted(world, b) for b in self.targets) and not any(self.lifted(world, b) for b in self.blocks[2:]))
+        return bool(any(self.lifted(world, b) for b in self.targets)
+                    and not any(self.lifted(world, b) for b in self.blocks[2:]))
 
     def expert(self, world, rng=None):
         kfs, _ = self.block_grasp_keyframes(world, self.choice)

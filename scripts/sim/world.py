@@ -141,7 +141,8 @@ class World:
         fj = m.joint(GRIPPER_PREFIX + "right_driver_joint")
         self.finger_qadr = m.jnt_qposadr[fj.id]
         self.finger_dadr = m.jnt_dofadr[fj.id]
-        self.arm_act = np.array([m.actuator(n).id for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
+        self.arm_act = np.array([m.actuator(n).id
+                                 for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")])
         self.grip_act = m.actuator(GRIPPER_PREFIX + "fingers_actuator").id
         self.tcp_site = m.site("tcp").id
         self.tool0_site = m.site("tool0").id
@@ -310,9 +311,11 @@ class World:
         if not hasattr(self, "_robot_geoms"):
             m = self.model
             robot_bodies = {i for i in range(m.nbody) if m.body(i).name in ARM_BODIES or i in self.gripper_bodies}
-            self._robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies and (m.geom_contype[g] or m.geom_conaffinity[g])]
+            self._robot_geoms = [g for g in range(m.ngeom)
+                                 if m.geom_bodyid[g] in robot_bodies and (m.geom_contype[g] or m.geom_conaffinity[g])]
         fromto = np.zeros(6)
-        return min((mujoco.mj_geomDistance(self.model, self.data, gid, g, distmax, fromto) for g in self._robot_geoms), default=distmax)
+        return min((mujoco.mj_geomDistance(self.model, self.data, gid, g, distmax, fromto) for g in self._robot_geoms),
+                   default=distmax)
 
     # ------------------------------------------------------------------ kinematics
     def fk_tcp(self, q) -> tuple[np.ndarray, np.ndarray]:

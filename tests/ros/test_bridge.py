@@ -147,11 +147,13 @@ def bridge_env(request, rclpy_context, ros_domain_id, tmp_path):
         env = dict(os.environ)
         env.update(ENV_SH)
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
-        proc = NodeProcess([str(BINARY), "bridge", "--params", str(params)], env, tmp_path / f"bridge_{len(started)}.log")
+        proc = NodeProcess([str(BINARY), "bridge", "--params", str(params)], env,
+                           tmp_path / f"bridge_{len(started)}.log")
         started.append((cell, proc))
         request.node._pdfactor_nodes = [p for _, p in started]
         # Up when its idle status arrives (its subscriptions are then matched soon after).
-        assert client.wait(lambda c: any(s["state"] == "idle" for s in c.statuses), 20), f"no bridge status:\n{proc.log_text()}"
+        assert client.wait(lambda c: any(s["state"] == "idle" for s in c.statuses), 20), \
+            f"no bridge status:\n{proc.log_text()}"
         time.sleep(1.0)  # joint states and a cloud reach the bridge
         return cell, client, proc
 
@@ -188,7 +190,8 @@ def test_bridge_moves_the_simulated_arm_to_commanded_targets(bridge_env):
         assert dt_mm <= 5.0 and dr_deg <= 2.0, f"target {pos}: TCP off by {dt_mm:.2f} mm / {dr_deg:.2f} deg ({s})"
         with cell.world.lock:
             finger = cell.world.finger_q()
-        assert (finger < 0.1) if grip_open else (finger > 0.3), f"gripper {'open' if grip_open else 'closed'} expected, finger_joint {finger:.3f}"
+        assert (finger < 0.1) if grip_open else (finger > 0.3), \
+            f"gripper {'open' if grip_open else 'closed'} expected, finger_joint {finger:.3f}"
     assert len(client.trajectories) == len(targets)
     # Every trajectory: joints by name, increasing times, within motion.velocity_scale (0.5) of
     # the UR's 180 deg/s (finite differences of the positions, from the arm's start), and ending
@@ -309,8 +312,11 @@ def test_through_the_follow_joint_trajectory_action(bridge_env, tmp_path, ros_do
     # action_timeout_s, and the arm stays where it is.
     proc.stop()
     nobody = tmp_path / "bridge_nobody.yaml"
-    nobody.write_text(params.read_text().replace("      interface: action\n", "      interface: action\n      action_timeout_s: 1.0\n")
-                      .replace("    base_frame: base_link\n", "    base_frame: base_link\n    topics:\n      follow_joint_trajectory: /nobody/follow_joint_trajectory\n"))
+    nobody.write_text(params.read_text()
+                      .replace("      interface: action\n", "      interface: action\n      action_timeout_s: 1.0\n")
+                      .replace("    base_frame: base_link\n",
+                               "    base_frame: base_link\n"
+                               "    topics:\n      follow_joint_trajectory: /nobody/follow_joint_trajectory\n"))
     env = dict(os.environ)
     env.update(ENV_SH)
     env["ROS_DOMAIN_ID"] = str(ros_domain_id)
@@ -323,7 +329,8 @@ def test_through_the_follow_joint_trajectory_action(bridge_env, tmp_path, ros_do
             q0 = cell.world.arm_q().copy()
         seq = client.send((0.50, 0.0, 0.25), DOWN_XYZW)
         s = client.outcome(seq)
-        assert s["state"] == "failed" and s["check"] == "controller" and "/nobody/follow_joint_trajectory" in s["reason"], s
+        assert s["state"] == "failed" and s["check"] == "controller" \
+            and "/nobody/follow_joint_trajectory" in s["reason"], s
         with cell.world.lock:
             assert np.abs(cell.world.arm_q() - q0).max() < 0.01, "the arm moved"
     finally:

@@ -137,8 +137,10 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         env = dict(os.environ)
         env.update(ENV_SH)
         env["ROS_DOMAIN_ID"] = str(ros_domain_id)
-        assert "goal_tolerance_rad" not in (ROOT / "config" / "sim_bridge.yaml").read_text(), "GOAL_TOL_RAD assumes the default"
-        bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env, tmp_path / "bridge.log")
+        assert "goal_tolerance_rad" not in (ROOT / "config" / "sim_bridge.yaml").read_text(), \
+            "GOAL_TOL_RAD assumes the default"
+        bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env,
+                             tmp_path / "bridge.log")
         procs.append(bridge)
         # The shipped sim params (trigger.retry_s 2: a refused action is retried after 2 s, not on
         # every new cloud) with 10 sampling steps instead of 40: this scene's outcome was
@@ -183,15 +185,18 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
             dt_mm, dr_deg = 1e3 * float(np.linalg.norm(p - goal)), quat_angle_deg(q, goal_q)
             errors.append((round(dt_mm, 2), round(dr_deg, 3)))
             bound_mm = min(10.0, 1e3 * GOAL_TOL_RAD * s["_lever_m"] + 1.0)
-            assert dt_mm <= bound_mm and dr_deg <= 2.0, f"action {a.sequence}: TCP off by {dt_mm:.2f} mm (bound {bound_mm:.1f}) / {dr_deg:.2f}° at done"
+            assert dt_mm <= bound_mm and dr_deg <= 2.0, \
+                f"action {a.sequence}: TCP off by {dt_mm:.2f} mm (bound {bound_mm:.1f}) / {dr_deg:.2f}° at done"
             if a.gripper_open:
-                assert s["_finger"] < 0.1, f"action {a.sequence} asked for an open gripper: finger_joint {s['_finger']:.3f}"
+                assert s["_finger"] < 0.1, \
+                    f"action {a.sequence} asked for an open gripper: finger_joint {s['_finger']:.3f}"
 
         # Only accepted actions reach the controller: one trajectory per `executing` status.
         executing = [s for s in statuses if s["state"] == "executing"]
         assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
         failed = [s for s in final.values() if s["state"] == "failed"]
-        assert all(a.sequence in final for a in actions), f"actions without a final status: {[a.sequence for a in actions if a.sequence not in final]}"
+        assert all(a.sequence in final for a in actions), \
+            f"actions without a final status: {[a.sequence for a in actions if a.sequence not in final]}"
         for s in failed:
             assert s.get("check"), f"a failure without the failed check: {s}"
             # Only an arrival failure comes after the trajectory was sent.
@@ -202,7 +207,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         for prev, nxt in zip(order, order[1:]):
             if final.get(prev.sequence, {}).get("state") == "failed":
                 gap = 1e-9 * (stamp_ns(nxt.header.stamp) - stamp_ns(prev.header.stamp))
-                assert gap >= 1.5, f"action {prev.sequence} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
+                assert gap >= 1.5, \
+                    f"action {prev.sequence} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
 
         # The loop closes: an action after an executed motion answers a cloud taken after that
         # motion's trajectory ended (the node waited for the arm to come to rest).
@@ -213,7 +219,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
             if e is not None and final.get(prev.sequence, {}).get("state") == "done":
                 arrival_ns = e["_exec_ns"] + int(1e9 * e["duration_s"])
                 assert stamp_ns(nxt.header.stamp) >= arrival_ns - 50_000_000, (
-                    f"action {nxt.sequence} answers a cloud taken {1e-9 * (arrival_ns - stamp_ns(nxt.header.stamp)):.2f} s "
+                    f"action {nxt.sequence} answers a cloud taken "
+                    f"{1e-9 * (arrival_ns - stamp_ns(nxt.header.stamp)):.2f} s "
                     f"before action {prev.sequence}'s trajectory ended")
                 closed += 1
         assert closed >= 1, "no action followed an executed motion"
@@ -225,7 +232,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         with cell.world.lock:
             success = bool(cell.world.task.success(cell.world))
         print(f"closed loop {TASK} seed {SEED}: {len(actions)} actions, {len(done)} executed, {len(failed)} refused "
-              f"({[s['check'] for s in failed]}), TCP error at done (mm, deg) {errors}, drawer opened {100 * opening:.1f} cm, task success {success}")
+              f"({[s['check'] for s in failed]}), TCP error at done (mm, deg) {errors}, "
+              f"drawer opened {100 * opening:.1f} cm, task success {success}")
     finally:
         for p in procs:
             p.stop()

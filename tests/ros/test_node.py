@@ -102,7 +102,8 @@ def test_empty_instruction_gives_idle_status_and_no_action(harness, pdfactor_nod
     harness.pubs.publish_instruction("open the drawer")
     assert harness.recorder.wait_for_action(timeout=ACTION_TIMEOUT) is not None
     harness.pubs.publish_instruction("")
-    st = harness.recorder.wait_for_status(lambda s: s.state == 0 and "ended by an empty instruction" in s.reason, timeout=20)
+    st = harness.recorder.wait_for_status(lambda s: s.state == 0 and "ended by an empty instruction" in s.reason,
+                                          timeout=20)
     assert st is not None
     node.assert_alive()
 

@@ -34,7 +34,8 @@ def test_bad_params_file_stops_with_error_naming_the_key(pdfactor_node, tmp_path
 
 def test_missing_weights_file_is_a_clear_error(pdfactor_node, tmp_path):
     p = tmp_path / "w.yaml"
-    p.write_text(BASE.replace("random_weights: true", "random_weights: false\n      weights: /nonexistent/micro.safetensors"))
+    p.write_text(BASE.replace("random_weights: true",
+                              "random_weights: false\n      weights: /nonexistent/micro.safetensors"))
     node = pdfactor_node(p)
     assert node.proc.wait(30) != 0
     assert "/nonexistent/micro.safetensors" in node.log_text()
@@ -60,11 +61,13 @@ def test_parameters_are_declared_and_read_only(harness, pdfactor_node):
     names = set(res.result.names)
     for key in ("base_frame", "topics.points", "scene.min", "policy.random_weights", "trigger.settle_time_s"):
         assert key in names, sorted(names)
-    got = _call(harness, GetParameters, "/pdfactor/get_parameters", GetParameters.Request(names=["policy.candidates", "scene.max", "base_frame"]))
+    got = _call(harness, GetParameters, "/pdfactor/get_parameters",
+                GetParameters.Request(names=["policy.candidates", "scene.max", "base_frame"]))
     assert got.values[0].integer_value == 16
     assert list(got.values[1].double_array_value) == [1.0, 0.5, 0.6]
     assert got.values[2].string_value == "base_link"
-    req = SetParameters.Request(parameters=[ParamMsg(name="policy.candidates", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=3))])
+    req = SetParameters.Request(parameters=[ParamMsg(
+        name="policy.candidates", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=3))])
     res = _call(harness, SetParameters, "/pdfactor/set_parameters", req)
     assert not res.results[0].successful and "read-only" in res.results[0].reason
     node.assert_alive()

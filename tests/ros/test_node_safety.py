@@ -25,7 +25,8 @@ def _params(tmp_path: Path, extra: str) -> Path:
     [
         ("max_step_m: 0.001", "step"),
         # A 3 m clearance: every cloud point (the harness cloud lies in the scene box) is too close.
-        ("max_step_m: 10.0\nmax_step_deg: 180.0\ncollision_margin_m: 3.0\ngrasp_radius_m: 0.0\nself_filter_m: 0.0", "collision"),
+        ("max_step_m: 10.0\nmax_step_deg: 180.0\ncollision_margin_m: 3.0\ngrasp_radius_m: 0.0\nself_filter_m: 0.0",
+         "collision"),
     ],
 )
 def test_unsafe_candidates_are_not_published_and_status_names_the_check(harness, pdfactor_node, tmp_path, extra, check):
@@ -34,7 +35,8 @@ def test_unsafe_candidates_are_not_published_and_status_names_the_check(harness,
     harness.pubs.start_clouds(4.0)
     assert harness.wait_for_subscribers(harness.pubs.instruction, 1, timeout=20)
     harness.pubs.publish_instruction("pick up the red block")
-    st = harness.recorder.wait_for_status(lambda s: s.state_name == "rejected" and "no safe candidate" in s.reason, timeout=ACTION_TIMEOUT)
+    st = harness.recorder.wait_for_status(lambda s: s.state_name == "rejected" and "no safe candidate" in s.reason,
+                                          timeout=ACTION_TIMEOUT)
     assert st is not None, "no rejection status"
     assert f"failed the {check} check" in st.reason, st.reason
     assert harness.recorder.actions == [], "an unsafe action was published"

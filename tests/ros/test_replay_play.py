@@ -55,7 +55,8 @@ def demo_bag(tmp_path_factory) -> Path:
 
 def _params(tmp_path: Path) -> Path:
     text = (ROOT / "config" / "test.yaml").read_text().rstrip() + "\n"
-    text += "    safety:\n      check_reach: false\n      check_collision: false\n      max_step_m: 10.0\n      max_step_deg: 180.0\n"
+    text += ("    safety:\n      check_reach: false\n      check_collision: false\n      max_step_m: 10.0\n"
+             "      max_step_deg: 180.0\n")
     p = tmp_path / "replay_params.yaml"
     p.write_text(text)
     return p
@@ -133,10 +134,12 @@ def test_replay_refuses_corrupt_and_mistyped_bags(demo_bag, tmp_path):
     assert "cut.mcap: truncated at offset" in r.stderr, r.stderr[-2000:]
     assert "actions:" in r.stdout, "the messages before the fault are replayed and reported"
     wrong = tmp_path / "wrong.yaml"
-    wrong.write_text(params.read_text().replace("    base_frame: base_link\n", "    base_frame: base_link\n    topics:\n      points: /expert/keyframe\n"))
+    wrong.write_text(params.read_text().replace(
+        "    base_frame: base_link\n", "    base_frame: base_link\n    topics:\n      points: /expert/keyframe\n"))
     r = _replay(demo_bag, wrong, None)
     assert r.returncode != 0
-    assert "topic '/expert/keyframe' has type pdfactor_msgs/msg/KeyframeAction, not sensor_msgs/msg/PointCloud2" in r.stderr, r.stderr[-2000:]
+    assert ("topic '/expert/keyframe' has type pdfactor_msgs/msg/KeyframeAction, not sensor_msgs/msg/PointCloud2"
+            in r.stderr), r.stderr[-2000:]
     r = _replay(tmp_path / "nope", params, None)
     assert r.returncode != 0 and "no such file or directory" in r.stderr
 
@@ -152,7 +155,8 @@ def test_live_node_fed_by_play_gives_the_replay_actions(demo_bag, harness, pdfac
     node = pdfactor_node(params)
     node.wait_for_log("pdfactor node up", timeout=60)
     play = subprocess.run(
-        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "0.15", "--topics", "/points", "/joint_states", "/instruction"],
+        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "0.15",
+         "--topics", "/points", "/joint_states", "/instruction"],
         cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), capture_output=True, text=True, timeout=150)
     assert play.returncode == 0, play.stderr[-4000:]
     assert "published 1082 messages" in play.stdout, play.stdout
@@ -162,7 +166,8 @@ def test_live_node_fed_by_play_gives_the_replay_actions(demo_bag, harness, pdfac
     assert [_key(a) for a in live] == [_key(a) for a in offline], (
         f"live keyframes {[_key(a) for a in live]} vs offline {[_key(a) for a in offline]}\n{node.log_text()[-6000:]}")
     for lv, off in zip(live, offline):
-        assert (lv.header.stamp.sec, lv.header.stamp.nanosec) == (off.header.stamp.sec, off.header.stamp.nanosec), "another cloud"
+        assert (lv.header.stamp.sec, lv.header.stamp.nanosec) == (off.header.stamp.sec, off.header.stamp.nanosec), \
+            "another cloud"
         lp, op = lv.pose.position, off.pose.position
         assert [lp.x, lp.y, lp.z] == pytest.approx([op.x, op.y, op.z], abs=1e-3)
         lq, oq = lv.pose.orientation, off.pose.orientation
@@ -198,8 +203,10 @@ def test_play_loops_filters_topics_and_passes_custom_types_through(demo_bag, har
     from sensor_msgs.msg import JointState
     harness.node.create_subscription(JointState, "/joint_states", keep("joints"), qos)
     play = subprocess.Popen(
-        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "20", "--loop", "--topics", "/expert/keyframe", "/instruction"],
-        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "20", "--loop",
+         "--topics", "/expert/keyframe", "/instruction"],
+        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
     try:
         deadline = time.monotonic() + 40
         while time.monotonic() < deadline:
@@ -219,5 +226,5 @@ def test_play_loops_filters_topics_and_passes_custom_types_through(demo_bag, har
         assert got["instruction"][0].data.startswith("pick up")
         indices = [k.keyframe_index for k in got["expert"]]
     assert indices[:5] == [0, 1, 2, 3, 4], indices
-    assert all(k.pose.orientation.w ** 2 + k.pose.orientation.x ** 2 + k.pose.orientation.y ** 2 + k.pose.orientation.z ** 2
-               == pytest.approx(1.0, abs=1e-6) for k in got["expert"])
+    assert all(k.pose.orientation.w ** 2 + k.pose.orientation.x ** 2 + k.pose.orientation.y ** 2
+               + k.pose.orientation.z ** 2 == pytest.approx(1.0, abs=1e-6) for k in got["expert"])

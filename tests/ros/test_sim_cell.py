@@ -35,11 +35,15 @@ class Listener:
         self.node = Node("sim_test_listener", context=context)
         self.lock = threading.Lock()
         self.clouds, self.js, self.results, self.instructions = [], [], [], []
-        self.node.create_subscription(PointCloud2, "/points", lambda m: self._add(self.clouds, (time.monotonic(), m)), BE1)
-        self.node.create_subscription(JointState, "/joint_states", lambda m: self._add(self.js, (time.monotonic(), m)), REL)
-        self.node.create_subscription(String, "/fake_robot/action_result", lambda m: self._add(self.results, json.loads(m.data)), REL)
+        self.node.create_subscription(PointCloud2, "/points",
+                                      lambda m: self._add(self.clouds, (time.monotonic(), m)), BE1)
+        self.node.create_subscription(JointState, "/joint_states",
+                                      lambda m: self._add(self.js, (time.monotonic(), m)), REL)
+        self.node.create_subscription(String, "/fake_robot/action_result",
+                                      lambda m: self._add(self.results, json.loads(m.data)), REL)
         self.node.create_subscription(String, "/instruction", lambda m: self._add(self.instructions, m.data), LATCHED)
-        self.traj_pub = self.node.create_publisher(JointTrajectory, "/scaled_joint_trajectory_controller/joint_trajectory", REL)
+        self.traj_pub = self.node.create_publisher(JointTrajectory,
+                                                   "/scaled_joint_trajectory_controller/joint_trajectory", REL)
         self.grip_pub = self.node.create_publisher(Float64, "/gripper_controller/command", REL)
         self.action_pub = self.node.create_publisher(KeyframeAction, "/pdfactor/action", REL)
 
@@ -450,7 +454,8 @@ def test_follow_joint_trajectory_action_reaches_the_goal_with_feedback(rclpy_con
         mid = [f for f in fb if 0.5 < f.desired.time_from_start.sec + f.desired.time_from_start.nanosec * 1e-9 < 1.0]
         assert mid and abs(mid[0].desired.positions[0] - q0[0]) > 0.05  # the reference moves
         f = fb[-1]
-        np.testing.assert_allclose(np.array(f.error.positions), np.array(f.desired.positions) - np.array(f.actual.positions), atol=1e-9)
+        np.testing.assert_allclose(np.array(f.error.positions),
+                                   np.array(f.desired.positions) - np.array(f.actual.positions), atol=1e-9)
     finally:
         cell.stop()
 
@@ -474,7 +479,8 @@ def test_follow_joint_trajectory_action_invalid_goals_abort_without_moving(rclpy
         n_traj = cell.robot.trajectories
         for goal, code, words in cases:
             status, res = fjt.result(fjt.send(goal))
-            assert status == GoalStatus.STATUS_ABORTED and res.error_code == code and words in res.error_string, (res, words)
+            assert status == GoalStatus.STATUS_ABORTED and res.error_code == code and words in res.error_string, \
+                (res, words)
         time.sleep(0.2)
         np.testing.assert_allclose(arm_q(cell), q0, atol=2e-3)
         assert cell.robot.trajectories == n_traj
@@ -494,7 +500,8 @@ def test_follow_joint_trajectory_action_preempted_by_a_newer_goal_and_canceled(r
         time.sleep(0.5)
         h2 = fjt.send(fjt.goal([(1.0, q2)]))
         s1, r1 = fjt.result(h1, timeout=3.0)
-        assert s1 == GoalStatus.STATUS_ABORTED and r1.error_code == r1.INVALID_GOAL and "preempted" in r1.error_string, (s1, r1)
+        assert (s1 == GoalStatus.STATUS_ABORTED and r1.error_code == r1.INVALID_GOAL
+                and "preempted" in r1.error_string), (s1, r1)
         s2, r2 = fjt.result(h2)
         assert s2 == GoalStatus.STATUS_SUCCEEDED and r2.error_code == 0, (s2, r2)
         np.testing.assert_allclose(arm_q(cell), q2, atol=0.01)

@@ -52,8 +52,8 @@ def test_expert_succeeds_on_every_task_through_ros(rclpy_context):
 def test_evaluate_cli_writes_table_and_json(ros_domain_id, tmp_path):
     out = tmp_path / "eval.json"
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
-    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--tasks", "press_button", "--episodes", "2",
-                        "--seed", "3", "--realtime-factor", "3", "--json", str(out)],
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--tasks", "press_button",
+                        "--episodes", "2", "--seed", "3", "--realtime-factor", "3", "--json", str(out)],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=110)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "press_button" in p.stdout and "mean" in p.stdout

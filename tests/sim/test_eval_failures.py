@@ -57,7 +57,8 @@ def test_the_first_release_after_a_top_grasp_is_classified_by_the_blocks_start_p
 
     def ep(*after, top="block0", success=False):
         return {"success": success, "top": top, "bottom": "block1", "bodies": bodies,
-                "results": [{"result": "executed", "gripper_open": True, "pose": [0.4, 0.0, 0.12]}, grasp, lift, *after]}
+                "results": [{"result": "executed", "gripper_open": True, "pose": [0.4, 0.0, 0.12]},
+                            grasp, lift, *after]}
 
     def release(x, y, result="executed"):
         return {"result": result, "gripper_open": True, "pose": [x, y, 0.07]}

@@ -27,7 +27,8 @@ def ns(stamp):
 
 @pytest.mark.parametrize("task,compress", [("pick_place_bowl", False), ("open_drawer", True)])
 def test_recorded_bag_topics_counts_stamps_and_keyframes(tmp_path, task, compress):
-    args = ["--task", task, "--episodes", "1", "--seed", "5", "--out", str(tmp_path)] + (["--compress"] if compress else [])
+    args = ["--task", task, "--episodes", "1", "--seed", "5", "--out", str(tmp_path)] + (
+        ["--compress"] if compress else [])
     assert R.main(args) == 0
     index = json.loads((tmp_path / "index.json").read_text())
     (e,) = index["episodes"]
@@ -91,9 +92,11 @@ def test_recorded_bag_topics_counts_stamps_and_keyframes(tmp_path, task, compres
 
 
 def test_variants_record_one_scene_per_named_object(tmp_path):
-    assert R.main(["--task", "press_button", "--episodes", "1", "--seed", "5", "--variants", "2", "--out", str(tmp_path)]) == 0
+    assert R.main(["--task", "press_button", "--episodes", "1", "--seed", "5", "--variants", "2",
+                   "--out", str(tmp_path)]) == 0
     eps = json.loads((tmp_path / "index.json").read_text())["episodes"]
-    assert [(e["bag"], e["variant"], e["episode_id"]) for e in eps] == [("press_button_5", 0, 0), ("press_button_5v1", 1, 1)]
+    assert [(e["bag"], e["variant"], e["episode_id"]) for e in eps] == [("press_button_5", 0, 0),
+                                                                        ("press_button_5v1", 1, 1)]
     assert all(e["success"] for e in eps) and eps[0]["instruction"] != eps[1]["instruction"]
     first = {}
     for e in eps:

@@ -36,7 +36,8 @@ def test_training_initialisation():
     model = PDFactor(cfg)
     model.reset_parameters(torch.Generator().manual_seed(0))
     zero = set(model.zero_init_names())
-    assert {"blocks.3.adaln.weight", "final_adaln.bias", "denoiser.out.weight", "denoiser.blocks.2.adaln.weight"} <= zero
+    assert {"blocks.3.adaln.weight", "final_adaln.bias", "denoiser.out.weight",
+            "denoiser.blocks.2.adaln.weight"} <= zero
     for name, p in model.named_parameters():
         p = p.detach()
         if name in zero or name.endswith(".bias"):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import PY, REPO, moved_from_init
+from conftest import PY, moved_from_init
 from pdfactor_train.config import DiffusionConfig, ModelConfig
 from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
 from pdfactor_train.export import load_safetensors
@@ -226,7 +226,8 @@ def test_bf16_autocast_trains_the_same_model_in_fp32_weights(dataset, tmp_path):
     cfg.write_text(small_config().to_json())
     _run(dataset, tmp_path / "fp32", cfg, "--stop-after", "3")
     _run(dataset, tmp_path / "bf16", cfg, "--stop-after", "3", "--precision", "bf16")
-    _run(dataset, tmp_path / "bf16", cfg, "--resume", "--precision", "bf16", "--export", str(tmp_path / "bf16.safetensors"))
+    _run(dataset, tmp_path / "bf16", cfg, "--resume", "--precision", "bf16",
+         "--export", str(tmp_path / "bf16.safetensors"))
     a, b = _losses(tmp_path / "fp32"), _losses(tmp_path / "bf16")
     assert len(b) == 6 and all(math.isfinite(float(r[1])) for r in b)
     # step 1 is before any update: the same loss up to bf16's ~3 significant digits, but not bit-equal
@@ -297,7 +298,8 @@ def test_ddp_ranks_stop_together_at_the_time_limit(dataset, tmp_path):
         "rank = dist.get_rank()\n"
         "me = types.SimpleNamespace(world=2, device=torch.device('cpu'))\n"
         # One file per rank: two ranks printing to one stdout interleave their lines.
-        "open(sys.argv[1] + f'.{rank}', 'w').write(f'{Trainer.agreed(me, rank == 0)} {Trainer.agreed(me, rank == 1)}')\n"
+        "open(sys.argv[1] + f'.{rank}', 'w')"
+        ".write(f'{Trainer.agreed(me, rank == 0)} {Trainer.agreed(me, rank == 1)}')\n"
         "dist.destroy_process_group()\n")
     env = dict(__import__("os").environ, OMP_NUM_THREADS="1")
     answers = tmp_path / "agreed"
