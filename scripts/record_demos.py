@@ -36,17 +36,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim import cloud as C
+from sim.expert import run_episode
+from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
+from sim.tasks import TASKS, make_task
+from sim.world import World, WorldConfig
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import numpy as np  # noqa: E402
-
-import sim  # noqa: E402,F401
-from sim import cloud as C  # noqa: E402
-from sim.expert import run_episode  # noqa: E402
-from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT  # noqa: E402
-from sim.tasks import TASKS, make_task  # noqa: E402
-from sim.world import World, WorldConfig  # noqa: E402
 
 KEYFRAME_MSG = ROOT / "msg" / "msg" / "KeyframeAction.msg"
 TOPICS = {
@@ -118,7 +117,8 @@ class BagEpisodeWriter:
         T = self.T
         pose = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=float(kf.pos[0]), y=float(kf.pos[1]), z=float(kf.pos[2])),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=float(kf.quat[0]), y=float(kf.quat[1]), z=float(kf.quat[2]), w=float(kf.quat[3])))
+            orientation=T["geometry_msgs/msg/Quaternion"](x=float(kf.quat[0]), y=float(kf.quat[1]), z=float(kf.quat[2]),
+                                                          w=float(kf.quat[3])))
         msg = T["pdfactor_msgs/msg/KeyframeAction"](
             header=self.Header(stamp=self._time(cloud_ns), frame_id="base_link"), pose=pose,
             gripper_open=bool(kf.gripper_open), collision_avoidance=bool(kf.collision_avoidance), confidence=1.0,
@@ -136,7 +136,7 @@ def episode_name(task: str, seed: int, variant: int = 0) -> str:
     return f"{task}_{seed}" if variant == 0 else f"{task}_{seed}v{variant}"
 
 
-def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, camera_rate=5.0,
+def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, *, camera_rate=5.0,
                    js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False,
                    variant: int = 0):
     """Simulate one expert episode (the scene of ``seed``, instructing its ``variant``-th target)
@@ -196,9 +196,9 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
         world.step(nsteps=2)
         sample(world)
     bw.close()
-    entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id, "instruction": ep["instruction"],
-             "success": res.success, "keyframes": res.keyframes, "sim_time_s": round(world.time - t0, 3),
-             "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
+    entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id,
+             "instruction": ep["instruction"], "success": res.success, "keyframes": res.keyframes,
+             "sim_time_s": round(world.time - t0, 3), "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
     if not res.success and not keep_failed:
         import shutil
 
@@ -222,7 +222,8 @@ def main(argv=None):
     ap.add_argument("--compress", action="store_true", help="zstd-compressed MCAP chunks")
     ap.add_argument("--keep-failed", action="store_true")
     ap.add_argument("--variants", type=int, default=1,
-                    help="record each scene this many times, each instructing a different object (1..n_variants of the task)")
+                    help="record each scene this many times, each instructing a different object "
+                         "(1..n_variants of the task)")
     a = ap.parse_args(argv)
     n_variants = TASKS[a.task].n_variants
     if not 1 <= a.variants <= n_variants:
@@ -240,8 +241,9 @@ def main(argv=None):
     t_wall = time.perf_counter()
     runs = [(a.seed + i, v) for i in range(a.episodes) for v in range(a.variants)]
     for episode_id, (seed, v) in enumerate(runs):
-        e = record_episode(world, out, seed, episode_id, ts, epoch, a.camera_rate, a.js_rate,
-                           C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed, variant=v)
+        e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
+                           noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
+                           variant=v)
         epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
         index["episodes"] = [x for x in index["episodes"]
                              if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]
