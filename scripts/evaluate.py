@@ -143,7 +143,7 @@ COVER_RADIUS_M = 0.04
 
 class CandidateRecorder:
     """Keeps the sampled candidates the node publishes as markers (the SPHERE_LIST of
-    src/ros/markers.rs) with their arrival time, to check that a diffusion policy's samples cover
+    src/logic/node/markers.rs) with their arrival time, to check that a diffusion policy's samples cover
     every valid answer of a multi-answer task."""
 
     def __init__(self, context, topic: str = "/pdfactor/markers"):

@@ -7,7 +7,7 @@ urdf/PROVENANCE.md): base_link -> base_link_inertia (Rz(pi)) -> shoulder_pan_joi
 -> shoulder_lift_joint (Rx(pi/2)) -> elbow_joint (x = a2) -> wrist_1_joint (x = a3, z = d4)
 -> wrist_2_joint (y = -d5, Rx(pi/2)) -> wrist_3_joint (y = d6, rpy (pi/2, pi, pi)) -> flange
 -> tool0, plus `base` (Rz(pi), the controller frame). The numbers are the UR DH parameters of
-src/kinematics/ur.rs (ur_description's default_kinematics.yaml converts them to exactly these
+src/core/kinematics/ur.rs (ur_description's default_kinematics.yaml converts them to exactly these
 joint origins, up to ~1e-11 m of rounding). Collision geometry: cylinders around the link
 tubes and joint housings (no meshes). The sim description adds the Robotiq 2F-85 (fully open)
 as boxes - the same boxes as `GripperModel::robotiq_2f85` - and the `tcp` frame 0.152 m out of
@@ -28,7 +28,7 @@ ARMS = {
     "ur5e": dict(d1=0.1625, a2=-0.425, a3=-0.3922, d4=0.1333, d5=0.0997, d6=0.0996, up=0.138, fore=0.007),
 }
 
-# 2F-85 boxes in the TCP frame (lo, hi), as GripperModel::robotiq_2f85 in src/safety/collision.rs.
+# 2F-85 boxes in the TCP frame (lo, hi), as GripperModel::robotiq_2f85 in src/core/safety/collision.rs.
 GRIPPER_BOXES = {
     "palm": ((-0.0425, -0.0375, -0.152), (0.0425, 0.0375, -0.051)),
     "linkage": ((-0.0745, -0.0195, -0.097), (0.0745, 0.0195, -0.031)),

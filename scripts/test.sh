@@ -3,8 +3,10 @@
 #   1. scripts/setup.sh                      (Debian packages, .venv, pdfactor_msgs + control_msgs, the editable
 #                                             pdfactor-tools install, cargo build --release)
 #   2. .venv/bin/ruff check scripts tests    (Python lint, pyproject.toml [tool.ruff]; any finding fails)
-#   3. cargo test --release                  (all Rust tests)
-#   4. .venv/bin/python -m pytest tests/sim tests/train tests/ros
+#   3. cargo fmt --check                     (rustfmt.toml)
+#   4. cargo clippy --all-targets -- -D warnings   (Cargo.toml [lints])
+#   5. cargo test --release                  (all Rust tests, tests/layering.rs among them)
+#   6. .venv/bin/python -m pytest tests/sim tests/train tests/ros
 #                                            (MuJoCo workcell without ROS, PyTorch mirror + parity, ROS 2;
 #                                             PDFACTOR_REQUIRE_BINARY=1 and PDFACTOR_REQUIRE_TEXT_MODEL=1,
 #                                             so a missing binary or text model fails instead of skipping)
@@ -21,6 +23,16 @@ source scripts/env.sh
 # Lint first: style findings show in seconds instead of after the Rust build and tests.
 echo "== ruff check"
 .venv/bin/ruff check scripts tests
+for tool in rustfmt clippy; do
+    if ! cargo "${tool/rustfmt/fmt}" --version > /dev/null 2>&1; then
+        echo "cargo ${tool/rustfmt/fmt} is missing: install the Rust toolchain's $tool component (rustup component add $tool)" >&2
+        exit 1
+    fi
+done
+echo "== cargo fmt --check"
+cargo fmt --check
+echo "== cargo clippy"
+cargo clippy --all-targets --quiet -- -D warnings
 
 # In this script nothing may skip for want of a built binary, the venv or the text model.
 export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1

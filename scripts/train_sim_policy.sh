@@ -40,7 +40,7 @@ train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGH
     local resume=()
     [[ -f $weights ]] && { echo "$weights exists"; return; }
     [[ -f $run/checkpoint.pt ]] && resume=(--resume)
-    PYTHONPATH=scripts $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
+    $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
 }
 
 last_bag() {  # last_bag TASK VARIANTS: the name record_demos.py gives the last bag of seeds 1000..1019

@@ -1,4 +1,4 @@
-"""PDFactor training pipeline (PyTorch): the network twin of src/model, weights export in the
+"""PDFactor training pipeline (PyTorch): the network twin of src/core/model, weights export in the
 Rust layout, and the training loss. See docs/training.md."""
 
 from .config import ACTION_DIM, POINT_IN_DIM, PROPRIO_DIM, DiffusionConfig, ModelConfig

@@ -1,4 +1,4 @@
-"""Model configuration: the Python twin of Rust's ``ModelConfig`` (src/model/config.rs).
+"""Model configuration: the Python twin of Rust's ``ModelConfig`` (src/core/model/config.rs).
 
 The JSON written by :meth:`ModelConfig.to_json` is exactly what the Rust side's serde reads
 (same field names, ``deny_unknown_fields``), and it is stored in the weights file's metadata

@@ -1,4 +1,4 @@
-"""Keyframe datasets written by ``pdfactor extract`` (layout: src/train/dataset.rs), batching and
+"""Keyframe datasets written by ``pdfactor extract`` (layout: src/adapters/extract.rs), batching and
 the SE(3) augmentation.
 
 A dataset directory holds ``manifest.json`` and ``shard_NNNNN.safetensors``; every sample is one

@@ -1,4 +1,4 @@
-"""Weights files in the layout the Rust model loads (src/model/weights.rs).
+"""Weights files in the layout the Rust model loads (src/core/model/weights.rs).
 
 One safetensors file, every tensor F32, names and shapes of :func:`model.tensor_specs`, metadata
 ``format = "pdfactor-v1"`` and ``pdfactor_config`` = the model config JSON.

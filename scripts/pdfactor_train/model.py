@@ -1,8 +1,8 @@
-"""PDFactor in PyTorch: the training twin of the Rust network (src/model/network.rs).
+"""PDFactor in PyTorch: the training twin of the Rust network (src/core/model/network.rs).
 
-Every module name below is the tensor-name contract of src/model/weights.rs (``state_dict()``
+Every module name below is the tensor-name contract of src/core/model/weights.rs (``state_dict()``
 keys are exactly the Rust names, weights ``[out, in]`` / ``[out, in, kh, kw]``), and the forward
-pass is the one documented step by step in the module docs of src/model/network.rs:
+pass is the one documented step by step in the module docs of src/core/model/network.rs:
 
 1. points ``[rgb/127.5 − 1, xyz_norm]`` → features ``[P, C]``: two 3×3 convs (padding 1, GELU
    between) on the organized 6-channel image (pixels without a point are 0; read at the kept

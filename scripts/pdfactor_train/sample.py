@@ -1,5 +1,5 @@
-"""Few-step DDIM sampling and mode selection in PyTorch, the twin of src/diffusion/sampler.rs and
-src/diffusion/select.rs, used for validation during training (the node samples in Rust).
+"""Few-step DDIM sampling and mode selection in PyTorch, the twin of src/core/diffusion/sampler.rs and
+src/core/diffusion/select.rs, used for validation during training (the node samples in Rust).
 
 Timesteps ``round(linspace(T−1, 0, S))``; per step ``x̂0 = (x − √(1−ᾱ)ε̂)/√ᾱ`` clipped to ±clip,
 ε re-derived from the clipped x̂0, ``x ← √ᾱ' x̂0 + √(1−ᾱ') ε`` (η = 0); the latent is re-read at

@@ -15,7 +15,7 @@ Outputs under ``--out``: ``metrics.csv`` (every step), ``val.csv`` (each evaluat
 ``loss.png`` (curves), ``checkpoint.pt`` (model, optimiser, schedule, every RNG; written
 atomically every ``--ckpt-every`` steps and at the end), ``args.json``. ``--resume`` continues
 from ``checkpoint.pt`` and reproduces the uninterrupted run's loss curve (same device and thread
-count). ``--export`` writes the final weights in the Rust layout (src/model/weights.rs).
+count). ``--export`` writes the final weights in the Rust layout (src/core/model/weights.rs).
 
 Multi-GPU: launch with ``torchrun --nproc-per-node N -m pdfactor_train.train ...``; each rank
 draws its own batches (seed + rank), gradients are averaged by DDP, rank 0 logs and saves.
