@@ -6,10 +6,12 @@ use std::future::Future;
 use std::pin::Pin;
 use std::time::Duration;
 
+use futures::StreamExt;
 use ros2_client::dds::rustdds::Topic;
 use ros2_client::names::NameError;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, ContextOptions, Name, Node, QosProfile, Spinner};
+use ros2_client::{Context, ContextOptions, Name, Node, QosProfile, Spinner, Subscription};
+use serde::de::DeserializeOwned;
 use thiserror::Error;
 use tracing::warn;
 
@@ -98,6 +100,24 @@ pub fn create_topic<T: RosType>(
 
 /// A task of the DDS thread (a subscription stream loop).
 pub type DdsTask = Pin<Box<dyn Future<Output = ()>>>;
+
+/// The task that hands every message of `subscription` to `on_message`, logging read errors
+/// with the topic's `name`.
+pub fn for_each_message<M: DeserializeOwned + 'static>(
+    name: &'static str,
+    subscription: Subscription<M>,
+    mut on_message: impl FnMut(M) + 'static,
+) -> DdsTask {
+    Box::pin(async move {
+        let mut stream = std::pin::pin!(subscription.async_stream());
+        while let Some(r) = stream.next().await {
+            match r {
+                Ok((msg, _)) => on_message(msg),
+                Err(e) => warn!("{name}: {e}"),
+            }
+        }
+    })
+}
 
 /// Starts the thread `name` that runs the node's spinner and the tasks `make_tasks` builds
 /// (on that thread: subscription streams are not `Send`) on one local executor, until the

@@ -11,7 +11,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration as StdDuration, Instant, SystemTime};
 
-use futures::StreamExt;
 use ros2_client::{Node, NodeName, NodeOptions, ParameterValue, Publisher};
 use thiserror::Error;
 use tracing::{info, warn};
@@ -20,7 +19,8 @@ use crate::core::policy::Policy;
 use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
 use super::dds::{
-    context_from_env, create_topic, reliable_qos, sensor_qos, spawn_dds_thread, DdsError, DdsTask,
+    context_from_env, create_topic, for_each_message, reliable_qos, sensor_qos, spawn_dds_thread,
+    DdsError,
 };
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
@@ -147,29 +147,29 @@ pub fn run_node(
     // reliable publisher can still feed.
     let sub_points = node
         .create_subscription::<PointCloud2>(&t_points, Some(sensor_qos()))
-        .map_err(|e| DdsError::create("points", e))?;
+        .map_err(|e| DdsError::create("the points subscription", e))?;
     let sub_instr = node
         .create_subscription::<StringMsg>(&t_instr, Some(reliable_qos(10)))
-        .map_err(|e| DdsError::create("instruction", e))?;
+        .map_err(|e| DdsError::create("the instruction subscription", e))?;
     let sub_joints = node
         .create_subscription::<JointState>(&t_joints, Some(sensor_qos()))
-        .map_err(|e| DdsError::create("joint_states", e))?;
+        .map_err(|e| DdsError::create("the joint_states subscription", e))?;
     let sub_trigger = node
         .create_subscription::<Empty>(&t_trigger, Some(reliable_qos(10)))
-        .map_err(|e| DdsError::create("trigger", e))?;
+        .map_err(|e| DdsError::create("the trigger subscription", e))?;
     let outputs = Outputs {
         action: node
             .create_publisher(&t_action, Some(reliable_qos(10)))
-            .map_err(|e| DdsError::create("action", e))?,
+            .map_err(|e| DdsError::create("the action publisher", e))?,
         target_pose: node
             .create_publisher(&t_pose, Some(reliable_qos(1)))
-            .map_err(|e| DdsError::create("target_pose", e))?,
+            .map_err(|e| DdsError::create("the target_pose publisher", e))?,
         markers: node
             .create_publisher(&t_markers, Some(reliable_qos(1)))
-            .map_err(|e| DdsError::create("markers", e))?,
+            .map_err(|e| DdsError::create("the markers publisher", e))?,
         status: node
             .create_publisher(&t_status, Some(reliable_qos(10)))
-            .map_err(|e| DdsError::create("status", e))?,
+            .map_err(|e| DdsError::create("the status publisher", e))?,
     };
 
     let shared = Arc::new(Shared {
@@ -185,72 +185,41 @@ pub fn run_node(
         started: Instant::now(),
     });
 
-    let spinner = node.spinner().map_err(|e| DdsError::create("spinner", e))?;
+    let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     let rx_params = params.clone();
     let rx_shared = shared.clone();
     spawn_dds_thread("pdfactor-dds", spinner, move || {
-        let mut tasks: Vec<DdsTask> = Vec::new();
         let s = rx_shared.clone();
-        tasks.push(Box::pin(async move {
-            let mut stream = std::pin::pin!(sub_points.async_stream());
-            let mut last_stamp: Option<i64> = None;
-            while let Some(r) = stream.next().await {
-                match r {
-                    Ok((msg, _)) => {
-                        let stamp = msg.header.stamp.to_nanos();
-                        let reset = last_stamp.is_some_and(|l| stamp < l);
-                        last_stamp = Some(stamp);
-                        let now = s.now_s();
-                        s.with(|i| {
-                            i.cloud = Some((Arc::new(msg), now));
-                            i.cloud_clock_reset |= reset;
-                        });
-                    }
-                    Err(e) => warn!("points: {e}"),
-                }
-            }
-        }));
+        let mut last_stamp: Option<i64> = None;
+        let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
+            let stamp = msg.header.stamp.to_nanos();
+            let reset = last_stamp.is_some_and(|l| stamp < l);
+            last_stamp = Some(stamp);
+            let now = s.now_s();
+            s.with(|i| {
+                i.cloud = Some((Arc::new(msg), now));
+                i.cloud_clock_reset |= reset;
+            });
+        });
         let s = rx_shared.clone();
-        tasks.push(Box::pin(async move {
-            let mut stream = std::pin::pin!(sub_instr.async_stream());
-            while let Some(r) = stream.next().await {
-                match r {
-                    Ok((msg, _)) => {
-                        let now = s.now_s();
-                        s.with(|i| {
-                            if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
-                                i.instructions.pop_front();
-                            }
-                            i.instructions.push_back((msg.data, now));
-                        })
-                    }
-                    Err(e) => warn!("instruction: {e}"),
+        let instruction = for_each_message("instruction", sub_instr, move |msg: StringMsg| {
+            let now = s.now_s();
+            s.with(|i| {
+                if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
+                    i.instructions.pop_front();
                 }
-            }
-        }));
+                i.instructions.push_back((msg.data, now));
+            })
+        });
         let s = rx_shared.clone();
-        tasks.push(Box::pin(async move {
-            let mut stream = std::pin::pin!(sub_trigger.async_stream());
-            while let Some(r) = stream.next().await {
-                if r.is_ok() {
-                    s.with(|i| i.triggers += 1);
-                }
-            }
-        }));
+        let trigger =
+            for_each_message("trigger", sub_trigger, move |_: Empty| s.with(|i| i.triggers += 1));
         let s = rx_shared.clone();
-        tasks.push(Box::pin(async move {
-            let mut stream = std::pin::pin!(sub_joints.async_stream());
-            while let Some(r) = stream.next().await {
-                match r {
-                    Ok((msg, _)) => {
-                        let now = s.now_s();
-                        s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
-                    }
-                    Err(e) => warn!("joint_states: {e}"),
-                }
-            }
-        }));
-        tasks
+        let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
+            let now = s.now_s();
+            s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
+        });
+        vec![points, instruction, trigger, joints]
     })?;
 
     info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
