@@ -20,7 +20,7 @@ scripts/setup.sh
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 
-# Lint first: style findings show in seconds instead of after the Rust build and tests.
+# Lint first: style errors show in seconds instead of after the Rust build and tests.
 echo "== ruff check"
 .venv/bin/ruff check scripts tests
 for tool in rustfmt clippy; do
