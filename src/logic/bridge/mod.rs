@@ -11,7 +11,9 @@
 //! 3. `timing`: rest-to-rest trapezoidal profiles under the joint velocity/acceleration
 //!    limits, sampled for the trajectory controller (`timing`).
 
+pub mod execution;
 pub mod params;
+pub mod status;
 
 use nalgebra::Isometry3;
 use thiserror::Error;
@@ -97,13 +99,13 @@ impl BridgeCore {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::core::planning::scene::tests::{sim_robot, HOME};
     use crate::core::kinematics::ur::UrModel;
     use crate::core::pose::quat_xyzw_from_rotation;
 
-    fn core() -> BridgeCore {
+    pub(crate) fn core() -> BridgeCore {
         BridgeCore {
             kinematics: UrKinematics::new(UrModel::Ur5e, 0.152),
             robot: sim_robot(),
