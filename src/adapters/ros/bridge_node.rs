@@ -332,7 +332,7 @@ type ResultFuture = Pin<
 enum Goal {
     None,
     /// Waiting for the goal and result services (from `since`, at most the action timeout).
-    FindingServer {
+    AwaitingServer {
         since: Instant,
         found: Pin<Box<dyn Future<Output = ()>>>,
         goal: Box<FollowJointTrajectoryGoal>,
@@ -427,7 +427,7 @@ impl TrajectorySink for ActionSink {
         if self.cancel() {
             warn!("a new goal replaced the one in progress at {}", self.name);
         }
-        self.goal = Goal::FindingServer { since: Instant::now(), found, goal: Box::new(goal) };
+        self.goal = Goal::AwaitingServer { since: Instant::now(), found, goal: Box::new(goal) };
         Ok(Dispatch::AwaitingAcceptance)
     }
 
@@ -437,7 +437,7 @@ impl TrajectorySink for ActionSink {
                 self.cancel_goal(goal_id);
                 true
             }
-            Goal::FindingServer { .. } | Goal::None => false,
+            Goal::AwaitingServer { .. } | Goal::None => false,
         }
     }
 
@@ -453,7 +453,7 @@ impl TrajectorySink for ActionSink {
         let name = self.name.clone();
         match std::mem::replace(&mut self.goal, Goal::None) {
             Goal::None => None,
-            Goal::FindingServer { since, mut found, goal } => {
+            Goal::AwaitingServer { since, mut found, goal } => {
                 if poll_slice(found.as_mut()).is_none() {
                     if since.elapsed() >= self.timeout {
                         return self.failed(ControllerError::NoServer {
@@ -461,7 +461,7 @@ impl TrajectorySink for ActionSink {
                             timeout_s: self.timeout.as_secs_f64(),
                         });
                     }
-                    self.goal = Goal::FindingServer { since, found, goal };
+                    self.goal = Goal::AwaitingServer { since, found, goal };
                     return None;
                 }
                 // The goal id is known before the answer, so that a late answer can be cancelled.
