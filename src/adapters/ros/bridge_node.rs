@@ -18,15 +18,14 @@ use ros2_client::action::{ActionClient, ActionClientQosPolicies, GoalId, GoalSta
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::service::CallServiceError;
 use ros2_client::{
-    ActionTypeName, Node, NodeName, NodeOptions, Publisher, QosProfile, RmwRequestId,
-    ServiceMapping,
+    ActionTypeName, Node, NodeOptions, Publisher, QosProfile, RmwRequestId, ServiceMapping,
 };
 use thiserror::Error;
 use tracing::{info, warn};
 
 use super::dds::{
-    context_from_env, create_topic, for_each_message, reliable_qos, sensor_qos, spawn_dds_thread,
-    topic_name, DdsError,
+    context_from_env, create_topic, for_each_message, new_node, reliable_qos, sensor_qos,
+    spawn_dds_thread, topic_name, DdsError,
 };
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::ur::UR_JOINT_NAMES;
@@ -125,11 +124,7 @@ impl Shared {
 pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(), BridgeNodeError> {
     let core = build_core(&params)?;
     let (context, domain_id) = context_from_env()?;
-    let node_name = NodeName::new("/", "pdfactor_bridge")
-        .map_err(|source| DdsError::NodeName { name: "pdfactor_bridge".into(), source })?;
-    let mut node = context
-        .new_node(node_name, NodeOptions::new().enable_rosout(true))
-        .map_err(|e| DdsError::create("the node", e))?;
+    let mut node = new_node(&context, "pdfactor_bridge", NodeOptions::new().enable_rosout(true))?;
     let t_action = create_topic::<KeyframeAction>(&node, &params.topic_action, &reliable_qos(10))?;
     let t_joints = create_topic::<JointState>(&node, &params.topic_joint_states, &sensor_qos())?;
     let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;

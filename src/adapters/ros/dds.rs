@@ -10,7 +10,9 @@ use futures::StreamExt;
 use ros2_client::dds::rustdds::Topic;
 use ros2_client::names::NameError;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, ContextOptions, Name, Node, QosProfile, Spinner, Subscription};
+use ros2_client::{
+    Context, ContextOptions, Name, Node, NodeName, NodeOptions, QosProfile, Spinner, Subscription,
+};
 use serde::de::DeserializeOwned;
 use thiserror::Error;
 use tracing::warn;
@@ -64,6 +66,15 @@ pub fn context_from_env() -> Result<(Context, u16), DdsError> {
     let context = Context::with_options(ContextOptions::new().domain_id(domain_id))
         .map_err(|e| DdsError::create("the DDS context", e))?;
     Ok((context, domain_id))
+}
+
+/// The node `name` in the root namespace of `context`.
+pub fn new_node(context: &Context, name: &str, options: NodeOptions) -> Result<Node, DdsError> {
+    let node_name = NodeName::new("/", name)
+        .map_err(|source| DdsError::NodeName { name: name.to_string(), source })?;
+    context
+        .new_node(node_name, options)
+        .map_err(|e| DdsError::create(format!("the node {name}"), e))
 }
 
 pub fn topic_name(s: &str) -> Result<Name, DdsError> {

@@ -12,12 +12,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::qos::{History, Reliability, WhenFull};
-use ros2_client::{MessageTypeName, Node, NodeName, NodeOptions, Publisher, QosProfile};
+use ros2_client::{MessageTypeName, Node, NodeOptions, Publisher, QosProfile};
 use serde::ser::{Serialize, SerializeTuple, Serializer};
 use thiserror::Error;
 use tracing::{info, warn};
 
-use super::dds::{context_from_env, spawn_dds_thread, topic_name, DdsError};
+use super::dds::{context_from_env, new_node, spawn_dds_thread, topic_name, DdsError};
 use crate::adapters::bag::{Bag, BagError};
 
 #[derive(Debug, Error)]
@@ -113,11 +113,8 @@ pub fn play(
         }
     }
     let (context, _) = context_from_env()?;
-    let node_name = NodeName::new("/", "pdfactor_play")
-        .map_err(|source| DdsError::NodeName { name: "pdfactor_play".into(), source })?;
-    let mut node: Node = context
-        .new_node(node_name, NodeOptions::new().enable_rosout(false))
-        .map_err(|e| DdsError::create("the node", e))?;
+    let mut node: Node =
+        new_node(&context, "pdfactor_play", NodeOptions::new().enable_rosout(false))?;
     let qos = QosProfile::publisher_default()
         .reliability(Reliability::Reliable {
             when_full: WhenFull::Wait(Duration::from_millis(500)),

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration as StdDuration, Instant, SystemTime};
 
-use ros2_client::{Node, NodeName, NodeOptions, ParameterValue, Publisher};
+use ros2_client::{Node, NodeOptions, ParameterValue, Publisher};
 use thiserror::Error;
 use tracing::{info, warn};
 
@@ -19,8 +19,8 @@ use crate::core::policy::Policy;
 use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
 use super::dds::{
-    context_from_env, create_topic, for_each_message, reliable_qos, sensor_qos, spawn_dds_thread,
-    DdsError,
+    context_from_env, create_topic, for_each_message, new_node, reliable_qos, sensor_qos,
+    spawn_dds_thread, DdsError,
 };
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
@@ -127,10 +127,7 @@ pub fn run_node(
             Ok(())
         }
     }));
-    let node_name = NodeName::new("/", "pdfactor")
-        .map_err(|source| DdsError::NodeName { name: "pdfactor".into(), source })?;
-    let mut node: Node =
-        context.new_node(node_name, options).map_err(|e| DdsError::create("the node", e))?;
+    let mut node: Node = new_node(&context, "pdfactor", options)?;
     params_frozen.store(true, Ordering::SeqCst);
 
     let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;
