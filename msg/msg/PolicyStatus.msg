@@ -5,10 +5,11 @@ uint8 STATE_INFERRING=2
 uint8 STATE_ACTION_PUBLISHED=3
 uint8 STATE_REJECTED=4
 uint8 STATE_ERROR=5
+uint8 STATE_PAUSED=6
 
 std_msgs/Header header
 uint8 state
-# Lower-case name of state: idle, waiting_for_inputs, inferring, action_published, rejected, error.
+# Lower-case name of state: idle, waiting_for_inputs, inferring, action_published, rejected, error, paused.
 string state_name
 # Human-readable reason for the state (why it waits, why an input was rejected, ...).
 string reason

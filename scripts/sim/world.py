@@ -293,6 +293,14 @@ class World:
                         right = True
         return left, right
 
+    def move_obstacle(self, name: str, center) -> None:
+        """Moves obstacle `name` (a static box) to `center` (base_link, m) at once: what the
+        cameras see and what the robot collides with from the next step on (a box dropped into
+        the workspace). Call with the world lock held."""
+        gid = self.model.geom("obstacle/" + name).id
+        self.model.geom_pos[gid] = np.asarray(center, dtype=np.float64)
+        mujoco.mj_kinematics(self.model, self.data)
+
     def obstacle_contacts(self, name: str) -> list:
         """Names of the bodies touching obstacle `name` now (MuJoCo contacts)."""
         gid = self.model.geom("obstacle/" + name).id

@@ -5,5 +5,6 @@
 
 pub mod bridge;
 pub mod data;
+pub mod halt;
 pub mod node;
 pub mod params;

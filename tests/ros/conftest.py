@@ -7,6 +7,7 @@ Fixtures:
                   also put in os.environ for the test's duration
   rclpy_context   an initialised rclpy Context on that domain, shut down at teardown
   harness         a ros_harness.HarnessNode (publishers + Recorder) spinning in that context
+  bridge_env      factory: the simulated cell with `pdfactor bridge` in its loop (bridge_cell.py)
   pdfactor_node   factory: pdfactor_node(params="config/test.yaml", args=(), env=None)
                   starts `target/release/pdfactor node --params <yaml>` on the test's domain
                   with scripts/env.sh's variables, logs to tmp_path, stops it at teardown
@@ -189,6 +190,26 @@ def pdfactor_node(request, ros_domain_id, tmp_path):
     yield start
     for p in started:
         p.stop()
+
+
+@pytest.fixture
+def bridge_env(request, rclpy_context, ros_domain_id, tmp_path):
+    """Factory: bridge_env(obstacles=(), params=config/sim_bridge.yaml, monitor=None,
+    env_extra=None) -> (cell, client, bridge process): the simulated cell and a `pdfactor
+    bridge` in its loop (tests/ros/bridge_cell.py). Stops both at teardown."""
+    from bridge_cell import start_bridge
+
+    started = []
+
+    def start(**kw):
+        out = start_bridge(started, rclpy_context, ros_domain_id, tmp_path, **kw)
+        request.node._pdfactor_nodes = [p for _, p in started]
+        return out
+
+    yield start
+    for cell, proc in started:
+        proc.stop()
+        cell.stop()
 
 
 @pytest.hookimpl(hookwrapper=True)

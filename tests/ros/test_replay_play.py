@@ -26,6 +26,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -228,3 +229,38 @@ def test_play_loops_filters_topics_and_passes_custom_types_through(demo_bag, har
     assert indices[:5] == [0, 1, 2, 3, 4], indices
     assert all(k.pose.orientation.w ** 2 + k.pose.orientation.x ** 2 + k.pose.orientation.y ** 2
                + k.pose.orientation.z ** 2 == pytest.approx(1.0, abs=1e-6) for k in got["expert"])
+
+
+@pytest.mark.timeout(300)
+def test_play_of_a_bag_holding_actions_moves_nothing(demo_bag, bridge_env, ros_domain_id, tmp_path):
+    """`pdfactor play` of a bag that holds /pdfactor/action (here replay's output) while a bridge
+    runs: every replayed action is refused with `age` (its stamp is the recorded cloud's, far
+    from the cell's joint states now) and nothing reaches the controller. The bridge executes
+    untrained actions in this test so that the age check, not the untrained flag, is what
+    refuses them."""
+    import yaml
+
+    r = _replay(demo_bag, _params(tmp_path), tmp_path / "out", json_out=True)
+    assert r.returncode == 0, r.stderr[-4000:]
+    n = json.loads(r.stdout)["actions"]
+    assert n >= 3
+    doc = yaml.safe_load((ROOT / "config" / "sim_bridge.yaml").read_text())
+    doc["pdfactor_bridge"]["ros__parameters"]["execution"]["execute_untrained"] = True
+    params = tmp_path / "bridge.yaml"
+    params.write_text(yaml.safe_dump(doc))
+    cell, client, proc = bridge_env(params=params)
+    time.sleep(2.5)  # the recorded stamps are at least this old
+    play = subprocess.run([str(BINARY), "play", "--bag", str(tmp_path / "out"), "--topics", "/pdfactor/action"],
+                          cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), capture_output=True, text=True,
+                          timeout=120)
+    assert play.returncode == 0, play.stderr[-4000:]
+
+    def refused(c):
+        return [s for s in c.statuses if s["state"] == "failed"]
+
+    got = client.wait(lambda c: len(refused(c)) >= n and refused(c), 20)
+    assert got, client.statuses[-5:]
+    assert {s["check"] for s in got} == {"age"}, got
+    time.sleep(0.5)
+    assert client.trajectories == []
+    assert not any(s["state"] in ("planning", "executing") for s in client.statuses)

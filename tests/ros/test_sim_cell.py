@@ -254,6 +254,46 @@ def test_trajectory_by_name_with_timing_and_gripper(rclpy_context):
         cell.stop()
 
 
+def test_an_empty_trajectory_does_not_stop_the_arm_and_a_one_point_hold_does(rclpy_context):
+    """As ros2_controllers' JointTrajectoryController: an empty JointTrajectory on the topic is
+    refused ("Empty trajectory received.") and the running trajectory goes on; a one-point
+    trajectory (the bridge's stop) replaces it and the arm comes to rest there."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    cell, lis = start_cell(rclpy_context, "stack_blocks", seed=1)
+    try:
+        q_end = K.HOME_Q + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+        msg = JointTrajectory()
+        msg.joint_names = list(K.ARM_JOINTS)
+        pt = JointTrajectoryPoint()
+        pt.positions = [float(v) for v in q_end]
+        pt.time_from_start = Duration(sec=3, nanosec=0)
+        msg.points.append(pt)
+        lis.traj_pub.publish(msg)
+        time.sleep(0.8)
+        lis.traj_pub.publish(JointTrajectory(joint_names=list(K.ARM_JOINTS)))
+        time.sleep(0.5)
+        with cell.world.lock:
+            assert float(np.abs(cell.world.arm_qd()).max()) > 0.1, "the empty trajectory stopped the arm"
+            q_now = cell.world.arm_q().copy()
+        hold = JointTrajectory(joint_names=list(K.ARM_JOINTS))
+        hp = JointTrajectoryPoint()
+        hp.positions = [float(v) for v in q_now]
+        hp.velocities = [0.0] * 6
+        hp.time_from_start = Duration(sec=0, nanosec=100_000_000)
+        hold.points.append(hp)
+        lis.traj_pub.publish(hold)
+        time.sleep(1.0)
+        with cell.world.lock:
+            assert float(np.abs(cell.world.arm_qd()).max()) < 0.02
+            q_rest = cell.world.arm_q().copy()
+        assert np.abs(q_rest - q_end).max() > 0.2, "stopped short of the trajectory's end"
+        assert np.abs(q_rest - q_now).max() < 0.1, q_rest - q_now
+    finally:
+        cell.stop()
+
+
 def make_action(cloud_stamp_ns, q_target=None, pos=None, quat=None, gripper_open=True, collision=False, seq=1,
                 untrained=False, frame="base_link"):
     from pdfactor_msgs.msg import KeyframeAction

@@ -1,13 +1,18 @@
 //! `pdfactor bridge`: DDS wiring around the clock-free [`ExecutionCore`].
 //!
-//! The DDS thread runs the spinner and the subscriptions, which stamp each action, joint state
-//! and cloud with its receipt time (seconds on the bridge's monotonic clock) into an inbox; the
-//! main thread feeds the inbox to the core and calls its `tick` in a loop, and the core sends
-//! through one of the two [`TrajectorySink`]s here: [`TopicSink`] (trajectory_msgs/JointTrajectory
-//! on `topics.trajectory`) or [`ActionSink`] (control_msgs/FollowJointTrajectory goals), both
-//! with the gripper command and the JSON status (std_msgs/String) publishers.
+//! The DDS thread runs the spinner and the subscriptions, which stamp each action, joint state,
+//! cloud and stop signal with its receipt time (seconds on the bridge's monotonic clock) into an
+//! inbox; the main thread feeds the inbox to the core, answers `~/pause` and `~/resume`
+//! (std_srvs/Trigger) and calls the core's `tick` in a loop, and the core sends through one of
+//! the two [`TrajectorySink`]s here: [`TopicSink`] (trajectory_msgs/JointTrajectory on
+//! `topics.trajectory`) or [`ActionSink`] (control_msgs/FollowJointTrajectory goals), both with
+//! the gripper command and the JSON status (std_msgs/String) publishers.
+//!
+//! A panic on any thread (see [`super::fatal`]) stops the arm, publishes a failed status with
+//! check `panic` and ends the bridge with an error; so do SIGINT/SIGTERM, with `shutdown`.
 
 use std::future::Future;
+use std::panic::AssertUnwindSafe;
 use std::pin::Pin;
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,15 +29,16 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 use super::dds::{
-    context_from_env, create_topic, for_each_message, new_node, reliable_qos, sensor_qos,
-    spawn_dds_thread, topic_name, DdsError,
+    context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
+    sensor_qos, spawn_dds_thread, topic_name, trigger_server, DdsError, TriggerServer,
 };
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::ur::UR_JOINT_NAMES;
 use crate::core::planning::scene::RobotShapes;
 use crate::core::planning::timing::MotionLimits;
 use crate::logic::bridge::execution::{
-    ControllerEvent, Dispatch, ExecutionCore, Next, SendError, TrajectoryCommand, TrajectorySink,
+    hold_trajectory, ControllerEvent, Dispatch, ExecutionCore, Next, SendError, StopReport,
+    TrajectoryCommand, TrajectorySink,
 };
 use crate::logic::bridge::params::BridgeParams;
 use crate::logic::bridge::status::{BridgeStatus, ControllerError};
@@ -41,6 +47,7 @@ use crate::msgs::control::{
     duration_from_secs, Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal,
     FollowJointTrajectoryResult, JointTolerance, JointTrajectory,
 };
+use crate::msgs::operator::{Bool, TriggerResponse};
 use crate::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
 
 /// The loop's longest wait for an input before it ticks again (s).
@@ -58,6 +65,8 @@ pub enum BridgeNodeError {
     Arm(#[from] crate::core::kinematics::arm::ArmModelError),
     #[error(transparent)]
     Params(#[from] crate::logic::node::params::ParamError),
+    #[error("stopped after a panic: {0}")]
+    Panicked(String),
 }
 
 /// Builds the ROS-free core from the parameters (loads the URDF).
@@ -91,11 +100,15 @@ struct Inbox {
     actions: Vec<(KeyframeAction, f64)>,
     joints: Option<(JointState, f64)>,
     cloud: Option<(Arc<PointCloud2>, f64)>,
+    stop_signals: Vec<(bool, f64)>,
 }
 
 impl Inbox {
     fn is_empty(&self) -> bool {
-        self.actions.is_empty() && self.joints.is_none() && self.cloud.is_none()
+        self.actions.is_empty()
+            && self.joints.is_none()
+            && self.cloud.is_none()
+            && self.stop_signals.is_empty()
     }
 }
 
@@ -122,6 +135,7 @@ impl Shared {
 
 /// Runs the bridge until `shutdown` becomes true.
 pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(), BridgeNodeError> {
+    super::fatal::install_panic_hook();
     let core = build_core(&params)?;
     let (context, domain_id) = context_from_env()?;
     let mut node = new_node(&context, "pdfactor_bridge", NodeOptions::new().enable_rosout(true))?;
@@ -130,6 +144,13 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;
     let t_grip = create_topic::<Float64>(&node, &params.topic_gripper_command, &reliable_qos(10))?;
     let t_status = create_topic::<StringMsg>(&node, &params.topic_status, &reliable_qos(10))?;
+    let t_stop = create_topic::<Bool>(&node, &params.topic_stop, &latched_qos())?;
+    let sub_stop = node
+        .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
+        .map_err(|e| DdsError::create("stop", e))?;
+    let pause = trigger_server(&mut node, "/pdfactor_bridge", "pause")?;
+    let resume = trigger_server(&mut node, "/pdfactor_bridge", "resume")?;
+    let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
     let sub_action = node
         .create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10)))
         .map_err(|e| DdsError::create("action", e))?;
@@ -178,7 +199,13 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
             s.put(|i| i.cloud = Some((Arc::new(msg), clock.elapsed().as_secs_f64())))
         });
-        vec![actions, joints, points]
+        let s = rx.clone();
+        let stop = for_each_message("stop", sub_stop, move |msg: Bool| {
+            s.put(|i| i.stop_signals.push((msg.data, clock.elapsed().as_secs_f64())))
+        });
+        let mut tasks = vec![actions, joints, points, stop];
+        tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks
     })?;
     let node = Rc::new(node);
     let (mut sink, to): (Box<dyn TrajectorySink>, String) = match way {
@@ -189,38 +216,94 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
                 node.clone(),
                 &params.topic_follow_joint_trajectory,
                 params.action_timeout_s,
+                clock,
             );
             (Box::new(sink), format!("action {}", params.topic_follow_joint_trajectory))
         }
         Way::Topic(trajectory) => {
-            (Box::new(TopicSink { outputs, trajectory }), params.topic_trajectory.clone())
+            (Box::new(TopicSink { outputs, trajectory, clock }), params.topic_trajectory.clone())
         }
     };
     info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {to}", params.topic_action);
+    let stop_time_s = params.stop_time_s;
     let mut exec = ExecutionCore::new(params, core);
     let now_s = || clock.elapsed().as_secs_f64();
     let mut wait = StdDuration::ZERO;
+    // The newest arm joints, for a stop after a panic that took the core's state with it.
+    let mut last_q: Option<[f64; 6]> = None;
     while !shutdown.load(Ordering::SeqCst) {
-        let inbox = shared.take(wait);
-        for (action, at_s) in inbox.actions {
-            exec.on_action(action, at_s);
-        }
-        if let Some((msg, at_s)) = inbox.joints {
-            exec.on_joint_state(&msg, at_s);
-        }
-        if let Some((msg, at_s)) = inbox.cloud {
-            exec.on_cloud(msg, at_s);
-        }
-        wait = match exec.tick(now_s(), sink.as_mut()) {
-            Next::Now => StdDuration::ZERO,
-            Next::Wait => StdDuration::from_secs_f64(POLL_S),
+        let step = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            let inbox = shared.take(wait);
+            for (stop, at_s) in inbox.stop_signals {
+                exec.on_stop_signal(stop, at_s);
+            }
+            answer_triggers(&pause, &resume, &mut exec, now_s());
+            for (action, at_s) in inbox.actions {
+                exec.on_action(action, at_s);
+            }
+            if let Some((msg, at_s)) = inbox.joints {
+                if let Ok(q) = crate::core::kinematics::ur::arm_joints(&msg.name, &msg.position) {
+                    last_q = Some(q);
+                }
+                exec.on_joint_state(&msg, at_s);
+            }
+            if let Some((msg, at_s)) = inbox.cloud {
+                exec.on_cloud(msg, at_s);
+            }
+            exec.tick(now_s(), sink.as_mut())
+        }));
+        let panicked = match step {
+            Ok(next) => {
+                wait = match next {
+                    Next::Now => StdDuration::ZERO,
+                    Next::Wait => StdDuration::from_secs_f64(POLL_S),
+                };
+                super::fatal::panic_message()
+            }
+            Err(_) => Some(super::fatal::panic_message().unwrap_or_else(|| "bridge loop".into())),
         };
+        if let Some(message) = panicked {
+            let moving = exec.moving();
+            exec.panicked(&message, now_s(), sink.as_mut());
+            if !moving {
+                // The core may have lost the run in the unwinding: hold wherever the arm is.
+                if let Some(q) = last_q {
+                    sink.stop(&hold_trajectory(&q, &[0.0; 6], stop_time_s), now_s());
+                }
+            }
+            return Err(BridgeNodeError::Panicked(message));
+        }
     }
     info!("shutting down");
     exec.shutdown(now_s(), sink.as_mut());
     drop(sink);
     drop(node);
     Ok(())
+}
+
+/// Answers the pause and resume requests that came.
+fn answer_triggers(
+    pause: &TriggerServer,
+    resume: &TriggerServer,
+    exec: &mut ExecutionCore,
+    now_s: f64,
+) {
+    let answer = |server: &TriggerServer, id, response: TriggerResponse| {
+        if let Err(e) = server.send_response(id, response) {
+            warn!("trigger response failed: {e}");
+        }
+    };
+    while let Ok(Some((id, _))) = pause.receive_request() {
+        exec.pause("~/pause", now_s);
+        answer(pause, id, TriggerResponse { success: true, message: "paused".into() });
+    }
+    while let Ok(Some((id, _))) = resume.receive_request() {
+        let response = match exec.resume() {
+            Ok(()) => TriggerResponse { success: true, message: "resumed".into() },
+            Err(e) => TriggerResponse { success: false, message: e.to_string() },
+        };
+        answer(resume, id, response);
+    }
 }
 
 /// `execution.interface`: how trajectories reach the controller. Built once at start and
@@ -288,6 +371,7 @@ impl Outputs {
 struct TopicSink {
     outputs: Outputs,
     trajectory: Publisher<JointTrajectory>,
+    clock: Instant,
 }
 
 impl TrajectorySink for TopicSink {
@@ -296,10 +380,14 @@ impl TrajectorySink for TopicSink {
         Ok(Dispatch::Started)
     }
 
-    fn cancel(&mut self) -> bool {
-        // A published trajectory cannot be called back on the topic (as before the core was
-        // split out, the controller finishes it).
-        false
+    fn stop(&mut self, hold: &JointTrajectory, cause_s: f64) -> StopReport {
+        // A lost stop is retried by nothing here: the failed status says it was attempted, and
+        // the operator's stop topic and the controller's own limits remain.
+        if let Err(e) = self.trajectory.publish(hold.clone()) {
+            warn!("stop (hold trajectory) publish failed: {e}");
+        }
+        let latency_s = self.clock.elapsed().as_secs_f64() - cause_s;
+        StopReport { stopped_by: "hold_trajectory", latency_s }
     }
 
     fn send_gripper(&mut self, command: f64) -> Result<(), SendError> {
@@ -358,6 +446,7 @@ struct ActionSink {
     name: String,
     timeout: StdDuration,
     goal: Goal,
+    clock: Instant,
 }
 
 /// Polls `f` for at most [`ACTION_POLL_SLICE`].
@@ -375,6 +464,7 @@ impl ActionSink {
         node: Rc<Node>,
         name: &str,
         timeout_s: f64,
+        clock: Instant,
     ) -> Self {
         Self {
             outputs,
@@ -383,6 +473,18 @@ impl ActionSink {
             name: name.to_string(),
             timeout: StdDuration::from_secs_f64(timeout_s),
             goal: Goal::None,
+            clock,
+        }
+    }
+
+    /// Cancels the goal in progress; true when there was one.
+    fn cancel(&mut self) -> bool {
+        match std::mem::replace(&mut self.goal, Goal::None) {
+            Goal::Answering { goal_id, .. } | Goal::Running { goal_id, .. } => {
+                self.cancel_goal(goal_id);
+                true
+            }
+            Goal::AwaitingServer { .. } | Goal::None => false,
         }
     }
 
@@ -426,14 +528,12 @@ impl TrajectorySink for ActionSink {
         Ok(Dispatch::AwaitingAcceptance)
     }
 
-    fn cancel(&mut self) -> bool {
-        match std::mem::replace(&mut self.goal, Goal::None) {
-            Goal::Answering { goal_id, .. } | Goal::Running { goal_id, .. } => {
-                self.cancel_goal(goal_id);
-                true
-            }
-            Goal::AwaitingServer { .. } | Goal::None => false,
-        }
+    fn stop(&mut self, _hold: &JointTrajectory, cause_s: f64) -> StopReport {
+        // The controller holds the arm when its goal is cancelled; a goal not yet sent is
+        // dropped.
+        self.cancel();
+        let latency_s = self.clock.elapsed().as_secs_f64() - cause_s;
+        StopReport { stopped_by: "goal_cancel", latency_s }
     }
 
     fn send_gripper(&mut self, command: f64) -> Result<(), SendError> {

@@ -1,6 +1,7 @@
 //! What every DDS process of the project sets up the same way: the domain id from
-//! `ROS_DOMAIN_ID`, the context, topic names, the two QoS profiles, topics named by their
-//! message struct, and the thread that runs the spinner and the subscription streams.
+//! `ROS_DOMAIN_ID`, the context, topic names, the QoS profiles, topics named by their message
+//! struct, the std_srvs/Trigger servers, and the thread that runs the spinner and the
+//! subscription streams.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -11,13 +12,15 @@ use ros2_client::dds::rustdds::Topic;
 use ros2_client::names::NameError;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{
-    Context, ContextOptions, Name, Node, NodeName, NodeOptions, QosProfile, Spinner, Subscription,
+    Context, ContextOptions, Name, Node, NodeName, NodeOptions, QosProfile, Server, ServiceMapping,
+    ServiceTypeName, Spinner, Subscription,
 };
 use serde::de::DeserializeOwned;
 use thiserror::Error;
 use tracing::warn;
 
 use super::messages::type_name_of;
+use crate::msgs::operator::{TriggerRequest, TriggerResponse};
 use crate::msgs::RosType;
 
 /// Why a ROS process could not set itself up.
@@ -97,6 +100,34 @@ pub fn reliable_qos(depth: usize) -> QosProfile {
             when_full: WhenFull::Wait(Duration::from_millis(100)),
         })
         .history(History::KeepLast { depth })
+}
+
+/// Reliable, transient local, the newest one: a late subscriber gets the current value (the
+/// stop topic).
+pub fn latched_qos() -> QosProfile {
+    reliable_qos(1).durability(Durability::TransientLocal)
+}
+
+/// A std_srvs/Trigger server.
+pub type TriggerServer = Server<TriggerRequest, TriggerResponse>;
+
+/// The std_srvs/Trigger service `<node>/<name>` (the node's `~/<name>`).
+pub fn trigger_server(
+    node: &mut Node,
+    node_name: &str,
+    name: &str,
+) -> Result<TriggerServer, DdsError> {
+    let service = Name::new(node_name, name)
+        .map_err(|source| DdsError::TopicName { name: format!("{node_name}/{name}"), source })?;
+    let qos = reliable_qos(10).durability(Durability::Volatile);
+    node.create_server::<TriggerRequest, TriggerResponse>(
+        ServiceMapping::Enhanced,
+        &service,
+        &ServiceTypeName::new("std_srvs", "Trigger"),
+        qos.clone(),
+        qos,
+    )
+    .map_err(|e| DdsError::create(format!("service {node_name}/{name}"), e))
 }
 
 /// The topic `name` of message type `T` (its DDS type name from [`RosType::TYPE_NAME`]).

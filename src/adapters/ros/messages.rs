@@ -7,6 +7,7 @@ use crate::msgs::control::{
     Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal, FollowJointTrajectoryResult,
     JointTrajectory, JointTrajectoryPoint,
 };
+use crate::msgs::operator::{Bool, TriggerRequest, TriggerResponse};
 use crate::msgs::{
     ColorRGBA, CompressedImage, Duration, Empty, Header, JointState, KeyframeAction, Marker,
     MarkerArray, MeshFile, Point, PointCloud2, PointField, PolicyStatus, Pose, PoseStamped,
@@ -45,6 +46,9 @@ ros_message!(
     FollowJointTrajectoryGoal,
     FollowJointTrajectoryResult,
     FollowJointTrajectoryFeedback,
+    Bool,
+    TriggerRequest,
+    TriggerResponse,
 );
 
 /// The DDS type name of a message struct, from its one [`RosType::TYPE_NAME`].

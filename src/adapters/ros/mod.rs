@@ -3,6 +3,7 @@
 
 pub mod bridge_node;
 pub mod dds;
+pub mod fatal;
 pub mod messages;
 pub mod play;
 pub mod policy_node;

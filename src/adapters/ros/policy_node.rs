@@ -19,15 +19,18 @@ use crate::core::policy::Policy;
 use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
 use super::dds::{
-    context_from_env, create_topic, for_each_message, new_node, reliable_qos, sensor_qos,
-    spawn_dds_thread, DdsError,
+    context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
+    sensor_qos, spawn_dds_thread, trigger_server, DdsError, TriggerServer,
 };
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
+use crate::msgs::operator::Bool;
+use crate::msgs::operator::TriggerResponse;
 use crate::msgs::{
     Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
     StringMsg, Time,
 };
+use std::panic::AssertUnwindSafe;
 
 pub use crate::logic::node::core::State;
 
@@ -37,6 +40,8 @@ pub enum NodeError {
     Dds(#[from] DdsError),
     #[error(transparent)]
     Core(#[from] NodeCoreError),
+    #[error("stopped after a panic: {0}")]
+    Panicked(String),
 }
 
 struct Inbox {
@@ -46,6 +51,7 @@ struct Inbox {
     joints: JointTracker,
     instructions: VecDeque<(String, f64)>,
     triggers: u32,
+    stop_signals: Vec<bool>,
     changed: bool,
 }
 
@@ -108,6 +114,7 @@ pub fn run_node(
     policy: Box<dyn Policy>,
     shutdown: Arc<AtomicBool>,
 ) -> Result<(), NodeError> {
+    super::fatal::install_panic_hook();
     let (context, domain_id) = context_from_env()?;
 
     let mut options = NodeOptions::new().enable_rosout(true).start_parameter_services(true);
@@ -138,6 +145,15 @@ pub fn run_node(
     let t_pose = create_topic::<PoseStamped>(&node, &params.topic_target_pose, &reliable_qos(1))?;
     let t_markers = create_topic::<MarkerArray>(&node, &params.topic_markers, &reliable_qos(1))?;
     let t_status = create_topic::<PolicyStatus>(&node, &params.topic_status, &reliable_qos(10))?;
+    let t_stop = create_topic::<Bool>(&node, &params.topic_stop, &latched_qos())?;
+    let sub_stop = node
+        .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
+        .map_err(|e| DdsError::create("the stop subscription", e))?;
+    let triggers = Triggers {
+        pause: trigger_server(&mut node, "/pdfactor", "pause")?,
+        resume: trigger_server(&mut node, "/pdfactor", "resume")?,
+    };
+    let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
 
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
     // fragmented samples from FastDDS stalls, measured on loopback) and for joint states, which a
@@ -176,6 +192,7 @@ pub fn run_node(
             joints: JointTracker::new(&params),
             instructions: VecDeque::new(),
             triggers: 0,
+            stop_signals: Vec::new(),
             changed: false,
         }),
         wake: Condvar::new(),
@@ -216,14 +233,20 @@ pub fn run_node(
             let now = s.now_s();
             s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
         });
-        vec![points, instruction, trigger, joints]
+        let s = rx_shared.clone();
+        let stop = for_each_message("stop", sub_stop, move |msg: Bool| {
+            s.with(|i| i.stop_signals.push(msg.data))
+        });
+        let mut tasks = vec![points, instruction, trigger, joints, stop];
+        tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks
     })?;
 
     info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
-    let mut worker = Worker::new(params, policy, outputs)?;
-    worker.run(&shared, &shutdown);
+    let mut worker = Worker::new(params, policy, outputs, triggers)?;
+    let result = worker.run(&shared, &shutdown);
     drop(node);
-    Ok(())
+    result
 }
 
 impl crate::logic::node::core::Outputs for Outputs {
@@ -253,19 +276,49 @@ impl crate::logic::node::core::Outputs for Outputs {
 struct Worker {
     core: NodeCore,
     out: Outputs,
+    triggers: Triggers,
 }
 
 impl Worker {
-    fn new(params: NodeParams, policy: Box<dyn Policy>, out: Outputs) -> Result<Self, NodeError> {
+    fn new(
+        params: NodeParams,
+        policy: Box<dyn Policy>,
+        out: Outputs,
+        triggers: Triggers,
+    ) -> Result<Self, NodeError> {
         let core = NodeCore::new(params, policy)?;
         info!(policy = %core.policy_description(), "worker ready");
-        Ok(Self { core, out })
+        Ok(Self { core, out, triggers })
     }
 
-    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) {
+    /// Until `shutdown`; a panic anywhere (see [`super::fatal`]) ends it with an error status.
+    fn run(&mut self, shared: &Shared, shutdown: &AtomicBool) -> Result<(), NodeError> {
         while !shutdown.load(Ordering::SeqCst) {
+            let step = std::panic::catch_unwind(AssertUnwindSafe(|| self.step(shared)));
+            let panicked = match step {
+                Ok(()) => super::fatal::panic_message(),
+                Err(_) => Some(super::fatal::panic_message().unwrap_or_else(|| "worker".into())),
+            };
+            if let Some(message) = panicked {
+                let status = PolicyStatus {
+                    header: crate::msgs::Header { stamp: wall_time(), frame_id: String::new() },
+                    state: State::Error as u8,
+                    state_name: State::Error.name().into(),
+                    reason: format!("panic: {message}; the node exits"),
+                    ..PolicyStatus::default()
+                };
+                crate::logic::node::core::Outputs::status(&mut self.out, &status);
+                return Err(NodeError::Panicked(message));
+            }
+        }
+        info!("shutting down");
+        Ok(())
+    }
+
+    fn step(&mut self, shared: &Shared) {
+        {
             // Take what arrived; the lock is held only for copies.
-            let (instructions, triggers, cloud, joints, reset) = {
+            let (instructions, triggers, cloud, joints, reset, stops) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
                 if !g.changed {
                     let (ng, _) = shared
@@ -282,6 +335,7 @@ impl Worker {
                     g.cloud.clone(),
                     g.joints.clone(),
                     reset,
+                    std::mem::take(&mut g.stop_signals),
                 )
             };
             if reset {
@@ -293,14 +347,45 @@ impl Worker {
             for _ in 0..triggers {
                 self.core.on_trigger();
             }
+            let now_s = shared.now_s();
+            for stop in stops {
+                self.core.on_stop_signal(stop, now_s, wall_time(), &mut self.out);
+            }
+            self.answer_triggers(now_s);
             let inputs = Inputs {
-                now_s: shared.now_s(),
+                now_s,
                 stamp: wall_time(),
                 cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)),
                 joints: &joints,
             };
             self.core.tick(&inputs, &mut self.out);
         }
-        info!("shutting down");
     }
+
+    /// Answers the pause and resume requests that came.
+    fn answer_triggers(&mut self, now_s: f64) {
+        let answer = |server: &TriggerServer, id, response: TriggerResponse| {
+            if let Err(e) = server.send_response(id, response) {
+                warn!("trigger response failed: {e}");
+            }
+        };
+        while let Ok(Some((id, _))) = self.triggers.pause.receive_request() {
+            self.core.pause("~/pause", now_s, wall_time(), &mut self.out);
+            let response = TriggerResponse { success: true, message: "paused".into() };
+            answer(&self.triggers.pause, id, response);
+        }
+        while let Ok(Some((id, _))) = self.triggers.resume.receive_request() {
+            let response = match self.core.resume() {
+                Ok(()) => TriggerResponse { success: true, message: "resumed".into() },
+                Err(e) => TriggerResponse { success: false, message: e.to_string() },
+            };
+            answer(&self.triggers.resume, id, response);
+        }
+    }
+}
+
+/// The node's `~/pause` and `~/resume` (std_srvs/Trigger).
+struct Triggers {
+    pause: TriggerServer,
+    resume: TriggerServer,
 }

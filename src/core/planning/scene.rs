@@ -157,7 +157,7 @@ impl RobotShapes {
         &self.model
     }
 
-    fn world_poses(&self, q: &[f64; 6]) -> Vec<(Isometry3<f64>, Pose)> {
+    pub(crate) fn world_poses(&self, q: &[f64; 6]) -> Vec<(Isometry3<f64>, Pose)> {
         let links = self.model.link_poses(q);
         self.prims
             .iter()
@@ -173,6 +173,32 @@ impl RobotShapes {
 struct Grid {
     cells: HashMap<[i32; 3], Vec<Vector>>,
     len: usize,
+}
+
+impl Grid {
+    /// Keeps, among the points in the cells of the box `lo..hi` grown by `margin`, those for
+    /// which `keep` holds. Returns how many were dropped.
+    fn retain_near(
+        &mut self,
+        lo: [f64; 3],
+        hi: [f64; 3],
+        margin: f64,
+        mut keep: impl FnMut(Vector) -> bool,
+    ) -> usize {
+        let mut dropped = 0;
+        for cx in cell_of(lo[0] - margin)..=cell_of(hi[0] + margin) {
+            for cy in cell_of(lo[1] - margin)..=cell_of(hi[1] + margin) {
+                for cz in cell_of(lo[2] - margin)..=cell_of(hi[2] + margin) {
+                    let Some(pts) = self.cells.get_mut(&[cx, cy, cz]) else { continue };
+                    let before = pts.len();
+                    pts.retain(|v| keep(*v));
+                    dropped += before - pts.len();
+                }
+            }
+        }
+        self.len -= dropped;
+        dropped
+    }
 }
 
 fn cell_of(v: f64) -> i32 {
@@ -266,6 +292,91 @@ impl<'a> CollisionWorld<'a> {
         dropped
     }
 
+    /// Drops the obstacle points that are the robot at any of the configurations `qs` (within
+    /// `self_filter_m` of its primitives) or what the gripper holds there (within
+    /// `grasp_radius_m` of the TCP `tcps[k]` of `qs[k]`). A cloud taken while the arm moves
+    /// shows it where it was at the capture, not at the joints of now. Returns how many were
+    /// dropped.
+    pub fn filter_robot_at(&mut self, qs: &[[f64; 6]], tcps: &[Isometry3<f64>]) -> usize {
+        let (self_m, grasp_m) = (self.config.self_filter_m, self.config.grasp_radius_m);
+        let mut dropped = 0;
+        for q in qs {
+            let poses = self.robot.world_poses(q);
+            for (pr, (_, ps)) in self.robot.prims.iter().zip(&poses) {
+                let aabb = pr.shape.compute_aabb(ps);
+                dropped += self.grid.retain_near(
+                    [aabb.mins.x as f64, aabb.mins.y as f64, aabb.mins.z as f64],
+                    [aabb.maxs.x as f64, aabb.maxs.y as f64, aabb.maxs.z as f64],
+                    self_m,
+                    |v| (pr.shape.distance_to_point(ps, v, true) as f64) >= self_m,
+                );
+            }
+        }
+        for tcp in tcps {
+            let c = tcp.translation.vector;
+            let at = [c.x, c.y, c.z];
+            dropped += self.grid.retain_near(at, at, grasp_m, |v| {
+                let d = Vector::new(v.x - c.x as f32, v.y - c.y as f32, v.z - c.z as f32);
+                (d.length() as f64) >= grasp_m
+            });
+        }
+        dropped
+    }
+
+    /// The first obstacle point (not the table, not the robot itself) that configuration `q`
+    /// comes within the clearance of.
+    pub fn obstacle_hit(&self, q: &[f64; 6]) -> Option<Hit> {
+        if self.grid.len == 0 {
+            return None;
+        }
+        let poses = self.robot.world_poses(q);
+        for (i, (pr, (_, ps))) in self.robot.prims.iter().zip(&poses).enumerate() {
+            if let Some(point) = self.near_point(pr, ps) {
+                let link = self.robot.model.link_name(self.robot.prims[i].link).to_string();
+                return Some(Hit::Obstacle { link, point });
+            }
+        }
+        None
+    }
+
+    /// The first obstacle point along the joint path `path` (segments checked every
+    /// `step_rad` of the largest joint motion), with the index of the segment it is on.
+    pub fn path_obstacle_hit(&self, path: &[[f64; 6]], step_rad: f64) -> Option<(usize, Hit)> {
+        for (k, w) in path.windows(2).enumerate() {
+            let span = (0..6).map(|i| (w[1][i] - w[0][i]).abs()).fold(0.0, f64::max);
+            let n = (span / step_rad).ceil().max(1.0) as usize;
+            for j in 0..=n {
+                if let Some(h) = self.obstacle_hit(&lerp(&w[0], &w[1], j as f64 / n as f64)) {
+                    return Some((k, h));
+                }
+            }
+        }
+        None
+    }
+
+    /// An obstacle point within the clearance of primitive `pr` at pose `ps`.
+    fn near_point(&self, pr: &Primitive, ps: &Pose) -> Option<[f32; 3]> {
+        let margin = if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
+        let aabb = pr.shape.compute_aabb(ps);
+        let (lo, hi) = (
+            [aabb.mins.x as f64 - margin, aabb.mins.y as f64 - margin, aabb.mins.z as f64 - margin],
+            [aabb.maxs.x as f64 + margin, aabb.maxs.y as f64 + margin, aabb.maxs.z as f64 + margin],
+        );
+        for cx in cell_of(lo[0])..=cell_of(hi[0]) {
+            for cy in cell_of(lo[1])..=cell_of(hi[1]) {
+                for cz in cell_of(lo[2])..=cell_of(hi[2]) {
+                    let Some(pts) = self.grid.cells.get(&[cx, cy, cz]) else { continue };
+                    for v in pts {
+                        if (pr.shape.distance_to_point(ps, *v, true) as f64) < margin {
+                            return Some([v.x, v.y, v.z]);
+                        }
+                    }
+                }
+            }
+        }
+        None
+    }
+
     /// Obstacle points kept.
     pub fn obstacle_count(&self) -> usize {
         self.grid.len
@@ -280,8 +391,6 @@ impl<'a> CollisionWorld<'a> {
         let poses = self.robot.world_poses(q);
         let name = |i: usize| self.robot.model.link_name(self.robot.prims[i].link).to_string();
         for (i, (pr, (_, ps))) in self.robot.prims.iter().zip(&poses).enumerate() {
-            let margin =
-                if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
             let aabb = pr.shape.compute_aabb(ps);
             if pr.table && (aabb.mins.z as f64) < self.config.table_z {
                 return Some(Hit::Table { link: name(i), z: aabb.mins.z as f64 });
@@ -289,30 +398,8 @@ impl<'a> CollisionWorld<'a> {
             if self.grid.len == 0 {
                 continue;
             }
-            let lo = [
-                aabb.mins.x as f64 - margin,
-                aabb.mins.y as f64 - margin,
-                aabb.mins.z as f64 - margin,
-            ];
-            let hi = [
-                aabb.maxs.x as f64 + margin,
-                aabb.maxs.y as f64 + margin,
-                aabb.maxs.z as f64 + margin,
-            ];
-            for cx in cell_of(lo[0])..=cell_of(hi[0]) {
-                for cy in cell_of(lo[1])..=cell_of(hi[1]) {
-                    for cz in cell_of(lo[2])..=cell_of(hi[2]) {
-                        let Some(pts) = self.grid.cells.get(&[cx, cy, cz]) else { continue };
-                        for v in pts {
-                            if (pr.shape.distance_to_point(ps, *v, true) as f64) < margin {
-                                return Some(Hit::Obstacle {
-                                    link: name(i),
-                                    point: [v.x, v.y, v.z],
-                                });
-                            }
-                        }
-                    }
-                }
+            if let Some(point) = self.near_point(pr, ps) {
+                return Some(Hit::Obstacle { link: name(i), point });
             }
         }
         for &(i, j) in &self.robot.pairs {
@@ -400,6 +487,51 @@ pub(crate) mod tests {
         let w = CollisionWorld::new(&robot, SceneConfig::default(), &own, &HOME, &tcp, &tcp);
         assert_eq!(w.obstacle_count(), 0);
         assert_eq!(w.collides(&HOME), None);
+    }
+
+    #[test]
+    fn a_cloud_of_the_moving_arm_is_filtered_at_its_recent_joints_and_obstacles_ahead_are_found() {
+        let robot = sim_robot();
+        let far = Isometry3::translation(9.0, 9.0, 9.0);
+        // The arm was at `before` when the cloud was taken and is at HOME now.
+        let mut before = HOME;
+        before[0] += 0.4;
+        let own: Vec<[f32; 3]> = robot
+            .world_poses(&before)
+            .iter()
+            .map(|(w, _)| {
+                let t = w.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect();
+        let tcp_before = robot.model().frame_pose("tcp", &before).unwrap();
+        let tb = tcp_before.translation.vector;
+        // And what the gripper held then, 2 cm below its TCP.
+        let mut cloud = own.clone();
+        cloud.push([tb.x as f32, tb.y as f32, tb.z as f32 - 0.02]);
+        let mut w = CollisionWorld::new(&robot, SceneConfig::default(), &cloud, &HOME, &far, &far);
+        let n = w.obstacle_count();
+        assert!(n > 0, "at HOME's joints the old arm is an obstacle");
+        assert_eq!(w.filter_robot_at(&[before], &[tcp_before]), n);
+        assert_eq!((w.obstacle_count(), w.path_obstacle_hit(&[HOME, before], 0.01)), (0, None));
+        // A box in the way of HOME → lower, on the path's second segment.
+        let tcp = robot.model().frame_pose("tcp", &HOME).unwrap();
+        let c = tcp.translation.vector;
+        let block = box_points(
+            [c.x as f32 - 0.05, c.y as f32 - 0.05, c.z as f32 - 0.12],
+            [c.x as f32 + 0.05, c.y as f32 + 0.05, c.z as f32 - 0.06],
+            0.01,
+        );
+        let mut w = CollisionWorld::new(&robot, SceneConfig::default(), &block, &HOME, &far, &far);
+        let mut lower = HOME;
+        lower[1] += 0.25;
+        lower[2] -= 0.1;
+        assert_eq!(w.path_obstacle_hit(&[HOME], 0.01), None, "no segment, nothing to hit");
+        let hit = w.path_obstacle_hit(&[HOME, HOME, lower], 0.01);
+        assert!(matches!(hit, Some((1, Hit::Obstacle { .. }))), "{hit:?}");
+        // Filtering at configurations far from the box keeps it.
+        w.filter_robot_at(&[before], &[tcp_before]);
+        assert!(w.path_obstacle_hit(&[HOME, lower], 0.01).is_some());
     }
 
     #[test]

@@ -8,6 +8,9 @@ use serde_norway::Value;
 
 use crate::logic::params::{cell_params, markdown_rows, s, ParamError, ParamType, ParamValue};
 
+/// The longest duration parameter accepted (s).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
 cell_params! {
     struct BridgeParams;
     head {
@@ -18,7 +21,8 @@ cell_params! {
         topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output of execution.interface topic (UR driver's scaled_joint_trajectory_controller).";
         topic_follow_joint_trajectory: String = s("/scaled_joint_trajectory_controller/follow_joint_trajectory"); "topics.follow_joint_trajectory"; "control_msgs/FollowJointTrajectory action of the UR driver's controller, used when execution.interface is action.";
         topic_gripper_command: String = s("/gripper_controller/command"); "topics.gripper_command"; "std_msgs/Float64 gripper position command, sent after the arm arrives.";
-        topic_status: String = s("/pdfactor/bridge_status"); "topics.status"; "std_msgs/String JSON status: state planning|executing|gripper|done|failed, reason, sequence, timings.";
+        topic_status: String = s("/pdfactor/bridge_status"); "topics.status"; "std_msgs/String JSON status: state idle|paused|planning|executing|gripper|done|failed, reason, sequence, timings.";
+        topic_stop: String = s("/pdfactor/stop"); "topics.stop"; "std_msgs/Bool stop input (reliable, transient local): true stops the motion and pauses the bridge until ~/resume; false alone resumes nothing.";
     }
     robot {
         robot_urdf: String = s("urdf/ur5e_2f85.urdf"); "robot.urdf"; "Robot description whose collision geometry the planner checks (relative paths: from the working directory).";
@@ -45,7 +49,13 @@ cell_params! {
         interface: String = s("topic"); "execution.interface"; "How trajectories reach the controller: topic (JointTrajectory on topics.trajectory; arrival judged from joint_states) or action (a FollowJointTrajectory goal with goal_tolerance_rad per joint and arrival_timeout_s as goal_time_tolerance; the controller's result decides, then joint_states confirm).";
         action_timeout_s: f64 = 5.0; "execution.action_timeout_s"; "With interface action: the action server must be found and accept or reject a goal within this (s).";
         goal_tolerance_rad: f64 = 0.005; "execution.goal_tolerance_rad"; "Arrived when every joint is this close to the goal (rad).";
-        arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Failed when not arrived this long after the trajectory's duration (s).";
+        arrival_timeout_s: f64 = 5.0; "execution.arrival_timeout_s"; "Margin after the trajectory's duration × execution.duration_scaling: not at the goal by then stops the arm (check duration); with interface action, also how long joint_states may take to confirm the controller's success (check arrival) (s).";
+        duration_scaling: f64 = 1.2; "execution.duration_scaling"; "Execution may take the planned duration × this + execution.arrival_timeout_s (MoveIt's allowed_execution_duration_scaling), >= 1.";
+        max_action_age_s: f64 = 2.0; "execution.max_action_age_s"; "Refused (check age) when the action's stamp (its observation) is further than this from the newest joint state's stamp, either way, when it would start (s).";
+        start_tolerance_rad: f64 = 0.01; "execution.start_tolerance_rad"; "Refused (check start_state) when any joint is further than this from the trajectory's start when it would be sent (MoveIt's allowed_start_tolerance) (rad).";
+        path_tolerance_rad: f64 = 0.1; "execution.path_tolerance_rad"; "Stopped (check path_tolerance) when any joint is further than this from the trajectory at the joint state's time (rad).";
+        scene_monitoring: bool = true; "execution.scene_monitoring"; "Check every cloud received while the arm moves against the remaining path (self-filtered at the recent joints, the held object excluded); an obstacle within planner.clearance_m stops the arm (check scene).";
+        stop_time_s: f64 = 0.1; "execution.stop_time_s"; "A stop on the topic interface commands a hold this far ahead, where the arm comes to rest decelerating from its planned speed (s); the action interface cancels the goal and the controller holds.";
         gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
         cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
         execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
@@ -67,6 +77,10 @@ impl BridgeParams {
             ("execution.goal_tolerance_rad", self.goal_tolerance_rad),
             ("execution.arrival_timeout_s", self.arrival_timeout_s),
             ("execution.action_timeout_s", self.action_timeout_s),
+            ("execution.max_action_age_s", self.max_action_age_s),
+            ("execution.start_tolerance_rad", self.start_tolerance_rad),
+            ("execution.path_tolerance_rad", self.path_tolerance_rad),
+            ("execution.stop_time_s", self.stop_time_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return inv(key, format!("must be a finite number > 0, got {v}"));
@@ -93,6 +107,26 @@ impl BridgeParams {
                     "must be in (0, planner.clearance_m = {}], got {}",
                     self.clearance_m, self.contact_clearance_m
                 ),
+            );
+        }
+        // Durations become std::time::Duration and deadlines: a day is far beyond any motion.
+        for (key, v) in [
+            ("planner.max_time_s", self.max_time_s),
+            ("execution.arrival_timeout_s", self.arrival_timeout_s),
+            ("execution.action_timeout_s", self.action_timeout_s),
+            ("execution.gripper_time_s", self.gripper_time_s),
+            ("execution.cloud_settle_s", self.cloud_settle_s),
+            ("execution.max_action_age_s", self.max_action_age_s),
+            ("execution.stop_time_s", self.stop_time_s),
+        ] {
+            if v > MAX_DURATION_S {
+                return inv(key, format!("must be at most {MAX_DURATION_S} s, got {v}"));
+            }
+        }
+        if !(self.duration_scaling.is_finite() && (1.0..=100.0).contains(&self.duration_scaling)) {
+            return inv(
+                "execution.duration_scaling",
+                format!("must be in [1, 100], got {}", self.duration_scaling),
             );
         }
         if !self.table_z.is_finite() {
@@ -208,6 +242,21 @@ mod tests {
             let y = format!("pdfactor_bridge:\n  ros__parameters:\n    planner:\n      contact_clearance_m: {bad}\n");
             let e = BridgeParams::from_yaml_str(&y, "pdfactor_bridge", "t.yaml").unwrap_err();
             assert!(e.to_string().contains("planner.contact_clearance_m"), "{e}");
+        }
+        // Durations that std::time::Duration cannot hold, or that no motion needs, are refused
+        // by name instead of panicking later.
+        for (key, bad) in [
+            ("action_timeout_s", "1.0e300"),
+            ("arrival_timeout_s", "1.0e6"),
+            ("duration_scaling", "0.5"),
+            ("max_action_age_s", "-1.0"),
+            ("path_tolerance_rad", ".nan"),
+        ] {
+            let y = format!(
+                "pdfactor_bridge:\n  ros__parameters:\n    execution:\n      {key}: {bad}\n"
+            );
+            let e = BridgeParams::from_yaml_str(&y, "pdfactor_bridge", "t.yaml").unwrap_err();
+            assert!(e.to_string().contains(&format!("execution.{key}")), "{e}");
         }
         assert!(BridgeParams::from_yaml_str(
             "pdfactor:\n  ros__parameters: {}\n",

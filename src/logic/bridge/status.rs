@@ -4,8 +4,10 @@
 //! The JSON keys are what tests/ros/test_bridge.py, tests/ros/test_closed_loop_bridge.py and
 //! the scripts read: `state`, `sequence`, and by state `reason`, `check` (failed), the plan's
 //! `method`, `waypoints`, `planning_ms`, `path_planning_ms`, `duration_s`, `obstacles`,
-//! `rrt_iterations` (null without RRT), `goal_q` (executing, done) and `tcp_error_mm`,
-//! `tcp_error_deg`, `gripper_command` (done).
+//! `rrt_iterations` (null without RRT), `goal_q` (executing, done), `tcp_error_mm`,
+//! `tcp_error_deg`, `gripper_command`, `path_error_max_rad` (done) and, when a failure stopped
+//! a moving arm, `stop_latency_ms` (from the cause's receipt to the stop command) and
+//! `stopped_by`.
 
 use serde::Serialize;
 use thiserror::Error;
@@ -18,6 +20,8 @@ use crate::core::cloud::CloudError;
 #[serde(rename_all = "lowercase")]
 pub enum BridgeState {
     Idle,
+    /// Stopped by `~/pause` or the stop topic; nothing runs until `~/resume`.
+    Paused,
     Planning,
     Executing,
     Gripper,
@@ -49,6 +53,18 @@ pub struct DoneInfo {
     pub tcp_error_mm: f64,
     pub tcp_error_deg: f64,
     pub gripper_command: f64,
+    /// The largest joint deviation from the trajectory seen while it ran (rad).
+    pub path_error_max_rad: f64,
+}
+
+/// How a moving arm was stopped (failed statuses of failures during execution).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StopInfo {
+    /// From the receipt of what caused the stop (a cloud, a joint state, a command) to the
+    /// stop command's publication (ms).
+    pub stop_latency_ms: f64,
+    /// `hold_trajectory` (topic) or `goal_cancel` (action).
+    pub stopped_by: &'static str,
 }
 
 /// One status message.
@@ -66,11 +82,13 @@ pub struct BridgeStatus {
     pub plan: Option<PlanInfo>,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub done: Option<DoneInfo>,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub stop: Option<StopInfo>,
 }
 
 impl BridgeStatus {
     pub fn new(state: BridgeState, sequence: u64) -> Self {
-        Self { state, sequence, check: None, reason: None, plan: None, done: None }
+        Self { state, sequence, check: None, reason: None, plan: None, done: None, stop: None }
     }
 
     pub fn with_reason(mut self, reason: impl Into<String>) -> Self {
@@ -131,6 +149,32 @@ pub enum ArrivalError {
     NoResult { name: String, budget_s: f64 },
 }
 
+/// Why an action was refused before it started.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Refused {
+    #[error("the action's stamp is {age_s:.3} s from the newest joint state's (execution.max_action_age_s {max_s:.3} s; negative: stamped ahead)")]
+    Age { age_s: f64, max_s: f64 },
+    #[error("sequence {sequence} of episode {episode_id} does not follow {last} (a duplicate or a replay)")]
+    Sequence { episode_id: u32, sequence: u64, last: u64 },
+    #[error("{joint} is {error_rad:.4} rad from the trajectory's start (execution.start_tolerance_rad {tolerance_rad})")]
+    StartState { joint: &'static str, error_rad: f64, tolerance_rad: f64 },
+}
+
+/// Why a moving arm was stopped.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Stopped {
+    #[error(
+        "joint states stopped: the newest is {age_s:.3} s old (staleness.joint_states_s {limit_s})"
+    )]
+    JointStatesStale { age_s: f64, limit_s: f64 },
+    #[error("{joint} is {error_rad:.4} rad off the trajectory at {at_s:.2} s (execution.path_tolerance_rad {tolerance_rad})")]
+    PathTolerance { joint: &'static str, error_rad: f64, tolerance_rad: f64, at_s: f64 },
+    #[error("obstacle in the remaining path: {hit}")]
+    Scene { hit: String },
+    #[error("{0}")]
+    Paused(String),
+}
+
 /// Why an action ended without `done`.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum Failure {
@@ -151,8 +195,20 @@ pub enum Failure {
     Publish { what: &'static str, reason: String },
     #[error(transparent)]
     Controller(ControllerError),
+    /// Not at the goal, or no result, by duration × duration_scaling + arrival_timeout_s.
+    #[error(transparent)]
+    Duration(ArrivalError),
+    /// The controller reported success; joint states did not confirm it.
     #[error(transparent)]
     Arrival(ArrivalError),
+    #[error(transparent)]
+    Refused(Refused),
+    #[error(transparent)]
+    Stopped(Stopped),
+    #[error("paused, not executed: {0}")]
+    PausedBeforeExecuting(String),
+    #[error("panic: {0}")]
+    Panic(String),
     #[error("shut down while executing{}", if *goal_cancelled { " (goal cancelled)" } else { "" })]
     Shutdown { goal_cancelled: bool },
     #[error("shut down before the action was executed")]
@@ -164,8 +220,9 @@ pub enum Failure {
 }
 
 impl Failure {
-    /// The `check` of the failed status: untrained, frame, joint_states, cloud,
-    /// safety:<check>, plan:<kind>, timing, publish, controller, arrival, shutdown,
+    /// The `check` of the failed status: untrained, frame, age, sequence, joint_states, cloud,
+    /// safety:<check>, plan:<kind>, timing, start_state, publish, controller,
+    /// joint_states_stale, path_tolerance, scene, duration, arrival, paused, shutdown, panic,
     /// superseded, setup.
     pub fn check(&self) -> String {
         match self {
@@ -177,6 +234,17 @@ impl Failure {
             Failure::Publish { .. } => "publish".into(),
             Failure::Controller(_) => "controller".into(),
             Failure::Arrival(_) => "arrival".into(),
+            Failure::Duration(_) => "duration".into(),
+            Failure::Refused(Refused::Age { .. }) => "age".into(),
+            Failure::Refused(Refused::Sequence { .. }) => "sequence".into(),
+            Failure::Refused(Refused::StartState { .. }) => "start_state".into(),
+            Failure::Stopped(Stopped::JointStatesStale { .. }) => "joint_states_stale".into(),
+            Failure::Stopped(Stopped::PathTolerance { .. }) => "path_tolerance".into(),
+            Failure::Stopped(Stopped::Scene { .. }) => "scene".into(),
+            Failure::Stopped(Stopped::Paused(_)) | Failure::PausedBeforeExecuting(_) => {
+                "paused".into()
+            }
+            Failure::Panic(_) => "panic".into(),
             Failure::Shutdown { .. } | Failure::ShutdownBeforeExecuting => "shutdown".into(),
             Failure::Superseded { .. } => "superseded".into(),
             Failure::Setup => "setup".into(),
@@ -218,7 +286,12 @@ mod tests {
         };
         let done = BridgeStatus {
             plan: Some(plan),
-            done: Some(DoneInfo { tcp_error_mm: 0.2, tcp_error_deg: 0.1, gripper_command: 0.8 }),
+            done: Some(DoneInfo {
+                tcp_error_mm: 0.2,
+                tcp_error_deg: 0.1,
+                gripper_command: 0.8,
+                path_error_max_rad: 0.01,
+            }),
             ..BridgeStatus::new(BridgeState::Done, 3)
         };
         let d: serde_json::Value = serde_json::from_str(&done.to_json()).unwrap();
@@ -227,8 +300,17 @@ mod tests {
             serde_json::json!({
                 "state": "done", "sequence": 3, "method": "straight", "waypoints": 2, "planning_ms": 1.5, "path_planning_ms": 0.5,
                 "duration_s": 2.0, "obstacles": 3, "rrt_iterations": null, "goal_q": [0.0, 1.0, 2.0, 3.0, 4.0, 5.0],
-                "tcp_error_mm": 0.2, "tcp_error_deg": 0.1, "gripper_command": 0.8,
+                "tcp_error_mm": 0.2, "tcp_error_deg": 0.1, "gripper_command": 0.8, "path_error_max_rad": 0.01,
             })
+        );
+        let stopped = BridgeStatus {
+            stop: Some(StopInfo { stop_latency_ms: 12.5, stopped_by: "hold_trajectory" }),
+            ..BridgeStatus::failed(4, &Failure::Stopped(Stopped::Scene { hit: "x".into() }))
+        };
+        let v: serde_json::Value = serde_json::from_str(&stopped.to_json()).unwrap();
+        assert_eq!(
+            (v["check"].as_str(), v["stop_latency_ms"].as_f64(), v["stopped_by"].as_str()),
+            (Some("scene"), Some(12.5), Some("hold_trajectory"))
         );
     }
 

@@ -11,6 +11,7 @@ use tracing::{info, warn};
 
 use crate::core::kinematics::arm::{ArmModel, ArmModelError};
 use crate::core::policy::{Candidate, Observation, Policy, Proprioception};
+use crate::logic::halt::{Halt, ResumeError};
 use crate::logic::node::episode::{Decision, EpisodeMachine, Posture, Snapshot};
 use crate::logic::node::params::{NodeParams, ParamError};
 use crate::logic::node::select::{first_safe_checked, Nudge};
@@ -31,6 +32,8 @@ pub enum State {
     ActionPublished = 3,
     Rejected = 4,
     Error = 5,
+    /// `~/pause` or the stop topic: no inference until `~/resume`.
+    Paused = 6,
 }
 
 impl State {
@@ -43,6 +46,7 @@ impl State {
             State::ActionPublished => "action_published",
             State::Rejected => "rejected",
             State::Error => "error",
+            State::Paused => "paused",
         }
     }
 }
@@ -96,6 +100,7 @@ pub struct NodeCore {
     last_reason: String,
     last_instruction_at_s: Option<f64>,
     untrained: bool,
+    halt: Halt,
 }
 
 impl NodeCore {
@@ -141,7 +146,41 @@ impl NodeCore {
             last_reason: String::new(),
             last_instruction_at_s: None,
             untrained,
+            halt: Halt::default(),
         })
+    }
+
+    /// `~/pause`: no inference until [`NodeCore::resume`]; says so at once.
+    pub fn pause(&mut self, reason: &str, now_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        if self.halt.pause(reason) {
+            warn!("paused: {reason}");
+            self.publish_paused(now_s, stamp, out);
+        }
+    }
+
+    /// The stop topic's value: true pauses; false alone resumes nothing.
+    pub fn on_stop_signal(&mut self, stop: bool, now_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        if self.halt.on_stop_signal(stop) {
+            warn!("stop signal: paused");
+            self.publish_paused(now_s, stamp, out);
+        }
+    }
+
+    /// `~/resume`: inference goes on, unless the stop topic still says stop.
+    pub fn resume(&mut self) -> Result<(), ResumeError> {
+        if self.halt.resume()? {
+            info!("resumed");
+        }
+        Ok(())
+    }
+
+    pub fn paused(&self) -> bool {
+        self.halt.is_paused()
+    }
+
+    fn publish_paused(&mut self, now_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        let reason = format!("paused: {}", self.halt.reason());
+        self.publish_status(State::Paused, &reason, None, false, now_s, stamp, out);
     }
 
     /// The policy's description (weights file or random seed).
@@ -194,6 +233,14 @@ impl NodeCore {
                 .map(|j| Posture { arm_q: j.q, gripper_opening: inp.joints.gripper_opening }),
         };
         let period = 1.0 / self.params.status_rate_hz;
+        if self.halt.is_paused() {
+            let reason = format!("paused: {}", self.halt.reason());
+            let changed = reason != self.last_reason;
+            if changed || self.last_status_at_s.is_none_or(|t| now - t >= period) {
+                self.publish_status(State::Paused, &reason, None, false, now, inp.stamp, out);
+            }
+            return;
+        }
         let (state, reason) = match self.machine.decide(&snap) {
             Decision::Infer { cloud_stamp_ns, triggered } => {
                 let (Some((msg, received_s)), Some(j)) = (inp.cloud, inp.joints.joints) else {

@@ -29,6 +29,7 @@ cell_params! {
         topic_target_pose: String = s("/pdfactor/target_pose"); "topics.target_pose"; "geometry_msgs/PoseStamped of the chosen target, for RViz.";
         topic_markers: String = s("/pdfactor/markers"); "topics.markers"; "visualization_msgs/MarkerArray: target gripper and sampled candidates.";
         topic_status: String = s("/pdfactor/status"); "topics.status"; "pdfactor_msgs/PolicyStatus output (reliable), on every transition and at status_rate_hz.";
+        topic_stop: String = s("/pdfactor/stop"); "topics.stop"; "std_msgs/Bool stop input (reliable, transient local): true pauses inference until ~/resume; false alone resumes nothing.";
     }
     robot {
         robot_urdf: String = s(""); "robot.urdf"; "Robot description with a `tcp` link, for the proprioception FK (relative paths: from the working directory); '' = the closed form. Checked against robot.model + robot.tcp_offset_z at start.";
