@@ -65,7 +65,7 @@ def assert_short_of(cell, target, margin_m=0.05):
 
 
 def params_with(tmp_path, **execution) -> str:
-    """config/sim_bridge.yaml with `execution.*` / `topics.*` overrides (keys "topics.x" allowed)."""
+    """config/sim_bridge.yaml with overrides: `name=v` sets execution.name, `section__name=v` sets section.name."""
     doc = yaml.safe_load(PARAMS.read_text())
     rp = doc["pdfactor_bridge"]["ros__parameters"]
     for key, value in execution.items():
@@ -210,18 +210,30 @@ def test_sigterm_during_a_motion_stops_the_arm_before_exit(bridge_env):
 
 
 @pytest.mark.timeout(240)
-def test_a_panic_in_a_dds_task_stops_the_arm_and_exits_nonzero_within_a_second(bridge_env):
+def test_a_panic_in_a_dds_task_stops_the_arm_and_exits_nonzero_within_a_second(bridge_env, tmp_path):
     """A DDS task that panics (fault injection) while the arm moves: a failed status with check
     `panic` for the action, the arm stopped, the process gone with a non-zero code within 1 s."""
+    from rclpy.qos import qos_profile_sensor_data
     from std_msgs.msg import Empty
 
-    cell, client, proc = bridge_env(env_extra={"PDFACTOR_INJECT_PANIC_TOPIC": "/test/panic"})
-    pub = client.node.create_publisher(Empty, "/test/panic", 10)
+    # A slow motion (velocity_scale 0.1: ~6 s), so that the injection, repeated until it is
+    # delivered, lands while the arm moves.
+    params = params_with(tmp_path, motion__velocity_scale=0.1)
+    cell, client, proc = bridge_env(params=params, env_extra={"PDFACTOR_INJECT_PANIC_TOPIC": "/test/panic"})
+    pub = client.node.create_publisher(Empty, "/test/panic", qos_profile_sensor_data)
+    end = time.monotonic() + 10
+    while pub.get_subscription_count() == 0:
+        assert time.monotonic() < end, "the bridge never subscribed to the injection topic"
+        time.sleep(0.05)
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
+    # The clock starts at the panic's status (the injection's first delivery may take a while).
+    end = time.monotonic() + 10
+    while not client.wait(lambda c: any(x.get("check") == "panic" for x in c.statuses), 0.05):
+        assert time.monotonic() < end, "no panic status"
+        pub.publish(Empty())
+    s = client.outcome(seq, timeout=1)
     t0 = time.monotonic()
-    pub.publish(Empty())
-    s = client.outcome(seq, timeout=5)
     assert s["check"] == "panic" and "injected" in s["reason"], s
     code = proc.proc.wait(5)
     exit_s = time.monotonic() - t0
@@ -315,3 +327,90 @@ def test_a_box_dropped_into_the_moving_arms_path_stops_it_untouched(bridge_env, 
           f"{[round(v, 1) for v in latencies]}, median {float(np.median(latencies)):.1f}, "
           f"closest approach {1e3 * mon.min_distance:.0f} mm")
     assert float(np.median(latencies)) <= 100.0
+
+
+@pytest.mark.timeout(240)
+def test_an_action_flood_while_the_arm_moves_runs_one_at_a_time(bridge_env):
+    """50 actions in a burst while the arm moves (a trigger flood upstream): the motion in
+    progress finishes, every waiting action but the newest fails with `superseded`, the newest
+    runs; the controller gets exactly two trajectories. Every action gets a final status."""
+    cell, client, proc = bridge_env()
+    first = client.send(FAR, DOWN_XYZW)
+    wait_moving(cell, client, first)
+    burst = [client.send((0.50, 0.0, 0.25), DOWN_XYZW) for _ in range(50)]
+    assert client.outcome(first)["state"] == "done"
+    assert client.outcome(burst[-1])["state"] == "done"
+    finals = {s["sequence"]: s for s in client.statuses if s["state"] in ("done", "failed")}
+    assert all(finals[k]["check"] == "superseded" for k in burst[:-1]), [finals.get(k) for k in burst[:3]]
+    assert len(client.trajectories) == 2
+    proc.assert_alive()
+
+
+@pytest.mark.timeout(240)
+def test_joint_state_fuzz_never_moves_the_arm_or_crashes_the_bridge(bridge_env, tmp_path):
+    """The bridge's only joint states are malformed (lengths that do not match, NaN, a joint
+    twice, no arm joints) or oddly stamped (zero, 1000 s ahead, jumping back): the malformed ones
+    are ignored (an action then fails with `joint_states`), the oddly stamped ones make the
+    action fail with `age`. Nothing reaches the controller and the bridge stays up; then valid
+    joint states make the same action run."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    from bridge_cell import K
+
+    cell, client, proc = bridge_env(params=params_with(tmp_path, topics__joint_states="/fuzz/joint_states"))
+    pub = client.node.create_publisher(JointState, "/fuzz/joint_states", qos_profile_sensor_data)
+    names = list(K.ARM_JOINTS)
+    home = [float(v) for v in K.HOME_Q]
+    now = client.node.get_clock().now()
+
+    def js(name, position, stamp=None):
+        m = JointState(name=name, position=position)
+        m.header.stamp = (stamp if stamp is not None else client.node.get_clock().now()).to_msg()
+        return m
+
+    malformed = [
+        js(names, home[:5]),
+        js(names, [float("nan")] + home[1:]),
+        js(names + ["elbow_joint"], home + [home[2]]),
+        js(["a", "b"], [0.0, 0.0]),
+    ]
+    for m in malformed:
+        for _ in range(20):
+            pub.publish(m)
+            time.sleep(0.005)
+        seq = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
+        s = client.outcome(seq, timeout=10)
+        assert s["check"] == "joint_states", (m.name, list(m.position), s)
+    from rclpy.time import Time
+
+    for stamp in (Time(), now + rclpy_duration(1000.0), now + rclpy_duration(-500.0)):
+        for _ in range(20):
+            pub.publish(js(names, home, stamp))
+            time.sleep(0.005)
+        seq = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
+        s = client.outcome(seq, timeout=10)
+        assert s["check"] == "age", (stamp, s)
+    assert client.trajectories == []
+    proc.assert_alive()
+    # Joint states stamped 1 s behind the camera (clock skew within max_action_age_s) are fine.
+    stop = {"on": False}
+
+    def stream():
+        while not stop["on"]:
+            with cell.world.lock:
+                q = [float(v) for v in cell.world.arm_q()]
+            pub.publish(js(names, q, client.node.get_clock().now() + rclpy_duration(-1.0)))
+            time.sleep(0.01)
+
+    import threading
+
+    t = threading.Thread(target=stream, daemon=True)
+    t.start()
+    try:
+        time.sleep(0.3)
+        seq = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
+        assert client.outcome(seq)["state"] == "done"
+    finally:
+        stop["on"] = True
+        t.join(2)

@@ -271,6 +271,12 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
                     sink.stop(&hold_trajectory(&q, &[0.0; 6], stop_time_s), now_s());
                 }
             }
+            // The DDS thread may be gone, and dropping its entities waits on it (seconds):
+            // leave them to the process exit, which follows once the stop and the status are
+            // out.
+            std::thread::sleep(super::fatal::LINGER);
+            std::mem::forget(sink);
+            std::mem::forget(node);
             return Err(BridgeNodeError::Panicked(message));
         }
     }

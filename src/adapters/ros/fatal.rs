@@ -7,16 +7,17 @@ use std::sync::{Mutex, Once};
 use ros2_client::{Node, Subscription};
 use tracing::warn;
 
-use super::dds::{create_topic, for_each_message, reliable_qos, DdsError, DdsTask};
+use super::dds::{create_topic, for_each_message, sensor_qos, DdsError, DdsTask};
 use crate::msgs::Empty;
 
 static INSTALL: Once = Once::new();
 static FIRST_PANIC: Mutex<Option<String>> = Mutex::new(None);
 
-/// Installs the hook once per process; the default hook still prints the panic.
+/// Installs the hook once per process. It prints the panic (with a backtrace when
+/// `RUST_BACKTRACE` is set, resolved before stderr is locked, so that the loop that stops the
+/// arm and exits is not held up by the printing) and records it.
 pub fn install_panic_hook() {
     INSTALL.call_once(|| {
-        let previous = std::panic::take_hook();
         std::panic::set_hook(Box::new(move |info| {
             let thread = std::thread::current().name().unwrap_or("unnamed").to_string();
             let what = info
@@ -27,13 +28,23 @@ pub fn install_panic_hook() {
                 .unwrap_or_else(|| "(no message)".into());
             let at = info.location().map(|l| format!(" at {}:{}", l.file(), l.line()));
             let message = format!("thread '{thread}' panicked{}: {what}", at.unwrap_or_default());
-            let mut first = FIRST_PANIC.lock().unwrap_or_else(|e| e.into_inner());
-            first.get_or_insert(message);
-            drop(first);
-            previous(info);
+            FIRST_PANIC.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(message.clone());
+            tracing::error!("{message}");
+            let backtrace = if std::env::var_os("RUST_BACKTRACE").is_some_and(|v| v != "0") {
+                format!("\n{}", std::backtrace::Backtrace::force_capture())
+            } else {
+                String::new()
+            };
+            if !backtrace.is_empty() {
+                eprintln!("{message}{backtrace}");
+            }
         }));
     });
 }
+
+/// How long a process lingers after its last messages (the panic's status, the stop) before it
+/// exits, so that DDS sends them: well inside the second in which a panic must end the process.
+pub const LINGER: std::time::Duration = std::time::Duration::from_millis(200);
 
 /// The first panic seen since the hook was installed.
 pub fn panic_message() -> Option<String> {
@@ -50,9 +61,11 @@ impl InjectedPanic {
     pub fn from_env(node: &mut Node) -> Result<Option<Self>, DdsError> {
         let Ok(topic) = std::env::var("PDFACTOR_INJECT_PANIC_TOPIC") else { return Ok(None) };
         warn!("fault injection: a message on {topic} makes a DDS task panic");
-        let t = create_topic::<Empty>(node, &topic, &reliable_qos(10))?;
+        // Best effort: the message arrives as soon as the publisher has matched (reliable
+        // delivery of a first sample can wait for a heartbeat, seconds).
+        let t = create_topic::<Empty>(node, &topic, &sensor_qos())?;
         let sub = node
-            .create_subscription::<Empty>(&t, Some(reliable_qos(10)))
+            .create_subscription::<Empty>(&t, Some(sensor_qos()))
             .map_err(|e| DdsError::create("the fault injection subscription", e))?;
         Ok(Some(Self(sub)))
     }

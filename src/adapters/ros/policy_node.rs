@@ -245,6 +245,13 @@ pub fn run_node(
     info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
     let mut worker = Worker::new(params, policy, outputs, triggers)?;
     let result = worker.run(&shared, &shutdown);
+    if result.is_err() {
+        // After a panic the DDS thread may be gone, and dropping its entities waits on it
+        // (seconds): leave them to the process exit, which follows at once.
+        std::mem::forget(worker);
+        std::mem::forget(node);
+        return result;
+    }
     drop(node);
     result
 }
@@ -300,6 +307,7 @@ impl Worker {
                 Err(_) => Some(super::fatal::panic_message().unwrap_or_else(|| "worker".into())),
             };
             if let Some(message) = panicked {
+                tracing::error!("{message}: publishing an error status and exiting");
                 let status = PolicyStatus {
                     header: crate::msgs::Header { stamp: wall_time(), frame_id: String::new() },
                     state: State::Error as u8,
@@ -308,6 +316,7 @@ impl Worker {
                     ..PolicyStatus::default()
                 };
                 crate::logic::node::core::Outputs::status(&mut self.out, &status);
+                std::thread::sleep(super::fatal::LINGER);
                 return Err(NodeError::Panicked(message));
             }
         }

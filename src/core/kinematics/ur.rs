@@ -131,6 +131,8 @@ pub enum JointError {
     LengthMismatch { names: usize, positions: usize },
     #[error("joint '{0}' has a non-finite position")]
     NonFinite(String),
+    #[error("joint '{0}' appears more than once")]
+    Duplicate(String),
 }
 
 /// Picks the six UR joints out of a JointState-like (names, values) pair, by name.
@@ -141,6 +143,10 @@ pub fn arm_joints(names: &[String], positions: &[f64]) -> Result<[f64; 6], Joint
     let mut q = [0.0; 6];
     let mut missing = Vec::new();
     for (i, want) in UR_JOINT_NAMES.iter().enumerate() {
+        let mut at = names.iter().enumerate().filter(|(_, n)| n == want).map(|(k, _)| k);
+        if let (Some(_), Some(_)) = (at.next(), at.next()) {
+            return Err(JointError::Duplicate(want.to_string()));
+        }
         match names.iter().position(|n| n == want) {
             Some(k) => {
                 if !positions[k].is_finite() {
@@ -160,6 +166,20 @@ pub fn arm_joints(names: &[String], positions: &[f64]) -> Result<[f64; 6], Joint
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn joint_states_with_repeated_missing_or_non_finite_joints_are_refused() {
+        let names: Vec<String> = UR_JOINT_NAMES.iter().map(|s| s.to_string()).collect();
+        assert_eq!(arm_joints(&names, &[0.1; 6]), Ok([0.1; 6]));
+        let mut twice = names.clone();
+        twice.push("elbow_joint".into());
+        assert_eq!(arm_joints(&twice, &[0.1; 7]), Err(JointError::Duplicate("elbow_joint".into())));
+        assert!(matches!(arm_joints(&names[1..], &[0.1; 5]), Err(JointError::Missing { .. })));
+        assert!(matches!(arm_joints(&names, &[0.1; 5]), Err(JointError::LengthMismatch { .. })));
+        let mut nan = [0.1; 6];
+        nan[2] = f64::NAN;
+        assert_eq!(arm_joints(&names, &nan), Err(JointError::NonFinite("elbow_joint".into())));
+    }
 
     #[test]
     fn zero_configuration_matches_closed_form() {

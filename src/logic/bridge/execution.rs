@@ -27,8 +27,8 @@
 //! Stopped while the arm moves (topic: a hold trajectory, see [`hold_trajectory`]; action: the
 //! goal is cancelled and the controller holds), with `stop_latency_ms` in the failed status:
 //! - joint states older than `staleness.joint_states_s` (`joint_states_stale`);
-//! - a joint further than `execution.path_tolerance_rad` from the trajectory at the joint
-//!   state's time (`path_tolerance`);
+//! - the arm further than `execution.path_tolerance_rad` from the trajectory at the joint
+//!   state's time, allowing it to lag by up to `execution.path_lag_s` (`path_tolerance`);
 //! - an obstacle from a cloud received during the motion within the clearance of the
 //!   remaining path (`scene`, with `execution.scene_monitoring`);
 //! - not at the goal (topic) or no result (action) by duration × `execution.duration_scaling`
@@ -306,7 +306,8 @@ impl ExecutionCore {
         }
     }
 
-    /// A joint state received at `at_s`; ones without the six finite arm joints are ignored.
+    /// A joint state received at `at_s`; ones without the six arm joints, each once and finite,
+    /// are ignored.
     pub fn on_joint_state(&mut self, msg: &JointState, at_s: f64) {
         let gripper = &self.params.gripper_joint;
         let finger = msg
@@ -316,11 +317,10 @@ impl ExecutionCore {
             .and_then(|k| msg.position.get(k).copied())
             .filter(|v| v.is_finite());
         match arm_joints(&msg.name, &msg.position) {
-            Ok(q) if q.iter().all(|v| v.is_finite()) => {
+            Ok(q) => {
                 let stamp_ns = msg.header.stamp.to_nanos();
                 self.joints = Some(Joints { q, finger, stamp_ns, received_s: at_s })
             }
-            Ok(q) => debug!("joint state ignored: non-finite positions {q:?}"),
             Err(e) => debug!("joint state ignored: {e}"),
         }
     }
@@ -552,10 +552,7 @@ impl ExecutionCore {
         }
         if j.received_s > run.started_s {
             let at_s = j.received_s - run.started_s;
-            let (q_plan, _) = sample(&run.ex.trajectory, at_s);
-            let (k, error_rad) = (0..6)
-                .map(|k| (k, (j.q[k] - q_plan[k]).abs()))
-                .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+            let (k, error_rad) = path_error(&run.ex.trajectory, &j.q, at_s, self.params.path_lag_s);
             run.path_error_max_rad = run.path_error_max_rad.max(error_rad);
             let tolerance_rad = self.params.path_tolerance_rad;
             if error_rad > tolerance_rad {
@@ -1029,6 +1026,30 @@ pub fn sample(trajectory: &[TrajPoint], t_s: f64) -> ([f64; 6], [f64; 6]) {
         qd[k] = a.qd[k] + u * (b.qd[k] - a.qd[k]);
     }
     (q, qd)
+}
+
+/// How far `q` is from the trajectory at `at_s`, allowing a lag of up to `lag_s`: the smallest,
+/// over the trajectory's points in `[at_s - lag_s, at_s]` (and at both ends of that window), of
+/// the largest joint error, with that joint's index.
+pub fn path_error(trajectory: &[TrajPoint], q: &[f64; 6], at_s: f64, lag_s: f64) -> (usize, f64) {
+    let worst = |p: &[f64; 6]| {
+        (0..6)
+            .map(|k| (k, (q[k] - p[k]).abs()))
+            .fold((0, 0.0), |a: (usize, f64), b| if b.1 > a.1 { b } else { a })
+    };
+    let from_s = at_s - lag_s;
+    let mut best = worst(&sample(trajectory, at_s).0);
+    for p in trajectory.iter().filter(|p| p.t >= from_s && p.t <= at_s) {
+        let e = worst(&p.q);
+        if e.1 < best.1 {
+            best = e;
+        }
+    }
+    let e = worst(&sample(trajectory, from_s).0);
+    if e.1 < best.1 {
+        best = e;
+    }
+    best
 }
 
 /// The stop command of the topic interface: one point, `stop_time_s` ahead, where an arm at `q`
@@ -1646,6 +1667,13 @@ mod tests {
         assert_eq!(sample(&traj, 1.5), ([2.0; 6], [1.0; 6]));
         assert_eq!(sample(&traj, 9.0), ([3.0; 6], [0.0; 6]));
         assert_eq!(sample(&[], 1.0), ([0.0; 6], [0.0; 6]));
+        // Lagging 0.5 s behind on the path is within a 0.5 s lag; off the path is not.
+        assert_eq!(path_error(&traj, &[2.0; 6], 2.0, 0.5), (0, 0.0));
+        assert!((path_error(&traj, &[2.0; 6], 2.0, 0.2).1 - 0.6).abs() < 1e-9);
+        let mut off = [2.0; 6];
+        off[4] = 2.3;
+        let (joint, error_rad) = path_error(&traj, &off, 2.0, 0.5);
+        assert!(joint == 4 && (error_rad - 0.3).abs() < 1e-9, "{joint} {error_rad}");
         let hold = hold_trajectory(&[1.0; 6], &[0.4; 6], 0.5);
         assert_eq!(hold.joint_names, UR_JOINT_NAMES);
         assert_eq!(hold.points.len(), 1);

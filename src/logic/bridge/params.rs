@@ -53,7 +53,8 @@ cell_params! {
         duration_scaling: f64 = 1.2; "execution.duration_scaling"; "Execution may take the planned duration × this + execution.arrival_timeout_s (MoveIt's allowed_execution_duration_scaling), >= 1.";
         max_action_age_s: f64 = 2.0; "execution.max_action_age_s"; "Refused (check age) when the action's stamp (its observation) is further than this from the newest joint state's stamp, either way, when it would start (s).";
         start_tolerance_rad: f64 = 0.01; "execution.start_tolerance_rad"; "Refused (check start_state) when any joint is further than this from the trajectory's start when it would be sent (MoveIt's allowed_start_tolerance) (rad).";
-        path_tolerance_rad: f64 = 0.1; "execution.path_tolerance_rad"; "Stopped (check path_tolerance) when any joint is further than this from the trajectory at the joint state's time (rad).";
+        path_tolerance_rad: f64 = 0.1; "execution.path_tolerance_rad"; "Stopped (check path_tolerance) when the arm is further than this (largest joint) from every point of the trajectory over the last execution.path_lag_s before the joint state's time (rad).";
+        path_lag_s: f64 = 0.5; "execution.path_lag_s"; "How far the arm may lag the trajectory's timing (a loaded simulator, a controller's speed scaling) before its distance to the path counts; a stopped arm is off the path this long plus path_tolerance_rad of planned motion later (s).";
         scene_monitoring: bool = true; "execution.scene_monitoring"; "Check every cloud received while the arm moves against the remaining path (self-filtered at the recent joints, the held object excluded); an obstacle within planner.clearance_m stops the arm (check scene).";
         stop_time_s: f64 = 0.1; "execution.stop_time_s"; "A stop on the topic interface commands a hold this far ahead, where the arm comes to rest decelerating from its planned speed (s); the action interface cancels the goal and the controller holds.";
         gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
@@ -95,6 +96,7 @@ impl BridgeParams {
             ("planner.sample_margin_rad", self.sample_margin_rad),
             ("execution.gripper_time_s", self.gripper_time_s),
             ("execution.cloud_settle_s", self.cloud_settle_s),
+            ("execution.path_lag_s", self.path_lag_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return inv(key, format!("must be a finite number >= 0, got {v}"));
@@ -118,6 +120,7 @@ impl BridgeParams {
             ("execution.cloud_settle_s", self.cloud_settle_s),
             ("execution.max_action_age_s", self.max_action_age_s),
             ("execution.stop_time_s", self.stop_time_s),
+            ("execution.path_lag_s", self.path_lag_s),
         ] {
             if v > MAX_DURATION_S {
                 return inv(key, format!("must be at most {MAX_DURATION_S} s, got {v}"));

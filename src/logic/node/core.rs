@@ -85,6 +85,16 @@ pub struct Inputs<'a> {
     pub joints: &'a JointTracker,
 }
 
+/// The longest instruction accepted (bytes of UTF-8). The text encoders read at most 256 tokens
+/// (MiniLM) or 77 (CLIP); 4 KiB holds several paragraphs.
+pub const MAX_INSTRUCTION_BYTES: usize = 4096;
+
+/// Whether two status reasons say the same thing up to their numbers.
+fn same_kind(a: &str, b: &str) -> bool {
+    let words = |s: &str| s.chars().filter(|c| !c.is_ascii_digit()).collect::<String>();
+    words(a) == words(b)
+}
+
 /// Decision logic and policy, shared by the live node and replay.
 pub struct NodeCore {
     params: NodeParams,
@@ -188,8 +198,17 @@ impl NodeCore {
         &self.status.policy
     }
 
-    /// An instruction received at `at_s`: starts an episode, or ends it when empty.
+    /// An instruction received at `at_s`: starts an episode, or ends it when empty. One longer
+    /// than [`MAX_INSTRUCTION_BYTES`] is refused with a status and changes nothing.
     pub fn on_instruction(&mut self, text: &str, at_s: f64, stamp: Time, out: &mut dyn Outputs) {
+        if text.len() > MAX_INSTRUCTION_BYTES {
+            let reason = format!(
+                "instruction of {} bytes refused: the limit is {MAX_INSTRUCTION_BYTES} bytes",
+                text.len()
+            );
+            self.publish_status(State::Rejected, &reason, None, true, at_s, stamp, out);
+            return;
+        }
         let line = self.machine.on_instruction(text, at_s);
         info!("{line}");
         self.last_instruction_at_s = Some(at_s);
@@ -256,7 +275,9 @@ impl NodeCore {
             Decision::Wait(r) => (State::WaitingForInputs, r),
         };
         let periodic = self.last_status_at_s.is_none_or(|t| now - t >= period);
-        let changed = reason != self.last_reason;
+        // A transition: another state, or another reason (not the same one with new numbers:
+        // "stale: 2.31 s old" every joint state would flood the topic).
+        let changed = state as u8 != self.status.state || !same_kind(&reason, &self.last_reason);
         if periodic || changed {
             self.publish_status(state, &reason, None, changed, now, inp.stamp, out);
         }
@@ -460,5 +481,23 @@ impl NodeCore {
         out.status(&self.status);
         self.last_status_at_s = Some(now_s);
         self.last_reason = reason.to_string();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reasons_that_differ_only_in_their_numbers_are_one_kind() {
+        assert!(same_kind(
+            "latest point cloud is stale: 2.31 s old (limit 2.00 s)",
+            "latest point cloud is stale: 12.05 s old (limit 2.00 s)"
+        ));
+        assert!(!same_kind("no point cloud received yet", "no joint states received yet"));
+        assert!(!same_kind(
+            "latest point cloud is stale: 2.31 s old",
+            "joint states are stale: 2.31 s old"
+        ));
     }
 }
