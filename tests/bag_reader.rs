@@ -350,3 +350,57 @@ fn lz4_chunks_from_the_mcap_writer() {
     assert!(r.errors[0].to_string().contains("flipped.mcap"));
     assert!(!r.messages.is_empty() && r.messages.len() < 500, "{}", r.messages.len());
 }
+
+#[test]
+fn crafted_lengths_and_log_times_give_errors_not_panics() {
+    use std::collections::BTreeMap;
+    let dir = tempfile::tempdir().unwrap();
+    let write = |path: &Path, times: &[u64]| {
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .create(std::io::BufWriter::new(std::fs::File::create(path).unwrap()))
+            .unwrap();
+        let schema = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data").unwrap();
+        let ch = w.add_channel(schema, "/instruction", "cdr", &BTreeMap::new()).unwrap();
+        for (i, &t) in times.iter().enumerate() {
+            let cdr = [0u8, 1, 0, 0, 2, 0, 0, 0, b'x', 0];
+            let header = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            };
+            w.write_to_known_channel(&header, &cdr).unwrap();
+        }
+        w.finish().unwrap();
+    };
+    // A log time of 2^63 ns or later (past the year 2262) is a corrupt message, named.
+    let late = dir.path().join("late.mcap");
+    write(&late, &[1_000, 1u64 << 63, 2_000]);
+    let r = Bag::open(&late).unwrap().read(None);
+    assert!(r.messages.len() <= 1, "nothing after the fault (its chunk may go with it)");
+    assert!(
+        matches!(&r.errors[..], [BagError::Corrupt { reason, .. }] if reason.contains("year 2262")),
+        "{:?}",
+        r.errors
+    );
+    // Summary records whose lengths overflow: the summary is skipped, the data section read.
+    let ok = dir.path().join("ok.mcap");
+    write(&ok, &[1_000, 2_000]);
+    let mut bytes = std::fs::read(&ok).unwrap();
+    let footer = bytes.len() - 8 - 37;
+    let summary_start =
+        u64::from_le_bytes(bytes[footer + 9..footer + 17].try_into().unwrap()) as usize;
+    assert!(summary_start > 0 && summary_start < footer);
+    bytes[summary_start + 1..summary_start + 9].copy_from_slice(&(u64::MAX - 4).to_le_bytes());
+    let bad = dir.path().join("summary.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    // Whatever the reader makes of it, it is an answer, not a panic or a huge allocation.
+    match Bag::open(&bad) {
+        Err(e) => assert!(e.to_string().contains("summary.mcap"), "{e}"),
+        Ok(bag) => {
+            let r = bag.read(None);
+            assert!(r.messages.len() == 2 || !r.errors.is_empty(), "{r:?}");
+        }
+    }
+}

@@ -96,14 +96,19 @@ fn summary_channels(path: &Path) -> std::io::Result<Option<Channels>> {
     let mut pos = 0usize;
     while pos + 9 <= buf.len() {
         let op = buf[pos];
-        let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default()) as usize;
-        let Some(body) = buf.get(pos + 9..pos + 9 + n) else {
-            break;
+        let n = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().unwrap_or_default());
+        // A length that overflows or runs past the summary: the summary is damaged, the data
+        // section is read instead.
+        let Some(end) = usize::try_from(n).ok().and_then(|n| (pos + 9).checked_add(n)) else {
+            return Ok(None);
+        };
+        let Some(body) = buf.get(pos + 9..end) else {
+            return Ok(None);
         };
         if let Ok(rec) = mcap::parse_record(op, body) {
             ch.take(&rec);
         }
-        pos += 9 + n;
+        pos = end;
     }
     Ok(Some(ch))
 }
@@ -216,10 +221,15 @@ impl McapSource {
         if !keep(topic) {
             return Ok(None);
         }
+        // Nanoseconds since the epoch fit an i64 until the year 2262; a later one is damage.
+        let Ok(log_time_ns) = i64::try_from(log_time) else {
+            let reason = format!("log time {log_time} ns is beyond the year 2262");
+            return Err(self.corrupt(at, "message", reason));
+        };
         Ok(Some(RawMessage {
             topic: topic.clone(),
             ty: self.ch.type_of(*sid),
-            log_time_ns: log_time as i64,
+            log_time_ns,
             data: data.to_vec(),
             file: self.file,
             at: Location::Offset(at),

@@ -30,6 +30,10 @@ pub enum PlayError {
     Topic { topic: String, reason: String },
     #[error("--rate must be a positive number, not {0}")]
     Rate(f64),
+    #[error("--wait-s must be a number of seconds in 0..=86400, not {0}")]
+    Wait(f64),
+    #[error("a message {0:.0} s into the bag cannot be scheduled at this rate")]
+    Span(f64),
 }
 
 /// A recorded CDR body, serialised as its bytes (no length prefix, no re-encoding): CDR
@@ -98,6 +102,10 @@ pub fn play(
     if !(opts.rate.is_finite() && opts.rate > 0.0) {
         return Err(PlayError::Rate(opts.rate));
     }
+    let wait_s = opts.wait_for_subscribers_s;
+    if !(wait_s.is_finite() && (0.0..=86_400.0).contains(&wait_s)) {
+        return Err(PlayError::Wait(wait_s));
+    }
     let bag = Bag::open(bag_path)?;
     let available: Vec<String> = bag.topics().map(|t| t.name.clone()).collect();
     let selected: Vec<String> =
@@ -137,7 +145,7 @@ pub fn play(
     }
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     spawn_dds_thread("pdfactor-play-dds", spinner, Vec::new)?;
-    let wait_until = Instant::now() + Duration::from_secs_f64(opts.wait_for_subscribers_s.max(0.0));
+    let wait_until = Instant::now() + Duration::from_secs_f64(wait_s);
     while Instant::now() < wait_until
         && !shutdown.load(Ordering::SeqCst)
         && pubs.iter().any(|(_, p)| p.get_subscription_count(&node) == 0)
@@ -166,7 +174,11 @@ pub fn play(
             let t0 = *first.get_or_insert(m.log_time_ns);
             let offset = (m.log_time_ns - t0).max(0) as f64 * 1e-9;
             stats.bag_seconds = stats.bag_seconds.max(offset);
-            let due = loop_start + Duration::from_secs_f64(offset / opts.rate);
+            // A crafted bag can span centuries: a time that cannot be scheduled is an error.
+            let due = Duration::try_from_secs_f64(offset / opts.rate)
+                .ok()
+                .and_then(|d| loop_start.checked_add(d))
+                .ok_or(PlayError::Span(offset))?;
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
@@ -216,5 +228,24 @@ mod tests {
         assert_eq!(again, body);
         assert!(type_name("sensor_msgs/msg/PointCloud2").is_some());
         assert!(type_name("nonsense").is_none());
+    }
+
+    #[test]
+    fn rates_and_waits_that_cannot_be_scheduled_are_refused_before_anything_starts() {
+        let stop = AtomicBool::new(false);
+        let opts = |rate: f64, wait: f64| PlayOptions {
+            rate,
+            repeat: false,
+            topics: vec![],
+            wait_for_subscribers_s: wait,
+        };
+        let nowhere = std::path::Path::new("/nonexistent/bag");
+        for rate in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(matches!(play(nowhere, &opts(rate, 1.0), &stop), Err(PlayError::Rate(_))));
+        }
+        for wait in [1e30, -1.0, f64::NAN] {
+            let e = play(nowhere, &opts(1.0, wait), &stop).unwrap_err();
+            assert!(matches!(e, PlayError::Wait(_)), "{e}");
+        }
     }
 }

@@ -157,6 +157,21 @@ impl ModelConfig {
     }
 
     /// Checks the relations the network relies on.
+    /// A lower bound of the parameter count, computed without allocating: the matrices of the
+    /// transformer and denoiser blocks, the patch embedding, the field projection and the
+    /// heads (`Params::zeros` has these and more). A weights file must hold at least this
+    /// many f32 values before its config is allocated.
+    pub fn min_weights(&self) -> u128 {
+        let (w, dw, f) = (self.width as u128, self.denoiser_width as u128, self.field_dim as u128);
+        let u = self.field_upsample as u128;
+        let block = w * w * (10 + 2 * self.mlp_ratio as u128);
+        self.depth as u128 * block
+            + self.denoiser_blocks as u128 * 5 * dw * dw
+            + self.point_dim as u128 * w * (self.patch as u128).pow(2)
+            + w * u * u * f
+            + 2 * f * f
+    }
+
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));
         let nonzero = [

@@ -450,6 +450,16 @@ impl Params {
                 });
             }
         }
+        // A config at the sanity limits asks for terabytes: the file must hold its weights
+        // before they are allocated.
+        // (A margin of 4: one byte per f32 weight; the exact check by tensor follows.)
+        let need = cfg.min_weights();
+        if need > bytes.len() as u128 {
+            return Err(ModelError::Format(format!(
+                "the config needs at least {need} f32 weights, far more than the file's {} bytes hold",
+                bytes.len()
+            )));
+        }
         let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
         let mut params = Params::zeros(&cfg);
         let mut seen = std::collections::HashSet::new();
@@ -576,6 +586,27 @@ mod tests {
 
         // Garbage.
         assert!(Params::from_safetensors(b"not a file", None).is_err());
+    }
+
+    #[test]
+    fn a_config_at_the_size_limits_without_tensors_is_refused_before_allocating() {
+        let mut cfg = ModelConfig::micro();
+        (cfg.depth, cfg.width, cfg.heads, cfg.mlp_ratio) = (256, 8192, 64, 16);
+        (cfg.denoiser_blocks, cfg.denoiser_width) = (64, 8192);
+        cfg.validate().expect("within the sanity limits");
+        assert!(cfg.min_weights() > 1 << 38, "{}", cfg.min_weights());
+        let meta = HashMap::from([
+            ("format".to_string(), FORMAT_TAG.to_string()),
+            (CONFIG_KEY.to_string(), serde_json::to_string(&cfg).unwrap()),
+        ]);
+        let views: Vec<(String, TensorView<'_>)> = Vec::new();
+        let bytes = safetensors::serialize(views, Some(meta)).unwrap();
+        let e = Params::from_safetensors(&bytes, None).unwrap_err().to_string();
+        assert!(e.contains("needs at least") && e.contains("f32 weights"), "{e}");
+        // Real files pass the bound.
+        let small = ModelConfig::micro();
+        let bytes = Params::random(&small, 1, false).to_safetensors(&small).unwrap();
+        assert!(small.min_weights() * 4 <= bytes.len() as u128);
     }
 
     #[test]
