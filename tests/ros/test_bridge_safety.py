@@ -182,6 +182,7 @@ def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(brid
     stop_pub.publish(Bool(data=True))
     s = client.outcome(seq, timeout=5)
     assert s["check"] == "paused" and "stop signal" in s["reason"], s
+    print(f"stop topic: stop command {s['stop_latency_ms']:.1f} ms after the signal's receipt")
     wait_stopped(cell)
     assert_short_of(cell, FAR)
     r = trigger(client.node, "/pdfactor_bridge/resume")

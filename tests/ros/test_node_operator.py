@@ -103,6 +103,7 @@ def test_statuses_come_at_the_status_rate_plus_transitions_not_per_joint_state(h
     n0 = len(harness.recorder.statuses)
     time.sleep(5.0)
     n = len(harness.recorder.statuses) - n0
+    print(f"{n} statuses in 5 s at status_rate_hz 5 with joint states at 125 Hz")
     assert 15 <= n <= 30, f"{n} statuses in 5 s at 5 Hz"
     node.assert_alive()
 
