@@ -79,6 +79,29 @@ def wait_locked(lock, pred, timeout: float, period: float = 0.02):
     return None
 
 
+def call_trigger(node, service: str, timeout: float = 10.0):
+    """Calls the std_srvs/Trigger `service` from rclpy `node` (spun elsewhere); its response."""
+    from std_srvs.srv import Trigger
+
+    cli = node.create_client(Trigger, service)
+    assert cli.wait_for_service(timeout_sec=timeout), f"{service} not offered"
+    fut = cli.call_async(Trigger.Request())
+    end = time.monotonic() + timeout
+    while not fut.done():
+        assert time.monotonic() < end, f"{service} did not answer"
+        time.sleep(0.01)
+    node.destroy_client(cli)
+    return fut.result()
+
+
+def latched_qos():
+    """Reliable, transient local, depth 1: the stop topic's QoS."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                      history=HistoryPolicy.KEEP_LAST, depth=1)
+
+
 def next_domain_id() -> int:
     """Counter + pid based domain in 1..200 that no participant on the machine uses now."""
     base = os.getpid() * 37

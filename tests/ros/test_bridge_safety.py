@@ -16,16 +16,14 @@ import time
 import numpy as np
 import pytest
 import yaml
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from bridge_cell import DOWN_XYZW, PARAMS, K, ObstacleMonitor, tcp_now
+from conftest import call_trigger, latched_qos
 from sim.world import Obstacle
 
 # A long move across the table (about 2.5 s at motion.velocity_scale 0.5): from home
 # (y = +0.13) to y = -0.30.
 FAR = (0.45, -0.30, 0.20)
-LATCHED = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST, depth=1)
 
 
 def arm_speed(cell) -> float:
@@ -74,20 +72,6 @@ def params_with(tmp_path, **execution) -> str:
     out = tmp_path / "bridge.yaml"
     out.write_text(yaml.safe_dump(doc))
     return out
-
-
-def trigger(node, service, timeout=5.0):
-    from std_srvs.srv import Trigger
-
-    cli = node.create_client(Trigger, service)
-    assert cli.wait_for_service(timeout_sec=timeout), f"{service} not offered"
-    fut = cli.call_async(Trigger.Request())
-    end = time.monotonic() + timeout
-    while not fut.done():
-        assert time.monotonic() < end, f"{service} did not answer"
-        time.sleep(0.01)
-    node.destroy_client(cli)
-    return fut.result()
 
 
 @pytest.mark.timeout(240)
@@ -146,7 +130,7 @@ def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env):
     wait_moving(cell, client, seq)
     n = len(client.trajectories)
     t0 = time.monotonic()
-    r = trigger(client.node, "/pdfactor_bridge/pause")
+    r = call_trigger(client.node, "/pdfactor_bridge/pause")
     assert r.success and r.message == "paused"
     s = client.outcome(seq, timeout=5)
     seen_ms = 1e3 * (time.monotonic() - t0)
@@ -163,7 +147,7 @@ def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env):
     assert s["state"] == "failed" and s["check"] == "paused", s
     assert client.wait(lambda c: any(x["state"] == "paused" and x["sequence"] == 0 for x in c.statuses), 5)
     assert len(client.trajectories) == n + 1, "nothing but the hold while paused"
-    assert trigger(client.node, "/pdfactor_bridge/resume").success
+    assert call_trigger(client.node, "/pdfactor_bridge/resume").success
     after = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(after)["state"] == "done"
 
@@ -176,7 +160,7 @@ def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(brid
     from std_msgs.msg import Bool
 
     cell, client, proc = bridge_env()
-    stop_pub = client.node.create_publisher(Bool, "/pdfactor/stop", LATCHED)
+    stop_pub = client.node.create_publisher(Bool, "/pdfactor/stop", latched_qos())
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
     stop_pub.publish(Bool(data=True))
@@ -185,13 +169,13 @@ def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(brid
     print(f"stop topic: stop command {s['stop_latency_ms']:.1f} ms after the signal's receipt")
     wait_stopped(cell)
     assert_short_of(cell, FAR)
-    r = trigger(client.node, "/pdfactor_bridge/resume")
+    r = call_trigger(client.node, "/pdfactor_bridge/resume")
     assert not r.success and "stop topic" in r.message, r
     stop_pub.publish(Bool(data=False))
     time.sleep(0.3)
     blocked = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(blocked, timeout=5)["check"] == "paused"
-    assert trigger(client.node, "/pdfactor_bridge/resume").success
+    assert call_trigger(client.node, "/pdfactor_bridge/resume").success
     after = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(after)["state"] == "done"
 

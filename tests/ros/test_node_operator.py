@@ -5,27 +5,11 @@ from __future__ import annotations
 import time
 
 import pytest
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from conftest import call_trigger, latched_qos
 from test_node import ACTION_TIMEOUT, send_instruction, start_inputs
 
 PAUSED = 6  # PolicyStatus.STATE_PAUSED
-LATCHED = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST, depth=1)
-
-
-def call(node, service, timeout=10.0):
-    from std_srvs.srv import Trigger
-
-    cli = node.create_client(Trigger, service)
-    assert cli.wait_for_service(timeout_sec=timeout), f"{service} not offered"
-    fut = cli.call_async(Trigger.Request())
-    end = time.monotonic() + timeout
-    while not fut.done():
-        assert time.monotonic() < end, f"{service} did not answer"
-        time.sleep(0.01)
-    node.destroy_client(cli)
-    return fut.result()
 
 
 def test_pause_and_the_stop_topic_hold_inference_until_resume(harness, pdfactor_node):
@@ -36,22 +20,22 @@ def test_pause_and_the_stop_topic_hold_inference_until_resume(harness, pdfactor_
     node = pdfactor_node()
     start_inputs(harness)
     node.wait_for_log("pdfactor node up", timeout=60)
-    r = call(harness.node, "/pdfactor/pause")
+    r = call_trigger(harness.node, "/pdfactor/pause")
     assert r.success and r.message == "paused"
     send_instruction(harness, "pick up the red block")
     st = harness.recorder.wait_for_status(lambda s: s.state == PAUSED, timeout=20)
     assert st is not None and st.state_name == "paused" and "~/pause" in st.reason, st
     time.sleep(3.0)
     assert harness.recorder.actions == [], "an action while paused"
-    stop = harness.node.create_publisher(Bool, "/pdfactor/stop", LATCHED)
+    stop = harness.node.create_publisher(Bool, "/pdfactor/stop", latched_qos())
     stop.publish(Bool(data=True))
     time.sleep(0.5)
-    r = call(harness.node, "/pdfactor/resume")
+    r = call_trigger(harness.node, "/pdfactor/resume")
     assert not r.success and "stop topic" in r.message, r
     stop.publish(Bool(data=False))
     time.sleep(0.5)
     assert harness.recorder.actions == []
-    assert call(harness.node, "/pdfactor/resume").success
+    assert call_trigger(harness.node, "/pdfactor/resume").success
     a = harness.recorder.wait_for_action(timeout=ACTION_TIMEOUT)
     assert a is not None, "no action after resume"
     node.assert_alive()

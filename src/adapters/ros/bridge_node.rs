@@ -30,7 +30,7 @@ use tracing::{info, warn};
 
 use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
-    sensor_qos, spawn_dds_thread, topic_name, trigger_server, DdsError, TriggerServer,
+    sensor_qos, spawn_dds_thread, topic_name, DdsError, PauseRequest, PauseServices,
 };
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::ur::UR_JOINT_NAMES;
@@ -47,7 +47,7 @@ use crate::msgs::control::{
     duration_from_secs, Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal,
     FollowJointTrajectoryResult, JointTolerance, JointTrajectory,
 };
-use crate::msgs::operator::{Bool, TriggerResponse};
+use crate::msgs::operator::Bool;
 use crate::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
 
 /// The loop's longest wait for an input before it ticks again (s).
@@ -148,8 +148,7 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     let sub_stop = node
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("stop", e))?;
-    let pause = trigger_server(&mut node, "/pdfactor_bridge", "pause")?;
-    let resume = trigger_server(&mut node, "/pdfactor_bridge", "resume")?;
+    let services = PauseServices::new(&mut node, "/pdfactor_bridge")?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
     let sub_action = node
         .create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10)))
@@ -237,7 +236,14 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             for (stop, at_s) in inbox.stop_signals {
                 exec.on_stop_signal(stop, at_s);
             }
-            answer_triggers(&pause, &resume, &mut exec, now_s());
+            let at_s = now_s();
+            services.serve(|request| match request {
+                PauseRequest::Pause => {
+                    exec.pause("~/pause", at_s);
+                    Ok(())
+                }
+                PauseRequest::Resume => exec.resume(),
+            });
             for (action, at_s) in inbox.actions {
                 exec.on_action(action, at_s);
             }
@@ -285,31 +291,6 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     drop(sink);
     drop(node);
     Ok(())
-}
-
-/// Answers the pause and resume requests that came.
-fn answer_triggers(
-    pause: &TriggerServer,
-    resume: &TriggerServer,
-    exec: &mut ExecutionCore,
-    now_s: f64,
-) {
-    let answer = |server: &TriggerServer, id, response: TriggerResponse| {
-        if let Err(e) = server.send_response(id, response) {
-            warn!("trigger response failed: {e}");
-        }
-    };
-    while let Ok(Some((id, _))) = pause.receive_request() {
-        exec.pause("~/pause", now_s);
-        answer(pause, id, TriggerResponse { success: true, message: "paused".into() });
-    }
-    while let Ok(Some((id, _))) = resume.receive_request() {
-        let response = match exec.resume() {
-            Ok(()) => TriggerResponse { success: true, message: "resumed".into() },
-            Err(e) => TriggerResponse { success: false, message: e.to_string() },
-        };
-        answer(resume, id, response);
-    }
 }
 
 /// `execution.interface`: how trajectories reach the controller. Built once at start and

@@ -20,6 +20,7 @@ use thiserror::Error;
 use tracing::warn;
 
 use super::messages::type_name_of;
+use crate::logic::halt::ResumeError;
 use crate::msgs::operator::{TriggerRequest, TriggerResponse};
 use crate::msgs::RosType;
 
@@ -108,15 +109,61 @@ pub fn latched_qos() -> QosProfile {
     reliable_qos(1).durability(Durability::TransientLocal)
 }
 
-/// A std_srvs/Trigger server.
-pub type TriggerServer = Server<TriggerRequest, TriggerResponse>;
+type TriggerServer = Server<TriggerRequest, TriggerResponse>;
+
+/// A node's `~/pause` and `~/resume` (std_srvs/Trigger), answered from its own loop.
+pub struct PauseServices {
+    pause: TriggerServer,
+    resume: TriggerServer,
+}
+
+impl PauseServices {
+    /// `<node_name>/pause` and `<node_name>/resume`.
+    pub fn new(node: &mut Node, node_name: &str) -> Result<Self, DdsError> {
+        Ok(Self {
+            pause: trigger_server(node, node_name, "pause")?,
+            resume: trigger_server(node, node_name, "resume")?,
+        })
+    }
+
+    /// Answers the requests that came, each through `on` (a resume's error is the response's
+    /// message).
+    pub fn serve(&self, mut on: impl FnMut(PauseRequest) -> Result<(), ResumeError>) {
+        for (server, request) in
+            [(&self.pause, PauseRequest::Pause), (&self.resume, PauseRequest::Resume)]
+        {
+            while let Ok(Some((id, _))) = server.receive_request() {
+                let response = match on(request) {
+                    Ok(()) => TriggerResponse { success: true, message: request.done().into() },
+                    Err(e) => TriggerResponse { success: false, message: e.to_string() },
+                };
+                if let Err(e) = server.send_response(id, response) {
+                    warn!("trigger response failed: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// A request to a node's [`PauseServices`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PauseRequest {
+    Pause,
+    Resume,
+}
+
+impl PauseRequest {
+    /// The message of a successful response.
+    fn done(self) -> &'static str {
+        match self {
+            PauseRequest::Pause => "paused",
+            PauseRequest::Resume => "resumed",
+        }
+    }
+}
 
 /// The std_srvs/Trigger service `<node>/<name>` (the node's `~/<name>`).
-pub fn trigger_server(
-    node: &mut Node,
-    node_name: &str,
-    name: &str,
-) -> Result<TriggerServer, DdsError> {
+fn trigger_server(node: &mut Node, node_name: &str, name: &str) -> Result<TriggerServer, DdsError> {
     let service = Name::new(node_name, name)
         .map_err(|source| DdsError::TopicName { name: format!("{node_name}/{name}"), source })?;
     let qos = reliable_qos(10).durability(Durability::Volatile);

@@ -20,12 +20,11 @@ use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
 use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
-    sensor_qos, spawn_dds_thread, trigger_server, DdsError, TriggerServer,
+    sensor_qos, spawn_dds_thread, DdsError, PauseRequest, PauseServices,
 };
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
 use crate::msgs::operator::Bool;
-use crate::msgs::operator::TriggerResponse;
 use crate::msgs::{
     Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
     StringMsg, Time,
@@ -149,10 +148,7 @@ pub fn run_node(
     let sub_stop = node
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("the stop subscription", e))?;
-    let triggers = Triggers {
-        pause: trigger_server(&mut node, "/pdfactor", "pause")?,
-        resume: trigger_server(&mut node, "/pdfactor", "resume")?,
-    };
+    let triggers = PauseServices::new(&mut node, "/pdfactor")?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
 
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
@@ -283,7 +279,7 @@ impl crate::logic::node::core::Outputs for Outputs {
 struct Worker {
     core: NodeCore,
     out: Outputs,
-    triggers: Triggers,
+    triggers: PauseServices,
 }
 
 impl Worker {
@@ -291,7 +287,7 @@ impl Worker {
         params: NodeParams,
         policy: Box<dyn Policy>,
         out: Outputs,
-        triggers: Triggers,
+        triggers: PauseServices,
     ) -> Result<Self, NodeError> {
         let core = NodeCore::new(params, policy)?;
         info!(policy = %core.policy_description(), "worker ready");
@@ -373,28 +369,13 @@ impl Worker {
 
     /// Answers the pause and resume requests that came.
     fn answer_triggers(&mut self, now_s: f64) {
-        let answer = |server: &TriggerServer, id, response: TriggerResponse| {
-            if let Err(e) = server.send_response(id, response) {
-                warn!("trigger response failed: {e}");
+        let (core, out) = (&mut self.core, &mut self.out);
+        self.triggers.serve(|request| match request {
+            PauseRequest::Pause => {
+                core.pause("~/pause", now_s, wall_time(), out);
+                Ok(())
             }
-        };
-        while let Ok(Some((id, _))) = self.triggers.pause.receive_request() {
-            self.core.pause("~/pause", now_s, wall_time(), &mut self.out);
-            let response = TriggerResponse { success: true, message: "paused".into() };
-            answer(&self.triggers.pause, id, response);
-        }
-        while let Ok(Some((id, _))) = self.triggers.resume.receive_request() {
-            let response = match self.core.resume() {
-                Ok(()) => TriggerResponse { success: true, message: "resumed".into() },
-                Err(e) => TriggerResponse { success: false, message: e.to_string() },
-            };
-            answer(&self.triggers.resume, id, response);
-        }
+            PauseRequest::Resume => core.resume(),
+        });
     }
-}
-
-/// The node's `~/pause` and `~/resume` (std_srvs/Trigger).
-struct Triggers {
-    pause: TriggerServer,
-    resume: TriggerServer,
 }

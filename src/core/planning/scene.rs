@@ -157,7 +157,7 @@ impl RobotShapes {
         &self.model
     }
 
-    pub(crate) fn world_poses(&self, q: &[f64; 6]) -> Vec<(Isometry3<f64>, Pose)> {
+    fn world_poses(&self, q: &[f64; 6]) -> Vec<(Isometry3<f64>, Pose)> {
         let links = self.model.link_poses(q);
         self.prims
             .iter()
@@ -453,6 +453,19 @@ pub(crate) mod tests {
         RobotShapes::new(UrdfModel::from_file(&p).expect("sim URDF"))
     }
 
+    /// The robot's link frame origins at `q`: points on the robot itself (each within the self
+    /// filter of its primitives).
+    pub(crate) fn link_origins(robot: &RobotShapes, q: &[f64; 6]) -> Vec<[f32; 3]> {
+        robot
+            .world_poses(q)
+            .iter()
+            .map(|(w, _)| {
+                let t = w.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect()
+    }
+
     /// Points filling an axis-aligned box on a `step` lattice.
     pub(crate) fn box_points(lo: [f32; 3], hi: [f32; 3], step: f32) -> Vec<[f32; 3]> {
         let mut out = Vec::new();
@@ -476,14 +489,7 @@ pub(crate) mod tests {
         let robot = sim_robot();
         let tcp = robot.model().frame_pose("tcp", &HOME).unwrap();
         // The robot's own surface in the cloud: points on every primitive's AABB corners near it.
-        let own: Vec<[f32; 3]> = robot
-            .world_poses(&HOME)
-            .iter()
-            .map(|(w, _)| {
-                let t = w.translation.vector;
-                [t.x as f32, t.y as f32, t.z as f32]
-            })
-            .collect();
+        let own = link_origins(&robot, &HOME);
         let w = CollisionWorld::new(&robot, SceneConfig::default(), &own, &HOME, &tcp, &tcp);
         assert_eq!(w.obstacle_count(), 0);
         assert_eq!(w.collides(&HOME), None);
@@ -496,14 +502,7 @@ pub(crate) mod tests {
         // The arm was at `before` when the cloud was taken and is at HOME now.
         let mut before = HOME;
         before[0] += 0.4;
-        let own: Vec<[f32; 3]> = robot
-            .world_poses(&before)
-            .iter()
-            .map(|(w, _)| {
-                let t = w.translation.vector;
-                [t.x as f32, t.y as f32, t.z as f32]
-            })
-            .collect();
+        let own = link_origins(&robot, &before);
         let tcp_before = robot.model().frame_pose("tcp", &before).unwrap();
         let tb = tcp_before.translation.vector;
         // And what the gripper held then, 2 cm below its TCP.

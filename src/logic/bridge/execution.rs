@@ -1526,13 +1526,10 @@ mod tests {
             .find(|p| (p - tcp_now).norm() > 0.1 && (p - tcp_goal).norm() > 0.1)
             .expect("a TCP on the way, away from both ends");
         // The arm itself in the cloud (at its planned joints now) and a far point: no stop.
-        let own: Vec<[f32; 3]> = c
-            .core
-            .robot
-            .world_poses(&planned_at(&sink, 0.2))
-            .iter()
-            .map(|(w, _)| w.translation.vector.map(|v| v as f32).into())
-            .collect();
+        let own = crate::core::planning::scene::tests::link_origins(
+            &c.core.robot,
+            &planned_at(&sink, 0.2),
+        );
         c.on_cloud(cloud(&[own.as_slice(), &[[0.95, 0.45, 0.3]]].concat()), t + 0.2);
         follow(&mut c, &mut sink, t, t + 0.25, t + 0.3);
         assert!(sink.holds.is_empty(), "{:?}", sink.statuses);
