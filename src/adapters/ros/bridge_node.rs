@@ -228,8 +228,6 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     let mut exec = ExecutionCore::new(params, core);
     let now_s = || clock.elapsed().as_secs_f64();
     let mut wait = StdDuration::ZERO;
-    // The newest arm joints, for a stop after a panic that took the core's state with it.
-    let mut last_q: Option<[f64; 6]> = None;
     while !shutdown.load(Ordering::SeqCst) {
         let step = std::panic::catch_unwind(AssertUnwindSafe(|| {
             let inbox = shared.take(wait);
@@ -248,9 +246,6 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
                 exec.on_action(action, at_s);
             }
             if let Some((msg, at_s)) = inbox.joints {
-                if let Ok(q) = crate::core::kinematics::ur::arm_joints(&msg.name, &msg.position) {
-                    last_q = Some(q);
-                }
                 exec.on_joint_state(&msg, at_s);
             }
             if let Some((msg, at_s)) = inbox.cloud {
@@ -273,7 +268,7 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             exec.panicked(&message, now_s(), sink.as_mut());
             if !moving {
                 // The core may have lost the run in the unwinding: hold wherever the arm is.
-                if let Some(q) = last_q {
+                if let Some(q) = exec.last_joints() {
                     sink.stop(&hold_trajectory(&q, &[0.0; 6], stop_time_s), now_s());
                 }
             }

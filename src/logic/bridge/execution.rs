@@ -283,6 +283,12 @@ impl ExecutionCore {
         }
     }
 
+    /// The arm joints of the newest usable joint state (kept through a panic that lost the
+    /// action in progress).
+    pub fn last_joints(&self) -> Option<[f64; 6]> {
+        self.joints.map(|j| j.q)
+    }
+
     /// Whether a pause or the stop topic holds the bridge.
     pub fn paused(&self) -> bool {
         self.halt.is_paused()
