@@ -94,6 +94,18 @@ def call_trigger(node, service: str, timeout: float = 10.0):
     return fut.result()
 
 
+def resume_after_release(node, service: str, timeout: float = 10.0):
+    """Calls `service` (a ~/resume) until it succeeds: right after the stop topic's release the
+    peer may not have the release yet and refuses, which changes nothing. The last response."""
+    end = time.monotonic() + timeout
+    while True:
+        r = call_trigger(node, service)
+        if r.success or time.monotonic() > end:
+            return r
+        assert "stop topic" in r.message, r
+        time.sleep(0.1)
+
+
 def latched_qos():
     """Reliable, transient local, depth 1: the stop topic's QoS."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from bridge_cell import DOWN_XYZW, PARAMS, K, ObstacleMonitor, tcp_now
-from conftest import call_trigger, latched_qos
+from conftest import call_trigger, latched_qos, resume_after_release
 from sim.world import Obstacle
 
 # A long move across the table (about 2.5 s at motion.velocity_scale 0.5): from home
@@ -147,7 +147,7 @@ def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env):
     assert s["state"] == "failed" and s["check"] == "paused", s
     assert client.wait(lambda c: any(x["state"] == "paused" and x["sequence"] == 0 for x in c.statuses), 5)
     assert len(client.trajectories) == n + 1, "nothing but the hold while paused"
-    assert call_trigger(client.node, "/pdfactor_bridge/resume").success
+    assert resume_after_release(client.node, "/pdfactor_bridge/resume").success
     after = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(after)["state"] == "done"
 
@@ -175,7 +175,7 @@ def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(brid
     time.sleep(0.3)
     blocked = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(blocked, timeout=5)["check"] == "paused"
-    assert call_trigger(client.node, "/pdfactor_bridge/resume").success
+    assert resume_after_release(client.node, "/pdfactor_bridge/resume").success
     after = client.send((0.55, -0.10, 0.20), DOWN_XYZW)
     assert client.outcome(after)["state"] == "done"
 

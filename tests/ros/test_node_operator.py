@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from conftest import call_trigger, latched_qos
+from conftest import call_trigger, latched_qos, resume_after_release
 from test_node import ACTION_TIMEOUT, send_instruction, start_inputs
 
 PAUSED = 6  # PolicyStatus.STATE_PAUSED
@@ -29,13 +29,14 @@ def test_pause_and_the_stop_topic_hold_inference_until_resume(harness, pdfactor_
     assert harness.recorder.actions == [], "an action while paused"
     stop = harness.node.create_publisher(Bool, "/pdfactor/stop", latched_qos())
     stop.publish(Bool(data=True))
-    time.sleep(0.5)
+    # Latched: delivered once the node discovers this new writer, which can take a while.
+    node.wait_for_log("stop signal: paused", timeout=20)
     r = call_trigger(harness.node, "/pdfactor/resume")
     assert not r.success and "stop topic" in r.message, r
     stop.publish(Bool(data=False))
     time.sleep(0.5)
     assert harness.recorder.actions == []
-    assert call_trigger(harness.node, "/pdfactor/resume").success
+    assert resume_after_release(harness.node, "/pdfactor/resume").success
     a = harness.recorder.wait_for_action(timeout=ACTION_TIMEOUT)
     assert a is not None, "no action after resume"
     node.assert_alive()
