@@ -54,6 +54,7 @@ use thiserror::Error;
 
 use crate::adapters::bag::{Bag, BagError, RawMessage};
 use crate::core::cloud::SceneBounds;
+use crate::core::frames::TfBuffer;
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::arm::ArmModelError;
 use crate::core::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
@@ -61,11 +62,13 @@ use crate::core::model::pdfactor_policy::proprio_vector;
 use crate::core::policy::Proprioception;
 use crate::core::pose::rot6d_from_matrix;
 use crate::core::text::LanguageEncoder;
+use crate::logic::cloud_input::cloud_in_frame;
 use crate::logic::data::keyframes::{
     find_keyframes, JointFrame, KeyframeConfig, KeyframeReason, Keyframes,
 };
 use crate::logic::node::params::{NodeParams, ParamError};
-use crate::msgs::convert::cloud_from_msg;
+use crate::msgs::convert::insert_tf_message;
+use crate::msgs::tf::{TfMessage, TOPIC_TF, TOPIC_TF_STATIC};
 use crate::msgs::{JointState, KeyframeAction, PointCloud2, StringMsg};
 
 /// Topic of the scripted expert's keyframes in sim recordings (`scripts/record_demos.py`).
@@ -319,16 +322,21 @@ fn episode(
     bag.check_type::<JointState>(&p.topic_joint_states)?;
     bag.check_type::<StringMsg>(&p.topic_instruction)?;
     let has_expert = bag.check_type::<KeyframeAction>(EXPERT_TOPIC)?;
+    bag.check_type::<TfMessage>(TOPIC_TF)?;
+    bag.check_type::<TfMessage>(TOPIC_TF_STATIC)?;
     let topics = [
         p.topic_points.as_str(),
         p.topic_joint_states.as_str(),
         p.topic_instruction.as_str(),
         EXPERT_TOPIC,
+        TOPIC_TF,
+        TOPIC_TF_STATIC,
     ];
     let read = bag.read(Some(&topics));
     *bytes += read.bytes;
     let msgs = read.into_result()?;
 
+    let mut transforms = TfBuffer::new(f64::INFINITY);
     let (mut js, mut clouds, mut instr, mut expert): (
         Vec<&RawMessage>,
         Vec<&RawMessage>,
@@ -344,6 +352,12 @@ fn episode(
             instr.push(m);
         } else if m.topic == EXPERT_TOPIC {
             expert.push(m);
+        } else if m.topic == TOPIC_TF || m.topic == TOPIC_TF_STATIC {
+            // Offline the whole recording is at hand: every transform, however old, is kept.
+            let tf: TfMessage = m.decode(&bag)?;
+            for e in insert_tf_message(&mut transforms, &tf, m.topic == TOPIC_TF_STATIC) {
+                tracing::warn!("{}: {e}", m.topic);
+            }
         }
     }
     // Joint states → frames (messages without the arm joints, e.g. a gripper driver's own, are skipped).
@@ -457,7 +471,7 @@ fn episode(
         let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
         if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(ci) {
             let msg: PointCloud2 = clouds[ci].decode(&bag)?;
-            let cloud = cloud_from_msg(&msg, &p.base_frame)
+            let cloud = cloud_in_frame(&msg, &p.base_frame, &transforms)
                 .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
             let hw = [msg.height as i32, msg.width as i32];
             slot.insert((cloud.crop(&ctx.bounds), hw));

@@ -4,6 +4,7 @@
 
 pub mod cloud;
 pub mod diffusion;
+pub mod frames;
 pub mod kinematics;
 pub mod model;
 pub mod nn;

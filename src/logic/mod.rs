@@ -4,6 +4,7 @@
 //! talks DDS or opens a file format.
 
 pub mod bridge;
+pub mod cloud_input;
 pub mod data;
 pub mod halt;
 pub mod node;

@@ -197,6 +197,8 @@ macro_rules! cell_params {
             $($safety)*
             cloud_timeout_s: f64 = 2.0; "staleness.cloud_s"; "A cloud received longer ago than this is not used (s).";
             joint_states_timeout_s: f64 = 0.5; "staleness.joint_states_s"; "Joint states received longer ago than this are not used (s).";
+            tf_history_s: f64 = 10.0; "tf.history_s"; "Seconds of /tf history kept per transform; a cloud is moved into base_frame along /tf and /tf_static at its stamp, which must lie inside it.";
+            use_sim_time: bool = false; "use_sim_time"; "Time is /clock (rosgraph_msgs/Clock) instead of the wall clock: ages, staleness and status stamps follow it, and nothing goes stale while it stands still.";
             $($tail)*
         }
 
@@ -243,6 +245,7 @@ macro_rules! cell_params {
                     safety_self_filter_m: self.safety_self_filter_m,
                     cloud_timeout_s: self.cloud_timeout_s,
                     joint_states_timeout_s: self.joint_states_timeout_s,
+                    tf_history_s: self.tf_history_s,
                 })
             }
         }
@@ -266,6 +269,7 @@ pub(crate) struct CellValues<'a> {
     pub safety_self_filter_m: f64,
     pub cloud_timeout_s: f64,
     pub joint_states_timeout_s: f64,
+    pub tf_history_s: f64,
 }
 
 /// The rules of the cell's keys, named by key.
@@ -287,6 +291,7 @@ pub(crate) fn validate_cell(c: &CellValues) -> Result<(), ParamError> {
     for (key, v) in [
         ("staleness.cloud_s", c.cloud_timeout_s),
         ("staleness.joint_states_s", c.joint_states_timeout_s),
+        ("tf.history_s", c.tf_history_s),
         ("safety.max_step_m", c.safety_max_step_m),
         ("safety.max_step_deg", c.safety_max_step_deg),
     ] {

@@ -2,10 +2,14 @@
 
 use crate::core::cloud::{decode_point_cloud, CloudError, FieldDesc, PointCloud, RawCloud};
 
+use crate::core::frames::{TfBuffer, TfError};
+use crate::core::pose::isometry;
+
+use super::tf::TfMessage;
 use super::{Point, PointCloud2, Pose, Quaternion};
 
-/// Decodes a `sensor_msgs/PointCloud2` that must be in `base_frame`.
-pub fn cloud_from_msg(msg: &PointCloud2, base_frame: &str) -> Result<PointCloud, CloudError> {
+/// Decodes a `sensor_msgs/PointCloud2`, in its own frame.
+pub fn cloud_from_msg(msg: &PointCloud2) -> Result<PointCloud, CloudError> {
     let fields: Vec<FieldDesc> = msg
         .fields
         .iter()
@@ -27,7 +31,7 @@ pub fn cloud_from_msg(msg: &PointCloud2, base_frame: &str) -> Result<PointCloud,
         row_step: msg.row_step,
         data: &msg.data,
     };
-    decode_point_cloud(&raw, base_frame)
+    decode_point_cloud(&raw)
 }
 
 /// Position (m) + quaternion xyzw → geometry_msgs/Pose.
@@ -36,4 +40,29 @@ pub fn pose_msg(position: [f64; 3], q_xyzw: [f64; 4]) -> Pose {
         position: Point { x: position[0], y: position[1], z: position[2] },
         orientation: Quaternion { x: q_xyzw[0], y: q_xyzw[1], z: q_xyzw[2], w: q_xyzw[3] },
     }
+}
+
+/// Adds every transform of a tf2_msgs/TFMessage (from `/tf_static` when `is_static`) to `buf`;
+/// the ones refused (empty names, not finite, a loop), for the caller to log.
+pub fn insert_tf_message(buf: &mut TfBuffer, msg: &TfMessage, is_static: bool) -> Vec<TfError> {
+    let mut refused = Vec::new();
+    for t in &msg.transforms {
+        let (v, q) = (&t.transform.translation, &t.transform.rotation);
+        let parent = crate::core::cloud::canonical_frame(&t.header.frame_id);
+        let child = crate::core::cloud::canonical_frame(&t.child_frame_id);
+        let result = match isometry([v.x, v.y, v.z], [q.x, q.y, q.z, q.w]) {
+            Some(parent_from_child) => {
+                buf.insert(parent, child, t.header.stamp.to_nanos(), parent_from_child, is_static)
+            }
+            None => Err(TfError::Invalid {
+                parent: parent.to_string(),
+                child: child.to_string(),
+                reason: "its rotation is not a finite, non-zero quaternion",
+            }),
+        };
+        if let Err(e) = result {
+            refused.push(e);
+        }
+    }
+    refused
 }

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 pub mod control;
 pub mod convert;
 pub mod operator;
+pub mod tf;
 
 /// A message struct with its ROS 2 type name (`package/msg/Name`): the one list of type names
 /// that bag decoding, bag writing and the DDS topics all use.

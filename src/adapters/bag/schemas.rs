@@ -14,6 +14,16 @@ const POINT: (&str, &str) = ("geometry_msgs/Point", "float64 x\nfloat64 y\nfloat
 const QUATERNION: (&str, &str) =
     ("geometry_msgs/Quaternion", "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n");
 
+const VECTOR3: (&str, &str) = ("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n");
+const TRANSFORM_STAMPED: (&str, &str) = (
+    "geometry_msgs/TransformStamped",
+    "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n",
+);
+const TRANSFORM: (&str, &str) = (
+    "geometry_msgs/Transform",
+    "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
+);
+
 const POINT_FIELD: (&str, &str) = (
     "sensor_msgs/PointField",
     "uint8 INT8=1\nuint8 UINT8=2\nuint8 INT16=3\nuint8 UINT16=4\nuint8 INT32=5\nuint8 UINT32=6\nuint8 FLOAT32=7\nuint8 FLOAT64=8\nstring name\nuint32 offset\nuint8 datatype\nuint32 count\n",
@@ -65,6 +75,11 @@ pub fn definition(ty: &str) -> Option<String> {
         "std_msgs/msg/Empty" => String::new(),
         "sensor_msgs/msg/PointCloud2" => with_deps(POINT_CLOUD2, &[HEADER, TIME, POINT_FIELD]),
         "sensor_msgs/msg/JointState" => with_deps(JOINT_STATE, &[HEADER, TIME]),
+        "tf2_msgs/msg/TFMessage" => with_deps(
+            "geometry_msgs/TransformStamped[] transforms\n",
+            &[TRANSFORM_STAMPED, HEADER, TIME, TRANSFORM, VECTOR3, QUATERNION],
+        ),
+        "rosgraph_msgs/msg/Clock" => with_deps("builtin_interfaces/Time clock\n", &[TIME]),
         _ => return None,
     })
 }

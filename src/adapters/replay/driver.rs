@@ -14,11 +14,14 @@ use tracing::warn;
 
 use crate::adapters::bag::{Bag, BagError, BagWriter, RawMessage, TopicId};
 use crate::adapters::extract::{joint_frame, EXPERT_TOPIC};
+use crate::core::frames::TfBuffer;
 use crate::core::policy::Policy;
 use crate::logic::data::keyframes::JointFrame;
 use crate::logic::node::core::{Inputs, NodeCore, Outputs, PublishError, State};
 use crate::logic::node::inputs::JointTracker;
 use crate::logic::node::params::NodeParams;
+use crate::msgs::convert::insert_tf_message;
+use crate::msgs::tf::{TfMessage, TOPIC_TF, TOPIC_TF_STATIC};
 use crate::msgs::{
     Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
     StringMsg, Time,
@@ -187,9 +190,13 @@ pub fn run(
         params.topic_instruction.as_str(),
         params.topic_trigger.as_str(),
         EXPERT_TOPIC,
+        TOPIC_TF,
+        TOPIC_TF_STATIC,
     ];
     let mut stream = bag.stream(Some(&topics));
     let mut joints = JointTracker::new(params);
+    // As the live node: the history it would keep, filled in the bag's order.
+    let mut transforms = TfBuffer::new(params.tf_history_s);
     let mut cloud: Option<(PointCloud2, f64)> = None;
     let mut first_ns: Option<i64> = None;
     let mut last_ns = 0i64;
@@ -242,6 +249,16 @@ pub fn run(
             }
         } else if m.topic == params.topic_trigger {
             core.on_trigger();
+        } else if m.topic == TOPIC_TF || m.topic == TOPIC_TF_STATIC {
+            match m.decode::<TfMessage>(&bag) {
+                Ok(tf) => {
+                    for e in insert_tf_message(&mut transforms, &tf, m.topic == TOPIC_TF_STATIC) {
+                        warn!("{}: {e}", m.topic);
+                    }
+                }
+                Err(e) => skip(&mut run, &m, e),
+            }
+            continue;
         } else if m.topic == EXPERT_TOPIC {
             match m.decode::<KeyframeAction>(&bag) {
                 Ok(k) => run.experts.push((m.log_time_ns, k)),
@@ -250,8 +267,13 @@ pub fn run(
             // The expert's topic is not a node input: no decision on it.
             continue;
         }
-        let inputs =
-            Inputs { now_s, stamp, cloud: cloud.as_ref().map(|(c, t)| (c, *t)), joints: &joints };
+        let inputs = Inputs {
+            now_s,
+            stamp,
+            cloud: cloud.as_ref().map(|(c, t)| (c, *t)),
+            joints: &joints,
+            tf: &transforms,
+        };
         core.tick(&inputs, &mut outs);
         if let Some(e) = outs.error.take() {
             return Err(ReplayError::Write(e));

@@ -1,7 +1,7 @@
 //! `pdfactor bridge`: DDS wiring around the clock-free [`ExecutionCore`].
 //!
 //! The DDS thread runs the spinner and the subscriptions, which stamp each action, joint state,
-//! cloud and stop signal with its receipt time (seconds on the bridge's monotonic clock) into an
+//! cloud and stop signal with its receipt time (seconds on the bridge's clock: monotonic, or `/clock` with `use_sim_time`) into an
 //! inbox; the main thread feeds the inbox to the core, answers `~/pause` and `~/resume`
 //! (std_srvs/Trigger) and calls the core's `tick` in a loop, and the core sends through one of
 //! the two [`TrajectorySink`]s here: [`TopicSink`] (trajectory_msgs/JointTrajectory on
@@ -18,6 +18,10 @@ use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration as StdDuration, Instant};
+
+use super::clock::RosClock;
+use super::transforms::{clock_subscription, TfSubscriptions};
+use crate::msgs::tf::{Clock, TfMessage};
 
 use ros2_client::action::{ActionClient, ActionClientQosPolicies, GoalId, GoalStatusEnum};
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
@@ -101,6 +105,8 @@ struct Inbox {
     joints: Option<(JointState, f64)>,
     cloud: Option<(Arc<PointCloud2>, f64)>,
     stop_signals: Vec<(bool, f64)>,
+    /// `/tf` (false) and `/tf_static` (true) messages.
+    transforms: Vec<(TfMessage, bool)>,
 }
 
 impl Inbox {
@@ -109,6 +115,7 @@ impl Inbox {
             && self.joints.is_none()
             && self.cloud.is_none()
             && self.stop_signals.is_empty()
+            && self.transforms.is_empty()
     }
 }
 
@@ -150,6 +157,8 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         .map_err(|e| DdsError::create("stop", e))?;
     let services = PauseServices::new(&mut node, "/pdfactor_bridge")?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
+    let tf_subscriptions = TfSubscriptions::new(&mut node)?;
+    let sub_clock = if params.use_sim_time { Some(clock_subscription(&mut node)?) } else { None };
     let sub_action = node
         .create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10)))
         .map_err(|e| DdsError::create("action", e))?;
@@ -183,26 +192,40 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     };
     let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), wake: Condvar::new() });
     let spinner = node.spinner().map_err(|e| DdsError::create("spinner", e))?;
-    let clock = Instant::now();
+    let clock = Arc::new(RosClock::new(params.use_sim_time));
     let rx = shared.clone();
+    let rx_clock = clock.clone();
     spawn_dds_thread("bridge-dds", spinner, move || {
-        let s = rx.clone();
+        let (s, c) = (rx.clone(), rx_clock.clone());
         let actions = for_each_message("action", sub_action, move |msg: KeyframeAction| {
-            s.put(|i| i.actions.push((msg, clock.elapsed().as_secs_f64())))
+            let at_s = c.now_s();
+            s.put(|i| i.actions.push((msg, at_s)))
         });
-        let s = rx.clone();
+        let (s, c) = (rx.clone(), rx_clock.clone());
         let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
-            s.put(|i| i.joints = Some((msg, clock.elapsed().as_secs_f64())))
+            let at_s = c.now_s();
+            s.put(|i| i.joints = Some((msg, at_s)))
         });
-        let s = rx.clone();
+        let (s, c) = (rx.clone(), rx_clock.clone());
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
-            s.put(|i| i.cloud = Some((Arc::new(msg), clock.elapsed().as_secs_f64())))
+            let at_s = c.now_s();
+            s.put(|i| i.cloud = Some((Arc::new(msg), at_s)))
         });
-        let s = rx.clone();
+        let (s, c) = (rx.clone(), rx_clock.clone());
         let stop = for_each_message("stop", sub_stop, move |msg: Bool| {
-            s.put(|i| i.stop_signals.push((msg.data, clock.elapsed().as_secs_f64())))
+            let at_s = c.now_s();
+            s.put(|i| i.stop_signals.push((msg.data, at_s)))
         });
         let mut tasks = vec![actions, joints, points, stop];
+        let s = rx.clone();
+        tasks.extend(
+            tf_subscriptions
+                .tasks(move |msg, is_static| s.put(|i| i.transforms.push((msg, is_static)))),
+        );
+        if let Some(sub) = sub_clock {
+            let c = rx_clock.clone();
+            tasks.push(for_each_message("clock", sub, move |msg: Clock| c.on_clock(&msg)));
+        }
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
         tasks
     })?;
@@ -215,22 +238,26 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
                 node.clone(),
                 &params.topic_follow_joint_trajectory,
                 params.action_timeout_s,
-                clock,
+                clock.clone(),
             );
             (Box::new(sink), format!("action {}", params.topic_follow_joint_trajectory))
         }
-        Way::Topic(trajectory) => {
-            (Box::new(TopicSink { outputs, trajectory, clock }), params.topic_trajectory.clone())
-        }
+        Way::Topic(trajectory) => (
+            Box::new(TopicSink { outputs, trajectory, clock: clock.clone() }),
+            params.topic_trajectory.clone(),
+        ),
     };
     info!(domain_id, urdf = %params.robot_urdf, "pdfactor bridge up: {} -> {to}", params.topic_action);
     let stop_time_s = params.stop_time_s;
     let mut exec = ExecutionCore::new(params, core);
-    let now_s = || clock.elapsed().as_secs_f64();
+    let now_s = || clock.now_s();
     let mut wait = StdDuration::ZERO;
     while !shutdown.load(Ordering::SeqCst) {
         let step = std::panic::catch_unwind(AssertUnwindSafe(|| {
             let inbox = shared.take(wait);
+            for (msg, is_static) in &inbox.transforms {
+                exec.on_tf(msg, *is_static);
+            }
             for (stop, at_s) in inbox.stop_signals {
                 exec.on_stop_signal(stop, at_s);
             }
@@ -353,7 +380,7 @@ impl Outputs {
 struct TopicSink {
     outputs: Outputs,
     trajectory: Publisher<JointTrajectory>,
-    clock: Instant,
+    clock: Arc<RosClock>,
 }
 
 impl TrajectorySink for TopicSink {
@@ -368,7 +395,7 @@ impl TrajectorySink for TopicSink {
         if let Err(e) = self.trajectory.publish(hold.clone()) {
             warn!("stop (hold trajectory) publish failed: {e}");
         }
-        let latency_s = self.clock.elapsed().as_secs_f64() - cause_s;
+        let latency_s = self.clock.now_s() - cause_s;
         StopReport { stopped_by: "hold_trajectory", latency_s }
     }
 
@@ -428,7 +455,7 @@ struct ActionSink {
     name: String,
     timeout: StdDuration,
     goal: Goal,
-    clock: Instant,
+    clock: Arc<RosClock>,
 }
 
 /// Polls `f` for at most [`ACTION_POLL_SLICE`].
@@ -446,7 +473,7 @@ impl ActionSink {
         node: Rc<Node>,
         name: &str,
         timeout_s: f64,
-        clock: Instant,
+        clock: Arc<RosClock>,
     ) -> Self {
         Self {
             outputs,
@@ -514,7 +541,7 @@ impl TrajectorySink for ActionSink {
         // The controller holds the arm when its goal is cancelled; a goal not yet sent is
         // dropped.
         self.cancel();
-        let latency_s = self.clock.elapsed().as_secs_f64() - cause_s;
+        let latency_s = self.clock.now_s() - cause_s;
         StopReport { stopped_by: "goal_cancel", latency_s }
     }
 

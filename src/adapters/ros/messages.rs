@@ -8,6 +8,7 @@ use crate::msgs::control::{
     JointTrajectory, JointTrajectoryPoint,
 };
 use crate::msgs::operator::{Bool, TriggerRequest, TriggerResponse};
+use crate::msgs::tf::{Clock, TfMessage, Transform, TransformStamped};
 use crate::msgs::{
     ColorRGBA, CompressedImage, Duration, Empty, Header, JointState, KeyframeAction, Marker,
     MarkerArray, MeshFile, Point, PointCloud2, PointField, PolicyStatus, Pose, PoseStamped,
@@ -49,6 +50,10 @@ ros_message!(
     Bool,
     TriggerRequest,
     TriggerResponse,
+    Transform,
+    TransformStamped,
+    TfMessage,
+    Clock,
 );
 
 /// The DDS type name of a message struct, from its one [`RosType::TYPE_NAME`].

@@ -2,8 +2,10 @@
 //! (a bag published on its topics). Everything else the nodes do lives in `crate::logic`.
 
 pub mod bridge_node;
+pub mod clock;
 pub mod dds;
 pub mod fatal;
 pub mod messages;
 pub mod play;
 pub mod policy_node;
+pub mod transforms;

@@ -9,7 +9,7 @@
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::{Duration as StdDuration, Instant, SystemTime};
+use std::time::Duration as StdDuration;
 
 use ros2_client::{Node, NodeOptions, ParameterValue, Publisher};
 use thiserror::Error;
@@ -18,13 +18,18 @@ use tracing::{info, warn};
 use crate::core::policy::Policy;
 use crate::logic::node::params::{NodeParams, ParamValue as PV};
 
+use super::clock::RosClock;
 use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
     sensor_qos, spawn_dds_thread, DdsError, PauseRequest, PauseServices,
 };
+use super::transforms::{clock_subscription, TfSubscriptions};
+use crate::core::frames::TfBuffer;
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
+use crate::msgs::convert::insert_tf_message;
 use crate::msgs::operator::Bool;
+use crate::msgs::tf::Clock;
 use crate::msgs::{
     Empty, JointState, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped,
     StringMsg, Time,
@@ -57,13 +62,15 @@ struct Inbox {
 struct Shared {
     inbox: Mutex<Inbox>,
     wake: Condvar,
-    /// The node's clock: every time the core sees is seconds since this instant.
-    started: Instant,
+    /// The node's clock: every time the core sees comes from it.
+    clock: RosClock,
+    /// `/tf` and `/tf_static`, filled by the DDS thread, read at each cloud's decision.
+    transforms: Mutex<TfBuffer>,
 }
 
 impl Shared {
     fn now_s(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
+        self.clock.now_s()
     }
 
     fn with<R>(&self, f: impl FnOnce(&mut Inbox) -> R) -> R {
@@ -89,14 +96,6 @@ fn ros_param(v: PV) -> ParameterValue {
         PV::String(s) => ParameterValue::String(s),
         PV::DoubleArray(a) => ParameterValue::DoubleArray(a),
     }
-}
-
-fn wall_time() -> Time {
-    let ns = SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as i64)
-        .unwrap_or(0);
-    Time::from_nanos(ns)
 }
 
 /// Everything the worker publishes on.
@@ -149,6 +148,8 @@ pub fn run_node(
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("the stop subscription", e))?;
     let triggers = PauseServices::new(&mut node, "/pdfactor")?;
+    let tf_subscriptions = TfSubscriptions::new(&mut node)?;
+    let sub_clock = if params.use_sim_time { Some(clock_subscription(&mut node)?) } else { None };
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
 
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
@@ -192,7 +193,8 @@ pub fn run_node(
             changed: false,
         }),
         wake: Condvar::new(),
-        started: Instant::now(),
+        clock: RosClock::new(params.use_sim_time),
+        transforms: Mutex::new(TfBuffer::new(params.tf_history_s)),
     });
 
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
@@ -234,6 +236,17 @@ pub fn run_node(
             s.with(|i| i.stop_signals.push(msg.data))
         });
         let mut tasks = vec![points, instruction, trigger, joints, stop];
+        let s = rx_shared.clone();
+        tasks.extend(tf_subscriptions.tasks(move |msg, is_static| {
+            let mut tf = s.transforms.lock().unwrap_or_else(|e| e.into_inner());
+            for e in insert_tf_message(&mut tf, &msg, is_static) {
+                warn!("transform refused: {e}");
+            }
+        }));
+        if let Some(sub) = sub_clock {
+            let s = rx_shared.clone();
+            tasks.push(for_each_message("clock", sub, move |msg: Clock| s.clock.on_clock(&msg)));
+        }
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
         tasks
     })?;
@@ -305,7 +318,10 @@ impl Worker {
             if let Some(message) = panicked {
                 tracing::error!("{message}: publishing an error status and exiting");
                 let status = PolicyStatus {
-                    header: crate::msgs::Header { stamp: wall_time(), frame_id: String::new() },
+                    header: crate::msgs::Header {
+                        stamp: shared.clock.stamp(),
+                        frame_id: String::new(),
+                    },
                     state: State::Error as u8,
                     state_name: State::Error.name().into(),
                     reason: format!("panic: {message}; the node exits"),
@@ -347,32 +363,33 @@ impl Worker {
                 self.core.on_cloud_clock_reset();
             }
             for (text, at) in instructions {
-                self.core.on_instruction(&text, at, wall_time(), &mut self.out);
+                self.core.on_instruction(&text, at, shared.clock.stamp(), &mut self.out);
             }
             for _ in 0..triggers {
                 self.core.on_trigger();
             }
             let now_s = shared.now_s();
             for stop in stops {
-                self.core.on_stop_signal(stop, now_s, wall_time(), &mut self.out);
+                self.core.on_stop_signal(stop, now_s, shared.clock.stamp(), &mut self.out);
             }
-            self.answer_triggers(now_s);
+            self.answer_triggers(now_s, shared.clock.stamp());
             let inputs = Inputs {
                 now_s,
-                stamp: wall_time(),
+                stamp: shared.clock.stamp(),
                 cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)),
                 joints: &joints,
+                tf: &shared.transforms,
             };
             self.core.tick(&inputs, &mut self.out);
         }
     }
 
     /// Answers the pause and resume requests that came.
-    fn answer_triggers(&mut self, now_s: f64) {
+    fn answer_triggers(&mut self, now_s: f64, stamp: Time) {
         let (core, out) = (&mut self.core, &mut self.out);
         self.triggers.serve(|request| match request {
             PauseRequest::Pause => {
-                core.pause("~/pause", now_s, wall_time(), out);
+                core.pause("~/pause", now_s, stamp, out);
                 Ok(())
             }
             PauseRequest::Resume => core.resume(),

@@ -46,8 +46,8 @@ pub struct RawCloud<'a> {
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum CloudError {
-    #[error("cloud frame_id is '{got}' but the node works in '{expected}' (publish the cloud calibrated into the base frame)")]
-    WrongFrame { got: String, expected: String },
+    #[error("cloud has an empty frame_id: the frame it is expressed in is unknown")]
+    NoFrame,
     #[error("empty cloud (width {width} x height {height})")]
     Empty { width: u32, height: u32 },
     #[error("cloud has no '{0}' field")]
@@ -163,20 +163,14 @@ fn read_scalar(p: &[u8], s: Scalar, big: bool) -> f64 {
 }
 
 /// Strips one leading '/', which ROS 1 tools still write.
-fn canonical_frame(frame: &str) -> &str {
+pub fn canonical_frame(frame: &str) -> &str {
     frame.strip_prefix('/').unwrap_or(frame)
 }
 
-/// Decodes and validates a cloud that must be expressed in `expected_frame`.
-pub fn decode_point_cloud(
-    raw: &RawCloud<'_>,
-    expected_frame: &str,
-) -> Result<PointCloud, CloudError> {
-    if canonical_frame(raw.frame_id) != canonical_frame(expected_frame) {
-        return Err(CloudError::WrongFrame {
-            got: raw.frame_id.to_string(),
-            expected: expected_frame.to_string(),
-        });
+/// Decodes and validates a cloud, in its own frame (one leading '/' of the frame_id dropped).
+pub fn decode_point_cloud(raw: &RawCloud<'_>) -> Result<PointCloud, CloudError> {
+    if canonical_frame(raw.frame_id).is_empty() {
+        return Err(CloudError::NoFrame);
     }
     if raw.width == 0 || raw.height == 0 {
         return Err(CloudError::Empty { width: raw.width, height: raw.height });

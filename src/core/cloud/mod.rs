@@ -5,7 +5,7 @@ mod bounds;
 mod decode;
 
 pub use bounds::{BoundsError, SceneBounds};
-pub use decode::{datatype, decode_point_cloud, CloudError, FieldDesc, RawCloud};
+pub use decode::{canonical_frame, datatype, decode_point_cloud, CloudError, FieldDesc, RawCloud};
 
 /// Organized layout of a cloud that came from a depth image (height > 1).
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +37,19 @@ impl PointCloud {
 
     pub fn is_empty(&self) -> bool {
         self.xyz.is_empty()
+    }
+
+    /// Re-expresses the points in `frame`, `frame_from_cloud` mapping the cloud's frame to it
+    /// (computed in f64). The organized layout and colours stay.
+    pub fn transform_into(&mut self, frame: &str, frame_from_cloud: &nalgebra::Isometry3<f64>) {
+        let m = frame_from_cloud.to_homogeneous();
+        for p in &mut self.xyz {
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            for (r, out) in p.iter_mut().enumerate() {
+                *out = (m[(r, 0)] * x + m[(r, 1)] * y + m[(r, 2)] * z + m[(r, 3)]) as f32;
+            }
+        }
+        self.frame_id = frame.to_string();
     }
 
     /// Keeps only the points inside `bounds` (closed box), preserving the organized layout.

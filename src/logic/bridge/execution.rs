@@ -53,13 +53,16 @@ use super::status::{
     StopInfo, Stopped,
 };
 use super::{BridgeCore, Execution, Target};
+use crate::core::frames::TfBuffer;
 use crate::core::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
 use crate::core::planning::scene::CollisionWorld;
 use crate::core::planning::timing::TrajPoint;
+use crate::logic::cloud_input::{cloud_in_frame, CloudInputError};
 use crate::logic::halt::Halt;
 pub use crate::logic::halt::ResumeError;
 use crate::msgs::control::{duration_from_secs, JointTrajectory, JointTrajectoryPoint};
-use crate::msgs::convert::cloud_from_msg;
+use crate::msgs::convert::insert_tf_message;
+use crate::msgs::tf::TfMessage;
 use crate::msgs::{Header, JointState, KeyframeAction, PointCloud2};
 
 /// A gripper joint that moves less than this fraction of its range for this long has stalled
@@ -235,6 +238,8 @@ pub struct ExecutionCore {
     cloud: Option<(Arc<PointCloud2>, f64)>,
     /// A cloud received while the arm moves, for the scene monitor.
     monitor_cloud: Option<(Arc<PointCloud2>, f64)>,
+    /// `/tf` and `/tf_static`: clouds in a camera frame are moved into base_frame along them.
+    transforms: TfBuffer,
     pending: Option<KeyframeAction>,
     /// `(replaced, by)` sequences not yet reported.
     superseded: Vec<(u64, u64)>,
@@ -251,12 +256,14 @@ pub struct ExecutionCore {
 
 impl ExecutionCore {
     pub fn new(params: BridgeParams, core: BridgeCore) -> Self {
+        let transforms = TfBuffer::new(params.tf_history_s);
         Self {
             params,
             core,
             joints: None,
             cloud: None,
             monitor_cloud: None,
+            transforms,
             pending: None,
             superseded: Vec::new(),
             last_sequence: None,
@@ -328,6 +335,13 @@ impl ExecutionCore {
                 self.joints = Some(Joints { q, finger, stamp_ns, received_s: at_s })
             }
             Err(e) => debug!("joint state ignored: {e}"),
+        }
+    }
+
+    /// A tf2_msgs/TFMessage from `/tf`, or `/tf_static` when `is_static`.
+    pub fn on_tf(&mut self, msg: &TfMessage, is_static: bool) {
+        for e in insert_tf_message(&mut self.transforms, msg, is_static) {
+            warn!("transform refused: {e}");
         }
     }
 
@@ -596,8 +610,8 @@ impl ExecutionCore {
         j: &Joints,
         at_s: f64,
         now_s: f64,
-    ) -> Result<Option<String>, crate::core::cloud::CloudError> {
-        let c = cloud_from_msg(cloud, &self.params.base_frame)?;
+    ) -> Result<Option<String>, CloudInputError> {
+        let c = cloud_in_frame(cloud, &self.params.base_frame, &self.transforms)?;
         let kin = &self.core.kinematics;
         let traj = &run.ex.trajectory;
         let (t_cloud, t_now) = (at_s - run.started_s, now_s - run.started_s);
@@ -889,7 +903,7 @@ impl ExecutionCore {
             return self.failed(seq, Failure::JointStates, now_s, sink);
         };
         let xyz = match cloud {
-            Some(msg) => match cloud_from_msg(&msg, &self.params.base_frame) {
+            Some(msg) => match cloud_in_frame(&msg, &self.params.base_frame, &self.transforms) {
                 Ok(c) => c.xyz,
                 Err(e) => return self.failed(seq, Failure::CloudRejected(e), now_s, sink),
             },

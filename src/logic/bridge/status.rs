@@ -13,7 +13,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::BridgeError;
-use crate::core::cloud::CloudError;
+use crate::logic::cloud_input::CloudInputError;
 
 /// `state` of a status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -187,7 +187,7 @@ pub enum Failure {
     #[error("no fresh point cloud for the collision checks")]
     NoCloud,
     #[error("point cloud rejected: {0}")]
-    CloudRejected(CloudError),
+    CloudRejected(CloudInputError),
     /// Check, plan or time (`safety:<check>`, `plan:<kind>`, `timing`).
     #[error(transparent)]
     Prepare(BridgeError),

@@ -18,7 +18,9 @@ use crate::logic::node::select::{first_safe_checked, Nudge};
 
 use super::inputs::{JointSample, JointTracker};
 use super::markers::proposal_markers;
-use crate::msgs::convert::{cloud_from_msg, pose_msg};
+use crate::core::frames::TransformLookup;
+use crate::logic::cloud_input::{cloud_in_frame, CloudInputError};
+use crate::msgs::convert::pose_msg;
 use crate::msgs::{
     Header, KeyframeAction, MarkerArray, PointCloud2, PolicyStatus, PoseStamped, Time,
 };
@@ -83,6 +85,16 @@ pub struct Inputs<'a> {
     /// Latest cloud and its receipt time.
     pub cloud: Option<(&'a PointCloud2, f64)>,
     pub joints: &'a JointTracker,
+    /// The transform tree: a cloud in another frame than `base_frame` is moved along it.
+    pub tf: &'a dyn TransformLookup,
+}
+
+/// What became of a decision to infer.
+enum Inference {
+    /// Inferred (or refused the cloud or every candidate); `published`: an action went out.
+    Done { published: bool },
+    /// The cloud's transform is not there yet; the reason for the status.
+    AwaitingTransform(String),
 }
 
 /// The longest instruction accepted (bytes of UTF-8). The text encoders read at most 256 tokens
@@ -266,10 +278,16 @@ impl NodeCore {
                     return;
                 };
                 let gripper = inp.joints.gripper_opening.unwrap_or(1.0);
-                let published =
-                    self.infer(msg, received_s, &j, gripper, triggered, now, inp.stamp, out);
-                self.machine.on_outcome(cloud_stamp_ns, published);
-                return;
+                match self
+                    .infer(msg, received_s, inp.tf, &j, gripper, triggered, now, inp.stamp, out)
+                {
+                    Inference::Done { published } => {
+                        self.machine.on_outcome(cloud_stamp_ns, published);
+                        return;
+                    }
+                    // The cloud stays the one to decide on; the next tick tries again.
+                    Inference::AwaitingTransform(reason) => (State::WaitingForInputs, reason),
+                }
             }
             Decision::Idle(r) => (State::Idle, r),
             Decision::Wait(r) => (State::WaitingForInputs, r),
@@ -283,23 +301,29 @@ impl NodeCore {
         }
     }
 
-    /// Decodes, runs the policy, checks and publishes. Returns whether an action went out.
+    /// Decodes, runs the policy, checks and publishes.
     #[allow(clippy::too_many_arguments)]
     fn infer(
         &mut self,
         msg: &PointCloud2,
         received_s: f64,
+        tf: &dyn TransformLookup,
         joints: &JointSample,
         gripper: f32,
         triggered: bool,
         now_s: f64,
         stamp: Time,
         out: &mut dyn Outputs,
-    ) -> bool {
+    ) -> Inference {
         let t0 = Instant::now();
         let waited_ms = ((now_s - received_s) * 1e3) as f32;
-        let cloud = match cloud_from_msg(msg, &self.params.base_frame) {
+        let cloud = match cloud_in_frame(msg, &self.params.base_frame, tf) {
             Ok(c) => c,
+            // The cloud is newer than a moving frame's newest transform: it may still come (as
+            // tf2_ros's message filter waits); the cloud's staleness bounds the wait.
+            Err(CloudInputError::Transform(e)) if e.awaits_newer_transform() => {
+                return Inference::AwaitingTransform(format!("waiting for a transform: {e}"));
+            }
             Err(e) => {
                 self.publish_status(
                     State::Rejected,
@@ -310,7 +334,7 @@ impl NodeCore {
                     stamp,
                     out,
                 );
-                return false;
+                return Inference::Done { published: false };
             }
         };
         self.status.latency_decode_ms = t0.elapsed().as_secs_f32() * 1e3;
@@ -327,7 +351,9 @@ impl NodeCore {
             tcp_in_base: self.arm.tcp_in_base_link(&joints.q),
             gripper_open: gripper,
         };
-        let Some(episode) = self.machine.episode().cloned() else { return false };
+        let Some(episode) = self.machine.episode().cloned() else {
+            return Inference::Done { published: false };
+        };
         let obs =
             Observation { cloud: &cloud, instruction: &episode.instruction, proprio: &proprio };
         let proposal = match self.policy.act(&obs) {
@@ -342,7 +368,7 @@ impl NodeCore {
                     stamp,
                     out,
                 );
-                return false;
+                return Inference::Done { published: false };
             }
         };
         let t_safety = Instant::now();
@@ -368,7 +394,7 @@ impl NodeCore {
                     "no safe candidate among {n}: best one failed the {check} check: {refusal}"
                 );
                 self.publish_status(State::Rejected, &reason, None, true, now_s, stamp, out);
-                return false;
+                return Inference::Done { published: false };
             }
         };
         drop(checker);
@@ -409,7 +435,7 @@ impl NodeCore {
                 stamp,
                 out,
             );
-            return false;
+            return Inference::Done { published: false };
         }
         let total_ms = waited_ms + t0.elapsed().as_secs_f32() * 1e3;
         out.target_pose(&PoseStamped {
@@ -448,7 +474,7 @@ impl NodeCore {
             stamp,
             out,
         );
-        true
+        Inference::Done { published: true }
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -20,8 +20,8 @@ pub use crate::logic::params::{ParamError, ParamValue};
 cell_params! {
     struct NodeParams;
     head {
-        base_frame: String = s("base_link"); "base_frame"; "Frame every input must be in and every output is expressed in.";
-        topic_points: String = s("/points"); "topics.points"; "PointCloud2 input (best-effort, depth 1), calibrated into base_frame.";
+        base_frame: String = s("base_link"); "base_frame"; "Frame the decisions are made in and every output is expressed in; clouds in other frames are moved into it along /tf and /tf_static.";
+        topic_points: String = s("/points"); "topics.points"; "PointCloud2 input (best-effort, depth 1), in base_frame or in a camera frame that /tf or /tf_static connects to it.";
         topic_instruction: String = s("/instruction"); "topics.instruction"; "std_msgs/String instruction input (reliable). Empty string ends the episode.";
         topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input; joints matched by name.";
         topic_trigger: String = s("/pdfactor/trigger"); "topics.trigger"; "std_msgs/Empty: infer now on the latest inputs, even if the robot is not at rest.";

@@ -50,7 +50,7 @@ fn decodes_organized_cloud_dropping_nan_and_keeping_pixels() {
     ];
     let data = pack(&pts, false);
     let fields = xyzrgb_fields();
-    let c = decode_point_cloud(&raw(&fields, &data, 2, 2, 16), "base_link").unwrap();
+    let c = decode_point_cloud(&raw(&fields, &data, 2, 2, 16)).unwrap();
     assert_eq!(c.xyz, vec![[0.1, 0.2, 0.3], [1.0, 2.0, 3.0]]);
     assert_eq!(c.rgb, vec![[255, 0, 0], [1, 2, 3]]);
     let g = c.grid.unwrap();
@@ -72,7 +72,7 @@ fn honours_big_endian_and_padding_in_point_and_row_step() {
     data.extend_from_slice(&[0xCD; 8]);
     let fields = xyzrgb_fields();
     let r = RawCloud { is_bigendian: true, row_step: 48, ..raw(&fields, &data, 2, 1, 20) };
-    let c = decode_point_cloud(&r, "base_link").unwrap();
+    let c = decode_point_cloud(&r).unwrap();
     assert_eq!(c.xyz, vec![[0.5, -0.5, 0.25], [1.5, 2.5, 3.5]]);
     assert_eq!(c.rgb, vec![[10, 20, 30], [40, 50, 60]]);
     assert!(c.grid.is_none(), "height 1 is unorganized");
@@ -93,7 +93,7 @@ fn float64_xyz_and_separate_rgb_bytes() {
         data.extend_from_slice(&v.to_le_bytes());
     }
     data.extend_from_slice(&[7, 8, 9, 0]);
-    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 28), "base_link").unwrap();
+    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 28)).unwrap();
     assert_eq!(c.xyz, vec![[1.25, -2.0, 0.125]]);
     assert_eq!(c.rgb, vec![[7, 8, 9]]);
 }
@@ -111,7 +111,7 @@ fn fields_found_by_name_not_position() {
     for v in [3.0f32.to_bits(), 0x00112233, 1.0f32.to_bits(), 2.0f32.to_bits()] {
         data.extend_from_slice(&v.to_le_bytes());
     }
-    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 16), "base_link").unwrap();
+    let c = decode_point_cloud(&raw(&fields, &data, 1, 1, 16)).unwrap();
     assert_eq!(c.xyz, vec![[1.0, 2.0, 3.0]]);
     assert_eq!(c.rgb, vec![[0x11, 0x22, 0x33]]);
 }
@@ -120,31 +120,26 @@ fn fields_found_by_name_not_position() {
 fn precise_errors() {
     let fields = xyzrgb_fields();
     let data = pack(&[([0.0, 0.0, 0.0], [0, 0, 0]); 4], false);
-    let wrong_frame = RawCloud { frame_id: "camera_link", ..raw(&fields, &data, 2, 2, 16) };
+    let no_frame = RawCloud { frame_id: "/", ..raw(&fields, &data, 2, 2, 16) };
+    assert_eq!(decode_point_cloud(&no_frame), Err(CloudError::NoFrame));
+    let ros1 =
+        decode_point_cloud(&RawCloud { frame_id: "/camera_link", ..raw(&fields, &data, 2, 2, 16) });
+    assert_eq!(ros1.map(|c| c.frame_id), Ok("camera_link".to_string()));
     assert!(matches!(
-        decode_point_cloud(&wrong_frame, "base_link"),
-        Err(CloudError::WrongFrame { .. })
-    ));
-    assert!(decode_point_cloud(
-        &RawCloud { frame_id: "/base_link", ..raw(&fields, &data, 2, 2, 16) },
-        "base_link"
-    )
-    .is_ok());
-    assert!(matches!(
-        decode_point_cloud(&raw(&fields, &data, 0, 2, 16), "base_link"),
+        decode_point_cloud(&raw(&fields, &data, 0, 2, 16)),
         Err(CloudError::Empty { .. })
     ));
     assert_eq!(
-        decode_point_cloud(&raw(&fields[1..], &data, 2, 2, 16), "base_link"),
+        decode_point_cloud(&raw(&fields[1..], &data, 2, 2, 16)),
         Err(CloudError::MissingField("x"))
     );
     assert_eq!(
-        decode_point_cloud(&raw(&fields, &data[..60], 2, 2, 16), "base_link"),
+        decode_point_cloud(&raw(&fields, &data[..60], 2, 2, 16)),
         Err(CloudError::Truncated { got: 60, needed: 64, row_step: 32, height: 2 })
     );
     // point_step too small for the rgb field at offset 12.
     assert!(matches!(
-        decode_point_cloud(&raw(&fields, &data, 2, 2, 12), "base_link"),
+        decode_point_cloud(&raw(&fields, &data, 2, 2, 12)),
         Err(CloudError::FieldOutsidePoint { .. })
     ));
     let int_x = vec![
@@ -153,20 +148,17 @@ fn precise_errors() {
         f("z", 8, datatype::FLOAT32),
     ];
     assert!(matches!(
-        decode_point_cloud(&raw(&int_x, &data, 2, 2, 16), "base_link"),
+        decode_point_cloud(&raw(&int_x, &data, 2, 2, 16)),
         Err(CloudError::UnsupportedDatatype { .. })
     ));
     let nan = pack(&[([f32::NAN, 0.0, 0.0], [0, 0, 0]); 4], false);
     assert_eq!(
-        decode_point_cloud(&raw(&fields, &nan, 2, 2, 16), "base_link"),
+        decode_point_cloud(&raw(&fields, &nan, 2, 2, 16)),
         Err(CloudError::NoFinitePoints { total: 4 })
     );
     let r = RawCloud { row_step: 16, ..raw(&fields, &data, 2, 2, 16) };
-    assert!(matches!(decode_point_cloud(&r, "base_link"), Err(CloudError::RowStepTooSmall { .. })));
-    assert_eq!(
-        decode_point_cloud(&raw(&fields, &data, 2, 2, 0), "base_link"),
-        Err(CloudError::ZeroPointStep)
-    );
+    assert!(matches!(decode_point_cloud(&r), Err(CloudError::RowStepTooSmall { .. })));
+    assert_eq!(decode_point_cloud(&raw(&fields, &data, 2, 2, 0)), Err(CloudError::ZeroPointStep));
 }
 
 fn arb_field() -> impl Strategy<Value = FieldDesc> {
@@ -194,7 +186,7 @@ proptest! {
         w in 0u32..20, h in 0u32..6, ps in 0u32..40, extra_row in 0u32..16, big in any::<bool>(),
     ) {
         let r = RawCloud { frame_id: "base_link", stamp_ns: 0, height: h, width: w, fields: &fields, is_bigendian: big, point_step: ps, row_step: w.saturating_mul(ps).saturating_add(extra_row), data: &data };
-        if let Ok(c) = decode_point_cloud(&r, "base_link") {
+        if let Ok(c) = decode_point_cloud(&r) {
             prop_assert!(c.xyz.iter().flatten().all(|v| v.is_finite()));
             prop_assert_eq!(c.xyz.len(), c.rgb.len());
             prop_assert!(c.len() as u64 <= w as u64 * h as u64);
@@ -207,7 +199,7 @@ proptest! {
         let fields = xyzrgb_fields();
         let data = [0u8; 64];
         let r = RawCloud { frame_id: "base_link", stamp_ns: 0, height: h, width: w, fields: &fields, is_bigendian: false, point_step: 16, row_step: w.saturating_mul(16), data: &data };
-        let res = decode_point_cloud(&r, "base_link");
+        let res = decode_point_cloud(&r);
         if (w as u64) * (h as u64) > 4 { prop_assert!(res.is_err()); }
     }
 }
