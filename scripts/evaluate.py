@@ -3,12 +3,18 @@
 
     .venv/bin/python scripts/evaluate.py --tasks pick_place_bowl press_button --episodes 25 --seed 0 \
         [--policy expert|node] [--json out/eval.json] [--params config/sim.yaml]
+        [--cameras front,left] [--camera-frame base_link|optical] [--calib-error-m M --calib-error-deg D]
 
 The cell (fake camera + fake robot in direct mode) runs in this process; the policy talks to it
 only over ROS topics: /points, /joint_states, /instruction in, /pdfactor/action out, executed by
 the robot's direct mode (IK + straight moves). ``--policy node`` starts
 ``target/release/pdfactor node --params <params>``; ``--policy expert`` runs the scripted expert
 as a ROS node that behaves like it (sanity reference for the whole path).
+
+``--camera-frame optical`` makes the cell publish as a real camera driver does (each camera's
+cloud in ``<name>_camera_color_optical_frame``, on /points with one camera and /<name>/points
+with several, plus the camera frames on /tf_static), with ``--calib-error-m`` / ``--calib-error-deg``
+of hand-eye calibration error in the published transforms (scripts/sim_cell.py explains them).
 
 Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·(t's index among all tasks,
 sorted) + e``, whichever ``--tasks`` are given: a subset runs the full evaluation's episodes.
@@ -43,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim.camera_options import add_camera_args, camera_options
 from sim.tasks import TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,18 +129,19 @@ class PolicyProcess:
 
 
 def wait_for_policy(cell, proc, timeout_s: float = 30.0):
-    """Block until the node's /instruction and /points subscriptions have matched the cell's
-    publishers. The instruction is published once per episode; a node that matches only after it
-    (a cold start on a loaded machine) would sit out the whole first episode."""
+    """Block until the node's /instruction and cloud subscriptions (every cloud topic of the cell)
+    have matched the cell's publishers. The instruction is published once per episode; a node that
+    matches only after it (a cold start on a loaded machine) would sit out the whole first episode."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         if not proc.alive():
             raise RuntimeError(f"the policy node exited (code {proc.proc.returncode}); log: {proc.log_path}")
-        if cell.robot.instr_pub.get_subscription_count() > 0 and cell.camera.pub.get_subscription_count() > 0:
+        if cell.robot.instr_pub.get_subscription_count() > 0 and all(
+                p.get_subscription_count() > 0 for p in cell.camera.pubs):
             return
         time.sleep(0.05)
-    raise TimeoutError(f"the policy node did not subscribe to /instruction and /points within {timeout_s:.0f} s; "
-                       f"log: {proc.log_path}")
+    raise TimeoutError(f"the policy node did not subscribe to /instruction and {', '.join(cell.camera.topics)} "
+                       f"within {timeout_s:.0f} s; log: {proc.log_path}")
 
 
 #: A candidate "covers" an answer of a multi-answer task when it lies this close to the answer
@@ -264,11 +272,16 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
              realtime_factor: float = 1.0, timeout_s: float = DEFAULT_TIMEOUT_S, max_keyframes: int | None = None,
              camera_rate_hz: float = 5.0, width: int = 128, height: int = 96, noise: bool = False,
              binary: Path = ROOT / "target" / "release" / "pdfactor", log_dir: Path = ROOT / "out" / "eval",
-             domain_id: int | None = None, node_args=(), progress=print):
+             domain_id: int | None = None, node_args=(), progress=print, cameras=("front",),
+             camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
+             calib_seed: int | None = None):
     from sim.cell import SimCell, camera_specs
     from sim.cloud import DepthNoise
 
+    calib_seed = seed if calib_seed is None else calib_seed
     report = {"policy": policy, "seed": seed, "episodes_per_task": episodes, "realtime_factor": realtime_factor,
+              "cameras": list(cameras), "camera_frame": camera_frame,
+              "calib_error": {"error_m": calib_error_m, "error_deg": calib_error_deg, "seed": calib_seed},
               "tasks": {}}
     proc = None
     if policy == "node":
@@ -279,9 +292,10 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
         proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", node_args)
     try:
         for task in tasks:
-            cell = SimCell(context, task, cameras=camera_specs(("front",), width, height),
+            cell = SimCell(context, task, cameras=camera_specs(cameras, width, height),
                            camera_rate_hz=camera_rate_hz, noise=DepthNoise(enabled=noise),
-                           realtime_factor=realtime_factor, seed=seed)
+                           realtime_factor=realtime_factor, seed=seed, camera_frame=camera_frame,
+                           calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed)
             cloud_walls = {}
 
             def remember(stamp, wall, d=cloud_walls):
@@ -299,7 +313,7 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             if policy == "expert":
                 from sim.expert_node import ExpertPolicyNode
 
-                expert = ExpertPolicyNode(context)
+                expert = ExpertPolicyNode(context, cloud_topic=cell.camera.topics[0])
                 cell.add_node(expert.node)
             cell.start()
             time.sleep(0.5)  # discovery
@@ -387,9 +401,12 @@ def main(argv=None):
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
+    add_camera_args(ap)
     ap.add_argument("--log-dir", default=str(ROOT / "out" / "eval"), help="where the node's log goes (--policy node)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
+    cam = camera_options(ap, a)
+    calib = cam["calibration"]
 
     import rclpy
 
@@ -402,7 +419,9 @@ def main(argv=None):
                        realtime_factor=a.realtime_factor or 1.0, timeout_s=a.timeout, max_keyframes=a.max_keyframes,
                        camera_rate_hz=a.camera_rate, width=a.width, height=a.height, noise=a.noise,
                        binary=Path(a.binary), log_dir=Path(a.log_dir), domain_id=domain, node_args=tuple(a.node_arg),
-                       progress=(lambda *_: None) if a.quiet else print)
+                       progress=(lambda *_: None) if a.quiet else print, cameras=[c.name for c in cam["cameras"]],
+                       camera_frame=cam["camera_frame"], calib_error_m=calib.error_m, calib_error_deg=calib.error_deg,
+                       calib_seed=calib.seed)
     finally:
         ctx.try_shutdown()
     print(format_table(rep))

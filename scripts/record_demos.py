@@ -2,6 +2,7 @@
 """Record scripted-expert demonstrations as rosbag2 MCAP bags (one bag per episode).
 
     .venv/bin/python scripts/record_demos.py --task pick_place_bowl --episodes 10 --out demos/ [--seed 0]
+        [--cameras front,left] [--camera-frame base_link|optical] [--calib-error-m M --calib-error-deg D]
 
 Each episode is simulated with the expert in the loop and written, straight from the sim loop
 (no DDS in between, nothing lost), to ``OUT/<task>_<seed>/`` (metadata.yaml + .mcap), with what
@@ -15,11 +16,22 @@ plus, for checking keyframe extraction,
                    (the observation it answers, as the policy's actions do), pose = TCP target in
                    base_link, gripper_open / collision_avoidance as the expert sets them,
                    keyframe_index = its index, confidence 1.
+With ``--camera-frame optical`` the clouds are recorded as a real camera driver publishes them:
+  /points          (one camera) or /<name>/points per camera (several: /front/points,
+                   /left/points)  sensor_msgs/msg/PointCloud2, organized, each in its camera's
+                   ``<name>_camera_color_optical_frame`` (z forward, x right, y down)
+  /tf_static       tf2_msgs/msg/TFMessage  one message, the first of the bag (bag time = its
+                   stamp = the episode start): base_link -> ``<name>_camera_link`` (the hand-eye
+                   calibration, off by exactly ``--calib-error-m`` metres and ``--calib-error-deg``
+                   degrees in directions seeded by ``--calib-seed``, default ``--seed``, the same
+                   for every episode of a run) and ``<name>_camera_link`` ->
+                   ``<name>_camera_color_optical_frame`` for each camera
+instead of the merged base_link /points; the points themselves stay in the true optical frame.
 Every message's bag timestamp equals its header stamp (sim time mapped to ROS time; /instruction:
 the episode start). After each keyframe the expert holds still until a cloud at rest has been
 captured, and at the end for ``--tail`` seconds. ``OUT/index.json`` lists the episodes (task, seed,
-variant, instruction, success, message counts, bag path). Failed episodes are kept only with
---keep-failed.
+variant, instruction, success, message counts, bag path, cameras, camera_frame, calib_error).
+Failed episodes are kept only with --keep-failed.
 
 ``--variants N`` records each seed's scene N times, instructing a different object each time
 (``Task.variant``: same layout, colours and noise; only the named object changes). Variant 0 is
@@ -40,6 +52,9 @@ import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from sim import cloud as C
+from sim import frames as F
+from sim.camera import TF_STATIC_TOPIC, capture_streams, cloud_streams
+from sim.camera_options import add_camera_args, camera_options
 from sim.expert import run_episode
 from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
 from sim.tasks import TASKS, make_task
@@ -48,12 +63,24 @@ from sim.world import World, WorldConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 KEYFRAME_MSG = ROOT / "msg" / "msg" / "KeyframeAction.msg"
-TOPICS = {
-    "/points": "sensor_msgs/msg/PointCloud2",
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+TOPICS = {  # the default (base_link) recording
+    "/points": CLOUD_TYPE,
     "/joint_states": "sensor_msgs/msg/JointState",
     "/instruction": "std_msgs/msg/String",
     "/expert/keyframe": "pdfactor_msgs/msg/KeyframeAction",
 }
+
+
+def bag_topics(streams, camera_frame: str = "base_link") -> dict:
+    """Topic -> type of a recording: the cloud streams (sim.camera.cloud_streams), the other
+    topics of TOPICS and, in optical mode, /tf_static."""
+    out = {s.topic: CLOUD_TYPE for s in streams}
+    out.update((t, ty) for t, ty in TOPICS.items() if t != "/points")
+    if camera_frame == "optical":
+        out[TF_STATIC_TOPIC] = TF_TYPE
+    return out
 
 
 def make_typestore():
@@ -67,17 +94,19 @@ def make_typestore():
 class BagEpisodeWriter:
     """Serialises sim state into one rosbag2 bag with the rosbags typestore."""
 
-    def __init__(self, path: Path, typestore, compress: bool = False):
+    def __init__(self, path: Path, typestore, compress: bool = False, topics: dict | None = None):
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
         self.ts = typestore
+        self.topics = dict(topics or TOPICS)
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compress:
             self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
-        self.conns = {t: self.writer.add_connection(t, ty, typestore=typestore) for t, ty in TOPICS.items()}
-        self.counts = {t: 0 for t in TOPICS}
+        # add_connection takes each type's message definition (the MCAP schema) from the typestore.
+        self.conns = {t: self.writer.add_connection(t, ty, typestore=typestore) for t, ty in self.topics.items()}
+        self.counts = {t: 0 for t in self.topics}
         T = typestore.types
         self.Time = T["builtin_interfaces/msg/Time"]
         self.Header = T["std_msgs/msg/Header"]
@@ -87,18 +116,32 @@ class BagEpisodeWriter:
         return self.Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
     def _write(self, topic, msg, ns):
-        self.writer.write(self.conns[topic], int(ns), self.ts.serialize_cdr(msg, TOPICS[topic]))
+        self.writer.write(self.conns[topic], int(ns), self.ts.serialize_cdr(msg, self.topics[topic]))
         self.counts[topic] += 1
 
-    def cloud(self, xyz, rgb, ns):
+    def cloud(self, xyz, rgb, ns, topic: str = "/points", frame_id: str = "base_link"):
         T = self.T
         h, w, _ = xyz.shape
         fields = [T["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=C.FLOAT32, count=1) for n, o in C.FIELDS]
-        msg = T["sensor_msgs/msg/PointCloud2"](
-            header=self.Header(stamp=self._time(ns), frame_id="base_link"), height=h, width=w, fields=fields,
+        msg = T[CLOUD_TYPE](
+            header=self.Header(stamp=self._time(ns), frame_id=frame_id), height=h, width=w, fields=fields,
             is_bigendian=False, point_step=C.POINT_STEP, row_step=C.POINT_STEP * w,
             data=np.frombuffer(C.pack_points(xyz, rgb), dtype=np.uint8), is_dense=False)
-        self._write("/points", msg, ns)
+        self._write(topic, msg, ns)
+
+    def tf_static(self, transforms, ns):
+        """One tf2_msgs/TFMessage with every sim.frames.Transform, all stamped ns."""
+        T = self.T
+        out = []
+        for tr in transforms:
+            tx, ty, tz = (float(v) for v in tr.translation_m)
+            qx, qy, qz, qw = (float(v) for v in tr.quat_xyzw())
+            out.append(T["geometry_msgs/msg/TransformStamped"](
+                header=self.Header(stamp=self._time(ns), frame_id=tr.parent), child_frame_id=tr.child,
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=tx, y=ty, z=tz),
+                    rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))))
+        self._write(TF_STATIC_TOPIC, T[TF_TYPE](transforms=out), ns)
 
     def joint_state(self, world, ns):
         q, qd, eff = world.arm_q(), world.arm_qd(), world.arm_effort()
@@ -138,10 +181,13 @@ def episode_name(task: str, seed: int, variant: int = 0) -> str:
 
 def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, *, camera_rate=5.0,
                    js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False,
-                   variant: int = 0):
+                   variant: int = 0, camera_frame: str = "base_link", calibration: F.CalibrationError | None = None):
     """Simulate one expert episode (the scene of ``seed``, instructing its ``variant``-th target)
     and write it as a bag. Returns the index entry."""
     noise = noise or C.DepthNoise()
+    calibration = calibration or F.CalibrationError()
+    cams = world.config.cameras
+    streams = cloud_streams(cams, camera_frame)
     rng = np.random.default_rng(seed + 7)
     world.task.variant = variant
     world.reset(seed=seed)
@@ -152,10 +198,11 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
         import shutil
 
         shutil.rmtree(bag_path)
-    bw = BagEpisodeWriter(bag_path, typestore, compress)
+    bw = BagEpisodeWriter(bag_path, typestore, compress, bag_topics(streams, camera_frame))
     t0 = world.time
     ns = lambda t: epoch_ns + int(round((t - t0) * 1e9))  # noqa: E731
-    cams = world.config.cameras
+    if camera_frame == "optical":  # what a static broadcaster latches, first in the bag
+        bw.tf_static(F.camera_transforms(world, cams, calibration), ns(t0))
     state = {"next_cloud": t0, "next_js": t0, "last_cloud_ns": None, "clouds_at": []}
     cam_period, js_period = 1.0 / camera_rate, 1.0 / js_rate
 
@@ -165,8 +212,8 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
             bw.joint_state(w, ns(t))
             state["next_js"] += js_period
         if t + 1e-9 >= state["next_cloud"]:
-            xyz, rgb = C.capture(w, cams, noise, rng)
-            bw.cloud(xyz, rgb, ns(t))
+            for s, xyz, rgb in capture_streams(w, streams, camera_frame, noise, rng):
+                bw.cloud(xyz, rgb, ns(t), s.topic, s.frame_id)
             state["last_cloud_ns"] = ns(t)
             state["clouds_at"].append(t)
             state["next_cloud"] += cam_period
@@ -198,7 +245,10 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
     bw.close()
     entry = {"task": world.task.name, "seed": seed, "variant": variant, "episode_id": episode_id,
              "instruction": ep["instruction"], "success": res.success, "keyframes": res.keyframes,
-             "sim_time_s": round(world.time - t0, 3), "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns}
+             "sim_time_s": round(world.time - t0, 3), "bag": name, "counts": dict(bw.counts), "start_ns": epoch_ns,
+             "cameras": [c.name for c in cams], "camera_frame": camera_frame,
+             "calib_error": ({"error_m": calibration.error_m, "error_deg": calibration.error_deg,
+                              "seed": calibration.seed} if camera_frame == "optical" else None)}
     if not res.success and not keep_failed:
         import shutil
 
@@ -217,7 +267,7 @@ def main(argv=None):
     ap.add_argument("--js-rate", type=float, default=125.0)
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
-    ap.add_argument("--cameras", default="front", help="comma list of front,left (merged, stacked vertically)")
+    add_camera_args(ap)
     ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
     ap.add_argument("--compress", action="store_true", help="zstd-compressed MCAP chunks")
     ap.add_argument("--keep-failed", action="store_true")
@@ -228,12 +278,14 @@ def main(argv=None):
     n_variants = TASKS[a.task].n_variants
     if not 1 <= a.variants <= n_variants:
         ap.error(f"--variants {a.variants}: task {a.task} offers 1..{n_variants} (objects an instruction can name)")
-
-    from sim.cell import camera_specs
+    cam = camera_options(ap, a)
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    world = World(make_task(a.task), WorldConfig(cameras=camera_specs(a.cameras.split(","), a.width, a.height)))
+    world = World(make_task(a.task), WorldConfig(cameras=cam["cameras"]))
+    if cam["camera_frame"] == "optical":
+        for c in cam["cameras"]:
+            print(cam["calibration"].describe(c.name))
     ts = make_typestore()
     index_path = out / "index.json"
     index = json.loads(index_path.read_text()) if index_path.exists() else {"episodes": []}
@@ -243,7 +295,7 @@ def main(argv=None):
     for episode_id, (seed, v) in enumerate(runs):
         e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
                            noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
-                           variant=v)
+                           variant=v, camera_frame=cam["camera_frame"], calibration=cam["calibration"])
         epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
         index["episodes"] = [x for x in index["episodes"]
                              if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]

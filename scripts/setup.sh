@@ -10,8 +10,9 @@
 #   2. .venv with CPython 3.11 (`python3`) and the pins of scripts/requirements.txt and
 #      scripts/requirements-train.txt (PyTorch for the trainer and the parity tests)
 #   3. rewrite of the manylinux build paths in the ROS wheels' CMake files
-#   4. build + install of the interface packages msg/ (pdfactor_msgs) and interfaces/control_msgs
-#      (the FollowJointTrajectory subset of control_msgs: no PyPI wheel ships it) into .venv, no colcon
+#   4. build + install of the interface packages msg/ (pdfactor_msgs), interfaces/control_msgs
+#      (the FollowJointTrajectory subset of control_msgs) and interfaces/tf2_msgs (TFMessage, for
+#      /tf_static) into .venv, no colcon (no PyPI wheel ships control_msgs or tf2_msgs)
 #   5. editable install of the project's Python (pyproject.toml: scripts/sim, scripts/pdfactor_train,
 #      evaluate, ros_harness, ...) into .venv, so they import without sys.path edits
 #   6. `cargo build --release` (separate step; skip with --no-rust)
@@ -24,6 +25,7 @@ STAMPS="$VENV/.pdfactor-stamps"
 REQS="$ROOT/scripts/requirements.txt"
 MSG_BUILD="$ROOT/build/pdfactor_msgs"
 CONTROL_MSGS_BUILD="$ROOT/build/control_msgs"
+TF2_MSGS_BUILD="$ROOT/build/tf2_msgs"
 
 # Headless MuJoCo rendering (EGL/llvmpipe or OSMesa) + a C/C++ toolchain for the msg build.
 APT_PACKAGES=(g++ make libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
@@ -34,7 +36,7 @@ for arg in "$@"; do
     case "$arg" in
         --no-rust) DO_RUST=0 ;;
         --force) FORCE=1 ;;
-        -h|--help) sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "setup.sh: unknown argument: $arg" >&2; exit 2 ;;
     esac
 done
@@ -119,7 +121,7 @@ step_venv() {
     run_logged "$ROOT/build/pip.log" "$VENV/bin/python" -m pip install --disable-pip-version-check \
         --no-input -q -r "$REQS" -r "$ROOT/scripts/requirements-train.txt"
     run_logged "$ROOT/build/pip-check.log" "$VENV/bin/python" -m pip check
-    rm -f "$STAMPS/msgs" "$STAMPS/control_msgs"   # a reinstall may have overwritten share/ and the CMake rewrite
+    rm -f "$STAMPS/msgs" "$STAMPS/control_msgs" "$STAMPS/tf2_msgs"   # a reinstall may have overwritten share/ and the CMake rewrite
     stamp_write pip "$key"
 }
 
@@ -148,6 +150,10 @@ msgs_import_ok() {
 
 control_msgs_import_ok() {
     "$VENV/bin/python" -c 'from control_msgs.action import FollowJointTrajectory; from control_msgs.msg import JointTolerance' 2>/dev/null
+}
+
+tf2_msgs_import_ok() {
+    "$VENV/bin/python" -c 'from tf2_msgs.msg import TFMessage' 2>/dev/null
 }
 
 # build_interfaces SRC BUILD: plain-cmake build + install of a rosidl package into .venv.
@@ -181,6 +187,8 @@ step_msgs() {
     interface_step msgs pdfactor_msgs msg "$MSG_BUILD" msgs_import_ok
     # control_msgs the same way (it needs only the ROS wheels, not pdfactor_msgs).
     interface_step control_msgs control_msgs interfaces/control_msgs "$CONTROL_MSGS_BUILD" control_msgs_import_ok
+    # tf2_msgs the same way (TFMessage only; it needs geometry_msgs from the ROS wheels).
+    interface_step tf2_msgs tf2_msgs interfaces/tf2_msgs "$TF2_MSGS_BUILD" tf2_msgs_import_ok
 }
 
 package_import_ok() {
@@ -223,8 +231,11 @@ from control_msgs.action import FollowJointTrajectory
 from control_msgs.msg import JointTolerance
 serialize_message(FollowJointTrajectory.Goal(goal_tolerance=[JointTolerance(name="j", position=0.01)]))
 serialize_message(FollowJointTrajectory.Result()); serialize_message(FollowJointTrajectory.Feedback())
+from geometry_msgs.msg import TransformStamped
+from tf2_msgs.msg import TFMessage
+serialize_message(TFMessage(transforms=[TransformStamped(child_frame_id="c")]))
 EOF
-    say "venv check: rclpy + pdfactor_msgs + control_msgs + mujoco + pdfactor-tools import OK"
+    say "venv check: rclpy + pdfactor_msgs + control_msgs + tf2_msgs + mujoco + pdfactor-tools import OK"
 }
 
 step_rust() {

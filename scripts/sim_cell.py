@@ -4,13 +4,23 @@
     source scripts/env.sh
     .venv/bin/python scripts/sim_cell.py --task pick_place_bowl --seed 3 [--rate 5] [--width 128 --height 96]
         [--cameras front,left] [--noise] [--no-direct] [--allow-untrained] [--episode-every 60]
-        [--obstacle X,Y,Z,HX,HY,HZ ...]
+        [--obstacle X,Y,Z,HX,HY,HZ ...] [--camera-frame base_link|optical]
+        [--calib-error-m M --calib-error-deg D [--calib-seed S]]
 
 Both nodes share one MuJoCo world (the camera must see what the robot does), so they run in one
-process: ``fake_camera`` publishes /points, ``fake_robot`` publishes /joint_states, /instruction,
+process: ``fake_camera`` publishes the clouds, ``fake_robot`` publishes /joint_states, /instruction,
 /clock, /fake_robot/action_result and obeys /scaled_joint_trajectory_controller/joint_trajectory,
 /gripper_controller/command and (direct mode, default on) /pdfactor/action. See
 scripts/sim/robot.py and scripts/sim/camera.py for the exact interfaces.
+
+Camera frame: ``--camera-frame base_link`` (default) publishes one cloud on /points in base_link,
+several cameras stacked into one organized cloud. ``--camera-frame optical`` publishes what a
+real driver does: each camera's cloud in ``<name>_camera_color_optical_frame`` (on /points with
+one camera, on /<name>/points with several) and one latched tf2_msgs/TFMessage on /tf_static with
+base_link → ``<name>_camera_link`` (the hand-eye calibration) and ``<name>_camera_link`` →
+``<name>_camera_color_optical_frame`` per camera. ``--calib-error-m M --calib-error-deg D`` make
+each published base_link → camera_link transform wrong by exactly M metres and D degrees (seeded
+directions per camera, ``--calib-seed``, default ``--seed``); the points stay in the true frame.
 The cell resets to a new seeded episode at start (publishing its instruction), every
 ``--episode-every`` sim seconds if given, and when a task succeeds with ``--reset-on-success``.
 Ctrl-C stops it.
@@ -24,6 +34,7 @@ import sys
 import time
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from sim.camera_options import add_camera_args, camera_options
 from sim.tasks import TASKS
 
 
@@ -35,7 +46,7 @@ def main(argv=None):
     ap.add_argument("--js-rate", type=float, default=125.0, help="joint state rate, Hz (sim time)")
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
-    ap.add_argument("--cameras", default="front", help="comma list of front,left (merged into one organized cloud)")
+    add_camera_args(ap)
     ap.add_argument("--noise", action="store_true", help="Kinect-like depth noise and dropout")
     ap.add_argument("--dropout", type=float, default=0.01, help="random pixel dropout with --noise")
     ap.add_argument("--no-direct", action="store_true", help="do not execute /pdfactor/action")
@@ -47,10 +58,11 @@ def main(argv=None):
                     help="static box obstacle (centre and half sizes in base_link, m); repeatable")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after N wall seconds (0 = run until Ctrl-C)")
     a = ap.parse_args(argv)
+    cam = camera_options(ap, a)
 
     import rclpy
 
-    from sim.cell import SimCell, camera_specs
+    from sim.cell import SimCell
     from sim.cloud import DepthNoise
     from sim.world import Obstacle
 
@@ -64,14 +76,20 @@ def main(argv=None):
     os.environ.setdefault("ROS_DISTRO", "jazzy")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    cell = SimCell(ctx, a.task, cameras=camera_specs(a.cameras.split(","), a.width, a.height), camera_rate_hz=a.rate,
+    calib = cam["calibration"]
+    cell = SimCell(ctx, a.task, cameras=cam["cameras"], camera_rate_hz=a.rate,
                    js_rate_hz=a.js_rate, noise=DepthNoise(enabled=a.noise, dropout=a.dropout),
                    direct_mode=not a.no_direct, allow_untrained=a.allow_untrained, realtime_factor=a.realtime_factor,
-                   seed=a.seed, obstacles=obstacles)
+                   seed=a.seed, obstacles=obstacles, camera_frame=cam["camera_frame"], calib_error_m=calib.error_m,
+                   calib_error_deg=calib.error_deg, calib_seed=calib.seed)
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
     cell.start()
+    print(f"[sim_cell] clouds ({cam['camera_frame']} frame): "
+          + ", ".join(f"{s.topic} in {s.frame_id}" for s in cell.camera.streams)
+          + (", camera frames on /tf_static (fake_camera logs the calibration error)"
+             if cell.camera.tf_pub is not None else ""), flush=True)
     seed = a.seed
     ep = cell.reset(seed)
     print(f"[sim_cell] task {a.task} seed {seed}: '{ep['instruction']}'", flush=True)

@@ -3,7 +3,7 @@ process, a sim-loop thread that steps physics paced against the wall clock, and 
 executor thread for the subscriptions.
 
     cell = SimCell(context, "pick_place_bowl")   # task None: an empty table (planner tests)
-    cell.start()
+    cell.start()                # optical camera frame: publishes /tf_static first
     cell.reset(seed=3)          # new episode; publishes /instruction
     ...
     cell.stop()
@@ -15,6 +15,7 @@ import time
 
 from .camera import CameraNode
 from .cloud import DepthNoise
+from .frames import CalibrationError, check_camera_options
 from .robot import RobotNode
 from .rostime import SimClock
 from .tasks import make_task
@@ -24,6 +25,13 @@ CAMERAS = {"front": FRONT_CAMERA, "left": LEFT_CAMERA}
 
 
 def camera_specs(names=("front",), width=128, height=96):
+    """CameraSpecs of the named cameras (front, left) at the given image size."""
+    names = list(names)
+    unknown = [n for n in names if n not in CAMERAS]
+    if unknown:
+        raise ValueError(f"unknown camera {', '.join(map(repr, unknown))}: expected names among {', '.join(CAMERAS)}")
+    if not names or len(set(names)) != len(names):
+        raise ValueError(f"cameras must be one or more distinct names among {', '.join(CAMERAS)}, got {names}")
     out = []
     for n in names:
         c = CAMERAS[n]
@@ -32,16 +40,26 @@ def camera_specs(names=("front",), width=128, height=96):
 
 
 class SimCell:
+    """``camera_frame``: "base_link" (one merged, calibrated cloud on /points) or "optical" (each
+    camera's cloud in its optical frame plus /tf_static; see camera.py). ``calib_error_m`` /
+    ``calib_error_deg`` (optical only): the published base_link→camera_link transforms are off by
+    exactly that much, in directions drawn from ``calib_seed`` (default: ``seed``)."""
+
     CHUNK_STEPS = 4  # physics steps between sim-loop housekeeping (8 ms at dt = 2 ms)
 
     def __init__(self, context, task: str, *, cameras=None, camera_rate_hz: float = 5.0, js_rate_hz: float = 125.0,
                  noise: DepthNoise | None = None, direct_mode: bool = True, allow_untrained: bool = False,
-                 realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=()):
+                 realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=(),
+                 camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
+                 calib_seed: int | None = None):
         self.context = context
+        calibration = CalibrationError(calib_error_m, calib_error_deg, seed if calib_seed is None else calib_seed)
+        check_camera_options(camera_frame, calibration)  # bad options fail before the world is built
         self.world = World(make_task(task) if task else None,
                            WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
         self.clock = SimClock()
-        self.camera = CameraNode(context, self.world, self.clock, rate_hz=camera_rate_hz, noise=noise, seed=seed)
+        self.camera = CameraNode(context, self.world, self.clock, rate_hz=camera_rate_hz, noise=noise, seed=seed,
+                                 camera_frame=camera_frame, calibration=calibration)
         self.robot = RobotNode(context, self.world, self.clock, js_rate_hz=js_rate_hz, direct_mode=direct_mode,
                                allow_untrained=allow_untrained, publish_clock=publish_clock)
         self.realtime_factor = realtime_factor
@@ -63,6 +81,9 @@ class SimCell:
         self.executor.add_node(self.robot.node)
         for n in self.extra_nodes:
             self.executor.add_node(n)
+        with self.world.lock:
+            now_ns = self.clock.ros_ns(self.world.time)
+        self.camera.publish_static_tf(now_ns)
         t1 = threading.Thread(target=self._spin, name="sim-ros", daemon=True)
         t2 = threading.Thread(target=self._loop, name="sim-loop", daemon=True)
         self._threads = [t1, t2]

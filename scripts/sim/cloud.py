@@ -1,11 +1,13 @@
-"""Depth camera → organized point cloud in base_link, Kinect-like noise, PointCloud2 packing.
+"""Depth camera → organized point cloud (base_link or the camera's optical frame), Kinect-like
+noise, PointCloud2 packing.
 
 Layout (what PCL's ``toROSMsg`` and the Azure Kinect driver's
 ``setPointCloud2FieldsByString(2, "xyz", "rgb")`` produce): x, y, z FLOAT32 at offsets 0, 4, 8,
 rgb FLOAT32 at offset 16 whose bits are 0x00RRGGBB, point_step 32, row_step = 32 * width,
 little endian, is_dense = False, NaN x/y/z (and rgb 0) for pixels without a depth return.
-Several cameras are merged by stacking their organized images vertically (same width), so the
-cloud stays organized: height = sum of the cameras' heights.
+``capture`` merges several cameras into one base_link cloud by stacking their organized images
+vertically (same width), so the cloud stays organized: height = sum of the cameras' heights.
+``capture_each`` keeps one organized cloud per camera (in base_link or its own optical frame).
 """
 from __future__ import annotations
 
@@ -82,15 +84,28 @@ def unpack_points(data: bytes, height: int, width: int, point_step: int = POINT_
     return a[..., 0:3].copy(), unpack_rgb_float(a[..., 4])
 
 
-def capture(world, cameras, noise: DepthNoise, rng: np.random.Generator):
-    """Render every camera and merge: (xyz HxWx3 float32 in base_link, rgb HxWx3 uint8)."""
-    xyzs, rgbs = [], []
+def capture_each(world, cameras, noise: DepthNoise, rng: np.random.Generator, frame: str = "base_link"):
+    """Render every camera: a list of (xyz HxWx3 float32, rgb HxWx3 uint8), one per camera, with
+    xyz in base_link (``frame="base_link"``) or in that camera's own optical frame
+    (``frame="optical"``, x right, y down, z forward). Noise is drawn from ``rng`` camera by
+    camera in order, so both frames see the same noise for the same rng state."""
+    if frame not in ("base_link", "optical"):
+        raise ValueError(f"frame {frame!r}: expected 'base_link' or 'optical'")
+    out = []
     for cam in cameras:
         rgb, depth = world.render_rgbd(cam)
         depth = noise.apply(depth, rng)
-        xyz = world.depth_to_points(cam, depth)
-        xyzs.append(xyz)
-        rgbs.append(rgb)
-    if len({x.shape[1] for x in xyzs}) != 1:
+        if frame == "optical":
+            xyz = world.depth_to_optical_points(cam, depth).astype(np.float32)
+        else:
+            xyz = world.depth_to_points(cam, depth)
+        out.append((xyz, rgb))
+    return out
+
+
+def capture(world, cameras, noise: DepthNoise, rng: np.random.Generator):
+    """Render every camera and merge: (xyz HxWx3 float32 in base_link, rgb HxWx3 uint8)."""
+    clouds = capture_each(world, cameras, noise, rng)
+    if len({x.shape[1] for x, _ in clouds}) != 1:
         raise ValueError("merged cameras must have the same width")
-    return np.concatenate(xyzs, axis=0), np.concatenate(rgbs, axis=0)
+    return np.concatenate([x for x, _ in clouds], axis=0), np.concatenate([c for _, c in clouds], axis=0)

@@ -1,11 +1,12 @@
 """The scripted expert as a ROS 2 policy: it behaves like the pdfactor node on the wire.
 
-Subscribes /points (best effort), /joint_states, /instruction and the fake robot's
-/fake_robot/action_result; publishes pdfactor_msgs/KeyframeAction on /pdfactor/action with
-header.stamp = the stamp of the cloud it answers. It plans from the simulator's privileged
-state at the episode start (``new_episode``), then sends keyframe k when the robot is at rest
-(joint speeds from /joint_states) and a cloud stamped after the last motion has arrived; it
-moves on to k+1 when the robot reports k executed, and re-sends k after busy/stale rejections.
+Subscribes /points (best effort; ``cloud_topic`` names another, e.g. /front/points), /joint_states,
+/instruction and the fake robot's /fake_robot/action_result; publishes
+pdfactor_msgs/KeyframeAction on /pdfactor/action with header.stamp = the stamp of the cloud it
+answers. It plans from the simulator's privileged state at the episode start (``new_episode``),
+then sends keyframe k when the robot is at rest (joint speeds from /joint_states) and a cloud
+stamped after the last motion has arrived; it moves on to k+1 when the robot reports k executed,
+and re-sends k after busy/stale rejections.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ REST_MSGS = 3
 
 
 class ExpertPolicyNode:
-    def __init__(self, context, node_name: str = "expert_policy"):
+    def __init__(self, context, node_name: str = "expert_policy", cloud_topic: str = "/points"):
         from pdfactor_msgs.msg import KeyframeAction
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -36,7 +37,7 @@ class ExpertPolicyNode:
         latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub = self.node.create_publisher(KeyframeAction, "/pdfactor/action", rel)
-        self.node.create_subscription(PointCloud2, "/points", self._on_cloud, be1)
+        self.node.create_subscription(PointCloud2, cloud_topic, self._on_cloud, be1)
         self.node.create_subscription(JointState, "/joint_states", self._on_js, rel)
         self.node.create_subscription(String, "/instruction", self._on_instruction, latched)
         self.node.create_subscription(String, "/fake_robot/action_result", self._on_result,

@@ -417,15 +417,20 @@ class World:
         depth[~np.isfinite(depth) | (depth >= 0.99 * far) | (depth <= 0)] = np.nan
         return rgb, depth
 
-    def depth_to_points(self, cam: CameraSpec, depth: np.ndarray) -> np.ndarray:
-        """HxWx3 float32 points in base_link (NaN where depth is NaN)."""
+    def depth_to_optical_points(self, cam: CameraSpec, depth: np.ndarray) -> np.ndarray:
+        """HxWx3 float64 points in the camera's optical frame (x right, y down, z forward; NaN
+        where depth is NaN): pixel (v, u) back-projected with the pinhole intrinsics."""
         fx, fy, cx, cy = self.camera_intrinsics(cam)
         h, w = depth.shape
         u = np.arange(w, dtype=np.float64) + 0.5
         v = np.arange(h, dtype=np.float64) + 0.5
         x = (u[None, :] - cx) / fx * depth
         y = (v[:, None] - cy) / fy * depth
-        pc = np.stack([x, y, depth.astype(np.float64)], axis=-1)
+        return np.stack([x, y, depth.astype(np.float64)], axis=-1)
+
+    def depth_to_points(self, cam: CameraSpec, depth: np.ndarray) -> np.ndarray:
+        """HxWx3 float32 points in base_link (NaN where depth is NaN)."""
+        pc = self.depth_to_optical_points(cam, depth)
         pos, R = self.camera_pose_cv(cam)
         pw = pc @ R.T + pos
         return pw.astype(np.float32)

@@ -1,0 +1,26 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tf2_msgs</name>
+  <version>0.36.0</version>
+  <description>
+    The subset of ros2/geometry2's tf2_msgs (ROS 2 Jazzy) that pdfactor needs: TFMessage, the
+    type of /tf and /tf_static. The definition is field-for-field the same as upstream, so the
+    simulated cell's static transforms reach tf2_ros listeners. No PyPI wheel ships tf2_msgs;
+    scripts/setup.sh builds this package into .venv.
+  </description>
+  <maintainer email="dev@pdfactor.invalid">pdfactor developers</maintainer>
+  <license>BSD-3-Clause</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+
+  <depend>geometry_msgs</depend>
+
+  <exec_depend>rosidl_default_runtime</exec_depend>
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>
