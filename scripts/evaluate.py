@@ -313,7 +313,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             if policy == "expert":
                 from sim.expert_node import ExpertPolicyNode
 
-                expert = ExpertPolicyNode(context, cloud_topic=cell.camera.topics[0])
+                stream = cell.camera.streams[0]  # the expert answers the first camera's clouds
+                expert = ExpertPolicyNode(context, cloud_topic=stream.topic, cloud_frame=stream.frame_id)
                 cell.add_node(expert.node)
             cell.start()
             time.sleep(0.5)  # discovery

@@ -1,12 +1,12 @@
 """The scripted expert as a ROS 2 policy: it behaves like the pdfactor node on the wire.
 
-Subscribes /points (best effort; ``cloud_topic`` names another, e.g. /front/points), /joint_states,
-/instruction and the fake robot's /fake_robot/action_result; publishes
-pdfactor_msgs/KeyframeAction on /pdfactor/action with header.stamp = the stamp of the cloud it
-answers. It plans from the simulator's privileged state at the episode start (``new_episode``),
-then sends keyframe k when the robot is at rest (joint speeds from /joint_states) and a cloud
-stamped after the last motion has arrived; it moves on to k+1 when the robot reports k executed,
-and re-sends k after busy/stale rejections.
+Subscribes /points (best effort; ``cloud_topic`` names another, e.g. /front/points, and only
+clouds in ``cloud_frame``, default base_link, count), /joint_states, /instruction and the fake
+robot's /fake_robot/action_result; publishes pdfactor_msgs/KeyframeAction on /pdfactor/action
+with header.stamp = the stamp of the cloud it answers. It plans from the simulator's privileged
+state at the episode start (``new_episode``), then sends keyframe k when the robot is at rest
+(joint speeds from /joint_states) and a cloud stamped after the last motion has arrived; it
+moves on to k+1 when the robot reports k executed, and re-sends k after busy/stale rejections.
 """
 from __future__ import annotations
 
@@ -23,7 +23,8 @@ REST_MSGS = 3
 
 
 class ExpertPolicyNode:
-    def __init__(self, context, node_name: str = "expert_policy", cloud_topic: str = "/points"):
+    def __init__(self, context, node_name: str = "expert_policy", cloud_topic: str = "/points",
+                 cloud_frame: str = "base_link"):
         from pdfactor_msgs.msg import KeyframeAction
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -31,6 +32,7 @@ class ExpertPolicyNode:
         from std_msgs.msg import String
 
         self.node = Node(node_name, context=context)
+        self.cloud_frame = cloud_frame
         self._Action = KeyframeAction
         be1 = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1)
         rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -71,7 +73,7 @@ class ExpertPolicyNode:
 
     # ------------------------------------------------------------------ callbacks
     def _on_cloud(self, msg):
-        if msg.header.frame_id != "base_link" or msg.height * msg.width == 0:
+        if msg.header.frame_id != self.cloud_frame or msg.height * msg.width == 0:
             return
         with self.lock:
             self.cloud = (from_msg_time(msg.header.stamp), time.monotonic())
