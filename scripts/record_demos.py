@@ -25,7 +25,8 @@ With ``--camera-frame optical`` the clouds are recorded as a real camera driver 
                    calibration, off by exactly ``--calib-error-m`` metres and ``--calib-error-deg``
                    degrees in directions seeded by ``--calib-seed``, default ``--seed``, the same
                    for every episode of a run) and ``<name>_camera_link`` ->
-                   ``<name>_camera_color_optical_frame`` for each camera
+                   ``<name>_camera_color_optical_frame`` for each camera; offered QoS in
+                   metadata.yaml: reliable, transient local, depth 1 (so a replay latches it)
 instead of the merged base_link /points; the points themselves stay in the true optical frame.
 Every message's bag timestamp equals its header stamp (sim time mapped to ROS time; /instruction:
 the episode start). After each keyframe the expert holds still until a cloud at rest has been
@@ -83,6 +84,17 @@ def bag_topics(streams, camera_frame: str = "base_link") -> dict:
     return out
 
 
+def latched_qos():
+    """Reliable, transient local, keep last 1 (tf2_ros's static broadcaster), as rosbags Qos."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    never = QosTime(sec=0, nsec=0)
+    return Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.TRANSIENT_LOCAL, deadline=never, lifespan=never,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=never,
+               avoid_ros_namespace_conventions=False)
+
+
 def make_typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -105,7 +117,11 @@ class BagEpisodeWriter:
             self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         # add_connection takes each type's message definition (the MCAP schema) from the typestore.
-        self.conns = {t: self.writer.add_connection(t, ty, typestore=typestore) for t, ty in self.topics.items()}
+        # /tf_static is offered latched, as its static broadcaster offers it (ros2 bag play then
+        # republishes it transient local).
+        qos = {TF_STATIC_TOPIC: [latched_qos()]}
+        self.conns = {t: self.writer.add_connection(t, ty, typestore=typestore, offered_qos_profiles=qos.get(t, ()))
+                      for t, ty in self.topics.items()}
         self.counts = {t: 0 for t in self.topics}
         T = typestore.types
         self.Time = T["builtin_interfaces/msg/Time"]

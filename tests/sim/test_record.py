@@ -126,6 +126,10 @@ def test_optical_camera_frame_records_tf_static_first_and_a_cloud_per_camera(tmp
                      "/joint_states": "sensor_msgs/msg/JointState", "/instruction": "std_msgs/msg/String",
                      "/expert/keyframe": "pdfactor_msgs/msg/KeyframeAction", "/tf_static": "tf2_msgs/msg/TFMessage"}
     assert "geometry_msgs/TransformStamped[] transforms" in schemas["/tf_static"]
+    with Reader(tmp_path / e["bag"]) as r:
+        (tf_conn,) = [c for c in r.connections if c.topic == "/tf_static"]
+        (qos,) = tf_conn.ext.offered_qos_profiles
+    assert (qos.durability.name, qos.reliability.name, qos.depth) == ("TRANSIENT_LOCAL", "RELIABLE", 1)
     counts = {t: len(v) for t, v in msgs.items()}
     assert counts == e["counts"] and counts["/tf_static"] == 1
     assert counts["/front/points"] == counts["/left/points"] >= 3
