@@ -159,11 +159,6 @@ class CameraNode:
         del self.render_ms[:-200]
         return msgs, stamp
 
-    def capture_msg(self, sim_time: float):
-        """The first stream's cloud (the only one in base_link mode or with one camera)."""
-        msgs, stamp = self.capture_msgs(sim_time)
-        return msgs[0], stamp
-
     def maybe_publish(self, sim_time: float) -> bool:
         if sim_time + 1e-9 < self.next_t:
             return False

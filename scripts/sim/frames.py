@@ -49,7 +49,7 @@ def check_camera_frame(camera_frame: str) -> str:
     return camera_frame
 
 
-def check_camera_options(camera_frame: str, calibration: "CalibrationError") -> None:
+def check_camera_options(camera_frame: str, calibration: CalibrationError) -> None:
     """ValueError unless the camera frame is known and a calibration error comes with the
     optical frame (only that mode publishes camera transforms for the error to be in)."""
     check_camera_frame(camera_frame)
@@ -77,12 +77,6 @@ def rotation_about(axis, angle_rad: float) -> np.ndarray:
     k = k / np.linalg.norm(k)
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + math.sin(angle_rad) * K + (1.0 - math.cos(angle_rad)) * (K @ K)
-
-
-def rotation_angle_deg(R) -> float:
-    """Angle of the rotation R, degrees in [0, 180]."""
-    c = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0
-    return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
 
 
 @dataclass(frozen=True)

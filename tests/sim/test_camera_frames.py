@@ -10,7 +10,7 @@ import pytest
 
 from sim import cloud as C
 from sim import frames as F
-from sim.camera import cloud_streams
+from sim.camera import CloudStream, cloud_streams
 from sim.cell import SimCell, camera_specs
 from sim.world import Obstacle, World, WorldConfig
 
@@ -146,7 +146,7 @@ def test_calibration_error_moves_the_published_camera_link_by_exactly_that(world
 
 def test_cloud_streams_topics_and_frames():
     front, left = camera_specs(("front", "left"), W, H)
-    assert cloud_streams([front, left]) == [type(cloud_streams([front])[0])("/points", "base_link", (front, left))]
+    assert cloud_streams([front, left]) == [CloudStream("/points", "base_link", (front, left))]
     (one,) = cloud_streams([left], "optical")
     assert (one.topic, one.frame_id, one.cameras) == ("/points", "left_camera_color_optical_frame", (left,))
     both = cloud_streams([front, left], "optical")

@@ -9,11 +9,10 @@ import time
 
 import numpy as np
 import pytest
+import rclpy
 
 import ros_harness
 from sim.cell import SimCell, camera_specs
-
-rclpy = pytest.importorskip("rclpy")
 
 ERROR_M, ERROR_DEG = 0.02, 1.5
 W, H = 64, 48
