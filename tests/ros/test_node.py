@@ -66,7 +66,7 @@ def test_valid_scene_gives_action_pose_markers_and_latency(harness, pdfactor_nod
     ("wrong_point_step", "point_step"),
     ("missing_field", "no 'z' field"),
     ("nan", "no finite point"),
-    ("wrong_frame", "camera_link"),
+    ("wrong_frame", "from 'camera_link' to 'base_link'"),
     ("truncated", "data holds"),
 ])
 def test_malformed_cloud_is_rejected_with_reason_then_valid_cloud_served(harness, pdfactor_node, defect, reason):
