@@ -96,6 +96,10 @@ enum Command {
         /// Wait up to this long for subscribers on every topic before starting (s).
         #[arg(long, default_value_t = 3.0)]
         wait_s: f64,
+        /// Publish the bag's time on /clock at this rate (Hz), for nodes with use_sim_time
+        /// (`--clock` alone: 100 Hz).
+        #[arg(long, num_args = 0..=1, default_missing_value = "100")]
+        clock: Option<f64>,
     },
     /// Print the node's parameters (key, type, default, meaning).
     Params {
@@ -193,13 +197,14 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Play { bag, rate, repeat, topics, wait_s } => {
+        Command::Play { bag, rate, repeat, topics, wait_s, clock } => {
             let shutdown = shutdown_on_signal()?;
             let opts = pdfactor::adapters::ros::play::PlayOptions {
                 rate,
                 repeat,
                 topics,
                 wait_for_subscribers_s: wait_s,
+                clock_hz: clock,
             };
             let stats = pdfactor::adapters::ros::play::play(&bag, &opts, &shutdown)
                 .with_context(|| format!("playing {}", bag.display()))?;

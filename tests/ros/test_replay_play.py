@@ -264,3 +264,39 @@ def test_play_of_a_bag_holding_actions_moves_nothing(demo_bag, bridge_env, ros_d
     time.sleep(0.5)
     assert client.trajectories == []
     assert not any(s["state"] in ("planning", "executing") for s in client.statuses)
+
+
+def test_play_clock_publishes_the_bag_time(demo_bag, harness, ros_domain_id):
+    """--clock 50: /clock carries the bag's time (inside its span, never backwards, at ~50 Hz of
+    wall time), for nodes with use_sim_time."""
+    _require_binary()
+    import threading
+
+    from rclpy.qos import qos_profile_sensor_data
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+
+    with AnyReader([demo_bag]) as reader:
+        start_ns, end_ns = reader.start_time, reader.end_time
+    got, lock = [], threading.Lock()
+
+    def keep(msg):
+        with lock:
+            got.append((time.monotonic(), msg.clock.sec * 1_000_000_000 + msg.clock.nanosec))
+
+    harness.node.create_subscription(Clock, "/clock", keep, qos_profile_sensor_data)
+    play = subprocess.run(
+        [str(BINARY), "play", "--bag", str(demo_bag), "--rate", "4", "--topics", "/instruction", "--clock", "50",
+         "--wait-s", "5"],
+        cwd=ROOT, env=_env({"ROS_DOMAIN_ID": str(ros_domain_id)}), capture_output=True, text=True, timeout=120)
+    assert play.returncode == 0, play.stderr[-3000:]
+    time.sleep(0.5)
+    with lock:
+        stamps = [ns for _, ns in got]
+        wall = got[-1][0] - got[0][0] if got else 0.0
+    assert len(stamps) > 20, f"{len(stamps)} /clock messages"
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])), "the clock went backwards"
+    assert start_ns <= stamps[0] and stamps[-1] <= end_ns
+    bag_s = (stamps[-1] - stamps[0]) * 1e-9
+    assert bag_s == pytest.approx(4 * wall, rel=0.25), (bag_s, wall)
+    assert len(stamps) / wall == pytest.approx(50, rel=0.4)

@@ -11,14 +11,18 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use ros2_client::qos::{History, Reliability, WhenFull};
+use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{MessageTypeName, Node, NodeOptions, Publisher, QosProfile};
 use serde::ser::{Serialize, SerializeTuple, Serializer};
 use thiserror::Error;
 use tracing::{info, warn};
 
-use super::dds::{context_from_env, new_node, spawn_dds_thread, topic_name, DdsError};
+use super::dds::{
+    context_from_env, create_topic, new_node, spawn_dds_thread, topic_name, DdsError,
+};
 use crate::adapters::bag::{Bag, BagError};
+use crate::msgs::tf::{Clock, TOPIC_TF_STATIC};
+use crate::msgs::Time;
 
 #[derive(Debug, Error)]
 pub enum PlayError {
@@ -28,6 +32,8 @@ pub enum PlayError {
     Dds(#[from] DdsError),
     #[error("topic '{topic}': {reason}")]
     Topic { topic: String, reason: String },
+    #[error("--clock must be a rate in 0.1 ..= 1000 Hz, not {0}")]
+    ClockRate(f64),
     #[error("--rate must be a positive number, not {0}")]
     Rate(f64),
     #[error("--wait-s must be a number of seconds in 0..=86400, not {0}")]
@@ -68,6 +74,9 @@ pub struct PlayOptions {
     pub topics: Vec<String>,
     /// Wait up to this long for every topic to have a subscriber before starting (s).
     pub wait_for_subscribers_s: f64,
+    /// Publish the bag's time on `/clock` at this rate (Hz; wall clock), for nodes with
+    /// `use_sim_time`; None = no clock.
+    pub clock_hz: Option<f64>,
 }
 
 /// What was published.
@@ -101,6 +110,11 @@ pub fn play(
 ) -> Result<PlayStats, PlayError> {
     if !(opts.rate.is_finite() && opts.rate > 0.0) {
         return Err(PlayError::Rate(opts.rate));
+    }
+    if let Some(hz) = opts.clock_hz {
+        if !(hz.is_finite() && (0.1..=1000.0).contains(&hz)) {
+            return Err(PlayError::ClockRate(hz));
+        }
     }
     let wait_s = opts.wait_for_subscribers_s;
     if !(wait_s.is_finite() && (0.0..=86_400.0).contains(&wait_s)) {
@@ -138,11 +152,42 @@ pub fn play(
         let topic = node
             .create_topic(&topic_name(t)?, tn, &qos)
             .map_err(|e| DdsError::create(format!("topic {t}"), e))?;
+        // /tf_static as tf2_ros's static broadcaster offers it: a late subscriber still gets it.
+        let qos = if t == TOPIC_TF_STATIC {
+            qos.clone()
+                .durability(Durability::TransientLocal)
+                .history(History::KeepLast { depth: 100 })
+        } else {
+            qos.clone()
+        };
         let p = node
-            .create_publisher::<RawCdr>(&topic, Some(qos.clone()))
+            .create_publisher::<RawCdr>(&topic, Some(qos))
             .map_err(|e| DdsError::create(format!("the publisher of {t}"), e))?;
         pubs.push((t.clone(), p));
     }
+    let clock = match opts.clock_hz {
+        Some(hz) => {
+            let t_clock = create_topic::<Clock>(&node, "/clock", &qos)?;
+            let p = node
+                .create_publisher::<Clock>(&t_clock, Some(qos.clone()))
+                .map_err(|e| DdsError::create("the /clock publisher", e))?;
+            Some((p, Duration::from_secs_f64(1.0 / hz)))
+        }
+        None => None,
+    };
+    // At most one /clock per period of wall time, as `ros2 bag play --clock` does.
+    let last_clock = std::cell::Cell::new(None::<Instant>);
+    let publish_clock = |bag_ns: i64| {
+        if let Some((p, period)) = &clock {
+            if last_clock.get().is_some_and(|t| t.elapsed() < *period) {
+                return;
+            }
+            last_clock.set(Some(Instant::now()));
+            if let Err(e) = p.publish(Clock { clock: Time::from_nanos(bag_ns) }) {
+                warn!("/clock: publish failed: {e}");
+            }
+        }
+    };
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     spawn_dds_thread("pdfactor-play-dds", spinner, Vec::new)?;
     let wait_until = Instant::now() + Duration::from_secs_f64(wait_s);
@@ -166,7 +211,9 @@ pub fn play(
     loop {
         let loop_start = Instant::now();
         let mut first: Option<i64> = None;
-        for item in bag.stream(Some(&refs)) {
+        // With a clock the whole bag's timeline runs (every message paces it), published or not.
+        let paced_by = if clock.is_some() { None } else { Some(refs.as_slice()) };
+        for item in bag.stream(paced_by) {
             if shutdown.load(Ordering::SeqCst) {
                 break;
             }
@@ -179,10 +226,22 @@ pub fn play(
                 .ok()
                 .and_then(|d| loop_start.checked_add(d))
                 .ok_or(PlayError::Span(offset))?;
-            let now = Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
+            // Sleep until it is due; with a clock, in its periods, telling the bag time.
+            loop {
+                let now = Instant::now();
+                if due <= now || shutdown.load(Ordering::SeqCst) {
+                    break;
+                }
+                match &clock {
+                    Some((_, period)) => {
+                        std::thread::sleep((*period).min(due - now));
+                        let played_s = loop_start.elapsed().as_secs_f64() * opts.rate;
+                        publish_clock(t0 + ((played_s * 1e9) as i64).min(m.log_time_ns - t0));
+                    }
+                    None => std::thread::sleep(due - now),
+                }
             }
+            publish_clock(m.log_time_ns);
             let Some((_, p)) = pubs.iter().find(|(t, _)| *t == m.topic) else { continue };
             if m.data.len() < 4 || m.data[0] != 0 || m.data[1] != 1 {
                 return Err(PlayError::Topic {
@@ -238,6 +297,7 @@ mod tests {
             repeat: false,
             topics: vec![],
             wait_for_subscribers_s: wait,
+            clock_hz: None,
         };
         let nowhere = std::path::Path::new("/nonexistent/bag");
         for rate in [0.0, -1.0, f64::NAN, f64::INFINITY] {
@@ -246,6 +306,10 @@ mod tests {
         for wait in [1e30, -1.0, f64::NAN] {
             let e = play(nowhere, &opts(1.0, wait), &stop).unwrap_err();
             assert!(matches!(e, PlayError::Wait(_)), "{e}");
+        }
+        for hz in [0.0, -5.0, f64::NAN, 1e6] {
+            let e = play(nowhere, &PlayOptions { clock_hz: Some(hz), ..opts(1.0, 1.0) }, &stop);
+            assert!(matches!(e, Err(PlayError::ClockRate(_))), "{hz}");
         }
     }
 }
