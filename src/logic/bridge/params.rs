@@ -14,10 +14,10 @@ pub const MAX_DURATION_S: f64 = 86_400.0;
 cell_params! {
     struct BridgeParams;
     head {
-        base_frame: String = s("base_link"); "base_frame"; "Frame actions and clouds must be in.";
+        base_frame: String = s("base_link"); "base_frame"; "Frame actions must be in; clouds in other frames are moved into it along /tf and /tf_static.";
         topic_action: String = s("/pdfactor/action"); "topics.action"; "pdfactor_msgs/KeyframeAction input (reliable).";
         topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input (best effort); joints matched by name.";
-        topic_points: String = s("/points"); "topics.points"; "PointCloud2 obstacles (best effort, base_frame).";
+        topic_points: String = s("/points"); "topics.points"; "PointCloud2 obstacles (best effort; in base_frame or a frame /tf connects to it).";
         topic_trajectory: String = s("/scaled_joint_trajectory_controller/joint_trajectory"); "topics.trajectory"; "trajectory_msgs/JointTrajectory output of execution.interface topic (UR driver's scaled_joint_trajectory_controller).";
         topic_follow_joint_trajectory: String = s("/scaled_joint_trajectory_controller/follow_joint_trajectory"); "topics.follow_joint_trajectory"; "control_msgs/FollowJointTrajectory action of the UR driver's controller, used when execution.interface is action.";
         topic_gripper_command: String = s("/gripper_controller/command"); "topics.gripper_command"; "std_msgs/Float64 gripper position command, sent after the arm arrives.";
