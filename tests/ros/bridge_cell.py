@@ -133,16 +133,19 @@ def tcp_now(cell):
 
 
 def start_bridge(started, rclpy_context, ros_domain_id, tmp_path, obstacles=(), params: Path = PARAMS,
-                 monitor=None, env_extra=None):
+                 monitor=None, env_extra=None, camera_frame="base_link"):
     """A cell, a client and a `pdfactor bridge` process (appended to `started`), once the bridge
-    says idle."""
+    says idle. camera_frame "base_link": the front and left cameras merged into one calibrated
+    cloud; "optical": the front camera's cloud in its optical frame, the calibration on
+    /tf_static."""
     if not BINARY.exists():
         msg = f"{BINARY} not built (cargo build --release)"
         if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
             pytest.fail(msg)
         pytest.skip(msg)
-    cell = SimCell(rclpy_context, None, cameras=camera_specs(["front", "left"]), direct_mode=False,
-                   obstacles=list(obstacles), seed=1)
+    names = ["front", "left"] if camera_frame == "base_link" else ["front"]
+    cell = SimCell(rclpy_context, None, cameras=camera_specs(names), direct_mode=False,
+                   obstacles=list(obstacles), seed=1, camera_frame=camera_frame)
     if monitor is not None:
         cell.on_chunk.append(monitor)
     client = Client(rclpy_context)

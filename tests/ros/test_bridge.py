@@ -78,9 +78,12 @@ def test_bridge_moves_the_simulated_arm_to_commanded_targets(bridge_env):
 
 
 @pytest.mark.timeout(240)
-def test_with_an_obstacle_the_path_goes_around_it_and_never_touches_it(bridge_env):
+@pytest.mark.parametrize("camera_frame", ["base_link", "optical"])
+def test_with_an_obstacle_the_path_goes_around_it_and_never_touches_it(bridge_env, camera_frame):
+    """Two calibrated cameras, or the front camera alone in its optical frame with the
+    calibration on /tf_static (the wall must land where it is, or the checks below fail)."""
     mon = ObstacleMonitor(WALL.name)
-    cell, client, proc = bridge_env(obstacles=[WALL], monitor=mon)
+    cell, client, proc = bridge_env(obstacles=[WALL], monitor=mon, camera_frame=camera_frame)
     goal = (0.49, -0.25, 0.15)
     # Without collision avoidance the straight joint path would go through the wall: refused,
     # and nothing is sent to the controller.
