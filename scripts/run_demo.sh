@@ -3,8 +3,9 @@
 #   1. scripts/setup.sh (idempotent).
 #   2. scripts/evaluate.py --policy node: the MuJoCo UR5e + 2F-85 cell (camera, robot) runs in
 #      one process and talks to `target/release/pdfactor node --params config/sim.yaml` (the
-#      shipped policy models/micro.safetensors) only over ROS 2 topics: /points, /joint_states,
-#      /instruction in, /pdfactor/action out, executed by the simulated robot. EPISODES seeded
+#      shipped policy models/micro.safetensors) only over ROS 2 topics, as on a real cell: the
+#      camera's cloud in its optical frame on /points with the calibration on /tf_static,
+#      /joint_states, /instruction in, /pdfactor/action out, executed by the simulated robot. EPISODES seeded
 #      episodes of every task, then the success table (out/demo/eval.json; node log
 #      out/demo/eval/pdfactor_node.log).
 #   With --expert the scripted expert replaces the node (a check of the cell and the ROS path).
@@ -42,4 +43,4 @@ mkdir -p out/demo
 echo "demo: simulated workcell, policy: $POLICY ($PARAMS), $EPISODES episode(s) per task, ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
 # shellcheck disable=SC2086
 exec .venv/bin/python scripts/evaluate.py --policy "$POLICY" --params "$PARAMS" --episodes "$EPISODES" --seed 1 \
-    --tasks $TASKS --json out/demo/eval.json --log-dir out/demo/eval
+    --camera-frame optical --tasks $TASKS --json out/demo/eval.json --log-dir out/demo/eval
