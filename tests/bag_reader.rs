@@ -110,7 +110,8 @@ fn check_test_bag(path: &Path, expected: &serde_json::Value, storage: Storage) {
     let clouds: Vec<&pdfactor::adapters::bag::RawMessage> =
         msgs.iter().filter(|m| m.topic == "/points").collect();
     for (i, m) in clouds.iter().enumerate() {
-        let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap(), "base_link").unwrap();
+        let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap()).unwrap();
+        assert_eq!(c.frame_id, "base_link");
         assert_eq!(c.len(), 6);
         assert_eq!(c.grid.as_ref().map(|g| (g.height, g.width)), Some((2, 3)));
         assert!(
@@ -220,7 +221,8 @@ fn sim_recording_truncated_and_corrupt() {
     }
     assert!(read.messages.windows(2).all(|w| w[0].log_time_ns <= w[1].log_time_ns));
     for m in read.messages.iter().filter(|m| m.topic == "/points") {
-        let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap(), "base_link").unwrap();
+        let c = cloud_from_msg(&m.decode::<PointCloud2>(&bag).unwrap()).unwrap();
+        assert_eq!(c.frame_id, "base_link");
         assert_eq!(c.grid.as_ref().map(|g| (g.height, g.width)), Some((96, 128)));
         assert_eq!(c.stamp_ns, m.log_time_ns, "header stamp = bag time in sim bags");
     }

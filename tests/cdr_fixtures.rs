@@ -66,7 +66,7 @@ fn fixture_cloud_decodes_to_the_documented_points() {
             .unwrap();
     let bytes = std::fs::read(fixtures().join("sensor_msgs__PointCloud2.bin")).unwrap();
     let (msg, _) = cdr_encoding::from_bytes::<PointCloud2, LittleEndian>(&bytes[4..]).unwrap();
-    let cloud = pdfactor::msgs::convert::cloud_from_msg(&msg, "base_link").unwrap();
+    let cloud = pdfactor::msgs::convert::cloud_from_msg(&msg).unwrap();
     let pts = index["notes"]["pointcloud2_points"].as_array().unwrap();
     assert_eq!(cloud.len(), pts.len());
     for (i, p) in pts.iter().enumerate() {
