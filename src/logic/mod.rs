@@ -5,6 +5,7 @@
 
 pub mod bridge;
 pub mod data;
+pub mod diagnostics;
 pub mod halt;
 pub mod node;
 pub mod params;

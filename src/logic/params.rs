@@ -314,6 +314,18 @@ pub(crate) fn validate_cell(c: &CellValues) -> Result<(), ParamError> {
     Ok(())
 }
 
+/// `diagnostics.rate_hz` (node and bridge alike): 0 (off) up to 100 Hz.
+pub(crate) fn validate_diagnostics_rate(rate_hz: f64) -> Result<(), ParamError> {
+    if rate_hz.is_finite() && (0.0..=100.0).contains(&rate_hz) {
+        Ok(())
+    } else {
+        Err(ParamError::Invalid {
+            key: "diagnostics.rate_hz".into(),
+            reason: format!("must be between 0 (off) and 100, got {rate_hz}"),
+        })
+    }
+}
+
 /// The scene box of the `scene.min` / `scene.max` parameters (node and bridge alike).
 pub fn scene_bounds(
     min: &[f64],

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod control;
 pub mod convert;
+pub mod diagnostics;
 pub mod operator;
 
 /// A message struct with its ROS 2 type name (`package/msg/Name`): the one list of type names

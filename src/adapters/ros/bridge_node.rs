@@ -32,6 +32,7 @@ use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
     sensor_qos, spawn_dds_thread, topic_name, DdsError, PauseRequest, PauseServices,
 };
+use super::diagnostics::Diagnostics;
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::ur::UR_JOINT_NAMES;
 use crate::core::planning::scene::RobotShapes;
@@ -43,6 +44,7 @@ use crate::logic::bridge::execution::{
 use crate::logic::bridge::params::BridgeParams;
 use crate::logic::bridge::status::{BridgeStatus, ControllerError};
 use crate::logic::bridge::BridgeCore;
+use crate::logic::diagnostics::bridge::{BridgeDiagnostics, BridgeInput};
 use crate::msgs::control::{
     duration_from_secs, Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal,
     FollowJointTrajectoryResult, JointTolerance, JointTrajectory,
@@ -149,6 +151,10 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("stop", e))?;
     let services = PauseServices::new(&mut node, "/pdfactor_bridge")?;
+    let clock = Instant::now();
+    let node_name = node.fully_qualified_name().trim_start_matches('/').to_string();
+    let diagnostics = Diagnostics::new(BridgeDiagnostics::new(&node_name, &params), clock);
+    let pub_diagnostics = super::diagnostics::publisher(&mut node)?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
     let sub_action = node
         .create_subscription::<KeyframeAction>(&t_action, Some(reliable_qos(10)))
@@ -166,6 +172,7 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         status: node
             .create_publisher(&t_status, Some(reliable_qos(10)))
             .map_err(|e| DdsError::create("status", e))?,
+        diagnostics: diagnostics.clone(),
     };
     // One way to the controller: the topic, or the action (then nothing on the topic).
     let way = if params.interface == "action" {
@@ -183,20 +190,26 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     };
     let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), wake: Condvar::new() });
     let spinner = node.spinner().map_err(|e| DdsError::create("spinner", e))?;
-    let clock = Instant::now();
     let rx = shared.clone();
+    let (loop_diagnostics, diagnostics_rate_hz) = (diagnostics.clone(), params.diagnostics_rate_hz);
     spawn_dds_thread("bridge-dds", spinner, move || {
         let s = rx.clone();
         let actions = for_each_message("action", sub_action, move |msg: KeyframeAction| {
             s.put(|i| i.actions.push((msg, clock.elapsed().as_secs_f64())))
         });
         let s = rx.clone();
+        let d = diagnostics.clone();
         let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
-            s.put(|i| i.joints = Some((msg, clock.elapsed().as_secs_f64())))
+            let at_s = clock.elapsed().as_secs_f64();
+            d.with(|d| d.on_input(BridgeInput::JointStates, at_s));
+            s.put(|i| i.joints = Some((msg, at_s)))
         });
         let s = rx.clone();
+        let d = diagnostics.clone();
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
-            s.put(|i| i.cloud = Some((Arc::new(msg), clock.elapsed().as_secs_f64())))
+            let at_s = clock.elapsed().as_secs_f64();
+            d.with(|d| d.on_input(BridgeInput::Points, at_s));
+            s.put(|i| i.cloud = Some((Arc::new(msg), at_s)))
         });
         let s = rx.clone();
         let stop = for_each_message("stop", sub_stop, move |msg: Bool| {
@@ -204,6 +217,13 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         });
         let mut tasks = vec![actions, joints, points, stop];
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks.extend(super::diagnostics::task(
+            pub_diagnostics,
+            diagnostics_rate_hz,
+            diagnostics,
+            super::diagnostics::wall_time,
+            BridgeDiagnostics::report,
+        ));
         tasks
     })?;
     let node = Rc::new(node);
@@ -251,7 +271,9 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             if let Some((msg, at_s)) = inbox.cloud {
                 exec.on_cloud(msg, at_s);
             }
-            exec.tick(now_s(), sink.as_mut())
+            let next = exec.tick(now_s(), sink.as_mut());
+            loop_diagnostics.with(|d| d.on_state(exec.state()));
+            next
         }));
         let panicked = match step {
             Ok(next) => {
@@ -333,6 +355,7 @@ fn follow_joint_trajectory_client(
 struct Outputs {
     gripper: Publisher<Float64>,
     status: Publisher<StringMsg>,
+    diagnostics: Diagnostics<BridgeDiagnostics>,
 }
 
 impl Outputs {
@@ -341,6 +364,8 @@ impl Outputs {
     }
 
     fn status(&self, status: &BridgeStatus) {
+        let at_s = self.diagnostics.now_s();
+        self.diagnostics.with(|d| d.on_status(status, at_s));
         // A lost status is logged and not retried: the next one says where the bridge is.
         if let Err(e) = self.status.publish(StringMsg { data: status.to_json() }) {
             warn!("status publish failed: {e}");

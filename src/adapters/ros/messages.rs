@@ -7,6 +7,7 @@ use crate::msgs::control::{
     Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal, FollowJointTrajectoryResult,
     JointTrajectory, JointTrajectoryPoint,
 };
+use crate::msgs::diagnostics::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::operator::{Bool, TriggerRequest, TriggerResponse};
 use crate::msgs::{
     ColorRGBA, CompressedImage, Duration, Empty, Header, JointState, KeyframeAction, Marker,
@@ -49,6 +50,9 @@ ros_message!(
     Bool,
     TriggerRequest,
     TriggerResponse,
+    KeyValue,
+    DiagnosticStatus,
+    DiagnosticArray,
 );
 
 /// The DDS type name of a message struct, from its one [`RosType::TYPE_NAME`].

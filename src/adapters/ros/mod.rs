@@ -3,6 +3,7 @@
 
 pub mod bridge_node;
 pub mod dds;
+pub mod diagnostics;
 pub mod fatal;
 pub mod messages;
 pub mod play;

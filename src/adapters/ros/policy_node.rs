@@ -22,6 +22,8 @@ use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
     sensor_qos, spawn_dds_thread, DdsError, PauseRequest, PauseServices,
 };
+use super::diagnostics::Diagnostics;
+use crate::logic::diagnostics::node::{NodeDiagnostics, NodeInput};
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
 use crate::msgs::operator::Bool;
@@ -105,6 +107,7 @@ struct Outputs {
     target_pose: Publisher<PoseStamped>,
     markers: Publisher<MarkerArray>,
     status: Publisher<PolicyStatus>,
+    diagnostics: Diagnostics<NodeDiagnostics>,
 }
 
 /// Runs the node until `shutdown` becomes true.
@@ -149,6 +152,10 @@ pub fn run_node(
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("the stop subscription", e))?;
     let triggers = PauseServices::new(&mut node, "/pdfactor")?;
+    let started = Instant::now();
+    let node_name = node.fully_qualified_name().trim_start_matches('/').to_string();
+    let diagnostics = Diagnostics::new(NodeDiagnostics::new(&node_name, &params), started);
+    let pub_diagnostics = super::diagnostics::publisher(&mut node)?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
 
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
@@ -179,6 +186,7 @@ pub fn run_node(
         status: node
             .create_publisher(&t_status, Some(reliable_qos(10)))
             .map_err(|e| DdsError::create("the status publisher", e))?,
+        diagnostics: diagnostics.clone(),
     };
 
     let shared = Arc::new(Shared {
@@ -192,28 +200,33 @@ pub fn run_node(
             changed: false,
         }),
         wake: Condvar::new(),
-        started: Instant::now(),
+        started,
     });
 
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     let rx_params = params.clone();
     let rx_shared = shared.clone();
+    let diagnostics_rate_hz = params.diagnostics_rate_hz;
     spawn_dds_thread("pdfactor-dds", spinner, move || {
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let mut last_stamp: Option<i64> = None;
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
             let stamp = msg.header.stamp.to_nanos();
             let reset = last_stamp.is_some_and(|l| stamp < l);
             last_stamp = Some(stamp);
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::Points, now));
             s.with(|i| {
                 i.cloud = Some((Arc::new(msg), now));
                 i.cloud_clock_reset |= reset;
             });
         });
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let instruction = for_each_message("instruction", sub_instr, move |msg: StringMsg| {
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::Instruction, now));
             s.with(|i| {
                 if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
                     i.instructions.pop_front();
@@ -225,8 +238,10 @@ pub fn run_node(
         let trigger =
             for_each_message("trigger", sub_trigger, move |_: Empty| s.with(|i| i.triggers += 1));
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::JointStates, now));
             s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
         });
         let s = rx_shared.clone();
@@ -235,6 +250,13 @@ pub fn run_node(
         });
         let mut tasks = vec![points, instruction, trigger, joints, stop];
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks.extend(super::diagnostics::task(
+            pub_diagnostics,
+            diagnostics_rate_hz,
+            diagnostics,
+            wall_time,
+            NodeDiagnostics::report,
+        ));
         tasks
     })?;
 
@@ -269,6 +291,8 @@ impl crate::logic::node::core::Outputs for Outputs {
         }
     }
     fn status(&mut self, status: &PolicyStatus) {
+        let at_s = self.diagnostics.now_s();
+        self.diagnostics.with(|d| d.on_status(status, at_s));
         if let Err(e) = self.status.publish(status.clone()) {
             warn!("status publish failed: {e}");
         }

@@ -60,6 +60,7 @@ cell_params! {
         gripper_time_s: f64 = 3.0; "execution.gripper_time_s"; "After a command that changes the gripper: wait until its joint reaches the command or stalls for 0.3 s (an object), at most this long (s; the whole time without gripper feedback).";
         cloud_settle_s: f64 = 0.25; "execution.cloud_settle_s"; "Only clouds received this long after the last motion ended are used (one taken while the arm moved shows it elsewhere) (s).";
         execute_untrained: bool = false; "execution.execute_untrained"; "Execute actions flagged untrained (plumbing only; never on a real arm).";
+        diagnostics_rate_hz: f64 = 1.0; "diagnostics.rate_hz"; "Rate of diagnostic_msgs/DiagnosticArray on /diagnostics: input rates and ages, state, outcome counts, planning and execution times (Hz; 0 = none).";
     }
 }
 
@@ -132,6 +133,7 @@ impl BridgeParams {
                 format!("must be in [1, 100], got {}", self.duration_scaling),
             );
         }
+        crate::logic::params::validate_diagnostics_rate(self.diagnostics_rate_hz)?;
         if !self.table_z.is_finite() {
             return inv("planner.table_z", "must be finite".into());
         }

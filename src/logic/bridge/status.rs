@@ -84,11 +84,24 @@ pub struct BridgeStatus {
     pub done: Option<DoneInfo>,
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub stop: Option<StopInfo>,
+    /// A failed status whose action ended before the arm moved ([`Failure::is_refusal`]); for
+    /// the diagnostics' counts, not in the JSON.
+    #[serde(skip)]
+    pub refused: bool,
 }
 
 impl BridgeStatus {
     pub fn new(state: BridgeState, sequence: u64) -> Self {
-        Self { state, sequence, check: None, reason: None, plan: None, done: None, stop: None }
+        Self {
+            state,
+            sequence,
+            check: None,
+            reason: None,
+            plan: None,
+            done: None,
+            stop: None,
+            refused: false,
+        }
     }
 
     pub fn with_reason(mut self, reason: impl Into<String>) -> Self {
@@ -100,6 +113,7 @@ impl BridgeStatus {
     pub fn failed(sequence: u64, failure: &Failure) -> Self {
         Self {
             check: Some(failure.check()),
+            refused: failure.is_refusal(),
             ..Self::new(BridgeState::Failed, sequence).with_reason(failure.to_string())
         }
     }
@@ -220,6 +234,33 @@ pub enum Failure {
 }
 
 impl Failure {
+    /// Whether the action ended before anything moved: refused by a check (untrained, frame,
+    /// age, sequence, joint_states, cloud, safety, plan, timing, start_state), or not started
+    /// (paused or shut down before it, superseded). The others failed while or after the arm
+    /// was commanded.
+    pub fn is_refusal(&self) -> bool {
+        match self {
+            Failure::Untrained
+            | Failure::Frame { .. }
+            | Failure::JointStates
+            | Failure::NoCloud
+            | Failure::CloudRejected(_)
+            | Failure::Prepare(_)
+            | Failure::Refused(_)
+            | Failure::PausedBeforeExecuting(_)
+            | Failure::ShutdownBeforeExecuting
+            | Failure::Superseded { .. } => true,
+            Failure::Publish { .. }
+            | Failure::Controller(_)
+            | Failure::Duration(_)
+            | Failure::Arrival(_)
+            | Failure::Stopped(_)
+            | Failure::Panic(_)
+            | Failure::Shutdown { .. }
+            | Failure::Setup => false,
+        }
+    }
+
     /// The `check` of the failed status: untrained, frame, age, sequence, joint_states, cloud,
     /// safety:<check>, plan:<kind>, timing, start_state, publish, controller,
     /// joint_states_stale, path_tolerance, scene, duration, arrival, paused, shutdown, panic,

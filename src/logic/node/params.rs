@@ -54,6 +54,8 @@ cell_params! {
         policy_eta: f64 = 0.0; "policy.eta"; "DDIM eta (0 = deterministic given the initial noise, 1 = DDPM-like).";
         text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the frozen text encoder, family read from its config.json: a sentence-transformers BERT (model_type bert) or a Hugging Face CLIP text model (model_type clip_text_model, or clip with text_config) ('' = all-MiniLM-L6-v2 shipped in the project venv).";
         publish_candidates: bool = true; "markers.candidates"; "Publish every sampled candidate as a marker.";
+        diagnostics_rate_hz: f64 = 1.0; "diagnostics.rate_hz"; "Rate of diagnostic_msgs/DiagnosticArray on /diagnostics: input rates and ages, state, latencies (Hz; 0 = none).";
+        diagnostics_latency_budget_ms: f64 = 500.0; "diagnostics.latency_budget_ms"; "Inference latency (decode + encode + sampling + safety checks) whose p95 over the last 50 actions above this makes /diagnostics WARN (ms; the micro preset measures 13-56 ms on 2 cores, so a p95 over 500 ms means a starved CPU or a preset too big for it).";
     }
 }
 
@@ -69,6 +71,15 @@ impl NodeParams {
             if !(v.is_finite() && v > 0.0) {
                 return inv(key, format!("must be > 0, got {v}"));
             }
+        }
+        crate::logic::params::validate_diagnostics_rate(self.diagnostics_rate_hz)?;
+        if !(self.diagnostics_latency_budget_ms.is_finite()
+            && self.diagnostics_latency_budget_ms > 0.0)
+        {
+            return inv(
+                "diagnostics.latency_budget_ms",
+                format!("must be a finite number > 0, got {}", self.diagnostics_latency_budget_ms),
+            );
         }
         if !(self.settle_time_s.is_finite() && self.settle_time_s >= 0.0) {
             return inv(
