@@ -75,7 +75,7 @@ impl Report {
             ok_message.to_string()
         } else {
             let mut problems = std::mem::take(&mut self.problems);
-            problems.sort_by(|a, b| b.0.cmp(&a.0));
+            problems.sort_by_key(|p| std::cmp::Reverse(p.0));
             problems.into_iter().map(|(_, p)| p).collect::<Vec<_>>().join("; ")
         };
         DiagnosticStatus {
