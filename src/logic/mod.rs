@@ -6,6 +6,7 @@
 pub mod bridge;
 pub mod cloud_input;
 pub mod data;
+pub mod diagnostics;
 pub mod halt;
 pub mod node;
 pub mod params;

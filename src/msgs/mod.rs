@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod control;
 pub mod convert;
+pub mod diagnostics;
 pub mod operator;
 pub mod tf;
 

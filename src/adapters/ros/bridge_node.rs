@@ -36,6 +36,7 @@ use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
     sensor_qos, spawn_dds_thread, topic_name, DdsError, PauseRequest, PauseServices,
 };
+use super::diagnostics::Diagnostics;
 use crate::core::kinematics::arm::ArmModel;
 use crate::core::kinematics::ur::UR_JOINT_NAMES;
 use crate::core::planning::scene::RobotShapes;
@@ -47,6 +48,7 @@ use crate::logic::bridge::execution::{
 use crate::logic::bridge::params::BridgeParams;
 use crate::logic::bridge::status::{BridgeStatus, ControllerError};
 use crate::logic::bridge::BridgeCore;
+use crate::logic::diagnostics::bridge::{BridgeDiagnostics, BridgeInput};
 use crate::msgs::control::{
     duration_from_secs, Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal,
     FollowJointTrajectoryResult, JointTolerance, JointTrajectory,
@@ -156,6 +158,10 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("stop", e))?;
     let services = PauseServices::new(&mut node, "/pdfactor_bridge")?;
+    let clock = Arc::new(RosClock::new(params.use_sim_time));
+    let node_name = node.fully_qualified_name().trim_start_matches('/').to_string();
+    let diagnostics = Diagnostics::new(BridgeDiagnostics::new(&node_name, &params), clock.clone());
+    let pub_diagnostics = super::diagnostics::publisher(&mut node)?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
     let tf_subscriptions = TfSubscriptions::new(&mut node)?;
     let sub_clock = if params.use_sim_time { Some(clock_subscription(&mut node)?) } else { None };
@@ -175,6 +181,7 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
         status: node
             .create_publisher(&t_status, Some(reliable_qos(10)))
             .map_err(|e| DdsError::create("status", e))?,
+        diagnostics: diagnostics.clone(),
     };
     // One way to the controller: the topic, or the action (then nothing on the topic).
     let way = if params.interface == "action" {
@@ -192,23 +199,25 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     };
     let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), wake: Condvar::new() });
     let spinner = node.spinner().map_err(|e| DdsError::create("spinner", e))?;
-    let clock = Arc::new(RosClock::new(params.use_sim_time));
     let rx = shared.clone();
     let rx_clock = clock.clone();
+    let (loop_diagnostics, diagnostics_rate_hz) = (diagnostics.clone(), params.diagnostics_rate_hz);
     spawn_dds_thread("bridge-dds", spinner, move || {
         let (s, c) = (rx.clone(), rx_clock.clone());
         let actions = for_each_message("action", sub_action, move |msg: KeyframeAction| {
             let at_s = c.now_s();
             s.put(|i| i.actions.push((msg, at_s)))
         });
-        let (s, c) = (rx.clone(), rx_clock.clone());
+        let (s, c, d) = (rx.clone(), rx_clock.clone(), diagnostics.clone());
         let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
             let at_s = c.now_s();
+            d.with(|d| d.on_input(BridgeInput::JointStates, at_s));
             s.put(|i| i.joints = Some((msg, at_s)))
         });
-        let (s, c) = (rx.clone(), rx_clock.clone());
+        let (s, c, d) = (rx.clone(), rx_clock.clone(), diagnostics.clone());
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
             let at_s = c.now_s();
+            d.with(|d| d.on_input(BridgeInput::Points, at_s));
             s.put(|i| i.cloud = Some((Arc::new(msg), at_s)))
         });
         let (s, c) = (rx.clone(), rx_clock.clone());
@@ -227,6 +236,12 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             tasks.push(for_each_message("clock", sub, move |msg: Clock| c.on_clock(&msg)));
         }
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks.extend(super::diagnostics::task(
+            pub_diagnostics,
+            diagnostics_rate_hz,
+            diagnostics,
+            BridgeDiagnostics::report,
+        ));
         tasks
     })?;
     let node = Rc::new(node);
@@ -278,7 +293,9 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
             if let Some((msg, at_s)) = inbox.cloud {
                 exec.on_cloud(msg, at_s);
             }
-            exec.tick(now_s(), sink.as_mut())
+            let next = exec.tick(now_s(), sink.as_mut());
+            loop_diagnostics.with(|d| d.on_state(exec.state()));
+            next
         }));
         let panicked = match step {
             Ok(next) => {
@@ -360,6 +377,7 @@ fn follow_joint_trajectory_client(
 struct Outputs {
     gripper: Publisher<Float64>,
     status: Publisher<StringMsg>,
+    diagnostics: Diagnostics<BridgeDiagnostics>,
 }
 
 impl Outputs {
@@ -368,6 +386,8 @@ impl Outputs {
     }
 
     fn status(&self, status: &BridgeStatus) {
+        let at_s = self.diagnostics.now_s();
+        self.diagnostics.with(|d| d.on_status(status, at_s));
         // A lost status is logged and not retried: the next one says where the bridge is.
         if let Err(e) = self.status.publish(StringMsg { data: status.to_json() }) {
             warn!("status publish failed: {e}");

@@ -7,6 +7,7 @@ use crate::msgs::control::{
     Float64, FollowJointTrajectoryFeedback, FollowJointTrajectoryGoal, FollowJointTrajectoryResult,
     JointTrajectory, JointTrajectoryPoint,
 };
+use crate::msgs::diagnostics::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msgs::operator::{Bool, TriggerRequest, TriggerResponse};
 use crate::msgs::tf::{Clock, TfMessage, Transform, TransformStamped};
 use crate::msgs::{
@@ -54,6 +55,9 @@ ros_message!(
     TransformStamped,
     TfMessage,
     Clock,
+    KeyValue,
+    DiagnosticStatus,
+    DiagnosticArray,
 );
 
 /// The DDS type name of a message struct, from its one [`RosType::TYPE_NAME`].

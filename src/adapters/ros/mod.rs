@@ -4,6 +4,7 @@
 pub mod bridge_node;
 pub mod clock;
 pub mod dds;
+pub mod diagnostics;
 pub mod fatal;
 pub mod messages;
 pub mod play;

@@ -23,8 +23,10 @@ use super::dds::{
     context_from_env, create_topic, for_each_message, latched_qos, new_node, reliable_qos,
     sensor_qos, spawn_dds_thread, DdsError, PauseRequest, PauseServices,
 };
+use super::diagnostics::Diagnostics;
 use super::transforms::{clock_subscription, TfSubscriptions};
 use crate::core::frames::TfBuffer;
+use crate::logic::diagnostics::node::{NodeDiagnostics, NodeInput};
 use crate::logic::node::core::{Inputs, NodeCore, NodeCoreError, PublishError};
 use crate::logic::node::inputs::JointTracker;
 use crate::msgs::convert::insert_tf_message;
@@ -63,7 +65,7 @@ struct Shared {
     inbox: Mutex<Inbox>,
     wake: Condvar,
     /// The node's clock: every time the core sees comes from it.
-    clock: RosClock,
+    clock: Arc<RosClock>,
     /// `/tf` and `/tf_static`, filled by the DDS thread, read at each cloud's decision.
     transforms: Mutex<TfBuffer>,
 }
@@ -104,6 +106,7 @@ struct Outputs {
     target_pose: Publisher<PoseStamped>,
     markers: Publisher<MarkerArray>,
     status: Publisher<PolicyStatus>,
+    diagnostics: Diagnostics<NodeDiagnostics>,
 }
 
 /// Runs the node until `shutdown` becomes true.
@@ -150,6 +153,10 @@ pub fn run_node(
     let triggers = PauseServices::new(&mut node, "/pdfactor")?;
     let tf_subscriptions = TfSubscriptions::new(&mut node)?;
     let sub_clock = if params.use_sim_time { Some(clock_subscription(&mut node)?) } else { None };
+    let clock = Arc::new(RosClock::new(params.use_sim_time));
+    let node_name = node.fully_qualified_name().trim_start_matches('/').to_string();
+    let diagnostics = Diagnostics::new(NodeDiagnostics::new(&node_name, &params), clock.clone());
+    let pub_diagnostics = super::diagnostics::publisher(&mut node)?;
     let inject = super::fatal::InjectedPanic::from_env(&mut node)?;
 
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
@@ -180,6 +187,7 @@ pub fn run_node(
         status: node
             .create_publisher(&t_status, Some(reliable_qos(10)))
             .map_err(|e| DdsError::create("the status publisher", e))?,
+        diagnostics: diagnostics.clone(),
     };
 
     let shared = Arc::new(Shared {
@@ -193,29 +201,34 @@ pub fn run_node(
             changed: false,
         }),
         wake: Condvar::new(),
-        clock: RosClock::new(params.use_sim_time),
+        clock,
         transforms: Mutex::new(TfBuffer::new(params.tf_history_s)),
     });
 
     let spinner = node.spinner().map_err(|e| DdsError::create("the spinner", e))?;
     let rx_params = params.clone();
     let rx_shared = shared.clone();
+    let diagnostics_rate_hz = params.diagnostics_rate_hz;
     spawn_dds_thread("pdfactor-dds", spinner, move || {
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let mut last_stamp: Option<i64> = None;
         let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
             let stamp = msg.header.stamp.to_nanos();
             let reset = last_stamp.is_some_and(|l| stamp < l);
             last_stamp = Some(stamp);
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::Points, now));
             s.with(|i| {
                 i.cloud = Some((Arc::new(msg), now));
                 i.cloud_clock_reset |= reset;
             });
         });
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let instruction = for_each_message("instruction", sub_instr, move |msg: StringMsg| {
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::Instruction, now));
             s.with(|i| {
                 if i.instructions.len() >= MAX_QUEUED_INSTRUCTIONS {
                     i.instructions.pop_front();
@@ -227,8 +240,10 @@ pub fn run_node(
         let trigger =
             for_each_message("trigger", sub_trigger, move |_: Empty| s.with(|i| i.triggers += 1));
         let s = rx_shared.clone();
+        let d = diagnostics.clone();
         let joints = for_each_message("joint_states", sub_joints, move |msg: JointState| {
             let now = s.now_s();
+            d.with(|d| d.on_input(NodeInput::JointStates, now));
             s.with(|i| i.joints.on_joint_state(&msg, now, &rx_params))
         });
         let s = rx_shared.clone();
@@ -248,6 +263,12 @@ pub fn run_node(
             tasks.push(for_each_message("clock", sub, move |msg: Clock| s.clock.on_clock(&msg)));
         }
         tasks.extend(inject.map(super::fatal::InjectedPanic::task));
+        tasks.extend(super::diagnostics::task(
+            pub_diagnostics,
+            diagnostics_rate_hz,
+            diagnostics,
+            NodeDiagnostics::report,
+        ));
         tasks
     })?;
 
@@ -282,6 +303,8 @@ impl crate::logic::node::core::Outputs for Outputs {
         }
     }
     fn status(&mut self, status: &PolicyStatus) {
+        let at_s = self.diagnostics.now_s();
+        self.diagnostics.with(|d| d.on_status(status, at_s));
         if let Err(e) = self.status.publish(status.clone()) {
             warn!("status publish failed: {e}");
         }
