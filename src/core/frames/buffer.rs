@@ -75,9 +75,13 @@ impl TfBuffer {
         Self { history_ns: (history_s.max(0.0) * 1e9) as i64, edges: HashMap::new() }
     }
 
-    /// The history kept, seconds.
+    /// The history kept, seconds (infinite for a buffer that forgets nothing, as offline).
     pub fn history_s(&self) -> f64 {
-        self.history_ns as f64 * 1e-9
+        if self.history_ns == i64::MAX {
+            f64::INFINITY
+        } else {
+            self.history_ns as f64 * 1e-9
+        }
     }
 
     /// Frames known (every parent and child), sorted.
@@ -353,6 +357,7 @@ mod tests {
         }
         let Samples::Dynamic(s) = &flood.edges["b"].samples else { panic!() };
         assert_eq!(s.len(), MAX_SAMPLES_PER_EDGE);
+        assert_eq!(TfBuffer::new(f64::INFINITY).history_s(), f64::INFINITY);
     }
 
     #[test]
