@@ -42,8 +42,9 @@ pub fn pose_msg(position: [f64; 3], q_xyzw: [f64; 4]) -> Pose {
     }
 }
 
-/// Adds every transform of a tf2_msgs/TFMessage (from `/tf_static` when `is_static`) to `buf`;
-/// the ones refused (empty names, not finite, a loop), for the caller to log.
+/// Adds every transform of a tf2_msgs/TFMessage (from `/tf_static` when `is_static`) to `buf`,
+/// logging each new edge of the tree; the ones refused (empty names, not finite, a loop), for the
+/// caller to log.
 pub fn insert_tf_message(buf: &mut TfBuffer, msg: &TfMessage, is_static: bool) -> Vec<TfError> {
     let mut refused = Vec::new();
     for t in &msg.transforms {
@@ -60,8 +61,13 @@ pub fn insert_tf_message(buf: &mut TfBuffer, msg: &TfMessage, is_static: bool) -
                 reason: "its rotation is not a finite, non-zero quaternion",
             }),
         };
-        if let Err(e) = result {
-            refused.push(e);
+        match result {
+            Ok(true) => tracing::info!(
+                "transform '{parent}' -> '{child}' received ({})",
+                if is_static { "/tf_static" } else { "/tf" }
+            ),
+            Ok(false) => {}
+            Err(e) => refused.push(e),
         }
     }
     refused

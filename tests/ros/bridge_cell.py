@@ -162,5 +162,8 @@ def start_bridge(started, rclpy_context, ros_domain_id, tmp_path, obstacles=(), 
     # Up when its idle status arrives (its subscriptions are then matched soon after).
     assert client.wait(lambda c: any(s["state"] == "idle" for s in c.statuses), 20), \
         f"no bridge status:\n{proc.log_text()}"
+    if camera_frame == "optical":
+        # /tf_static is latched; its delivery to a late reader can follow the match by a while.
+        proc.wait_for_log("front_camera_color_optical_frame' received", timeout=30)
     time.sleep(1.0)  # joint states and a cloud reach the bridge
     return cell, client, proc

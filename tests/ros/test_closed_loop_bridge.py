@@ -191,16 +191,21 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
                 assert s["_finger"] < 0.1, \
                     f"action {a.sequence} asked for an open gripper: finger_joint {s['_finger']:.3f}"
 
-        # Only accepted actions reach the controller: one trajectory per `executing` status.
+        # Only accepted actions reach the controller: one trajectory per `executing` status, plus
+        # the one-point hold of each motion the bridge stopped (an arm stuck against the drawer
+        # front is stopped by the `duration` check).
         executing = [s for s in statuses if s["state"] == "executing"]
-        assert len(trajectories) == len(executing), (len(trajectories), [s["sequence"] for s in executing])
+        holds = [s for s in final.values() if s.get("stopped_by") == "hold_trajectory"]
+        assert len(trajectories) == len(executing) + len(holds), \
+            (len(trajectories), [s["sequence"] for s in executing], holds)
         failed = [s for s in final.values() if s["state"] == "failed"]
         assert all(a.sequence in final for a in actions), \
             f"actions without a final status: {[a.sequence for a in actions if a.sequence not in final]}"
         for s in failed:
             assert s.get("check"), f"a failure without the failed check: {s}"
-            # Only an arrival failure comes after the trajectory was sent.
-            assert any(e["sequence"] == s["sequence"] for e in executing) == (s["check"] == "arrival"), s
+            # Only an arrival failure or a stop of the moving arm comes after the trajectory was sent.
+            after_sending = s["check"] in ("arrival", "duration", "path_tolerance", "scene", "joint_states_stale")
+            assert any(e["sequence"] == s["sequence"] for e in executing) == after_sending, s
 
         order = sorted(actions, key=lambda a: a.sequence)
         # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.

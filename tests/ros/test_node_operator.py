@@ -77,10 +77,12 @@ def test_statuses_come_at_the_status_rate_plus_transitions_not_per_joint_state(h
     harness.pubs.start_joint_states(125.0)
     node.wait_for_log("pdfactor node up", timeout=60)
     assert harness.wait_for_subscribers(harness.pubs.cloud, 1, timeout=20)
-    # Clouds for a second (best effort: the first may be lost), then none: stale after 2 s.
-    # The instruction comes first, so that the node does not infer on them.
-    harness.pubs.publish_instruction("")
-    for _ in range(8):
+    # Clouds until the node has one (best effort: those sent before the node's reader has
+    # matched this writer are lost), then none: stale after 2 s. No episode yet, so that the
+    # node does not infer on them; its idle statuses carry the cloud's age.
+    end = time.monotonic() + 20
+    while not any(s.cloud_age_s >= 0 for s in harness.recorder.statuses):
+        assert time.monotonic() < end, "the node never received a cloud"
         harness.pubs.publish_cloud(rh.make_cloud(stamp=harness.pubs.now()))
         time.sleep(0.125)
     send_instruction(harness, "pick up the red block")

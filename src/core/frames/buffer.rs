@@ -95,6 +95,7 @@ impl TfBuffer {
 
     /// Adds `parent_from_child` at `stamp_ns` (ignored for a static one). A child that gets a
     /// new parent, or turns from static to dynamic or back, starts over with this sample.
+    /// Ok(true) when this made a new edge of the tree (worth a log line).
     pub fn insert(
         &mut self,
         parent: &str,
@@ -102,7 +103,7 @@ impl TfBuffer {
         stamp_ns: i64,
         parent_from_child: Isometry3<f64>,
         is_static: bool,
-    ) -> Result<(), TfError> {
+    ) -> Result<bool, TfError> {
         let invalid = |reason| TfError::Invalid {
             parent: parent.to_string(),
             child: child.to_string(),
@@ -137,6 +138,7 @@ impl TfBuffer {
                 {
                     s.pop_front();
                 }
+                Ok(false)
             }
             _ => {
                 let samples = if is_static {
@@ -144,10 +146,14 @@ impl TfBuffer {
                 } else {
                     Samples::Dynamic(VecDeque::from([(stamp_ns, parent_from_child)]))
                 };
-                self.edges.insert(child.to_string(), Edge { parent: parent.to_string(), samples });
+                let old = self
+                    .edges
+                    .insert(child.to_string(), Edge { parent: parent.to_string(), samples });
+                Ok(old.is_none_or(|e| {
+                    e.parent != parent || matches!(e.samples, Samples::Static(_)) != is_static
+                }))
             }
         }
-        Ok(())
     }
 
     /// True when `child` is `parent` or one of its ancestors (an edge parent -> child would
@@ -296,7 +302,8 @@ mod tests {
         let base_from_cam = iso([1.0, 0.2, 0.5], [0.0, 1.0, 0.0], 0.4);
         let cam_from_opt = iso([0.0, 0.0, 0.0], [1.0, -1.0, 1.0], 2.0 * std::f64::consts::PI / 3.0);
         let base_from_tool = iso([0.3, -0.1, 0.4], [0.0, 0.0, 1.0], 1.0);
-        b.insert("base_link", "camera_link", 5, base_from_cam, true).unwrap();
+        assert!(b.insert("base_link", "camera_link", 5, base_from_cam, true).unwrap(), "new edge");
+        assert!(!b.insert("base_link", "camera_link", 6, base_from_cam, true).unwrap(), "known");
         b.insert("camera_link", "optical", 5, cam_from_opt, true).unwrap();
         b.insert("base_link", "tool0", 5, base_from_tool, true).unwrap();
         let p = Point3::new(0.1, -0.3, 0.9);
