@@ -37,7 +37,9 @@ TRAJ_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
 TASK, SEED = "open_drawer", 100004
 # Executed actions wanted: above the handle and the grasp (descends past the drawer front 5 mm
 # away). The pull that follows opens the drawer; it counts as `done`, or it ends at the drawer's
-# end stop short of a goal set past it (an `arrival` failure): either way the drawer must open.
+# end stop short of a goal set past it (stopped by the `duration` check, duration x
+# duration_scaling + execution.arrival_timeout_s after it was sent; an `arrival` failure when the
+# controller reports success short of the goal): either way the drawer must open.
 WANT_DONE = 2
 PULLED_M = 0.05
 # The bridge reports `done` when every joint is within execution.goal_tolerance_rad of the goal
@@ -76,7 +78,7 @@ class LoopObserver:
         if s.get("state") == "executing":
             with self.cell.world.lock:
                 s["_exec_ns"] = self.cell.clock.ros_ns(self.cell.world.time)
-        if s.get("state") == "done" or s.get("check") == "arrival":
+        if s.get("state") == "done" or s.get("check") in ("arrival", "duration"):
             w = self.cell.world
             with w.lock:
                 p, q = w.tcp_pose_xyzw()
@@ -162,8 +164,8 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         obs.wait(lambda o: sum(s["state"] == "done" for s in o.final().values()) >= WANT_DONE + 1
                  or o.opening() > PULLED_M, 150)
         # No new actions from here; the bridge must give each one it has a final status (one
-        # replaced while waiting: `superseded`; one whose arm gets stuck: `arrival`, after
-        # execution.arrival_timeout_s, 20 s in the sim).
+        # replaced while waiting: `superseded`; one whose arm gets stuck: `duration`, after
+        # execution.arrival_timeout_s, 20 s in the sim, plus the trajectory's scaled duration).
         node.stop()
         obs.wait(lambda o: all(a.sequence in o.final() for a in o.actions), 120)
         time.sleep(0.5)
@@ -231,7 +233,7 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         assert closed >= 1, "no action followed an executed motion"
         # The grasp and the pull moved the drawer: the gripper closed on the handle (a contact
         # motion past the drawer front) and dragged it out.
-        arrival = [s for s in final.values() if s.get("check") == "arrival"]
+        arrival = [s for s in final.values() if s.get("check") in ("arrival", "duration")]
         opening = max(s["_opening"] for s in done + arrival)
         assert opening > PULLED_M, f"the drawer opened {100 * opening:.1f} cm after {len(done)} executed actions"
         with cell.world.lock:
