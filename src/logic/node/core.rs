@@ -18,6 +18,7 @@ use crate::logic::node::select::{first_safe_checked, Nudge};
 
 use super::inputs::{JointSample, JointTracker};
 use super::markers::proposal_markers;
+use crate::core::cloud::canonical_frame;
 use crate::core::frames::TransformLookup;
 use crate::logic::cloud_input::{cloud_in_frame, CloudInputError};
 use crate::msgs::convert::pose_msg;
@@ -317,6 +318,18 @@ impl NodeCore {
     ) -> Inference {
         let t0 = Instant::now();
         let waited_ms = ((now_s - received_s) * 1e3) as f32;
+        // A transform still to come is known from the header alone: no decoding on every tick
+        // of the wait.
+        let cloud_frame = canonical_frame(&msg.header.frame_id);
+        if !cloud_frame.is_empty() && cloud_frame != canonical_frame(&self.params.base_frame) {
+            if let Err(e) =
+                tf.lookup(&self.params.base_frame, cloud_frame, msg.header.stamp.to_nanos())
+            {
+                if e.awaits_newer_transform() {
+                    return Inference::AwaitingTransform(format!("waiting for a transform: {e}"));
+                }
+            }
+        }
         let cloud = match cloud_in_frame(msg, &self.params.base_frame, tf) {
             Ok(c) => c,
             // The cloud is newer than a moving frame's newest transform: it may still come (as
