@@ -9,6 +9,8 @@
 //! Needs the text encoder of the project venv; skipped without it unless
 //! PDFACTOR_REQUIRE_TEXT_MODEL is set.
 
+mod common;
+
 use std::path::PathBuf;
 
 use pdfactor::adapters::bag::{Bag, BagWriter};
@@ -22,24 +24,10 @@ const T0: i64 = 1_700_000_000_000_000_000;
 const MS: i64 = 1_000_000;
 
 fn params() -> Option<NodeParams> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut p =
-        NodeParams::load(&root.join("config/test.yaml"), "pdfactor").expect("config/test.yaml");
-    if pdfactor::core::text::default_minilm_dir().is_none_or(|d| !d.is_dir()) {
-        if std::env::var_os("PDFACTOR_REQUIRE_TEXT_MODEL").is_some_and(|v| !v.is_empty()) {
-            panic!("PDFACTOR_REQUIRE_TEXT_MODEL is set but no text encoder was found");
-        }
-        eprintln!("SKIPPED: no text encoder (scripts/setup.sh installs it)");
-        return None;
-    }
-    p.safety_check_reach = false;
-    p.safety_check_collision = false;
-    p.safety_max_step_m = 10.0;
-    p.safety_max_step_deg = 180.0;
+    let mut p = common::replay_params()?;
     p.joint_states_timeout_s = 0.5;
-    p.settle_time_s = 0.2;
-    // One action per new cloud at rest (the rules below); the retry wait is its own test.
-    p.retry_s = 0.0;
+    // retry_s 0 (common): one action per new cloud at rest (the rules below); the retry wait
+    // is its own test.
     Some(p)
 }
 

@@ -6,6 +6,8 @@
 //! Needs the text encoder of the project venv; skipped without it unless
 //! PDFACTOR_REQUIRE_TEXT_MODEL is set.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -23,23 +25,9 @@ const MS: i64 = 1_000_000;
 const OPTICAL: &str = "front_camera_color_optical_frame";
 
 fn params() -> Option<NodeParams> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut p =
-        NodeParams::load(&root.join("config/test.yaml"), "pdfactor").expect("config/test.yaml");
-    if pdfactor::core::text::default_minilm_dir().is_none_or(|d| !d.is_dir()) {
-        if std::env::var_os("PDFACTOR_REQUIRE_TEXT_MODEL").is_some_and(|v| !v.is_empty()) {
-            panic!("PDFACTOR_REQUIRE_TEXT_MODEL is set but no text encoder was found");
-        }
-        eprintln!("SKIPPED: no text encoder (scripts/setup.sh installs it)");
-        return None;
-    }
-    p.safety_check_reach = false;
-    p.safety_check_collision = false;
-    p.safety_max_step_m = 10.0;
-    p.safety_max_step_deg = 180.0;
-    p.settle_time_s = 0.2;
-    p.retry_s = 0.0;
+    let mut p = common::replay_params()?;
     // The shipped weights: actions that depend on the scene.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     p.policy_weights = root.join("models/micro.safetensors").display().to_string();
     p.policy_random_weights = false;
     Some(p)

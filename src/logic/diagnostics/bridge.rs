@@ -13,7 +13,7 @@
 //! - OK otherwise: refusals are decisions, counted and shown; no clouds at all is a cell
 //!   without a camera for the bridge (only actions without collision checks run).
 
-use super::{input_status, ms, InputRule, LatencyWindow, Level, RateTracker, Report};
+use super::{input_statuses, ms, InputRule, LatencyWindow, Level, RateTracker, Report};
 use crate::logic::bridge::params::BridgeParams;
 use crate::logic::bridge::status::{BridgeState, BridgeStatus};
 use crate::msgs::diagnostics::DiagnosticArray;
@@ -178,13 +178,8 @@ impl BridgeDiagnostics {
     pub fn report(&self, now_s: f64, stamp: Time) -> DiagnosticArray {
         let (name, hw) = (self.node_name.as_str(), self.hardware_id.as_str());
         let mut main = Report::new(name, "execution", hw);
-        let mut statuses = Vec::with_capacity(3);
-        let mut input_problems = Vec::new();
-        for (rule, rate) in self.rules.iter().zip(&self.rates) {
-            let (status, problem) = input_status(name, hw, rule, rate, now_s);
-            statuses.push(status);
-            input_problems.extend(problem);
-        }
+        let (mut statuses, input_problems) =
+            input_statuses(name, hw, &self.rules, &self.rates, now_s);
         let state = state_name(self.state);
         if self.state == BridgeState::Paused {
             let why = if self.pause_reason.is_empty() { "paused" } else { &self.pause_reason };

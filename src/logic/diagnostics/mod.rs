@@ -104,6 +104,24 @@ pub struct InputRule {
     pub stale: Level,
 }
 
+/// Every input's status, and the problems they add to the process's main status.
+pub fn input_statuses(
+    node_name: &str,
+    hardware_id: &str,
+    rules: &[InputRule],
+    trackers: &[RateTracker],
+    now_s: f64,
+) -> (Vec<DiagnosticStatus>, Vec<(Level, String)>) {
+    let mut statuses = Vec::with_capacity(rules.len() + 1);
+    let mut problems = Vec::new();
+    for (rule, tracker) in rules.iter().zip(trackers) {
+        let (status, problem) = input_status(node_name, hardware_id, rule, tracker, now_s);
+        statuses.push(status);
+        problems.extend(problem);
+    }
+    (statuses, problems)
+}
+
 /// One input's status, and the problem it adds to the process's main status (if any).
 pub fn input_status(
     node_name: &str,

@@ -13,7 +13,7 @@
 //!   not a fault: it shows in `last_rejection`. The instruction is an event stream: its age is
 //!   reported, never judged.
 
-use super::{input_status, ms, InputRule, LatencyWindow, Level, RateTracker, Report};
+use super::{input_statuses, ms, InputRule, LatencyWindow, Level, RateTracker, Report};
 use crate::logic::node::core::State;
 use crate::logic::node::params::NodeParams;
 use crate::msgs::diagnostics::DiagnosticArray;
@@ -123,13 +123,8 @@ impl NodeDiagnostics {
     pub fn report(&self, now_s: f64, stamp: Time) -> DiagnosticArray {
         let (name, hw) = (self.node_name.as_str(), self.hardware_id.as_str());
         let mut main = Report::new(name, "policy", hw);
-        let mut statuses = Vec::with_capacity(4);
-        let mut input_problems = Vec::new();
-        for (rule, rate) in self.rules.iter().zip(&self.rates) {
-            let (status, problem) = input_status(name, hw, rule, rate, now_s);
-            statuses.push(status);
-            input_problems.extend(problem);
-        }
+        let (mut statuses, input_problems) =
+            input_statuses(name, hw, &self.rules, &self.rates, now_s);
         let state_name = match &self.status {
             Some((s, _)) => s.state_name.clone(),
             None => "starting".to_string(),
