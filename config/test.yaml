@@ -2,6 +2,8 @@
 pdfactor:
   ros__parameters:
     base_frame: base_link
+    topics:
+      execution_status: ""     # no executor reports in these suites (tests/ros/test_node_execution.py sets one)
     scene:
       min: [0.2, -0.5, -0.05]
       max: [1.0, 0.5, 0.6]

@@ -1,15 +1,24 @@
 #!/usr/bin/env python3
 """Closed-loop evaluation in the simulated cell, through ROS 2.
 
-    .venv/bin/python scripts/evaluate.py --tasks pick_place_bowl press_button --episodes 25 --seed 0 \
-        [--policy expert|node] [--json out/eval.json] [--params config/sim.yaml]
+    .venv/bin/python scripts/evaluate.py --tasks pick_place_bowl press_button --episodes 25 --seed 1 \
+        [--policy expert|node] [--executor bridge|direct] [--json out/eval.json] [--params config/sim.yaml]
         [--cameras front,left] [--camera-frame base_link|optical] [--calib-error-m M --calib-error-deg D]
 
-The cell (fake camera + fake robot in direct mode) runs in this process; the policy talks to it
-only over ROS topics: /points, /joint_states, /instruction in, /pdfactor/action out, executed by
-the robot's direct mode (IK + straight moves). ``--policy node`` starts
+The cell (fake camera + fake robot) runs in this process; the policy talks to it only over ROS
+topics: /points, /joint_states, /instruction in, /pdfactor/action out. ``--policy node`` starts
 ``target/release/pdfactor node --params <params>``; ``--policy expert`` runs the scripted expert
 as a ROS node that behaves like it (sanity reference for the whole path).
+
+Who executes the actions (``--executor``):
+- ``bridge`` (default, as on a real cell): ``target/release/pdfactor bridge --params
+  config/sim_bridge.yaml`` checks and plans each action and drives the robot through the UR
+  driver's interfaces (JointTrajectory topic, gripper command); the robot does not execute
+  /pdfactor/action itself. The node waits for the bridge's final status of each action
+  (``topics.execution_status``, its default) before it infers the next one.
+- ``direct`` (for debugging the policy without the planner): the robot's direct mode executes
+  /pdfactor/action (its own IK + straight moves) and reports on /fake_robot/action_result, which
+  the node is pointed at (``-p topics.execution_status:=/fake_robot/action_result``).
 
 ``--camera-frame optical`` makes the cell publish as a real camera driver does (each camera's
 cloud in ``<name>_camera_color_optical_frame``, on /points with one camera and /<name>/points
@@ -43,6 +52,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -103,15 +113,24 @@ def mean_rate_interval(tasks: list[tuple[int, int]], z: float = Z95) -> tuple[fl
     return (max(0.0, mean - z * se), min(1.0, mean + z * se))
 
 
+EXECUTORS = ("bridge", "direct")
+BRIDGE_PARAMS = "config/sim_bridge.yaml"
+BRIDGE_STATUS_TOPIC = "/pdfactor/bridge_status"
+DIRECT_RESULT_TOPIC = "/fake_robot/action_result"
+
+
 class PolicyProcess:
-    def __init__(self, binary: Path, params: str, domain_id: int, log_path: Path, extra_args=()):
+    """`pdfactor <command> --params <params>` (the node, or the bridge with command="bridge")."""
+
+    def __init__(self, binary: Path, params: str, domain_id: int, log_path: Path, extra_args=(),
+                 command: str = "node"):
         env = dict(os.environ)
         env.update(env_sh_vars())
         env["ROS_DOMAIN_ID"] = str(domain_id)
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self.log = open(log_path, "wb")
         self.log_path = log_path
-        self.proc = subprocess.Popen([str(binary), "node", "--params", params, *extra_args], cwd=ROOT, env=env,
+        self.proc = subprocess.Popen([str(binary), command, "--params", params, *extra_args], cwd=ROOT, env=env,
                                      stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT)
 
     def alive(self):
@@ -128,6 +147,65 @@ class PolicyProcess:
         self.log.close()
 
 
+def wait_for_bridge(results, proc, timeout_s: float = 30.0):
+    """Block until the bridge publishes its status topic (it is up and discovered)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if not proc.alive():
+            raise RuntimeError(f"the bridge exited (code {proc.proc.returncode}); log: {proc.log_path}")
+        if results.bridge_up():
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"the bridge did not publish {BRIDGE_STATUS_TOPIC} within {timeout_s:.0f} s; "
+                       f"log: {proc.log_path}")
+
+
+def sha256_of(path: Path) -> str | None:
+    import hashlib
+
+    if not path.is_file():
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_conditions(node_params: str | None, bridge_params: str | None) -> dict:
+    """What a reported number depends on besides the flags: the commit, the node's params file and
+    the sha256 of the weights it names, the bridge's params file, the CPU."""
+    import platform
+
+    out = {"node_params": node_params, "bridge_params": bridge_params, "weights": None, "weights_sha256": None}
+    try:
+        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                       check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        out["commit"] = None
+    if node_params:
+        import yaml
+
+        doc = yaml.safe_load((ROOT / node_params).read_text()) or {}
+        weights = (((doc.get("pdfactor") or {}).get("ros__parameters") or {}).get("policy") or {}).get("weights")
+        if weights:
+            out["weights"] = weights
+            out["weights_sha256"] = sha256_of(ROOT / weights)
+    cpu = platform.processor() or None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+        flags = Path("/proc/cpuinfo").read_text()
+        out["cpu_avx512"] = " avx512f" in flags
+    except OSError:
+        pass
+    out["cpu"] = cpu
+    out["cpu_count"] = os.cpu_count()
+    return out
+
+
 def wait_for_policy(cell, proc, timeout_s: float = 30.0):
     """Block until the node's /instruction and cloud subscriptions (every cloud topic of the cell)
     have matched the cell's publishers. The instruction is published once per episode; a node that
@@ -142,6 +220,74 @@ def wait_for_policy(cell, proc, timeout_s: float = 30.0):
         time.sleep(0.05)
     raise TimeoutError(f"the policy node did not subscribe to /instruction and {', '.join(cell.camera.topics)} "
                        f"within {timeout_s:.0f} s; log: {proc.log_path}")
+
+
+class DirectResults:
+    """The fake robot's direct-mode results (``cell.robot.results``)."""
+
+    def __init__(self, cell):
+        self.robot = cell.robot
+
+    @property
+    def results(self):
+        return self.robot.results
+
+    def pending(self) -> bool:
+        return self.robot.pending is not None
+
+
+class BridgeResults:
+    """The bridge's final statuses as records like the fake robot's results: the action's
+    ``sequence``, ``stamp_ns``, ``pose``, ``gripper_open``, ``received_wall`` / ``received_sim_time``
+    (when this process received the action), ``result`` executed (``done``) or rejected
+    (``failed``, ``reason`` = "check: reason")."""
+
+    def __init__(self, context, cell):
+        from pdfactor_msgs.msg import KeyframeAction
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+        self.cell = cell
+        self.node = context_node(context, "evaluate_bridge_results")
+        self.lock = threading.Lock()
+        self.open = {}  # sequence -> the action's record, until its final status
+        self.results = []
+        self.node.create_subscription(KeyframeAction, "/pdfactor/action", self._on_action, rel)
+        self.node.create_subscription(String, BRIDGE_STATUS_TOPIC, self._on_status, rel)
+
+    def _on_action(self, m):
+        p, o = m.pose.position, m.pose.orientation
+        w = self.cell.world
+        with w.lock:
+            sim_time = w.time
+        with self.lock:
+            self.open[int(m.sequence)] = {
+                "sequence": int(m.sequence), "episode_id": int(m.episode_id),
+                "stamp_ns": m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+                "pose": [p.x, p.y, p.z, o.x, o.y, o.z, o.w], "gripper_open": bool(m.gripper_open),
+                "received_sim_time": sim_time, "received_wall": time.monotonic(),
+            }
+
+    def _on_status(self, m):
+        st = json.loads(m.data)
+        if st.get("state") not in ("done", "failed"):
+            return
+        with self.lock:
+            r = self.open.pop(int(st.get("sequence", -1)), None)
+            if r is None:
+                return
+            done = st["state"] == "done"
+            r.update(result="executed" if done else "rejected", state=st["state"],
+                     reason="" if done else f"{st.get('check', '')}: {st.get('reason', '')}")
+            self.results.append(r)
+
+    def pending(self) -> bool:
+        with self.lock:
+            return bool(self.open)
+
+    def bridge_up(self) -> bool:
+        return self.node.count_publishers(BRIDGE_STATUS_TOPIC) > 0
 
 
 #: A candidate "covers" an answer of a multi-answer task when it lies this close to the answer
@@ -188,10 +334,11 @@ def coverage(candidates, answers) -> dict:
 
 
 def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float,
-                cloud_walls: dict, recorder=None):
+                cloud_walls: dict, recorder=None, executed_by=None):
     w = cell.world
+    executed_by = executed_by or DirectResults(cell)
     ep = cell.reset(seed, publish_instruction=False)
-    first_result = len(cell.robot.results)
+    first_result = len(executed_by.results)
     answers = None
     if recorder is not None and len(ep.get("targets", ())) > 1:
         with w.lock:
@@ -216,26 +363,26 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             success = w.task.success(w)
             busy = w.controller.busy()
             now = w.time
-        results = cell.robot.results[first_result:]
+        results = executed_by.results[first_result:]
         attempts = [r for r in results if r["result"] == "executed"
                     or not (r["reason"] in ("busy", "duplicate sequence") or r["reason"].startswith("stale"))]
         if success:
             reason = "success"
             break
-        if len(attempts) >= max_keyframes and not busy and cell.robot.pending is None:
+        if len(attempts) >= max_keyframes and not busy and not executed_by.pending():
             reason = "keyframe limit"
             break
         if expert is not None and expert.failed:
             reason = f"expert: {expert.failed}"
             break
-        if expert is not None and expert.index >= len(expert.plan) and not busy and cell.robot.pending is None:
+        if expert is not None and expert.index >= len(expert.plan) and not busy and not executed_by.pending():
             reason = "plan exhausted"
             break
         if now - t0 > timeout_s:
             break
         if policy is not None and not policy.alive():
             raise RuntimeError(f"policy node exited ({policy.proc.returncode}); log: {policy.log_path}")
-    results = cell.robot.results[first_result:]
+    results = executed_by.results[first_result:]
     executed = [r for r in results if r["result"] == "executed"]
     lat = []
     for r in results:
@@ -254,7 +401,7 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
         "instruction": ep["instruction"],
         "success": bool(success),
         "end": reason,
-        "keyframes": len(executed) + (1 if cell.robot.pending is not None else 0),
+        "keyframes": len(executed) + (1 if executed_by.pending() else 0),
         "actions": len(results),
         "rejected": [r["reason"] for r in results if r["result"] != "executed"],
         "sim_time_s": round(now - t0, 3),
@@ -274,28 +421,41 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
              binary: Path = ROOT / "target" / "release" / "pdfactor", log_dir: Path = ROOT / "out" / "eval",
              domain_id: int | None = None, node_args=(), progress=print, cameras=("front",),
              camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
-             calib_seed: int | None = None):
+             calib_seed: int | None = None, executor: str = "bridge", bridge_params: str = BRIDGE_PARAMS):
     from sim.cell import SimCell, camera_specs
     from sim.cloud import DepthNoise
 
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     calib_seed = seed if calib_seed is None else calib_seed
-    report = {"policy": policy, "seed": seed, "episodes_per_task": episodes, "realtime_factor": realtime_factor,
-              "cameras": list(cameras), "camera_frame": camera_frame,
+    report = {"policy": policy, "executor": executor, "seed": seed, "episodes_per_task": episodes,
+              "realtime_factor": realtime_factor, "cameras": list(cameras), "camera_frame": camera_frame,
+              "depth_noise": bool(noise),
               "calib_error": {"error_m": calib_error_m, "error_deg": calib_error_deg, "seed": calib_seed},
+              "conditions": run_conditions(params if policy == "node" else None,
+                                           bridge_params if executor == "bridge" else None),
               "tasks": {}}
+    procs = []
     proc = None
-    if policy == "node":
+    if domain_id is None:
+        domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    if policy == "node" or executor == "bridge":
         if not binary.exists():
             raise FileNotFoundError(f"{binary} not built (cargo build --release)")
-        if domain_id is None:
-            domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-        proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", node_args)
+    if executor == "bridge":
+        procs.append(PolicyProcess(binary, bridge_params, domain_id, log_dir / "pdfactor_bridge.log",
+                                   command="bridge"))
+    if policy == "node":
+        direct = ("-p", f"topics.execution_status:={DIRECT_RESULT_TOPIC}") if executor == "direct" else ()
+        proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", (*direct, *node_args))
+        procs.append(proc)
     try:
         for task in tasks:
             cell = SimCell(context, task, cameras=camera_specs(cameras, width, height),
                            camera_rate_hz=camera_rate_hz, noise=DepthNoise(enabled=noise),
                            realtime_factor=realtime_factor, seed=seed, camera_frame=camera_frame,
-                           calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed)
+                           calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed,
+                           direct_mode=executor == "direct")
             cloud_walls = {}
 
             def remember(stamp, wall, d=cloud_walls):
@@ -314,10 +474,18 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                 from sim.expert_node import ExpertPolicyNode
 
                 stream = cell.camera.streams[0]  # the expert answers the first camera's clouds
-                expert = ExpertPolicyNode(context, cloud_topic=stream.topic, cloud_frame=stream.frame_id)
+                expert = ExpertPolicyNode(context, cloud_topic=stream.topic, cloud_frame=stream.frame_id,
+                                          result_topic=BRIDGE_STATUS_TOPIC if executor == "bridge"
+                                          else DIRECT_RESULT_TOPIC)
                 cell.add_node(expert.node)
+            executed_by = DirectResults(cell)
+            if executor == "bridge":
+                executed_by = BridgeResults(context, cell)
+                cell.add_node(executed_by.node)
             cell.start()
             time.sleep(0.5)  # discovery
+            if executor == "bridge":
+                wait_for_bridge(executed_by, procs[0])
             if proc is not None:
                 wait_for_policy(cell, proc)
             rows = []
@@ -329,7 +497,7 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                 for e in range(episodes):
                     s = seed * 100003 + task_index * 1009 + e
                     r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
-                                    cloud_walls=cloud_walls, recorder=recorder)
+                                    cloud_walls=cloud_walls, recorder=recorder, executed_by=executed_by)
                     rows.append(r)
                     progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} "
                              f"kf {r['keyframes']:2d} {r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
@@ -339,6 +507,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                     expert.destroy()
                 if recorder is not None:
                     recorder.node.destroy_node()
+                if isinstance(executed_by, BridgeResults):
+                    executed_by.node.destroy_node()
             lat = [x for r in rows for x in r["latency_ms"]]
             wins = sum(bool(r["success"]) for r in rows)
             report["tasks"][task] = {
@@ -357,8 +527,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                 report["tasks"][task]["candidates_cover_all_answers"] = float(
                     np.mean([bool(c and c["covers_all"]) for c in cov]))
     finally:
-        if proc is not None:
-            proc.stop()
+        for p in reversed(procs):
+            p.stop()
     rates = [t["success_rate"] for t in report["tasks"].values()]
     report["mean_success_rate"] = float(np.mean(rates)) if rates else 0.0
     report["mean_success_ci95"] = list(
@@ -367,7 +537,9 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
 
 
 def format_table(report) -> str:
-    lines = [f"policy: {report['policy']}   seed: {report['seed']}   episodes/task: {report['episodes_per_task']}",
+    noise = "on" if report.get("depth_noise") else "off"
+    lines = [f"policy: {report['policy']}   executor: {report.get('executor', 'direct')}   seed: {report['seed']}   "
+             f"episodes/task: {report['episodes_per_task']}   depth noise: {noise}",
              f"{'task':18s} {'success':>8s} {'95% interval':>14s} {'kf/ep':>6s} "
              f"{'lat med ms':>11s} {'lat p90 ms':>11s}"]
     fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11s}"  # noqa: E731
@@ -390,6 +562,9 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--policy", choices=("expert", "node"), default="expert")
+    ap.add_argument("--executor", choices=EXECUTORS, default="bridge",
+                    help="who executes the actions: the planner bridge (as on a real cell) or the robot's direct mode")
+    ap.add_argument("--bridge-params", default=BRIDGE_PARAMS, help="pdfactor bridge params (with --executor bridge)")
     ap.add_argument("--params", default="config/sim.yaml", help="pdfactor node params (with --policy node)")
     ap.add_argument("--binary", default=str(ROOT / "target" / "release" / "pdfactor"))
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for the pdfactor node")
@@ -422,7 +597,7 @@ def main(argv=None):
                        binary=Path(a.binary), log_dir=Path(a.log_dir), domain_id=domain, node_args=tuple(a.node_arg),
                        progress=(lambda *_: None) if a.quiet else print, cameras=[c.name for c in cam["cameras"]],
                        camera_frame=cam["camera_frame"], calib_error_m=calib.error_m, calib_error_deg=calib.error_deg,
-                       calib_seed=calib.seed)
+                       calib_seed=calib.seed, executor=a.executor, bridge_params=a.bridge_params)
     finally:
         ctx.try_shutdown()
     print(format_table(rep))

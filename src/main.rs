@@ -27,12 +27,19 @@ enum Command {
         /// ROS 2 parameters YAML with a `pdfactor: ros__parameters:` section.
         #[arg(long)]
         params: PathBuf,
+        /// Override one parameter of the file: `-p topics.points:=/camera/points` (repeatable;
+        /// the value is YAML).
+        #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+        overrides: Vec<String>,
     },
     /// Run the planner bridge (keyframe actions -> checked, planned joint trajectories + gripper commands).
     Bridge {
         /// ROS 2 parameters YAML with a `pdfactor_bridge: ros__parameters:` section.
         #[arg(long)]
         params: PathBuf,
+        /// Override one parameter of the file: `-p motion.velocity_scale:=0.3` (repeatable).
+        #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+        overrides: Vec<String>,
     },
     /// Parameter count per part and FLOPs of one forward pass of a model preset.
     Inspect {
@@ -128,17 +135,21 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Node { params } => {
-            let p = NodeParams::load(&params, "pdfactor")
+        Command::Node { params, overrides } => {
+            let p = NodeParams::load_with(&params, "pdfactor", &overrides)
                 .with_context(|| format!("loading {}", params.display()))?;
             let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
             let shutdown = shutdown_on_signal()?;
             pdfactor::adapters::ros::policy_node::run_node(p, policy, shutdown)?;
             Ok(())
         }
-        Command::Bridge { params } => {
-            let p = pdfactor::logic::bridge::params::BridgeParams::load(&params, "pdfactor_bridge")
-                .with_context(|| format!("loading {}", params.display()))?;
+        Command::Bridge { params, overrides } => {
+            let p = pdfactor::logic::bridge::params::BridgeParams::load_with(
+                &params,
+                "pdfactor_bridge",
+                &overrides,
+            )
+            .with_context(|| format!("loading {}", params.display()))?;
             let shutdown = shutdown_on_signal()?;
             pdfactor::adapters::ros::bridge_node::run_bridge(p, shutdown)?;
             Ok(())

@@ -24,7 +24,7 @@ REST_MSGS = 3
 
 class ExpertPolicyNode:
     def __init__(self, context, node_name: str = "expert_policy", cloud_topic: str = "/points",
-                 cloud_frame: str = "base_link"):
+                 cloud_frame: str = "base_link", result_topic: str = "/fake_robot/action_result"):
         from pdfactor_msgs.msg import KeyframeAction
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -42,7 +42,7 @@ class ExpertPolicyNode:
         self.node.create_subscription(PointCloud2, cloud_topic, self._on_cloud, be1)
         self.node.create_subscription(JointState, "/joint_states", self._on_js, rel)
         self.node.create_subscription(String, "/instruction", self._on_instruction, latched)
-        self.node.create_subscription(String, "/fake_robot/action_result", self._on_result,
+        self.node.create_subscription(String, result_topic, self._on_result,
                                       QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                                  history=HistoryPolicy.KEEP_LAST, depth=50))
         self.node.create_timer(0.01, self._tick)
@@ -55,6 +55,7 @@ class ExpertPolicyNode:
         self.expected_instruction = None
         self.cloud = None  # (stamp_ns, wall receipt)
         self.rest_count = 0
+        self.js_stamp_ns = 0  # the newest joint state's stamp
         self.waiting = None  # sequence awaiting a result
         self.min_stamp_ns = 0  # only clouds stamped after this answer the next keyframe
         self.latencies_ms = []
@@ -82,6 +83,7 @@ class ExpertPolicyNode:
         v = np.abs(np.asarray(msg.velocity, dtype=np.float64))
         with self.lock:
             self.rest_count = self.rest_count + 1 if v.size and v.max() < REST_SPEED else 0
+            self.js_stamp_ns = from_msg_time(msg.header.stamp)
 
     def _on_instruction(self, msg):
         with self.lock:
@@ -90,16 +92,20 @@ class ExpertPolicyNode:
     def _on_result(self, msg):
         r = json.loads(msg.data)
         with self.lock:
-            if self.waiting is None or r.get("sequence") != self.waiting:
+            # The fake robot's results and the bridge's statuses share `state` done|failed;
+            # the bridge's progress statuses (planning, executing, ...) are not results.
+            if self.waiting is None or r.get("sequence") != self.waiting or r.get("state") not in ("done", "failed"):
                 return
             self.waiting = None
-            if r["result"] == "executed":
+            reason = r.get("reason", "")
+            if r["state"] == "done":
                 self.index += 1
-                self.min_stamp_ns = int(r.get("done_stamp_ns", 0))
-            elif r["reason"] == "busy" or r["reason"].startswith("stale"):
+                # The bridge's status has no stamp: the newest joint state's is as late.
+                self.min_stamp_ns = int(r.get("done_stamp_ns", self.js_stamp_ns))
+            elif reason == "busy" or reason.startswith("stale"):
                 pass  # send the same keyframe again on a fresh cloud
             else:
-                self.failed = r["reason"]
+                self.failed = f"{r.get('check', '')}: {reason}"
 
     def _tick(self):
         with self.lock:

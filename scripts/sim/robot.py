@@ -9,7 +9,9 @@ Publishes
   /fake_robot/action_result  std_msgs/String (JSON), reliable, depth 50: one per /pdfactor/action
                      received in direct mode: {"sequence", "episode_id", "keyframe_index",
                      "result": executed|rejected, "reason", "stamp_ns", "tcp_error_m"}; an
-                     executed action reports when its motion (and gripper) has finished
+                     executed action reports when its motion (and gripper) has finished. Each
+                     also carries the bridge's final-status keys, "state": done|failed and (failed)
+                     "check": "direct", so the node's topics.execution_status can point here.
   /clock             rosgraph_msgs/Clock (optional), sim time as ROS time
 Action server (in direct and non-direct mode)
   /scaled_joint_trajectory_controller/follow_joint_trajectory   control_msgs/FollowJointTrajectory
@@ -486,6 +488,9 @@ class RobotNode:
 
     def _publish_result(self, info):
         info = {k: v for k, v in info.items() if not k.startswith("_")}
+        info["state"] = "done" if info["result"] == "executed" else "failed"
+        if info["state"] == "failed":
+            info["check"] = "direct"
         self.results.append(info)
         for f in self.result_listeners:
             f(info)

@@ -44,6 +44,8 @@ pub enum ParamError {
     Type { key: String, expected: &'static str, got: String },
     #[error("parameter '{key}': {reason}")]
     Invalid { key: String, reason: String },
+    #[error("parameter override '{text}': {reason}")]
+    Override { text: String, reason: String },
 }
 
 pub(crate) trait ParamType: Sized {
@@ -154,8 +156,25 @@ macro_rules! params {
 
             /// As [`Self::load`], from the file's text (`path` names it in errors).
             pub fn from_yaml_str(text: &str, node_name: &str, path: &str) -> Result<Self, ParamError> {
+                Self::from_yaml_str_with(text, node_name, path, &[])
+            }
+
+            /// As [`Self::load`], then `overrides` (`key:=value`, as `ros2 run ... -p` takes
+            /// them; the value is YAML) on top of the file, before validation.
+            pub fn load_with(path: &std::path::Path, node_name: &str, overrides: &[String]) -> Result<Self, ParamError> {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| ParamError::Io { path: path.display().to_string(), reason: e.to_string() })?;
+                Self::from_yaml_str_with(&text, node_name, &path.display().to_string(), overrides)
+            }
+
+            /// As [`Self::load_with`], from the file's text.
+            pub fn from_yaml_str_with(text: &str, node_name: &str, path: &str, overrides: &[String]) -> Result<Self, ParamError> {
                 let mut params = Self::default();
                 $crate::logic::params::for_each_param(text, node_name, path, |k, v| params.set(k, v))?;
+                for o in overrides {
+                    let (key, value) = $crate::logic::params::parse_override(o)?;
+                    params.set(&key, &value)?;
+                }
                 params.validate()?;
                 Ok(params)
             }
@@ -407,6 +426,22 @@ pub(crate) fn for_each_param(
         });
     }
     Ok(())
+}
+
+/// `key:=value` (the value in YAML: `0.5`, `true`, `/topic`, `''`, `[1, 2]`).
+pub fn parse_override(text: &str) -> Result<(String, Value), ParamError> {
+    let bad = |reason: &str| ParamError::Override { text: text.to_string(), reason: reason.into() };
+    let (key, value) = text.split_once(":=").ok_or_else(|| bad("expected key:=value"))?;
+    let key = key.trim();
+    if key.is_empty() {
+        return Err(bad("empty key"));
+    }
+    let value = if value.trim().is_empty() {
+        Value::String(String::new())
+    } else {
+        serde_norway::from_str(value).map_err(|e| bad(&format!("value is not YAML: {e}")))?
+    };
+    Ok((key.to_string(), value))
 }
 
 pub(crate) fn flatten<'a>(

@@ -62,6 +62,7 @@ class LoopObserver:
         self.node = Node("closed_loop_observer", context=context)
         self.lock = threading.Lock()
         self.actions, self.statuses, self.trajectories, self.node_statuses = [], [], [], []
+        self.action_rx = {}  # sequence -> monotonic receipt time
         self.node.create_subscription(KeyframeAction, "/pdfactor/action", self._on_action, REL)
         self.node.create_subscription(String, "/pdfactor/bridge_status", self._on_status, REL)
         self.node.create_subscription(JointTrajectory, TRAJ_TOPIC, self._on_traj, REL)
@@ -70,11 +71,13 @@ class LoopObserver:
     def _on_action(self, m):
         with self.lock:
             self.actions.append(m)
+            self.action_rx[m.sequence] = time.monotonic()
 
     def _on_status(self, m):
         import json
 
         s = json.loads(m.data)
+        s["_rx"] = time.monotonic()
         if s.get("state") == "executing":
             with self.cell.world.lock:
                 s["_exec_ns"] = self.cell.clock.ros_ns(self.cell.world.time)
@@ -144,12 +147,12 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
         bridge = NodeProcess([str(BINARY), "bridge", "--params", str(ROOT / "config" / "sim_bridge.yaml")], env,
                              tmp_path / "bridge.log")
         procs.append(bridge)
-        # The shipped sim params (trigger.retry_s 2: a refused action is retried after 2 s, not on
-        # every new cloud) with 10 sampling steps instead of 40: this scene's outcome was
+        # The shipped sim params (the node waits for the bridge's status of each action,
+        # topics.execution_status's default) with 10 sampling steps instead of 40: this scene's outcome was
         # characterised with 10; with 40 its grasp is bimodal (the arm ends blocked by the drawer
         # front in about half of the runs, one action executed), which says nothing about the bridge.
         shipped = (ROOT / "config" / "sim.yaml").read_text()
-        assert "retry_s: 2.0" in shipped and "steps: 40" in shipped
+        assert "execution_status" not in shipped and "steps: 40" in shipped
         params = tmp_path / "sim_steps10.yaml"
         params.write_text(shipped.replace("steps: 40", "steps: 10"))
         node = NodeProcess([str(BINARY), "node", "--params", str(params)], env, tmp_path / "node.log")
@@ -210,12 +213,13 @@ def test_trained_node_drives_the_simulated_arm_through_the_bridge(rclpy_context,
             assert any(e["sequence"] == s["sequence"] for e in executing) == after_sending, s
 
         order = sorted(actions, key=lambda a: a.sequence)
-        # After a refusal the arm stays still: the node waits trigger.retry_s before it tries again.
+        # The node waits for the bridge: each action comes after the previous one's final status
+        # (so the bridge never has to drop one that arrived while another ran).
+        assert not [s for s in final.values() if s.get("check") == "superseded"], list(final.values())
         for prev, nxt in zip(order, order[1:]):
-            if final.get(prev.sequence, {}).get("state") == "failed":
-                gap = 1e-9 * (stamp_ns(nxt.header.stamp) - stamp_ns(prev.header.stamp))
-                assert gap >= 1.5, \
-                    f"action {prev.sequence} was refused and the next came {gap:.2f} s later (retry_s 2.0)"
+            assert prev.sequence in final, f"action {nxt.sequence} came while action {prev.sequence} had no result"
+            assert obs.action_rx[nxt.sequence] > final[prev.sequence]["_rx"], \
+                f"action {nxt.sequence} came before action {prev.sequence}'s final status"
 
         # The loop closes: an action after an executed motion answers a cloud taken after that
         # motion's trajectory ended (the node waited for the arm to come to rest).

@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use tracing::warn;
+use tracing::{info, warn};
 
 use crate::adapters::bag::{Bag, BagError, BagWriter, RawMessage, TopicId};
 use crate::adapters::extract::{joint_frame, EXPERT_TOPIC};
@@ -169,7 +169,17 @@ pub fn run(
         }
         None => None,
     };
-    let mut core = NodeCore::new(params.clone(), policy)?;
+    // A bag holds no executor for the replayed actions (a recorded bridge's statuses answer the
+    // recorded actions): the core decides as a node that does not wait for results.
+    let mut core_params = params.clone();
+    if !core_params.topic_execution_status.is_empty() {
+        info!(
+            "replay does not wait for execution results ({} is not replayed): as with topics.execution_status ''",
+            core_params.topic_execution_status
+        );
+        core_params.topic_execution_status.clear();
+    }
+    let mut core = NodeCore::new(core_params, policy)?;
     let mut outs = BagOutputs {
         writer,
         now_ns: 0,

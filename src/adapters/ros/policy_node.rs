@@ -58,6 +58,8 @@ struct Inbox {
     instructions: VecDeque<(String, f64)>,
     triggers: u32,
     stop_signals: Vec<bool>,
+    /// The executor's statuses (JSON) and their receipt times, in order.
+    execution_statuses: VecDeque<(String, f64)>,
     changed: bool,
 }
 
@@ -89,6 +91,10 @@ impl Shared {
 
 /// Instructions kept while the worker is busy; older ones are dropped (the newest wins anyway).
 const MAX_QUEUED_INSTRUCTIONS: usize = 16;
+
+/// Executor statuses kept while the worker is busy (an inference takes tens of ms; the bridge
+/// publishes a few statuses per action).
+const MAX_QUEUED_STATUSES: usize = 256;
 
 fn ros_param(v: PV) -> ParameterValue {
     match v {
@@ -150,6 +156,17 @@ pub fn run_node(
     let sub_stop = node
         .create_subscription::<Bool>(&t_stop, Some(latched_qos()))
         .map_err(|e| DdsError::create("the stop subscription", e))?;
+    let sub_execution = if params.topic_execution_status.is_empty() {
+        warn!("topics.execution_status is '': the node does not wait for its actions to be executed (trigger.retry_s paces it)");
+        None
+    } else {
+        let t =
+            create_topic::<StringMsg>(&node, &params.topic_execution_status, &reliable_qos(10))?;
+        Some(
+            node.create_subscription::<StringMsg>(&t, Some(reliable_qos(50)))
+                .map_err(|e| DdsError::create("the execution status subscription", e))?,
+        )
+    };
     let triggers = PauseServices::new(&mut node, "/pdfactor")?;
     let tf_subscriptions = TfSubscriptions::new(&mut node)?;
     let sub_clock = if params.use_sim_time { Some(clock_subscription(&mut node)?) } else { None };
@@ -198,6 +215,7 @@ pub fn run_node(
             instructions: VecDeque::new(),
             triggers: 0,
             stop_signals: Vec::new(),
+            execution_statuses: VecDeque::new(),
             changed: false,
         }),
         wake: Condvar::new(),
@@ -251,6 +269,19 @@ pub fn run_node(
             s.with(|i| i.stop_signals.push(msg.data))
         });
         let mut tasks = vec![points, instruction, trigger, joints, stop];
+        if let Some(sub) = sub_execution {
+            let s = rx_shared.clone();
+            tasks.push(for_each_message("execution_status", sub, move |msg: StringMsg| {
+                let now = s.now_s();
+                s.with(|i| {
+                    // Statuses are a few per action; a worker stuck for long would lose the oldest.
+                    if i.execution_statuses.len() >= MAX_QUEUED_STATUSES {
+                        i.execution_statuses.pop_front();
+                    }
+                    i.execution_statuses.push_back((msg.data, now))
+                })
+            }));
+        }
         let s = rx_shared.clone();
         tasks.extend(tf_subscriptions.tasks(move |msg, is_static| {
             let mut tf = s.transforms.lock().unwrap_or_else(|e| e.into_inner());
@@ -362,7 +393,7 @@ impl Worker {
     fn step(&mut self, shared: &Shared) {
         {
             // Take what arrived; the lock is held only for copies.
-            let (instructions, triggers, cloud, joints, reset, stops) = {
+            let (instructions, triggers, cloud, joints, reset, stops, executed) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
                 if !g.changed {
                     let (ng, _) = shared
@@ -380,8 +411,12 @@ impl Worker {
                     g.joints.clone(),
                     reset,
                     std::mem::take(&mut g.stop_signals),
+                    std::mem::take(&mut g.execution_statuses),
                 )
             };
+            for (json, at) in executed {
+                self.core.on_execution_status(&json, at);
+            }
             if reset {
                 self.core.on_cloud_clock_reset();
             }

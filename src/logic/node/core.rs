@@ -13,6 +13,7 @@ use crate::core::kinematics::arm::{ArmModel, ArmModelError};
 use crate::core::policy::{Candidate, Observation, Policy, Proprioception};
 use crate::logic::halt::{Halt, ResumeError};
 use crate::logic::node::episode::{Decision, EpisodeMachine, Posture, Snapshot};
+use crate::logic::node::execution_result::{ExecutionResult, Outcome};
 use crate::logic::node::params::{NodeParams, ParamError};
 use crate::logic::node::select::{first_safe_checked, Nudge};
 
@@ -155,6 +156,7 @@ impl NodeCore {
                 );
                 m.retry_s = params.retry_s;
                 m.moved_rad = params.moved_rad;
+                m.executor = params.executor_wait();
                 m
             },
             arm,
@@ -231,6 +233,29 @@ impl NodeCore {
         }
     }
 
+    /// A status from the executor (`topics.execution_status`), received at `at_s`: a final
+    /// one (done, failed) ends the action it names; progress statuses change nothing. Text that
+    /// is not a status is logged and ignored.
+    pub fn on_execution_status(&mut self, json: &str, at_s: f64) {
+        let result = match ExecutionResult::parse(json) {
+            Ok(Some(r)) => r,
+            Ok(None) => return,
+            Err(e) => {
+                warn!("{}: {e}", self.params.topic_execution_status);
+                return;
+            }
+        };
+        let failure = match &result.outcome {
+            Outcome::Done => None,
+            Outcome::Failed { check, reason } => Some(format!("{check}: {reason}")),
+        };
+        match self.machine.on_result(result.sequence, failure.as_deref(), at_s) {
+            Some((line, _)) if failure.is_some() => warn!("{line}"),
+            Some((line, _)) => info!("{line}"),
+            None => {}
+        }
+    }
+
     /// A message on the trigger topic.
     pub fn on_trigger(&mut self) {
         self.machine.on_trigger();
@@ -283,7 +308,8 @@ impl NodeCore {
                     .infer(msg, received_s, inp.tf, &j, gripper, triggered, now, inp.stamp, out)
                 {
                     Inference::Done { published } => {
-                        self.machine.on_outcome(cloud_stamp_ns, published);
+                        let sequence = published.then_some(self.sequence);
+                        self.machine.on_outcome(cloud_stamp_ns, sequence, now);
                         return;
                     }
                     // The cloud stays the one to decide on; the next tick tries again.
@@ -291,6 +317,10 @@ impl NodeCore {
                 }
             }
             Decision::Idle(r) => (State::Idle, r),
+            Decision::Ended(r) => {
+                warn!("{r}");
+                (State::Idle, r)
+            }
             Decision::Wait(r) => (State::WaitingForInputs, r),
         };
         let periodic = self.last_status_at_s.is_none_or(|t| now - t >= period);

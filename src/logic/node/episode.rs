@@ -10,6 +10,13 @@
 //! ```
 //! Inputs older than their staleness limit are not used; every "not now" carries a reason
 //! that the node publishes in its status.
+//!
+//! With an executor that reports ([`ExecutorWait`]), a published action is followed by a wait
+//! for its result (`done` or `failed`, [`EpisodeMachine::on_result`]); the next inference uses a
+//! cloud received after that result. A failure is retried on such a cloud, up to
+//! `max_failures` in a row; one more, or no result within `result_timeout_s`, ends the episode
+//! with the reason. The wait outlives the episode: a new instruction while the arm still
+//! carries out the last action waits for its result too.
 
 /// Inputs the machine looks at, as seen at time `now_s` (seconds on the caller's clock).
 #[derive(Debug, Clone, Default)]
@@ -65,6 +72,8 @@ pub enum Decision {
     Infer { cloud_stamp_ns: i64, triggered: bool },
     /// No episode is active.
     Idle(String),
+    /// The episode ended now for want of its executor's result (the reason, for a warning).
+    Ended(String),
     /// An episode is active but some condition is not met.
     Wait(String),
 }
@@ -76,6 +85,23 @@ pub struct Episode {
     pub keyframes: u32,
     /// When the instruction arrived (caller's clock): older clouds do not answer it.
     pub started_s: f64,
+}
+
+/// How the machine waits for the executor's results (`None` in [`EpisodeMachine::executor`]:
+/// it does not, and `retry_s` paces it instead).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExecutorWait {
+    /// No result this long after an action was published ends the episode (s, caller's clock).
+    pub result_timeout_s: f64,
+    /// Failed actions in a row that are retried; one more ends the episode.
+    pub max_failures: u32,
+}
+
+/// An action published and not yet answered by the executor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Awaited {
+    sequence: u64,
+    since_s: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -94,7 +120,15 @@ pub struct EpisodeMachine {
     /// gripper makes speed blips with the action not yet executed (a queued or refused action),
     /// and inferring on such a blip answers a cloud from before the action ran.
     pub moved_rad: f64,
+    /// Wait for the executor's result of each action (see [`ExecutorWait`]).
+    pub executor: Option<ExecutorWait>,
     episode: Option<Episode>,
+    /// The action whose result is awaited.
+    awaiting_result: Option<Awaited>,
+    /// The last result's sequence and receipt time: clouds received before it do not count.
+    last_result: Option<(u64, f64)>,
+    /// Failed results in a row in this episode.
+    failures_in_row: u32,
     /// The latest automatic inference (until its outcome).
     inferring: Option<Pending>,
     /// The same, for the last published action while the arm has not moved since.
@@ -119,7 +153,11 @@ impl EpisodeMachine {
             joints_timeout_s,
             retry_s: 0.0,
             moved_rad: MOVED_RAD,
+            executor: None,
             episode: None,
+            awaiting_result: None,
+            last_result: None,
+            failures_in_row: 0,
             inferring: None,
             awaiting_motion: None,
             next_id: 1,
@@ -154,6 +192,7 @@ impl EpisodeMachine {
         let id = self.next_id;
         self.next_id += 1;
         self.awaiting_motion = None;
+        self.failures_in_row = 0;
         self.episode =
             Some(Episode { id, instruction: text.to_string(), keyframes: 0, started_s: now_s });
         format!("episode {id} started: '{text}'")
@@ -176,6 +215,22 @@ impl EpisodeMachine {
             self.idle_reason = msg.clone();
             return Decision::Idle(msg);
         }
+        if let (Some(a), Some(wait)) = (self.awaiting_result, self.executor) {
+            let waited_s = s.now_s - a.since_s;
+            if waited_s <= wait.result_timeout_s {
+                return Decision::Wait(format!(
+                    "waiting for the executor's result of action {} ({waited_s:.1} s, limit {:.0} s)",
+                    a.sequence, wait.result_timeout_s
+                ));
+            }
+            self.awaiting_result = None;
+            let msg = format!(
+                "episode {} ended: no result for action {} from the executor within {:.0} s (executor.result_timeout_s; is the executor running and publishing on topics.execution_status?)",
+                ep.id, a.sequence, wait.result_timeout_s
+            );
+            self.end_episode(&msg);
+            return Decision::Ended(msg);
+        }
         let Some((cloud_ns, cloud_rx)) = s.cloud else {
             return Decision::Wait("no point cloud received yet".into());
         };
@@ -190,6 +245,13 @@ impl EpisodeMachine {
             return Decision::Wait(
                 "waiting for a point cloud received after the instruction".into(),
             );
+        }
+        if let Some((sequence, at_s)) = self.last_result {
+            if cloud_rx < at_s {
+                return Decision::Wait(format!(
+                    "waiting for a point cloud received after action {sequence} ended"
+                ));
+            }
         }
         if let Some(problem) = &s.joints_problem {
             return Decision::Wait(format!("joint states unusable: {problem}"));
@@ -249,21 +311,71 @@ impl EpisodeMachine {
         }
     }
 
-    /// Records the outcome of an inference on the cloud stamped `cloud_stamp_ns`. A rejected
-    /// cloud (undecodable, unsafe action) is consumed too, so it is not retried forever.
-    pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: bool) {
+    /// Records the outcome of an inference on the cloud stamped `cloud_stamp_ns`: the sequence
+    /// of the action published at `now_s`, or `None`. A rejected cloud (undecodable, unsafe
+    /// action) is consumed too, so it is not retried forever.
+    pub fn on_outcome(&mut self, cloud_stamp_ns: i64, published: Option<u64>, now_s: f64) {
         self.last_consumed_cloud_ns =
             Some(self.last_consumed_cloud_ns.map_or(cloud_stamp_ns, |l| l.max(cloud_stamp_ns)));
         self.trigger_pending = false;
         let inferring = self.inferring.take();
-        if published {
+        if let Some(sequence) = published {
             if let Some(ep) = self.episode.as_mut() {
                 ep.keyframes += 1;
             }
-            if self.retry_s > 0.0 {
+            if self.executor.is_some() {
+                self.awaiting_result = Some(Awaited { sequence, since_s: now_s });
+            } else if self.retry_s > 0.0 {
                 self.awaiting_motion = inferring;
             }
         }
+    }
+
+    /// The executor's result for action `sequence`, received at `at_s`. Results for an action
+    /// that is not awaited (an older one, another node's) change nothing and give `None`;
+    /// otherwise a line for the log, and whether it ended the episode.
+    pub fn on_result(
+        &mut self,
+        sequence: u64,
+        failure: Option<&str>,
+        at_s: f64,
+    ) -> Option<(String, bool)> {
+        let wait = self.executor?;
+        if self.awaiting_result.is_none_or(|a| a.sequence != sequence) {
+            return None;
+        }
+        self.awaiting_result = None;
+        self.last_result = Some((sequence, at_s));
+        let Some(why) = failure else {
+            self.failures_in_row = 0;
+            return Some((format!("action {sequence} done"), false));
+        };
+        self.failures_in_row += 1;
+        let n = self.failures_in_row;
+        match &self.episode {
+            Some(ep) if n > wait.max_failures => {
+                let msg = format!(
+                    "episode {} ended: action {sequence} failed ({why}), {n} failure(s) in a row (executor.max_failures {})",
+                    ep.id, wait.max_failures
+                );
+                self.end_episode(&msg);
+                Some((msg, true))
+            }
+            Some(_) => Some((
+                format!(
+                    "action {sequence} failed ({why}); retrying on a new cloud (failure {n} of {} allowed in a row)",
+                    wait.max_failures
+                ),
+                false,
+            )),
+            None => Some((format!("action {sequence} failed ({why}) after its episode ended"), false)),
+        }
+    }
+
+    fn end_episode(&mut self, reason: &str) {
+        self.episode = None;
+        self.trigger_pending = false;
+        self.idle_reason = reason.to_string();
     }
 
     /// Forget the last consumed cloud stamp (the cloud publisher restarted with an older clock).
@@ -297,7 +409,7 @@ mod tests {
             m.decide(&ready(10.0, 5)),
             Decision::Infer { cloud_stamp_ns: 5, triggered: false }
         );
-        m.on_outcome(5, true);
+        m.on_outcome(5, Some(1), 0.0);
         assert!(matches!(m.decide(&ready(10.1, 5)), Decision::Wait(r) if r.contains("newer")));
         assert!(matches!(m.decide(&ready(10.2, 6)), Decision::Infer { cloud_stamp_ns: 6, .. }));
         assert_eq!(m.episode().unwrap().keyframes, 1);
@@ -341,8 +453,8 @@ mod tests {
     fn empty_instruction_and_max_keyframes_end_the_episode() {
         let mut m = EpisodeMachine::new(true, 2, 2.0, 0.5);
         m.on_instruction("stack the blocks", 0.0);
-        m.on_outcome(1, true);
-        m.on_outcome(2, true);
+        m.on_outcome(1, Some(1), 0.0);
+        m.on_outcome(2, Some(1), 0.0);
         assert!(
             matches!(m.decide(&ready(1.0, 3)), Decision::Idle(r) if r.contains("max_keyframes"))
         );
@@ -374,7 +486,7 @@ mod tests {
         assert!(matches!(m.decide(&moving), Decision::Wait(r) if r.contains("trigger")));
         m.on_trigger();
         assert_eq!(m.decide(&moving), Decision::Infer { cloud_stamp_ns: 7, triggered: true });
-        m.on_outcome(7, false);
+        m.on_outcome(7, None, 0.0);
         assert!(matches!(m.decide(&moving), Decision::Wait(_)));
     }
 
@@ -382,7 +494,7 @@ mod tests {
     fn rejected_cloud_is_consumed() {
         let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
         m.on_instruction("pick", 0.0);
-        m.on_outcome(9, false);
+        m.on_outcome(9, None, 0.0);
         assert!(matches!(m.decide(&ready(1.0, 9)), Decision::Wait(_)));
         assert_eq!(m.episode().unwrap().keyframes, 0);
         m.on_cloud_clock_reset();
@@ -396,7 +508,7 @@ mod tests {
         const S: i64 = 1_000_000_000;
         m.on_instruction("push the button", 0.0);
         assert!(matches!(m.decide(&ready(1.0, S)), Decision::Infer { cloud_stamp_ns: S, .. }));
-        m.on_outcome(S, true);
+        m.on_outcome(S, Some(1), 0.0);
         // The arm has not moved: newer clouds wait, until one stamped retry_s after the action's
         // (the caller's clock does not matter: a replay at any rate decides the same).
         assert!(
@@ -406,7 +518,7 @@ mod tests {
         assert!(
             matches!(m.decide(&ready(30.1, 3 * S)), Decision::Infer { cloud_stamp_ns, .. } if cloud_stamp_ns == 3 * S)
         );
-        m.on_outcome(3 * S, true);
+        m.on_outcome(3 * S, Some(1), 0.0);
         // It moved and settled again (settled_from changed): the next cloud after settling is used at once.
         assert!(matches!(
             m.decide(&Snapshot {
@@ -420,7 +532,7 @@ mod tests {
             Snapshot { settled_from_ns: Some(3 * S + S / 2), ..ready(30.7, 3 * S + 6 * S / 10) };
         assert!(matches!(m.decide(&settled), Decision::Infer { .. }));
         // A rejected (unpublished) inference does not wait; retry_s = 0 never waits.
-        m.on_outcome(3 * S + 6 * S / 10, false);
+        m.on_outcome(3 * S + 6 * S / 10, None, 0.0);
         assert!(matches!(
             m.decide(&Snapshot { cloud: Some((4 * S, 30.8)), ..settled.clone() }),
             Decision::Infer { .. }
@@ -428,7 +540,7 @@ mod tests {
         let mut off = EpisodeMachine::new(true, 0, 2.0, 0.5);
         off.on_instruction("push the button", 0.0);
         assert!(matches!(off.decide(&ready(1.0, 100)), Decision::Infer { .. }));
-        off.on_outcome(100, true);
+        off.on_outcome(100, Some(1), 0.0);
         assert!(matches!(
             off.decide(&ready(1.2, 120)),
             Decision::Infer { cloud_stamp_ns: 120, .. }
@@ -451,7 +563,7 @@ mod tests {
         };
         m.on_instruction("slide the drawer out", 0.0);
         assert!(matches!(m.decide(&at(1.0, S, 0, here)), Decision::Infer { .. }));
-        m.on_outcome(S, true);
+        m.on_outcome(S, Some(1), 0.0);
         let mut jitter = here;
         jitter.arm_q[5] += 0.004;
         jitter.gripper_opening = Some(0.17);
@@ -466,7 +578,7 @@ mod tests {
             m.decide(&at(3.0, 3 * S, S + 7 * S / 10, jitter)),
             Decision::Infer { .. }
         ));
-        m.on_outcome(3 * S, true);
+        m.on_outcome(3 * S, Some(1), 0.0);
         // Executed: the wrist turned 0.05 rad and the arm settled there.
         let mut there = jitter;
         there.arm_q[0] += 0.05;
@@ -474,7 +586,7 @@ mod tests {
             m.decide(&at(3.8, 3 * S + 8 * S / 10, 3 * S + 7 * S / 10, there)),
             Decision::Infer { .. }
         ));
-        m.on_outcome(3 * S + 8 * S / 10, true);
+        m.on_outcome(3 * S + 8 * S / 10, Some(1), 0.0);
         // A gripper-only action: the opening changed by more than MOVED_GRIPPER.
         let mut opened = there;
         opened.gripper_opening = Some(0.9);
@@ -487,5 +599,94 @@ mod tests {
                 && !here.moved_to(&jitter, 0.01)
                 && !here.moved_to(&there, 0.06)
         );
+    }
+
+    fn with_executor(max_failures: u32) -> EpisodeMachine {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.retry_s = 2.0;
+        m.executor = Some(ExecutorWait { result_timeout_s: 30.0, max_failures });
+        m
+    }
+
+    #[test]
+    fn after_an_action_it_waits_for_the_result_then_for_a_cloud_received_after_it() {
+        let mut m = with_executor(2);
+        m.on_instruction("press the button", 0.0);
+        assert!(matches!(m.decide(&ready(1.0, 10)), Decision::Infer { cloud_stamp_ns: 10, .. }));
+        m.on_outcome(10, Some(4), 1.0);
+        // At rest, newer clouds, a trigger: all wait for action 4's result.
+        m.on_trigger();
+        assert!(
+            matches!(m.decide(&ready(5.0, 20)), Decision::Wait(ref r) if r.contains("result of action 4")),
+            "{:?}",
+            m.decide(&ready(5.0, 20))
+        );
+        assert_eq!(m.on_result(3, None, 5.5), None, "another action's result changes nothing");
+        assert!(
+            matches!(m.decide(&ready(5.6, 21)), Decision::Wait(ref r) if r.contains("action 4"))
+        );
+        assert!(m.on_result(4, None, 6.0).is_some_and(|(l, ended)| l.contains("done") && !ended));
+        // ready() received its cloud 0.1 s before `now`: at 6.05 that is before the result.
+        assert!(
+            matches!(m.decide(&ready(6.05, 22)), Decision::Wait(ref r) if r.contains("received after action 4 ended"))
+        );
+        assert!(matches!(
+            m.decide(&ready(6.2, 23)),
+            Decision::Infer { cloud_stamp_ns: 23, triggered: true }
+        ));
+        assert_eq!(m.episode().unwrap().keyframes, 1);
+    }
+
+    #[test]
+    fn failures_are_retried_on_a_new_cloud_up_to_max_failures_then_end_the_episode() {
+        let mut m = with_executor(1);
+        m.on_instruction("open the drawer", 0.0);
+        assert!(matches!(m.decide(&ready(1.0, 10)), Decision::Infer { .. }));
+        m.on_outcome(10, Some(1), 1.0);
+        let (line, ended) = m.on_result(1, Some("arrival: short of the goal"), 3.0).unwrap();
+        assert!(!ended && line.contains("retrying") && line.contains("arrival"), "{line}");
+        assert!(matches!(m.decide(&ready(3.05, 11)), Decision::Wait(_)));
+        assert!(matches!(m.decide(&ready(3.2, 12)), Decision::Infer { cloud_stamp_ns: 12, .. }));
+        m.on_outcome(12, Some(2), 3.2);
+        let (line, ended) = m.on_result(2, Some("safety:collision"), 4.0).unwrap();
+        assert!(
+            ended && line.contains("max_failures 1") && line.contains("episode 1 ended"),
+            "{line}"
+        );
+        assert!(matches!(m.decide(&ready(5.0, 13)), Decision::Idle(ref r) if *r == line));
+        // A done between failures resets the count.
+        m.on_instruction("open the drawer again", 6.0);
+        for (k, seq) in [(20, 3), (30, 4), (40, 5)] {
+            let now = 7.0 + k as f64 * 0.1;
+            assert!(matches!(m.decide(&ready(now, k)), Decision::Infer { .. }), "{seq}");
+            m.on_outcome(k, Some(seq), now);
+            let failure = (seq != 4).then_some("arrival");
+            assert!(!m.on_result(seq, failure, now + 0.5).unwrap().1, "{seq}");
+        }
+        assert!(m.episode().is_some());
+    }
+
+    #[test]
+    fn no_result_within_the_timeout_ends_the_episode_and_a_new_instruction_waits_for_the_last_result(
+    ) {
+        let mut m = with_executor(2);
+        m.on_instruction("pick", 0.0);
+        assert!(matches!(m.decide(&ready(1.0, 10)), Decision::Infer { .. }));
+        m.on_outcome(10, Some(1), 1.0);
+        // A new episode while action 1 runs still waits for it.
+        m.on_instruction("pick the other one", 2.0);
+        assert!(
+            matches!(m.decide(&ready(3.0, 11)), Decision::Wait(ref r) if r.contains("action 1"))
+        );
+        assert!(matches!(m.decide(&ready(31.0, 12)), Decision::Wait(_)));
+        assert!(
+            matches!(m.decide(&ready(31.5, 13)), Decision::Ended(ref r) if r.contains("no result for action 1") && r.contains("30 s"))
+        );
+        assert!(
+            matches!(m.decide(&ready(31.6, 14)), Decision::Idle(ref r) if r.contains("no result"))
+        );
+        assert_eq!(m.on_result(1, None, 32.0), None, "a late result is not awaited any more");
+        m.on_instruction("pick", 33.0);
+        assert!(matches!(m.decide(&ready(34.0, 15)), Decision::Infer { .. }));
     }
 }

@@ -6,6 +6,7 @@
 pub mod build_policy;
 pub mod core;
 pub mod episode;
+pub mod execution_result;
 pub mod inputs;
 pub mod markers;
 pub mod params;

@@ -29,6 +29,7 @@ cell_params! {
         topic_target_pose: String = s("/pdfactor/target_pose"); "topics.target_pose"; "geometry_msgs/PoseStamped of the chosen target, for RViz.";
         topic_markers: String = s("/pdfactor/markers"); "topics.markers"; "visualization_msgs/MarkerArray: target gripper and sampled candidates.";
         topic_status: String = s("/pdfactor/status"); "topics.status"; "pdfactor_msgs/PolicyStatus output (reliable), on every transition and at status_rate_hz.";
+        topic_execution_status: String = s("/pdfactor/bridge_status"); "topics.execution_status"; "std_msgs/String JSON statuses of the executor (reliable; the bridge's topics.status): after an action the node waits for its final status (`state` done or failed, with the action's `sequence`) and infers next on a cloud received after it. '' = no executor reports: trigger.retry_s paces the node instead.";
         topic_stop: String = s("/pdfactor/stop"); "topics.stop"; "std_msgs/Bool stop input (reliable, transient local): true pauses inference until ~/resume; false alone resumes nothing.";
     }
     robot {
@@ -43,6 +44,8 @@ cell_params! {
         auto_trigger: bool = true; "trigger.auto"; "Infer automatically on a new cloud taken at rest; false = only on the trigger topic.";
         retry_s: f64 = 2.0; "trigger.retry_s"; "After an action, wait for the arm to move before inferring again, at most this long (s, on the cloud stamps): an action the executor refused is retried after it instead of on every new cloud (0 = infer on the next cloud).";
         moved_rad: f64 = crate::logic::node::episode::MOVED_RAD; "trigger.moved_rad"; "After an action, the arm counts as having moved (the action executed) once a joint is this far from where it was when the action was decided (rad), or the gripper opening changed by a tenth of its range; speed blips in place (a settling grasp) do not count.";
+        executor_result_timeout_s: f64 = 60.0; "executor.result_timeout_s"; "No final status for an action this long after it was published ends the episode, with that reason (s; with topics.execution_status).";
+        executor_max_failures: i64 = 2; "executor.max_failures"; "A failed action is retried on a cloud received after the failure, up to this many failures in a row; one more ends the episode, with the failure as the reason (0 = the first failure ends it).";
         max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
         status_rate_hz: f64 = 2.0; "status_rate_hz"; "Rate of periodic status messages (Hz).";
         policy_weights: String = s(""); "policy.weights"; "safetensors file of a trained model ('' requires policy.random_weights).";
@@ -93,6 +96,18 @@ impl NodeParams {
         if !(self.moved_rad.is_finite() && self.moved_rad > 0.0) {
             return inv("trigger.moved_rad", format!("must be > 0, got {}", self.moved_rad));
         }
+        if !(self.executor_result_timeout_s.is_finite() && self.executor_result_timeout_s > 0.0) {
+            return inv(
+                "executor.result_timeout_s",
+                format!("must be a finite number > 0, got {}", self.executor_result_timeout_s),
+            );
+        }
+        if !(0..=1000).contains(&self.executor_max_failures) {
+            return inv(
+                "executor.max_failures",
+                format!("must be in 0..=1000, got {}", self.executor_max_failures),
+            );
+        }
         if self.max_keyframes < 0 {
             return inv(
                 "trigger.max_keyframes",
@@ -135,6 +150,16 @@ impl NodeParams {
             &self.robot_model,
             self.tcp_offset_z,
             &self.robot_urdf,
+        )
+    }
+
+    /// How the episode machine waits for the executor: `None` without `topics.execution_status`.
+    pub fn executor_wait(&self) -> Option<crate::logic::node::episode::ExecutorWait> {
+        (!self.topic_execution_status.is_empty()).then_some(
+            crate::logic::node::episode::ExecutorWait {
+                result_timeout_s: self.executor_result_timeout_s,
+                max_failures: self.executor_max_failures as u32,
+            },
         )
     }
 
@@ -195,6 +220,36 @@ mod tests {
         assert_eq!(p.gripper_opening(0.0), 1.0);
         assert_eq!(p.gripper_opening(0.8), 0.0);
         assert!((p.gripper_opening(0.4) - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn overrides_apply_over_the_file_and_are_checked() {
+        let o = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let p = NodeParams::from_yaml_str_with(
+            OK,
+            "pdfactor",
+            "t.yaml",
+            &o(&["topics.execution_status:=", "policy.candidates:=4", "trigger.auto:=false"]),
+        )
+        .unwrap();
+        assert_eq!((p.topic_execution_status.as_str(), p.policy_candidates), ("", 4));
+        assert!(!p.auto_trigger && p.executor_wait().is_none());
+        assert!(NodeParams::from_yaml_str(OK, "pdfactor", "t.yaml")
+            .unwrap()
+            .executor_wait()
+            .is_some());
+        for (bad, names) in [
+            ("policy.candidates=4", "key:=value"),
+            ("policy.candidatez:=4", "policy.candidatez"),
+            ("policy.candidates:=many", "policy.candidates"),
+            ("policy.candidates:=0", "policy.candidates"),
+            ("executor.result_timeout_s:=0", "executor.result_timeout_s"),
+        ] {
+            let e = NodeParams::from_yaml_str_with(OK, "pdfactor", "t.yaml", &o(&[bad]))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(names), "{bad}: {e}");
+        }
     }
 
     #[test]
