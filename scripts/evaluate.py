@@ -27,6 +27,9 @@ of hand-eye calibration error in the published transforms (scripts/sim_cell.py e
 
 Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·(t's index among all tasks,
 sorted) + e``, whichever ``--tasks`` are given: a subset runs the full evaluation's episodes.
+``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
+those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
+3000..3019) is disjoint from every ``--seed`` ≥ 1.
 
 An episode ends on success, after ``--max-keyframes`` actions (default: the task's), or after
 ``--timeout`` seconds of sim time. Prints a per-task table (success rate, mean over tasks,
@@ -158,6 +161,44 @@ def wait_for_bridge(results, proc, timeout_s: float = 30.0):
         time.sleep(0.05)
     raise TimeoutError(f"the bridge did not publish {BRIDGE_STATUS_TOPIC} within {timeout_s:.0f} s; "
                        f"log: {proc.log_path}")
+
+
+def episode_seed(seed: int, task: str, episode: int) -> int:
+    """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed``."""
+    return seed * 100003 + sorted(TASKS).index(task) * 1009 + episode
+
+
+def dataset_scenes(dataset: Path) -> set[tuple[str, int]]:
+    """(task, scene seed) of every episode of a dataset: its manifest.json's bags, named as
+    scripts/record_demos.py names them (``<task>_<seed>`` or ``<task>_<seed>v<variant>``)."""
+    import re
+
+    manifest = Path(dataset) / "manifest.json"
+    if not manifest.is_file():
+        raise FileNotFoundError(f"{manifest}: no dataset manifest (pdfactor extract writes it)")
+    scenes = set()
+    for ep in json.loads(manifest.read_text()).get("episodes", []):
+        name = Path(ep["bag"]).name
+        m = re.fullmatch(r"(?P<task>[a-z_]+)_(?P<seed>\d+)(v\d+)?", name)
+        if m is None or m["task"] not in TASKS:
+            raise ValueError(f"{manifest}: cannot tell the scene of bag '{name}' (expected <task>_<seed>[v<k>])")
+        scenes.add((m["task"], int(m["seed"])))
+    return scenes
+
+
+def refuse_seen_scenes(tasks, episodes: int, seed: int, datasets) -> dict:
+    """Raises when an evaluation episode would use a scene of one of ``datasets`` (training or
+    validation data); returns what was checked, for the report."""
+    seen = set()
+    for d in datasets:
+        seen |= dataset_scenes(Path(d))
+    overlap = sorted((t, s) for t in tasks for s in (episode_seed(seed, t, e) for e in range(episodes))
+                     if (t, s) in seen)
+    if overlap:
+        shown = ", ".join(f"{t} {s}" for t, s in overlap[:8])
+        raise SystemExit(f"evaluate.py: {len(overlap)} evaluation scene(s) are in the given datasets ({shown}"
+                         f"{', ...' if len(overlap) > 8 else ''}): choose another --seed")
+    return {"datasets": [str(d) for d in datasets], "dataset_scenes": len(seen)}
 
 
 def sha256_of(path: Path) -> str | None:
@@ -339,6 +380,13 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
     executed_by = executed_by or DirectResults(cell)
     ep = cell.reset(seed, publish_instruction=False)
     first_result = len(executed_by.results)
+    # Results of actions received before this episode (the reset cut their motion short) are the
+    # last episode's, whenever their status comes.
+    started_wall = time.monotonic()
+
+    def this_episode():
+        return [r for r in executed_by.results[first_result:] if r["received_wall"] >= started_wall]
+
     answers = None
     if recorder is not None and len(ep.get("targets", ())) > 1:
         with w.lock:
@@ -363,7 +411,7 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             success = w.task.success(w)
             busy = w.controller.busy()
             now = w.time
-        results = executed_by.results[first_result:]
+        results = this_episode()
         attempts = [r for r in results if r["result"] == "executed"
                     or not (r["reason"] in ("busy", "duplicate sequence") or r["reason"].startswith("stale"))]
         if success:
@@ -382,7 +430,7 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             break
         if policy is not None and not policy.alive():
             raise RuntimeError(f"policy node exited ({policy.proc.returncode}); log: {policy.log_path}")
-    results = executed_by.results[first_result:]
+    results = this_episode()
     executed = [r for r in results if r["result"] == "executed"]
     lat = []
     for r in results:
@@ -421,14 +469,16 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
              binary: Path = ROOT / "target" / "release" / "pdfactor", log_dir: Path = ROOT / "out" / "eval",
              domain_id: int | None = None, node_args=(), progress=print, cameras=("front",),
              camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
-             calib_seed: int | None = None, executor: str = "bridge", bridge_params: str = BRIDGE_PARAMS):
+             calib_seed: int | None = None, executor: str = "bridge", bridge_params: str = BRIDGE_PARAMS,
+             repeats: int = 1, paraphrases: str = "training"):
     from sim.cell import SimCell, camera_specs
     from sim.cloud import DepthNoise
 
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     calib_seed = seed if calib_seed is None else calib_seed
-    report = {"policy": policy, "executor": executor, "seed": seed, "episodes_per_task": episodes,
+    report = {"policy": policy, "executor": executor, "seed": seed, "episodes_per_task": episodes, "repeats": repeats,
+              "paraphrases": paraphrases,
               "realtime_factor": realtime_factor, "cameras": list(cameras), "camera_frame": camera_frame,
               "depth_noise": bool(noise),
               "calib_error": {"error_m": calib_error_m, "error_deg": calib_error_deg, "seed": calib_seed},
@@ -456,6 +506,10 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                            realtime_factor=realtime_factor, seed=seed, camera_frame=camera_frame,
                            calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed,
                            direct_mode=executor == "direct")
+            if paraphrases == "held-out":
+                from sim.heldout import use_heldout
+
+                use_heldout(cell.world.task)
             cloud_walls = {}
 
             def remember(stamp, wall, d=cloud_walls):
@@ -493,14 +547,16 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                 mk = max_keyframes or cell.world.task.max_keyframes
                 # Numbered by the task's place among all tasks, not in `tasks`: a --tasks subset
                 # runs the same episodes as the full evaluation does for those tasks.
-                task_index = sorted(TASKS).index(task)
-                for e in range(episodes):
-                    s = seed * 100003 + task_index * 1009 + e
-                    r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
-                                    cloud_walls=cloud_walls, recorder=recorder, executed_by=executed_by)
-                    rows.append(r)
-                    progress(f"{task:16s} ep {e:3d} seed {s:8d} {'OK  ' if r['success'] else 'FAIL'} "
-                             f"kf {r['keyframes']:2d} {r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
+                for rep in range(repeats):
+                    for e in range(episodes):
+                        s = episode_seed(seed, task, e)
+                        r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
+                                        cloud_walls=cloud_walls, recorder=recorder, executed_by=executed_by)
+                        r["repeat"] = rep
+                        rows.append(r)
+                        again = f" run {rep + 1}/{repeats}" if repeats > 1 else ""
+                        progress(f"{task:16s} ep {e:3d} seed {s:8d}{again} {'OK  ' if r['success'] else 'FAIL'} "
+                                 f"kf {r['keyframes']:2d} {r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
             finally:
                 cell.stop()
                 if expert is not None:
@@ -533,6 +589,14 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
     report["mean_success_rate"] = float(np.mean(rates)) if rates else 0.0
     report["mean_success_ci95"] = list(
         mean_rate_interval([(t["successes"], t["episodes"]) for t in report["tasks"].values()]))
+    if repeats > 1:
+        # The same episodes run again: how far apart the runs' means land (the sim's timing and
+        # the node's scheduling differ between runs; scenes and sampling seeds do not).
+        by_run = [float(np.mean([np.mean([r["success"] for r in t["episodes_detail"] if r["repeat"] == k])
+                                 for t in report["tasks"].values()])) for k in range(repeats)]
+        report["repeats"] = repeats
+        report["mean_success_rate_by_run"] = by_run
+        report["rerun_spread"] = max(by_run) - min(by_run)
     return report
 
 
@@ -548,6 +612,10 @@ def format_table(report) -> str:
         lines.append(f"{name:18s} {t['success_rate'] * 100:7.1f}% {ci(t.get('success_ci95')):>14s} "
                      f"{t['keyframes_per_episode']:6.2f} {fmt(t['latency_ms_median'])} {fmt(t['latency_ms_p90'])}")
     lines.append(f"{'mean':18s} {report['mean_success_rate'] * 100:7.1f}% {ci(report.get('mean_success_ci95')):>14s}")
+    if report.get("mean_success_rate_by_run"):
+        runs = ", ".join(f"{m * 100:.1f}%" for m in report["mean_success_rate_by_run"])
+        lines.append(f"the same episodes run {report['repeats']} times: mean {runs} "
+                     f"(spread {report['rerun_spread'] * 100:.1f} points)")
     for name, t in report["tasks"].items():
         if "candidates_cover_all_answers" in t:
             lines.append(f"{name}: the first action's candidates cover every valid answer in "
@@ -565,6 +633,12 @@ def main(argv=None):
     ap.add_argument("--executor", choices=EXECUTORS, default="bridge",
                     help="who executes the actions: the planner bridge (as on a real cell) or the robot's direct mode")
     ap.add_argument("--bridge-params", default=BRIDGE_PARAMS, help="pdfactor bridge params (with --executor bridge)")
+    ap.add_argument("--repeat", type=int, default=1, help="run the same episodes this many times (rerun spread)")
+    ap.add_argument("--dataset", action="append", default=[], metavar="DIR",
+                    help="a training or validation dataset (pdfactor extract's output); refuses to run when an "
+                         "evaluation scene is one of its scenes (repeatable)")
+    ap.add_argument("--paraphrases", choices=("training", "held-out"), default="training",
+                    help="instruction wordings: the training templates, or held-out ones (scripts/sim/heldout.py)")
     ap.add_argument("--params", default="config/sim.yaml", help="pdfactor node params (with --policy node)")
     ap.add_argument("--binary", default=str(ROOT / "target" / "release" / "pdfactor"))
     ap.add_argument("--node-arg", action="append", default=[], help="extra argument for the pdfactor node")
@@ -583,6 +657,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     cam = camera_options(ap, a)
     calib = cam["calibration"]
+    checked = refuse_seen_scenes(a.tasks, a.episodes, a.seed, a.dataset) if a.dataset else None
 
     import rclpy
 
@@ -597,9 +672,12 @@ def main(argv=None):
                        binary=Path(a.binary), log_dir=Path(a.log_dir), domain_id=domain, node_args=tuple(a.node_arg),
                        progress=(lambda *_: None) if a.quiet else print, cameras=[c.name for c in cam["cameras"]],
                        camera_frame=cam["camera_frame"], calib_error_m=calib.error_m, calib_error_deg=calib.error_deg,
-                       calib_seed=calib.seed, executor=a.executor, bridge_params=a.bridge_params)
+                       calib_seed=calib.seed, executor=a.executor, bridge_params=a.bridge_params,
+                       repeats=max(1, a.repeat), paraphrases=a.paraphrases)
     finally:
         ctx.try_shutdown()
+    if checked:
+        rep["conditions"]["disjoint_from"] = checked
     print(format_table(rep))
     if a.json:
         p = Path(a.json)

@@ -3,11 +3,13 @@
 #   1. scripts/setup.sh (idempotent).
 #   2. scripts/evaluate.py --policy node: the MuJoCo UR5e + 2F-85 cell (camera, robot) runs in
 #      one process and talks to `target/release/pdfactor node --params config/sim.yaml` (the
-#      shipped policy models/micro.safetensors) only over ROS 2 topics, as on a real cell: the
-#      camera's cloud in its optical frame on /points with the calibration on /tf_static,
-#      /joint_states, /instruction in, /pdfactor/action out, executed by the simulated robot. EPISODES seeded
-#      episodes of every task, then the success table (out/demo/eval.json; node log
-#      out/demo/eval/pdfactor_node.log).
+#      shipped policy models/micro.safetensors) and `target/release/pdfactor bridge --params
+#      config/sim_bridge.yaml` only over ROS 2 topics, as on a real cell: the camera's cloud in
+#      its optical frame on /points with the calibration on /tf_static, /joint_states,
+#      /instruction in; the node's /pdfactor/action planned by the bridge and executed through
+#      the UR driver's trajectory topic and the gripper command; the node waits for the bridge's
+#      result of each action. EPISODES seeded episodes of every task, then the success table
+#      (out/demo/eval.json; logs out/demo/eval/pdfactor_node.log, pdfactor_bridge.log).
 #   With --expert the scripted expert replaces the node (a check of the cell and the ROS path).
 # Usage: scripts/run_demo.sh [--episodes N] [--tasks "a b"] [--params FILE] [--expert] [--no-setup]
 #   --episodes N  episodes per task (default 3)

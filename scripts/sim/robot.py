@@ -11,7 +11,8 @@ Publishes
                      "result": executed|rejected, "reason", "stamp_ns", "tcp_error_m"}; an
                      executed action reports when its motion (and gripper) has finished. Each
                      also carries the bridge's final-status keys, "state": done|failed and (failed)
-                     "check": "direct", so the node's topics.execution_status can point here.
+                     "check": "direct", so the node's topics.execution_status can point here. An
+                     action cut short by an episode reset fails ("episode reset while executing").
   /clock             rosgraph_msgs/Clock (optional), sim time as ROS time
 Action server (in direct and non-direct mode)
   /scaled_joint_trajectory_controller/follow_joint_trajectory   control_msgs/FollowJointTrajectory
@@ -234,6 +235,11 @@ class RobotNode:
     def on_reset(self):
         self._episode += 1
         with self.lock:
+            if self.pending is not None:
+                # The executor answers every action it took: one cut short by the reset failed.
+                info, _ = self.pending
+                info.update(result="rejected", reason="episode reset while executing")
+                self._publish_result(info)
             self.pending = None
             self.last_motion_end = self.world.time
             self.next_js = -1.0

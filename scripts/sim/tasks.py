@@ -284,8 +284,16 @@ class Task:
     def expert(self, world, rng=None) -> list:
         raise NotImplementedError
 
+    #: Held-out wordings used instead of ``templates`` (``sim.heldout.use_heldout``), in turn.
+    heldout: tuple = ()
+    heldout_next = 0
+
     def instruction(self, rng, **kw):
-        return self.templates[rng.integers(len(self.templates))].format(**kw)
+        template = self.templates[rng.integers(len(self.templates))]
+        if self.heldout:
+            template = self.heldout[self.heldout_next % len(self.heldout)]
+            self.heldout_next += 1
+        return template.format(**kw)
 
     # shared expert pieces
     @staticmethod

@@ -39,3 +39,21 @@ def test_mean_rate_interval():
     assert hi < 0.80  # this run is below the 80% bar beyond its noise
     assert E.mean_rate_interval([(25, 25), (25, 25)]) == (1.0, 1.0)
     assert E.mean_rate_interval([]) == (0.0, 1.0)
+
+
+def test_evaluation_scenes_that_a_dataset_holds_are_refused(tmp_path):
+    import json
+
+    bags = ["demos/press_button_103031", "demos/stack_blocks_1000v2", "/abs/open_drawer_100003"]
+    (tmp_path / "manifest.json").write_text(json.dumps({"episodes": [{"bag": b} for b in bags]}))
+    assert E.dataset_scenes(tmp_path) == {("press_button", 103031), ("stack_blocks", 1000),
+                                          ("open_drawer", 100003)}
+    # --seed 1: press_button episode 1 is scene 103031, open_drawer episode 0 is 100003.
+    assert E.episode_seed(1, "press_button", 1) == 103031 and E.episode_seed(1, "open_drawer", 0) == 100003
+    with pytest.raises(SystemExit, match=r"2 evaluation scene\(s\).*open_drawer 100003, press_button 103031"):
+        E.refuse_seen_scenes(["press_button", "open_drawer"], 2, 1, [tmp_path])
+    assert E.refuse_seen_scenes(["press_button"], 1, 1, [tmp_path])["dataset_scenes"] == 3
+    assert E.refuse_seen_scenes(["press_button", "open_drawer"], 25, 2, [tmp_path])
+    (tmp_path / "manifest.json").write_text(json.dumps({"episodes": [{"bag": "my_bag"}]}))
+    with pytest.raises(ValueError, match="my_bag"):
+        E.dataset_scenes(tmp_path)
