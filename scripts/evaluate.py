@@ -342,19 +342,31 @@ class CandidateRecorder:
     every valid answer of a multi-answer task."""
 
     def __init__(self, context, topic: str = "/pdfactor/markers"):
+        from pdfactor_msgs.msg import KeyframeAction
         from visualization_msgs.msg import Marker, MarkerArray
 
         self.sphere_list = Marker.SPHERE_LIST
         self.node = context_node(context, "evaluate_candidates")
         self.frames = []  # (header stamp ns = the observation cloud's, [N, 3] candidate positions)
+        self.latest = (None, None)  # the newest action's position and candidates, for videos
         self.node.create_subscription(MarkerArray, topic, self._on_markers, 10)
+        self.node.create_subscription(KeyframeAction, "/pdfactor/action", self._on_action, 10)
 
     def _on_markers(self, msg):
         for m in msg.markers:
             if m.type == self.sphere_list and m.points:
                 stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-                self.frames.append((stamp, np.array([[p.x, p.y, p.z] for p in m.points])))
+                pts = np.array([[p.x, p.y, p.z] for p in m.points])
+                self.frames.append((stamp, pts))
+                self.latest = (self.latest[0], pts)
         del self.frames[:-200]
+
+    def _on_action(self, msg):
+        p = msg.pose.position
+        self.latest = (np.array([p.x, p.y, p.z]), self.latest[1])
+
+    def clear_latest(self):
+        self.latest = (None, None)
 
     def first_after(self, stamp_ns: int):
         """Candidates of the first decision on a cloud taken at or after ``stamp_ns``."""
@@ -375,7 +387,7 @@ def coverage(candidates, answers) -> dict:
 
 
 def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float,
-                cloud_walls: dict, recorder=None, executed_by=None):
+                cloud_walls: dict, recorder=None, executed_by=None, video=None, video_path: Path | None = None):
     w = cell.world
     executed_by = executed_by or DirectResults(cell)
     ep = cell.reset(seed, publish_instruction=False)
@@ -399,6 +411,9 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
     plan_kfs = [[round(float(x), 4) for x in k.pos] + [k.gripper_open] for k in plan]
     if expert is not None:
         expert.new_episode(plan, ep["instruction"], episode_id, cell.clock.ros_ns(w.time))
+    if video is not None:
+        recorder.clear_latest()
+        video.start(f"{w.task.name} {seed}: {ep['instruction']}", w.time)
     cell.robot.publish_instruction(ep["instruction"])
     t0 = w.time
     success = False
@@ -440,6 +455,9 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
         if wall is not None:
             lat.append((r["received_wall"] - wall) * 1e3)
     extra = {}
+    if video is not None:
+        saved = video.save(video_path, "success" if success else f"failed: {reason}")
+        extra["video"] = str(saved) if saved else None
     if answers is not None:
         first = recorder.first_after(start_ns)
         extra["coverage"] = coverage(first, answers) if first is not None else None
@@ -470,7 +488,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
              domain_id: int | None = None, node_args=(), progress=print, cameras=("front",),
              camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
              calib_seed: int | None = None, executor: str = "bridge", bridge_params: str = BRIDGE_PARAMS,
-             repeats: int = 1, paraphrases: str = "training"):
+             repeats: int = 1, paraphrases: str = "training", video_dir: Path | None = None,
+             video_episodes: int | None = None):
     from sim.cell import SimCell, camera_specs
     from sim.cloud import DepthNoise
 
@@ -521,9 +540,15 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             cell.camera.listeners.append(remember)
             expert = None
             recorder = None
-            if policy == "node":
+            if policy == "node" or video_dir is not None:
                 recorder = CandidateRecorder(context)
                 cell.add_node(recorder.node)
+            video = None
+            if video_dir is not None:
+                from sim.video import EpisodeVideo
+
+                video = EpisodeVideo(cell.world.config.cameras[0], lambda r=recorder: r.latest)
+                cell.on_chunk.append(video.on_chunk)
             if policy == "expert":
                 from sim.expert_node import ExpertPolicyNode
 
@@ -550,8 +575,11 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                 for rep in range(repeats):
                     for e in range(episodes):
                         s = episode_seed(seed, task, e)
+                        filmed = video is not None and (video_episodes is None or e < video_episodes) and rep == 0
                         r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
-                                        cloud_walls=cloud_walls, recorder=recorder, executed_by=executed_by)
+                                        cloud_walls=cloud_walls, recorder=recorder if policy == "node" or filmed
+                                        else None, executed_by=executed_by, video=video if filmed else None,
+                                        video_path=Path(video_dir) / f"{task}_{s}.gif" if filmed else None)
                         r["repeat"] = rep
                         rows.append(r)
                         again = f" run {rep + 1}/{repeats}" if repeats > 1 else ""
@@ -634,6 +662,11 @@ def main(argv=None):
                     help="who executes the actions: the planner bridge (as on a real cell) or the robot's direct mode")
     ap.add_argument("--bridge-params", default=BRIDGE_PARAMS, help="pdfactor bridge params (with --executor bridge)")
     ap.add_argument("--repeat", type=int, default=1, help="run the same episodes this many times (rerun spread)")
+    ap.add_argument("--video", default=None, metavar="DIR",
+                    help="write each episode as an animated GIF (first camera, 320x240, the chosen target and "
+                         "the sampled candidates drawn in) to DIR/<task>_<seed>.gif")
+    ap.add_argument("--video-episodes", type=int, default=None, metavar="N",
+                    help="with --video: only the first N episodes of each task")
     ap.add_argument("--dataset", action="append", default=[], metavar="DIR",
                     help="a training or validation dataset (pdfactor extract's output); refuses to run when an "
                          "evaluation scene is one of its scenes (repeatable)")
@@ -673,12 +706,16 @@ def main(argv=None):
                        progress=(lambda *_: None) if a.quiet else print, cameras=[c.name for c in cam["cameras"]],
                        camera_frame=cam["camera_frame"], calib_error_m=calib.error_m, calib_error_deg=calib.error_deg,
                        calib_seed=calib.seed, executor=a.executor, bridge_params=a.bridge_params,
-                       repeats=max(1, a.repeat), paraphrases=a.paraphrases)
+                       repeats=max(1, a.repeat), paraphrases=a.paraphrases,
+                       video_dir=Path(a.video) if a.video else None, video_episodes=a.video_episodes)
     finally:
         ctx.try_shutdown()
     if checked:
         rep["conditions"]["disjoint_from"] = checked
     print(format_table(rep))
+    videos = [e["video"] for t in rep["tasks"].values() for e in t["episodes_detail"] if e.get("video")]
+    if videos:
+        print(f"videos ({len(videos)}): {', '.join(videos)}")
     if a.json:
         p = Path(a.json)
         p.parent.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,9 @@
 #      /instruction in; the node's /pdfactor/action planned by the bridge and executed through
 #      the UR driver's trajectory topic and the gripper command; the node waits for the bridge's
 #      result of each action. EPISODES seeded episodes of every task, then the success table
-#      (out/demo/eval.json; logs out/demo/eval/pdfactor_node.log, pdfactor_bridge.log).
+#      (out/demo/eval.json; logs out/demo/eval/pdfactor_node.log, pdfactor_bridge.log), and the
+#      first episode of each task as an animated GIF with the chosen targets and the sampled
+#      candidates drawn in (out/demo/videos/<task>_<seed>.gif).
 #   With --expert the scripted expert replaces the node (a check of the cell and the ROS path).
 # Usage: scripts/run_demo.sh [--episodes N] [--tasks "a b"] [--params FILE] [--expert] [--no-setup]
 #   --episodes N  episodes per task (default 3)
@@ -45,4 +47,5 @@ mkdir -p out/demo
 echo "demo: simulated workcell, policy: $POLICY ($PARAMS), $EPISODES episode(s) per task, ROS_DOMAIN_ID=$ROS_DOMAIN_ID"
 # shellcheck disable=SC2086
 exec .venv/bin/python scripts/evaluate.py --policy "$POLICY" --params "$PARAMS" --episodes "$EPISODES" --seed 1 \
-    --camera-frame optical --tasks $TASKS --json out/demo/eval.json --log-dir out/demo/eval
+    --camera-frame optical --tasks $TASKS --json out/demo/eval.json --log-dir out/demo/eval \
+    --video out/demo/videos --video-episodes 1
