@@ -12,7 +12,8 @@ Publishes
                      executed action reports when its motion (and gripper) has finished. Each
                      also carries the bridge's final-status keys, "state": done|failed and (failed)
                      "check": "direct", so the node's topics.execution_status can point here. An
-                     action cut short by an episode reset fails ("episode reset while executing").
+                     action cut short by an episode reset or by the cell's end fails ("episode
+                     reset while executing", "the cell stopped while executing").
   /clock             rosgraph_msgs/Clock (optional), sim time as ROS time
 Action server (in direct and non-direct mode)
   /scaled_joint_trajectory_controller/follow_joint_trajectory   control_msgs/FollowJointTrajectory
@@ -62,8 +63,16 @@ import time
 import numpy as np
 
 from .executor import KeyframeExecutor
+
 from .kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
 from .rostime import from_msg_time, to_msg_time
+
+
+def rclpy_duration(seconds: float):
+    from rclpy.duration import Duration
+
+    return Duration(nanoseconds=int(seconds * 1e9))
+
 
 TRAJECTORY_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
 GRIPPER_TOPIC = "/gripper_controller/command"
@@ -503,5 +512,13 @@ class RobotNode:
         self.result_pub.publish(self._String(data=json.dumps(info)))
 
     def destroy(self):
+        with self.lock:
+            if self.pending is not None:
+                # As at a reset: the executor answers every action it took.
+                info, _ = self.pending
+                self.pending = None
+                info.update(result="rejected", reason="the cell stopped while executing")
+                self._publish_result(info)
+                self.result_pub.wait_for_all_acked(rclpy_duration(1.0))
         self.action_server.destroy()
         self.node.destroy_node()

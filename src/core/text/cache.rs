@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use super::{TextError, TokenFeatures};
+use super::{LanguageEncoder, TextError, TokenFeatures};
 
 /// The cache is cleared when it reaches this many entries.
 pub const CACHE_CAPACITY: usize = 4096;
@@ -61,18 +61,37 @@ impl FeatureCache {
     }
 }
 
-/// An encoder with a [`FeatureCache`]: tokenize + forward on a miss.
-pub(crate) trait CachedEncoder {
+/// A frozen text model with a [`FeatureCache`]: tokenize + forward on a miss. Every such model
+/// is a [`LanguageEncoder`] through the cache.
+pub(crate) trait CachedEncoder: Send {
     fn cache_mut(&mut self) -> &mut FeatureCache;
     /// The features of `text`, computed (no cache).
     fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError>;
+    /// Width of each token feature (the model's hidden size).
+    fn hidden_size(&self) -> usize;
+    /// The model and where it was loaded from, for the logs.
+    fn description(&self) -> String;
 
-    /// [`LanguageEncoder::encode`](super::LanguageEncoder::encode) through the cache.
+    /// [`LanguageEncoder::encode`] through the cache.
     fn encode_cached(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
         let mut cache = std::mem::take(self.cache_mut());
         let features = cache.get_or_encode(text, |t| self.compute(t));
         *self.cache_mut() = cache;
         features
+    }
+}
+
+impl<T: CachedEncoder> LanguageEncoder for T {
+    fn dim(&self) -> usize {
+        self.hidden_size()
+    }
+
+    fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
+        self.encode_cached(text)
+    }
+
+    fn describe(&self) -> String {
+        self.description()
     }
 }
 

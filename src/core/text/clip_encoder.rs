@@ -1,4 +1,4 @@
-//! A Hugging Face CLIP text model directory as a [`LanguageEncoder`].
+//! A Hugging Face CLIP text model directory as a [`LanguageEncoder`](super::LanguageEncoder).
 //!
 //! The directory holds `config.json` (`model_type` `"clip_text_model"`, or `"clip"` with a
 //! `text_config`), `model.safetensors` and `tokenizer.json` (the fast CLIP tokenizer: byte-level
@@ -22,7 +22,7 @@ use super::files::{
     check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
     WEIGHTS_FILE,
 };
-use super::{ConfigError, LanguageEncoder, TextError, TokenFeatures};
+use super::{ConfigError, TextError, TokenFeatures};
 use crate::core::nn::layers::Par;
 
 /// A frozen CLIP text encoder with a per-instruction feature cache.
@@ -137,18 +137,10 @@ impl CachedEncoder for ClipTextEncoder {
         let ids = self.tokenize(text)?;
         self.forward_ids(&ids)
     }
-}
-
-impl LanguageEncoder for ClipTextEncoder {
-    fn dim(&self) -> usize {
+    fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
     }
-
-    fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        self.encode_cached(text)
-    }
-
-    fn describe(&self) -> String {
+    fn description(&self) -> String {
         let c = &self.model.config;
         format!(
             "CLIP text model ({} layers, {} wide, {} heads, {}, max {} tokens; {})",
@@ -161,3 +153,4 @@ impl LanguageEncoder for ClipTextEncoder {
         )
     }
 }
+

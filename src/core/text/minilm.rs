@@ -283,18 +283,10 @@ impl CachedEncoder for MiniLmEncoder {
         let ids = self.tokenize(text)?;
         self.forward_ids(&ids)
     }
-}
-
-impl LanguageEncoder for MiniLmEncoder {
-    fn dim(&self) -> usize {
+    fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
     }
-
-    fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        self.encode_cached(text)
-    }
-
-    fn describe(&self) -> String {
+    fn description(&self) -> String {
         let c = &self.model.config;
         format!(
             "{} (BERT {} layers, {} wide, {} heads, max {} tokens; {})",
@@ -307,6 +299,7 @@ impl LanguageEncoder for MiniLmEncoder {
         )
     }
 }
+
 
 /// Sentence embedding from token features: mean over tokens or the first ([CLS]) token,
 /// optionally L2-normalised (`x / max(‖x‖, 1e-12)`, as `torch.nn.functional.normalize`).
