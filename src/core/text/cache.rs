@@ -61,37 +61,85 @@ impl FeatureCache {
     }
 }
 
-/// A frozen text model with a [`FeatureCache`]: tokenize + forward on a miss. Every such model
-/// is a [`LanguageEncoder`] through the cache.
-pub(crate) trait CachedEncoder: Send {
-    fn cache_mut(&mut self) -> &mut FeatureCache;
-    /// The features of `text`, computed (no cache).
-    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError>;
-    /// Width of each token feature (the model's hidden size).
+/// A frozen text model: its tokenizer and its transformer, without a cache.
+pub trait TextModel: Send {
+    /// Token ids of `text` as the model sees them (special tokens included, truncated).
+    fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError>;
+    /// Token features of `ids`.
+    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError>;
+    /// Width of each token feature.
     fn hidden_size(&self) -> usize;
     /// The model and where it was loaded from, for the logs.
     fn description(&self) -> String;
+}
 
-    /// [`LanguageEncoder::encode`] through the cache.
-    fn encode_cached(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        let mut cache = std::mem::take(self.cache_mut());
-        let features = cache.get_or_encode(text, |t| self.compute(t));
-        *self.cache_mut() = cache;
-        features
+/// A [`TextModel`] with a per-instruction [`FeatureCache`]: the [`LanguageEncoder`] the policy
+/// uses. The model's own methods are reachable through `Deref`.
+pub struct Cached<M> {
+    model: M,
+    cache: FeatureCache,
+}
+
+impl<M> Cached<M> {
+    pub fn new(model: M) -> Self {
+        Self { model, cache: FeatureCache::default() }
+    }
+
+    /// Number of cached instructions.
+    pub fn cached(&self) -> usize {
+        self.cache.len()
+    }
+
+    /// Drops every cached instruction.
+    pub fn clear_cache(&mut self) {
+        self.cache.clear();
+    }
+
+    /// The model, for changes that invalidate the cached features (the cache is cleared).
+    pub fn model_mut_clearing_cache(&mut self) -> &mut M {
+        self.cache.clear();
+        &mut self.model
     }
 }
 
-impl<T: CachedEncoder> LanguageEncoder for T {
+impl<M: TextModel> Cached<M> {
+    /// Token features of `ids`, computed (not cached).
+    pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
+        self.model.forward_ids(ids)
+    }
+}
+
+impl<M> std::ops::Deref for Cached<M> {
+    type Target = M;
+    fn deref(&self) -> &M {
+        &self.model
+    }
+}
+
+impl<M: std::fmt::Debug> std::fmt::Debug for Cached<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Cached")
+            .field("model", &self.model)
+            .field("cached", &self.cache.len())
+            .finish()
+    }
+}
+
+impl<M: TextModel> LanguageEncoder for Cached<M> {
     fn dim(&self) -> usize {
-        self.hidden_size()
+        self.model.hidden_size()
     }
 
     fn encode(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        self.encode_cached(text)
+        let model = &mut self.model;
+        self.cache.get_or_encode(text, |t| {
+            let ids = model.tokenize(t)?;
+            model.forward_ids(&ids)
+        })
     }
 
     fn describe(&self) -> String {
-        self.description()
+        self.model.description()
     }
 }
 

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
-use super::cache::{CachedEncoder, FeatureCache};
+use super::cache::{Cached, TextModel};
 use super::clip::{ClipScratch, ClipTextConfig, ClipTextModel, ClipTextWeights};
 use super::files::{
     check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
@@ -25,21 +25,22 @@ use super::files::{
 use super::{ConfigError, TextError, TokenFeatures};
 use crate::core::nn::layers::Par;
 
-/// A frozen CLIP text encoder with a per-instruction feature cache.
-pub struct ClipTextEncoder {
+/// A frozen CLIP text model (no cache: [`ClipTextEncoder`] is the cached one).
+pub struct ClipText {
     dir: PathBuf,
     tokenizer: Tokenizer,
     model: ClipTextModel,
     scratch: ClipScratch,
-    cache: FeatureCache,
 }
 
-impl std::fmt::Debug for ClipTextEncoder {
+/// A frozen CLIP text encoder with a per-instruction feature cache.
+pub type ClipTextEncoder = Cached<ClipText>;
+
+impl std::fmt::Debug for ClipText {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ClipTextEncoder")
+        f.debug_struct("ClipText")
             .field("dir", &self.dir)
             .field("config", &self.model.config)
-            .field("cached", &self.cache.len())
             .finish_non_exhaustive()
     }
 }
@@ -47,6 +48,19 @@ impl std::fmt::Debug for ClipTextEncoder {
 impl ClipTextEncoder {
     /// Loads a CLIP text model directory. Errors name the missing file or tensor, or the
     /// config field that is not supported.
+    pub fn load(dir: &Path) -> Result<Self, TextError> {
+        Ok(Cached::new(ClipText::load(dir)?))
+    }
+
+    /// Parallelism of the linear layers (default sequential). Clears the cache, although the
+    /// features stay the same.
+    pub fn set_parallelism(&mut self, par: Par) {
+        self.model_mut_clearing_cache().model.par = par;
+    }
+}
+
+impl ClipText {
+    /// Loads a CLIP text model directory (see [`ClipTextEncoder::load`]).
     pub fn load(dir: &Path) -> Result<Self, TextError> {
         check_dir(dir)?;
         let config_path = required(dir, CONFIG_FILE)?;
@@ -80,13 +94,7 @@ impl ClipTextEncoder {
         let weights = ClipTextWeights::from_safetensors(&bytes, &config, &display(&weights_path))?;
         drop(bytes);
         let model = ClipTextModel::new(config, weights).map_err(config_err)?;
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            tokenizer,
-            model,
-            scratch: ClipScratch::default(),
-            cache: FeatureCache::default(),
-        })
+        Ok(Self { dir: dir.to_path_buf(), tokenizer, model, scratch: ClipScratch::default() })
     }
 
     /// Token ids as the model sees them: `<|startoftext|> … <|endoftext|>` (as the tokenizer
@@ -108,19 +116,9 @@ impl ClipTextEncoder {
         Ok(TokenFeatures { n_tokens: ids.len(), dim: self.model.config.hidden_size, data })
     }
 
-    /// Parallelism of the linear layers (default sequential).
-    pub fn set_parallelism(&mut self, par: Par) {
-        self.model.par = par;
-    }
-
     /// The text config.
     pub fn config(&self) -> &ClipTextConfig {
         &self.model.config
-    }
-
-    /// Number of cached instructions.
-    pub fn cached(&self) -> usize {
-        self.cache.len()
     }
 
     /// Number of parameters held.
@@ -129,13 +127,12 @@ impl ClipTextEncoder {
     }
 }
 
-impl CachedEncoder for ClipTextEncoder {
-    fn cache_mut(&mut self) -> &mut FeatureCache {
-        &mut self.cache
+impl TextModel for ClipText {
+    fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
+        ClipText::tokenize(self, text)
     }
-    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        let ids = self.tokenize(text)?;
-        self.forward_ids(&ids)
+    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
+        ClipText::forward_ids(self, ids)
     }
     fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
@@ -153,4 +150,3 @@ impl CachedEncoder for ClipTextEncoder {
         )
     }
 }
-

@@ -19,7 +19,7 @@ use serde::Deserialize;
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
 use super::bert::{BertConfig, BertModel, BertScratch, BertWeights};
-use super::cache::{CachedEncoder, FeatureCache};
+use super::cache::{Cached, TextModel};
 use super::files::{
     check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
     WEIGHTS_FILE,
@@ -44,8 +44,8 @@ pub enum Pooling {
     Cls,
 }
 
-/// A frozen BERT sentence-transformers encoder with a per-instruction feature cache.
-pub struct MiniLmEncoder {
+/// A frozen BERT sentence-transformers model (no cache: [`MiniLmEncoder`] is the cached one).
+pub struct MiniLm {
     dir: PathBuf,
     name: String,
     tokenizer: Tokenizer,
@@ -54,18 +54,19 @@ pub struct MiniLmEncoder {
     pooling: Pooling,
     normalize: bool,
     scratch: BertScratch,
-    cache: FeatureCache,
 }
 
-impl std::fmt::Debug for MiniLmEncoder {
+/// A frozen BERT sentence-transformers encoder with a per-instruction feature cache.
+pub type MiniLmEncoder = Cached<MiniLm>;
+
+impl std::fmt::Debug for MiniLm {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("MiniLmEncoder")
+        f.debug_struct("MiniLm")
             .field("dir", &self.dir)
             .field("name", &self.name)
             .field("max_seq_length", &self.max_seq_length)
             .field("pooling", &self.pooling)
             .field("normalize", &self.normalize)
-            .field("cached", &self.cache.len())
             .finish_non_exhaustive()
     }
 }
@@ -94,6 +95,31 @@ struct Module {
 }
 
 impl MiniLmEncoder {
+    /// Loads a sentence-transformers BERT directory. Errors name the missing file or tensor.
+    pub fn load(dir: &Path) -> Result<Self, TextError> {
+        Ok(Cached::new(MiniLm::load(dir)?))
+    }
+
+    /// The sentence embedding as sentence-transformers computes it for this directory (for
+    /// all-MiniLM-L6-v2: mean of the token features, L2-normalised). Uses the cache.
+    pub fn sentence_embedding(&mut self, text: &str) -> Result<Vec<f32>, TextError> {
+        let f = self.encode(text)?;
+        Ok(pool(&f, self.pooling, self.normalize))
+    }
+
+    /// Overrides the truncation length (clears the cache).
+    pub fn set_max_seq_length(&mut self, max: usize) -> Result<(), TextError> {
+        self.model_mut_clearing_cache().set_max_seq_length(max)
+    }
+
+    /// Parallelism of the linear layers (default `Par::Seq`; `Par::rayon(0)` uses all rayon
+    /// threads). Clears the cache, although the features stay the same.
+    pub fn set_parallelism(&mut self, par: Par) {
+        self.model_mut_clearing_cache().model.par = par;
+    }
+}
+
+impl MiniLm {
     /// Loads a sentence-transformers BERT directory. Errors name the missing file or tensor.
     pub fn load(dir: &Path) -> Result<Self, TextError> {
         check_dir(dir)?;
@@ -158,7 +184,6 @@ impl MiniLmEncoder {
             pooling,
             normalize,
             scratch: BertScratch::default(),
-            cache: FeatureCache::default(),
         })
     }
 
@@ -207,20 +232,13 @@ impl MiniLmEncoder {
         Ok(TokenFeatures { n_tokens: ids.len(), dim: self.model.config.hidden_size, data })
     }
 
-    /// The sentence embedding as sentence-transformers computes it for this directory (for
-    /// all-MiniLM-L6-v2: mean of the token features, L2-normalised). Uses the cache.
-    pub fn sentence_embedding(&mut self, text: &str) -> Result<Vec<f32>, TextError> {
-        let f = self.encode(text)?;
-        Ok(pool(&f, self.pooling, self.normalize))
-    }
-
     /// Maximum number of tokens (special tokens included) after truncation.
     pub fn max_seq_length(&self) -> usize {
         self.max_seq_length
     }
 
-    /// Overrides the truncation length (clears the cache).
-    pub fn set_max_seq_length(&mut self, max: usize) -> Result<(), TextError> {
+    /// Overrides the truncation length.
+    fn set_max_seq_length(&mut self, max: usize) -> Result<(), TextError> {
         let limit = self.model.config.max_position_embeddings;
         if max < 2 || max > limit {
             return Err(TextError::TooLong { tokens: max, max: limit });
@@ -234,14 +252,7 @@ impl MiniLmEncoder {
             }))
             .map_err(|e| TextError::Tokenizer(e.to_string()))?;
         self.max_seq_length = max;
-        self.cache.clear();
         Ok(())
-    }
-
-    /// Parallelism of the linear layers (default `Par::Seq`; `Par::rayon(0)` uses all rayon
-    /// threads).
-    pub fn set_parallelism(&mut self, par: Par) {
-        self.model.par = par;
     }
 
     /// The BERT config.
@@ -259,29 +270,18 @@ impl MiniLmEncoder {
         (self.pooling, self.normalize)
     }
 
-    /// Number of cached instructions.
-    pub fn cached(&self) -> usize {
-        self.cache.len()
-    }
-
-    /// Drops every cached instruction.
-    pub fn clear_cache(&mut self) {
-        self.cache.clear();
-    }
-
     /// Number of parameters held.
     pub fn n_params(&self) -> usize {
         self.model.n_params()
     }
 }
 
-impl CachedEncoder for MiniLmEncoder {
-    fn cache_mut(&mut self) -> &mut FeatureCache {
-        &mut self.cache
+impl TextModel for MiniLm {
+    fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
+        MiniLm::tokenize(self, text)
     }
-    fn compute(&mut self, text: &str) -> Result<TokenFeatures, TextError> {
-        let ids = self.tokenize(text)?;
-        self.forward_ids(&ids)
+    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
+        MiniLm::forward_ids(self, ids)
     }
     fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
@@ -299,7 +299,6 @@ impl CachedEncoder for MiniLmEncoder {
         )
     }
 }
-
 
 /// Sentence embedding from token features: mean over tokens or the first ([CLS]) token,
 /// optionally L2-normalised (`x / max(‖x‖, 1e-12)`, as `torch.nn.functional.normalize`).
