@@ -512,12 +512,15 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
         if not binary.exists():
             raise FileNotFoundError(f"{binary} not built (cargo build --release)")
     if executor == "bridge":
+        # On the cell's /clock: at --realtime-factor 2 (or a sim slowed by a loaded CPU) the
+        # trajectory runs in sim time, and so must the bridge's path and arrival checks.
         procs.append(PolicyProcess(binary, bridge_params, domain_id, log_dir / "pdfactor_bridge.log",
-                                   command="bridge"))
+                                   ("-p", "use_sim_time:=true"), command="bridge"))
     if policy == "node":
         direct = ("-p", f"topics.execution_status:={DIRECT_RESULT_TOPIC}") if executor == "direct" else ()
         proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", (*direct, *node_args))
         procs.append(proc)
+    last_ros_ns = 0
     try:
         for task in tasks:
             cell = SimCell(context, task, cameras=camera_specs(cameras, width, height),
@@ -538,6 +541,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                         del d[k]
 
             cell.camera.listeners.append(remember)
+            # One cell per task, one /clock for the run: ROS time never goes back between cells.
+            cell.clock.epoch_ns = max(cell.clock.epoch_ns, last_ros_ns + 100_000_000)
             expert = None
             recorder = None
             if policy == "node" or video_dir is not None:
@@ -587,6 +592,7 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                                  f"kf {r['keyframes']:2d} {r['sim_time_s']:6.1f}s  {r['end']}  '{r['instruction']}'")
             finally:
                 cell.stop()
+                last_ros_ns = cell.clock.ros_ns(cell.world.time)
                 if expert is not None:
                     expert.destroy()
                 if recorder is not None:

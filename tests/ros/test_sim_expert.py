@@ -1,6 +1,7 @@
-"""The scripted expert through the whole ROS 2 path: fake camera → /points, /joint_states,
-/instruction → expert policy node → /pdfactor/action → fake robot's direct mode → physics.
-This is the issue's "≥ 98 % through the ROS 2 path", on fewer episodes."""
+"""The scripted expert through the whole ROS 2 path, as on a real cell: fake camera → /points,
+/joint_states, /instruction → expert policy node → /pdfactor/action → `pdfactor bridge` (on the
+cell's /clock) → the UR driver's trajectory topic and gripper command → physics. The experts'
+"≥ 98 % through ROS 2", on fewer episodes."""
 from __future__ import annotations
 
 import json
