@@ -2,11 +2,14 @@
 declared on the node, visible (and read-only) to an rclpy parameter client."""
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import pytest
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rcl_interfaces.msg import Parameter as ParamMsg, ParameterValue, ParameterType
+
+from conftest import BINARY
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = (ROOT / "config" / "test.yaml").read_text()
@@ -43,24 +46,40 @@ def test_missing_weights_file_is_a_clear_error(pdfactor_node, tmp_path):
 
 
 def _call(harness, srv_type, name, req, timeout=20.0):
+    """Calls an idempotent service until it answers. wait_for_service sees the server's request
+    reader; the server's reply writer may not have discovered this client's reply reader yet,
+    and a reply sent before that match is lost (volatile), so the first call can go unanswered."""
+    import time
+
     cli = harness.node.create_client(srv_type, name)
     assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not offered"
-    fut = cli.call_async(req)
-    import time
     deadline = time.monotonic() + timeout
-    while not fut.done() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert fut.done(), f"{name} did not answer"
-    return fut.result()
+    while time.monotonic() < deadline:
+        fut = cli.call_async(req)
+        retry_at = time.monotonic() + 2.0
+        while not fut.done() and time.monotonic() < min(retry_at, deadline):
+            time.sleep(0.05)
+        if fut.done():
+            return fut.result()
+    raise AssertionError(f"{name} did not answer in {timeout} s")
 
 
 def test_parameters_are_declared_and_read_only(harness, pdfactor_node):
     node = pdfactor_node()
     node.wait_for_log("pdfactor node up", timeout=30)
-    res = _call(harness, ListParameters, "/pdfactor/list_parameters", ListParameters.Request())
-    names = set(res.result.names)
-    for key in ("base_frame", "topics.points", "scene.min", "policy.random_weights", "trigger.settle_time_s"):
-        assert key in names, sorted(names)
+    # Every key of `pdfactor params` is declared. Listed a few namespaces at a time: RustDDS
+    # fragments a service reply over one datagram (~1.3 kB; all 51 names are more) and rclpy's
+    # FastDDS client does not take fragmented replies (docs/node.md, "Parameters").
+    keys = {line.split(" (", 1)[0] for line in subprocess.run(
+        [str(BINARY), "params"], capture_output=True, text=True, check=True).stdout.splitlines() if line}
+    spaces = sorted({k.rsplit(".", 1)[0] for k in keys if "." in k})
+    names = set(_call(harness, ListParameters, "/pdfactor/list_parameters",
+                      ListParameters.Request(depth=1)).result.names)
+    for i in range(0, len(spaces), 4):
+        res = _call(harness, ListParameters, "/pdfactor/list_parameters",
+                    ListParameters.Request(prefixes=spaces[i:i + 4]))
+        names |= set(res.result.names)
+    assert names == keys, (sorted(keys - names), sorted(names - keys))
     got = _call(harness, GetParameters, "/pdfactor/get_parameters",
                 GetParameters.Request(names=["policy.candidates", "scene.max", "base_frame"]))
     assert got.values[0].integer_value == 16

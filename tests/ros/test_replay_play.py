@@ -135,8 +135,9 @@ def test_replay_refuses_corrupt_and_mistyped_bags(demo_bag, tmp_path):
     assert "cut.mcap: truncated at offset" in r.stderr, r.stderr[-2000:]
     assert "actions:" in r.stdout, "the messages before the fault are replayed and reported"
     wrong = tmp_path / "wrong.yaml"
-    wrong.write_text(params.read_text().replace(
-        "    base_frame: base_link\n", "    base_frame: base_link\n    topics:\n      points: /expert/keyframe\n"))
+    text = params.read_text()
+    assert text.count("    topics:\n") == 1
+    wrong.write_text(text.replace("    topics:\n", "    topics:\n      points: /expert/keyframe\n"))
     r = _replay(demo_bag, wrong, None)
     assert r.returncode != 0
     assert ("topic '/expert/keyframe' has type pdfactor_msgs/msg/KeyframeAction, not sensor_msgs/msg/PointCloud2"

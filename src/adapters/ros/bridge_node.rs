@@ -327,6 +327,9 @@ pub fn run_bridge(params: BridgeParams, shutdown: Arc<AtomicBool>) -> Result<(),
     }
     info!("shutting down");
     exec.shutdown(now_s(), sink.as_mut());
+    // The hold trajectory (a moving arm's stop) and the final status are reliable samples: the
+    // DDS thread needs a moment to resend one that was lost before the writers go away.
+    std::thread::sleep(super::fatal::LINGER);
     drop(sink);
     drop(node);
     Ok(())
