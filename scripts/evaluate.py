@@ -25,8 +25,11 @@ cloud in ``<name>_camera_color_optical_frame``, on /points with one camera and /
 with several, plus the camera frames on /tf_static), with ``--calib-error-m`` / ``--calib-error-deg``
 of hand-eye calibration error in the published transforms (scripts/sim_cell.py explains them).
 
-Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·(t's index among all tasks,
-sorted) + e``, whichever ``--tasks`` are given: a subset runs the full evaluation's episodes.
+Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·t.seed_index + e``, whichever
+``--tasks`` are given: a subset runs the full evaluation's episodes. Each task's ``seed_index`` is
+fixed (scripts/sim/tasks.py: the five base tasks 0–4, their places in the sorted list of five,
+later tasks 5, 6, ...), so adding a task changes no other task's scenes. ``--tasks`` defaults to
+the five base tasks, the ones the shipped policy is trained on.
 ``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
 those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
 3000..3019) is disjoint from every ``--seed`` ≥ 1.
@@ -63,7 +66,7 @@ import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from sim.camera_options import add_camera_args, camera_options
-from sim.tasks import TASKS
+from sim.tasks import BASE_TASKS, TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -164,8 +167,9 @@ def wait_for_bridge(results, proc, timeout_s: float = 30.0):
 
 
 def episode_seed(seed: int, task: str, episode: int) -> int:
-    """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed``."""
-    return seed * 100003 + sorted(TASKS).index(task) * 1009 + episode
+    """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed`` (by the
+    task's fixed ``seed_index``, not its place in TASKS)."""
+    return seed * 100003 + TASKS[task].seed_index * 1009 + episode
 
 
 def dataset_scenes(dataset: Path) -> set[tuple[str, int]]:
@@ -626,7 +630,8 @@ def format_table(report) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
+    ap.add_argument("--tasks", nargs="+", default=sorted(BASE_TASKS), choices=sorted(TASKS),
+                    help="default: the five base tasks the shipped policy is trained on")
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--policy", choices=("expert", "node"), default="expert")

@@ -254,6 +254,10 @@ def set_rgba(world, geom, rgba):
 
 class Task:
     name = ""
+    #: Fixed place of the task in evaluation scene seeds (scripts/evaluate.py ``episode_seed``):
+    #: the five base tasks keep the indices they had in the sorted task list, later tasks follow,
+    #: so that adding a task changes no existing task's evaluation scenes.
+    seed_index: int = -1
     templates: tuple = ()
     max_keyframes = 10
     #: How many different instructed targets one scene offers (see ``variant``); 1 where the
@@ -310,6 +314,7 @@ class Task:
 
 class PickPlaceBowl(Task):
     name = "pick_place_bowl"
+    seed_index = 2
     templates = (
         "put the {c} block in the bowl",
         "place the {c} block into the bowl",
@@ -358,6 +363,7 @@ class PickPlaceBowl(Task):
 
 class Stack(Task):
     name = "stack_blocks"
+    seed_index = 4
     templates = (
         "stack the {a} block on the {b} block",
         "put the {a} block on top of the {b} block",
@@ -417,6 +423,7 @@ class Stack(Task):
 
 class PressButton(Task):
     name = "press_button"
+    seed_index = 3
     templates = (
         "press the {c} button",
         "push the {c} button",
@@ -469,6 +476,7 @@ class PressButton(Task):
 
 class OpenDrawer(Task):
     name = "open_drawer"
+    seed_index = 0
     templates = (
         "open the drawer",
         "pull the drawer open",
@@ -527,6 +535,7 @@ class PickAny(Task):
     """Two equally valid answers: two blocks share the named colour."""
 
     name = "pick_any_block"
+    seed_index = 1
     templates = (
         "pick up a {c} block",
         "lift one of the {c} blocks",
@@ -567,6 +576,9 @@ class PickAny(Task):
 
 
 TASKS = {t.name: t for t in (PickPlaceBowl, PressButton, Stack, OpenDrawer, PickAny)}
+#: The five tasks the shipped sim policy is trained on (scripts/train_sim_policy.sh), and the
+#: default of scripts/evaluate.py --tasks.
+BASE_TASKS = ("open_drawer", "pick_any_block", "pick_place_bowl", "press_button", "stack_blocks")
 
 
 def make_task(name):

@@ -57,3 +57,31 @@ def test_evaluation_scenes_that_a_dataset_holds_are_refused(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"episodes": [{"bag": "my_bag"}]}))
     with pytest.raises(ValueError, match="my_bag"):
         E.dataset_scenes(tmp_path)
+
+
+def test_adding_tasks_keeps_the_base_tasks_evaluation_scenes():
+    """Episode seeds come from each task's fixed seed_index, not its place in the sorted TASKS:
+    the five base tasks keep the scenes they had before the harder tasks were added (--seed 1,
+    episode 0), and no two tasks share a seed index."""
+    from sim.tasks import BASE_TASKS, TASKS
+
+    assert {t: E.episode_seed(1, t, 0) for t in BASE_TASKS} == {
+        "open_drawer": 100003, "pick_any_block": 101012, "pick_place_bowl": 102021,
+        "press_button": 103030, "stack_blocks": 104039}
+    indices = [t.seed_index for t in TASKS.values()]
+    assert sorted(indices) == list(range(len(TASKS)))
+    assert [TASKS[t].seed_index for t in sorted(BASE_TASKS)] == list(range(5))
+    assert len(set(BASE_TASKS)) == 5 and set(BASE_TASKS) <= set(TASKS)
+
+
+def test_the_demo_runs_the_base_tasks_only():
+    """The shipped policy is trained on the five base tasks: scripts/run_demo.sh runs those by
+    default, not the harder ones."""
+    import re
+    from pathlib import Path
+
+    from sim.tasks import BASE_TASKS
+
+    text = (Path(E.ROOT) / "scripts" / "run_demo.sh").read_text()
+    default = re.search(r'^TASKS="([^"]*)"', text, re.M)
+    assert default and sorted(default[1].split()) == sorted(BASE_TASKS)
