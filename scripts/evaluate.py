@@ -29,7 +29,8 @@ Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·t.seed_index 
 ``--tasks`` are given: a subset runs the full evaluation's episodes. Each task's ``seed_index`` is
 fixed (scripts/sim/tasks.py: the five base tasks 0–4, their places in the sorted list of five,
 later tasks 5, 6, ...), so adding a task changes no other task's scenes. ``--tasks`` defaults to
-the five base tasks, the ones the shipped policy is trained on.
+the five base tasks, the ones the shipped policy is trained on; the harder tasks (stack_three,
+press_two_buttons, block_in_named_bowl, open_named_drawer) run when named.
 ``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
 those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
 3000..3019) is disjoint from every ``--seed`` ≥ 1.
@@ -46,7 +47,9 @@ marker topic) and reports how often they cover every answer.
 Each episode of the JSON also keeps what it takes to read a failure afterwards: ``plan`` (the
 scripted expert's keyframes for the scene at its start: TCP position and gripper_open),
 ``bodies`` (start positions of the scene's coloured objects), ``top`` / ``bottom`` / ``target``
-(the instructed ones, where the task has them), ``opening`` (open_drawer's final opening, m) and
+(the instructed ones, where the task has them; ``named`` has every instructed role, e.g. stack_three's
+``middle``, press_two_buttons' ``first`` / ``second``, block_in_named_bowl's ``bowl``), ``opening``
+(the instructed drawer's final opening, m; open_named_drawer also every drawer's, ``openings``) and
 ``results`` (every action the robot answered: pose, gripper_open, executed or rejected and why,
 sim time received).
 """
@@ -378,6 +381,10 @@ def coverage(candidates, answers) -> dict:
     return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
 
 
+#: Keys of a task's episode dict that name an instructed object (body name).
+NAMED_ROLES = ("target", "top", "middle", "bottom", "first", "second", "bowl")
+
+
 def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float,
                 cloud_walls: dict, recorder=None, executed_by=None):
     w = cell.world
@@ -460,7 +467,9 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
         "latency_ms": [round(x, 3) for x in lat],
         "plan": plan_kfs,
         "bodies": bodies, "top": ep.get("top"), "bottom": ep.get("bottom"), "target": ep.get("target"),
+        "named": {k: ep[k] for k in NAMED_ROLES if k in ep},
         "opening": float(w.task.opening(w)) if hasattr(w.task, "opening") else None,
+        **({"openings": w.task.openings(w)} if hasattr(w.task, "openings") else {}),
         "results": [{k: v for k, v in r.items()
                      if k in ("pose", "gripper_open", "result", "reason", "received_sim_time")}
                     for r in results],

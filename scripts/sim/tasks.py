@@ -231,6 +231,80 @@ def add_cabinet(spec, name="cabinet"):
     return cab
 
 
+# A chest of three drawers (open_named_drawer): drawer 0 at the bottom. Each drawer's handle
+# stands off its front like the single drawer's; the handles sit in different lateral slots
+# (shuffled per episode), so that a top-down grasp of a lower handle does not pass an upper one.
+CHEST_HALF = (0.10, 0.15, 0.10)  # outer half sizes (x depth, y width, z height)
+CHEST_DRAWERS = ("bottom", "middle", "top")
+CHEST_SLOT = 0.06  # height of each drawer's slot
+CHEST_HANDLE_SLOTS = (-0.10, 0.0, 0.10)  # lateral handle positions on a drawer front (cabinet y)
+CHEST_HANDLE_HALF = 0.035  # half-length of a handle bar
+CHEST_STANDOFF_Y = 0.028  # lateral offset of the bar's two standoffs from its centre
+DRAWER_CLOSED_MAX = 0.03  # a drawer open by less counts as closed (open_named_drawer)
+
+
+def chest_drawer_z(i):
+    """Height of drawer i's centre (and handle) above the table."""
+    return 0.01 + CHEST_SLOT * i + CHEST_SLOT / 2
+
+
+def add_chest(spec, name="chest"):
+    hx, hy, hz = CHEST_HALF
+    t = 0.01
+    cab = spec.worldbody.add_body()
+    cab.name = name
+    grey = [0.75, 0.75, 0.72, 1]
+
+    def box(body, nm, size, pos, rgba=grey, **kw):
+        g = body.add_geom()
+        g.name = nm
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = list(size)
+        g.pos = list(pos)
+        g.rgba = list(rgba)
+        for k, v in kw.items():
+            setattr(g, k, v)
+        return g
+
+    box(cab, name + "_top", (hx, hy, t / 2), (0, 0, 2 * hz - t / 2))
+    box(cab, name + "_bottom", (hx, hy, t / 2), (0, 0, t / 2))
+    box(cab, name + "_left", (hx, t / 2, hz), (0, hy - t / 2, hz))
+    box(cab, name + "_right", (hx, t / 2, hz), (0, -hy + t / 2, hz))
+    box(cab, name + "_back", (t / 2, hy, hz), (hx - t / 2, 0, hz))
+    dh = CHEST_SLOT / 2 - 0.003  # drawer box half height: 6 mm between drawers
+    ix, iy, iz = hx - t - 0.004, hy - t - 0.004, dh
+    front_rgba = [0.3, 0.5, 0.7, 1]
+    metal = [0.55, 0.55, 0.58, 1]
+    for i, which in enumerate(CHEST_DRAWERS):
+        dr = cab.add_body()
+        dr.name = f"{name}_{which}"
+        dr.pos = [0, 0, chest_drawer_z(i)]
+        j = dr.add_joint()
+        j.name = f"{name}_{which}_slide"
+        j.type = mujoco.mjtJoint.mjJNT_SLIDE
+        j.axis = [-1, 0, 0]
+        j.range = [0.0, DRAWER_TRAVEL]
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        j.damping = [4.0, 0.0, 0.0]
+        j.frictionloss = 0.3
+        nm = f"{name}_{which}"
+        box(dr, nm + "_front", (0.006, hy - 0.002, CHEST_SLOT / 2 - 0.002), (-hx - 0.006, 0, 0), front_rgba)
+        box(dr, nm + "_dbottom", (ix, iy, 0.004), (0.0, 0, -iz + 0.004), mass=0.3)
+        box(dr, nm + "_dleft", (ix, 0.004, iz), (0.0, iy - 0.004, 0), mass=0.05)
+        box(dr, nm + "_dright", (ix, 0.004, iz), (0.0, -iy + 0.004, 0), mass=0.05)
+        box(dr, nm + "_dback", (0.004, iy, iz), (ix - 0.004, 0, 0), mass=0.05)
+        # The handle is a body of its own, welded to the drawer: its lateral slot is set per
+        # episode through body_pos (moving geoms would leave their compiled bounding volumes).
+        hb = dr.add_body()
+        hb.name = nm + "_handle_body"
+        hxp = -hx - 0.012 - HANDLE_STANDOFF
+        box(hb, nm + "_handle", (0.007, CHEST_HANDLE_HALF, 0.007), (hxp, 0, 0), metal, friction=[1.0, 0.01, 0.001])
+        for s in (-1, 1):
+            box(hb, nm + f"_standoff{s}", (HANDLE_STANDOFF / 2, 0.005, 0.006),
+                (-hx - 0.012 - HANDLE_STANDOFF / 2, s * CHEST_STANDOFF_Y, 0), metal)
+    return cab
+
+
 def set_free_pose(world, body, xy, z, yaw):
     m, d = world.model, world.data
     jid = m.body(body).jntadr[0]
@@ -248,6 +322,16 @@ def set_static_pose(world, body, xy, yaw, z=0.0):
 
 def set_rgba(world, geom, rgba):
     world.model.geom_rgba[world.model.geom(geom).id] = rgba
+
+
+def set_bowl_rgba(world, bowl, rgba):
+    """Colour a bowl's bottom and every wall."""
+    m = world.model
+    prefix = bowl + "_wall"
+    for g in range(m.ngeom):
+        n = m.geom(g).name
+        if n == bowl + "_bottom" or (n.startswith(prefix) and n[len(prefix):].isdigit()):
+            m.geom_rgba[g] = rgba
 
 
 # ---------------------------------------------------------------------------- tasks
@@ -575,7 +659,290 @@ class PickAny(Task):
         return kfs
 
 
-TASKS = {t.name: t for t in (PickPlaceBowl, PressButton, Stack, OpenDrawer, PickAny)}
+# ---------------------------------------------------------------------------- harder tasks
+# Multi-step memory (an order to keep across actions) and precise grounding (two colour words
+# bound to two nouns, a drawer named by its height). The shipped policy is trained on the five
+# tasks above (BASE_TASKS); these are for evaluation.
+
+
+class StackThree(Task):
+    """Three named blocks in a named order on the table, a fourth block as a distractor."""
+
+    name = "stack_three"
+    seed_index = 5
+    templates = (
+        "put the {middle} block on the {bottom} block and the {top} block on top",
+        "stack the {middle} block on the {bottom} block, then the {top} block on the {middle} block",
+        "build a tower of the {bottom} block, then the {middle} block, then the {top} block",
+        "place the {middle} cube onto the {bottom} cube, then put the {top} cube on top of them",
+    )
+    n_blocks = 4
+    #: Variant v shifts the three drawn roles (bottom, middle, top) by v through the four blocks.
+    n_variants = 4
+    max_keyframes = 14
+
+    def build(self, world, spec):
+        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
+        for b in self.blocks:
+            add_block(spec, b)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
+        pts = sample_positions(rng, [R_BLOCK] * self.n_blocks)
+        for b, c, p in zip(self.blocks, colors, pts):
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        i, j, k = ((int(x) + self.variant) % self.n_blocks for x in rng.choice(self.n_blocks, 3, replace=False))
+        self.bottom, self.middle, self.top = self.blocks[i], self.blocks[j], self.blocks[k]
+        return {
+            "task": self.name,
+            "instruction": self.instruction(rng, bottom=colors[i], middle=colors[j], top=colors[k]),
+            "bottom": self.bottom,
+            "middle": self.middle,
+            "top": self.top,
+            "colors": dict(zip(self.blocks, colors)),
+        }
+
+    @staticmethod
+    def on_block(world, upper, lower):
+        pu, _ = world.body_pose(upper)
+        pl, _ = world.body_pose(lower)
+        return bool(np.linalg.norm(pu[:2] - pl[:2]) < 0.02 and 0.035 < pu[2] - pl[2] < 0.045)
+
+    def success(self, world):
+        pb, _ = world.body_pose(self.bottom)
+        others = [b for b in self.blocks if b not in (self.bottom, self.middle, self.top)]
+        ok = (pb[2] < 0.025 and self.on_block(world, self.middle, self.bottom)
+              and self.on_block(world, self.top, self.middle)
+              and all(world.body_pose(b)[0][2] < 0.03 for b in others))
+        return bool(ok and not any(world.gripper_touching(self.top)))
+
+    def expert(self, world, rng=None):
+        pb, Rb = world.body_pose(self.bottom)
+        kfs = []
+        for block, level, name in ((self.middle, 1, "middle"), (self.top, 2, "top")):
+            grasp, yaw = self.block_grasp_keyframes(world, block)
+            for kf in grasp:
+                kf.name = f"{kf.name}_{name}"
+            # Faces aligned with the bottom block's (4-fold symmetric); the middle block is put
+            # down aligned with it, so the top one is aligned with both.
+            yaw_place = closest_symmetric_yaw(body_yaw(Rb), yaw, np.pi / 2)
+            place_z = pb[2] + 2 * level * BLOCK_HALF + 0.005 + 0.004
+            kfs += grasp + [
+                Keyframe.top_down([pb[0], pb[1], place_z + 0.08], yaw_place, False, True, f"above_stack_{name}"),
+                Keyframe.top_down([pb[0], pb[1], place_z], yaw_place, True, False, f"release_{name}"),
+                Keyframe.top_down([pb[0], pb[1], place_z + 0.10], yaw_place, True, False, f"retreat_{name}"),
+            ]
+        return kfs
+
+
+class PressTwoButtons(Task):
+    """Two named buttons in a named order; the third is not to be pressed."""
+
+    name = "press_two_buttons"
+    seed_index = 6
+    templates = (
+        "press the {first} button, then the {second} one",
+        "push the {first} button and then the {second} button",
+        "first press the {first} button, then press the {second} button",
+        "hit the {first} button followed by the {second} button",
+    )
+    n_buttons = 3
+    #: Variants 0-2: the drawn (first, second) pair rotated through the three buttons; 3-5: the
+    #: same pairs in the other order, so that only the word order tells them apart.
+    n_variants = 6
+    max_keyframes = 9
+
+    def build(self, world, spec):
+        self.buttons = [f"button{i}" for i in range(self.n_buttons)]
+        for b in self.buttons:
+            add_button(spec, b)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_buttons, replace=False))
+        pts = sample_positions(rng, [R_BUTTON] * self.n_buttons)
+        for b, c, p in zip(self.buttons, colors, pts):
+            set_static_pose(world, b, p, 0.0)
+            set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
+        i, j = ((int(x) + self.variant % self.n_buttons) % self.n_buttons
+                for x in rng.choice(self.n_buttons, 2, replace=False))
+        if self.variant >= self.n_buttons:
+            i, j = j, i
+        self.first, self.second = self.buttons[i], self.buttons[j]
+        self.order = []
+        self._jadr = {b: world.model.jnt_qposadr[world.model.joint(b + "_press").id] for b in self.buttons}
+        return {"task": self.name, "instruction": self.instruction(rng, first=colors[i], second=colors[j]),
+                "first": self.first, "second": self.second, "colors": dict(zip(self.buttons, colors))}
+
+    def after_settle(self, world):
+        self.order = []
+
+    def on_step(self, world):
+        for b, a in self._jadr.items():
+            if world.data.qpos[a] < BUTTON_PRESSED and b not in self.order:
+                self.order.append(b)
+
+    def success(self, world):
+        """The two named buttons were pressed, in that order, and no other button was."""
+        return self.order == [self.first, self.second]
+
+    def expert(self, world, rng=None):
+        top = BUTTON_CAP_REST_TOP
+        press_z = top + FINGERTIP_BELOW_TCP - 0.016  # as PressButton's
+        kfs = []
+        for b, name in ((self.first, "first"), (self.second, "second")):
+            p, _ = world.body_pose(b)
+            kfs += [
+                Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, True, f"above_{name}"),
+                Keyframe.top_down([p[0], p[1], press_z], HOME_YAW, False, False, f"press_{name}"),
+                Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, False, f"release_{name}"),
+            ]
+        return kfs
+
+
+SMALL_BOWL_RADIUS = 0.07
+R_SMALL_BOWL = 0.105
+
+
+class BlockInNamedBowl(Task):
+    """Two bowls of different colours and three blocks: the named block into the bowl of the
+    named colour. Bowl colours are drawn apart from the blocks' (a bowl may share a block's
+    colour), so each colour word has to be bound to its noun."""
+
+    name = "block_in_named_bowl"
+    seed_index = 7
+    templates = (
+        "put the {c} block in the {d} bowl",
+        "place the {c} block into the {d} bowl",
+        "pick up the {c} block and drop it in the {d} bowl",
+        "move the {c} cube to the {d} bowl",
+    )
+    n_blocks = 3
+    n_bowls = 2
+    #: Variants 0-2: the drawn block rotated through the three; 3-5: the same with the other bowl.
+    n_variants = 6
+    max_keyframes = 8
+
+    def build(self, world, spec):
+        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
+        self.bowls = [f"bowl{i}" for i in range(self.n_bowls)]
+        for b in self.blocks:
+            add_block(spec, b)
+        for b in self.bowls:
+            add_bowl(spec, b, radius=SMALL_BOWL_RADIUS)
+
+    def reset(self, world, rng):
+        colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
+        bowl_colors = list(rng.choice(list(COLORS), self.n_bowls, replace=False))
+        pts = sample_positions(rng, [R_SMALL_BOWL] * self.n_bowls + [R_BLOCK] * self.n_blocks)
+        for b, c, p in zip(self.bowls, bowl_colors, pts):
+            set_static_pose(world, b, p, 0.0)
+            set_bowl_rgba(world, b, jitter_color(rng, c))
+        for b, c, p in zip(self.blocks, colors, pts[self.n_bowls:]):
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        k = (int(rng.integers(self.n_blocks)) + self.variant) % self.n_blocks
+        j = (int(rng.integers(self.n_bowls)) + self.variant // self.n_blocks) % self.n_bowls
+        self.target, self.bowl = self.blocks[k], self.bowls[j]
+        return {"task": self.name, "instruction": self.instruction(rng, c=colors[k], d=bowl_colors[j]),
+                "target": self.target, "bowl": self.bowl,
+                "colors": {**dict(zip(self.blocks, colors)), **dict(zip(self.bowls, bowl_colors))}}
+
+    def in_bowl(self, world, block, bowl):
+        p, _ = world.body_pose(block)
+        c, _ = world.body_pose(bowl)
+        return bool(np.linalg.norm(p[:2] - c[:2]) < SMALL_BOWL_RADIUS - 0.01 and p[2] < 0.05)
+
+    def success(self, world):
+        """The named block in the named bowl, let go of, and no other block in a bowl."""
+        others = [b for b in self.blocks if b != self.target]
+        return bool(self.in_bowl(world, self.target, self.bowl)
+                    and not any(self.in_bowl(world, b, w) for b in others for w in self.bowls)
+                    and not any(world.gripper_touching(self.target)))
+
+    def expert(self, world, rng=None):
+        kfs, yaw = self.block_grasp_keyframes(world, self.target)
+        c, _ = world.body_pose(self.bowl)
+        kfs += [
+            Keyframe.top_down([c[0], c[1], 0.15], yaw, False, True, "above_bowl"),
+            Keyframe.top_down([c[0], c[1], 0.10], yaw, True, False, "release"),
+            Keyframe.top_down([c[0], c[1], 0.18], yaw, True, False, "retreat"),
+        ]
+        return kfs
+
+
+class OpenNamedDrawer(Task):
+    """A chest of three drawers: open the one named by its height (top, middle, bottom) and leave
+    the other two closed."""
+
+    name = "open_named_drawer"
+    seed_index = 8
+    templates = (
+        "open the {drawer} drawer",
+        "pull the {drawer} drawer open",
+        "slide out the {drawer} drawer",
+        "pull out the {drawer} drawer of the cabinet",
+    )
+    #: Variant v names the drawer v places up from the drawn one (same chest, same handle slots).
+    n_variants = 3
+    max_keyframes = 6
+
+    def build(self, world, spec):
+        add_chest(spec)
+        self.drawers = [f"chest_{w}" for w in CHEST_DRAWERS]
+
+    def reset(self, world, rng):
+        # Placed as open_drawer's cabinet: to one side, its front facing the middle of the table
+        # and turned towards the camera.
+        side = 1 if rng.uniform() < 0.5 else -1
+        xy = np.array([rng.uniform(0.50, 0.60), side * rng.uniform(0.18, 0.24)])
+        normal = -side * np.pi / 2 + side * rng.uniform(0.25, 0.6)
+        yaw = wrap_angle(normal + np.pi)
+        set_static_pose(world, "chest", xy, yaw)
+        self.yaw = yaw
+        cname = list(COLORS)[int(rng.integers(len(COLORS)))]
+        rgba = jitter_color(rng, cname)
+        slots = rng.permutation(len(CHEST_HANDLE_SLOTS))
+        m = world.model
+        for d, slot in zip(self.drawers, slots):
+            set_rgba(world, d + "_front", rgba)
+            m.body_pos[m.body(d + "_handle_body").id] = [0.0, CHEST_HANDLE_SLOTS[slot], 0.0]
+        k = (int(rng.integers(len(self.drawers))) + self.variant) % len(self.drawers)
+        self.target = self.drawers[k]
+        self._jadr = {d: m.jnt_qposadr[m.joint(d + "_slide").id] for d in self.drawers}
+        return {"task": self.name, "instruction": self.instruction(rng, drawer=CHEST_DRAWERS[k]),
+                "target": self.target, "cabinet_yaw": yaw, "colors": {"chest": cname},
+                "handle_slots": {d: float(CHEST_HANDLE_SLOTS[s]) for d, s in zip(self.drawers, slots)}}
+
+    def openings(self, world):
+        return {d: float(world.data.qpos[a]) for d, a in self._jadr.items()}
+
+    def opening(self, world):
+        return self.openings(world)[self.target]
+
+    def success(self, world):
+        """The named drawer open past DRAWER_OPEN, the others under DRAWER_CLOSED_MAX."""
+        o = self.openings(world)
+        return bool(o[self.target] > DRAWER_OPEN
+                    and all(v < DRAWER_CLOSED_MAX for d, v in o.items() if d != self.target))
+
+    def expert(self, world, rng=None):
+        hid = world.model.geom(self.target + "_handle").id
+        h = world.data.geom_xpos[hid].copy()
+        pull = -np.array([np.cos(self.yaw), np.sin(self.yaw), 0.0])
+        yaw = closest_symmetric_yaw(self.yaw, HOME_YAW, np.pi)
+        pulled = h + 0.14 * pull
+        return [
+            Keyframe.top_down([h[0], h[1], h[2] + 0.10], yaw, True, True, "above_handle"),
+            Keyframe.top_down(h + [0, 0, 0.002], yaw, False, False, "grasp_handle"),
+            Keyframe.top_down(pulled + [0, 0, 0.002], yaw, False, False, "pull"),
+            Keyframe.top_down(pulled + [0, 0, 0.002], yaw, True, False, "release"),
+            Keyframe.top_down(pulled + [0, 0, 0.10], yaw, True, False, "retreat"),
+        ]
+
+
+TASKS = {t.name: t for t in (PickPlaceBowl, PressButton, Stack, OpenDrawer, PickAny,
+                             StackThree, PressTwoButtons, BlockInNamedBowl, OpenNamedDrawer)}
 #: The five tasks the shipped sim policy is trained on (scripts/train_sim_policy.sh), and the
 #: default of scripts/evaluate.py --tasks.
 BASE_TASKS = ("open_drawer", "pick_any_block", "pick_place_bowl", "press_button", "stack_blocks")

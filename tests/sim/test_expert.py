@@ -52,7 +52,7 @@ def test_variants_keep_the_scene_and_name_another_object(task):
         ep = w.reset(seed=11)
         scenes.append({b: tuple(w.body_pose(b)[0].round(6)) for b in ep["colors"]})
         instructions.add(ep["instruction"])
-        targets.add(tuple(ep[k] for k in ("target", "top", "bottom") if k in ep))
+        targets.add(tuple(ep[k] for k in ("target", "top", "middle", "bottom", "first", "second", "bowl") if k in ep))
         assert run_episode(w, seed=11, reset=False).success, (task, v)
     assert all(s == scenes[0] for s in scenes[1:])
     assert len(instructions) == len(targets) == w.task.n_variants

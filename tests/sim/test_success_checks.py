@@ -85,3 +85,119 @@ def test_lifting_a_block_of_another_colour_fails():
     w.task.choice = ep["targets"][1]
     assert run_episode(w, seed=25, reset=False).success
     assert np.isfinite(w.body_pose(ep["targets"][1])[0]).all()
+
+
+def stack_at(world, order, xy, start):
+    """Blocks ``order`` (bottom first) stacked at ``xy``, every other block back at its
+    ``start`` position, let settle."""
+    for b, p in start.items():
+        if b not in order:
+            set_free_pose(world, b, p, BLOCK_HALF + 0.001, 0.0)
+    for level, b in enumerate(order):
+        set_free_pose(world, b, xy, BLOCK_HALF + 0.001 + level * (2 * BLOCK_HALF + 0.001), 0.0)
+    settled(world, 0.5)
+
+
+def test_stack_three_needs_the_named_order():
+    w = World(make_task("stack_three"))
+    ep = w.reset(seed=26)
+    bottom, middle, top = ep["bottom"], ep["middle"], ep["top"]
+    spare = next(b for b in ep["colors"] if b not in (bottom, middle, top))
+    start = {b: w.body_pose(b)[0][:2].copy() for b in ep["colors"]}
+    at = start[bottom]
+    for wrong in ([bottom, top, middle], [middle, bottom, top], [top, middle, bottom]):
+        stack_at(w, wrong, at, start)
+        assert not w.task.success(w), ("wrong order", wrong)
+    stack_at(w, [bottom, middle, spare], at, start)
+    assert not w.task.success(w), "the spare block instead of the named top"
+    stack_at(w, [bottom, middle], at, start)
+    assert not w.task.success(w), "two of three"
+    stack_at(w, [bottom, middle, top, spare], at, start)
+    assert not w.task.success(w), "the spare block on the tower"
+    stack_at(w, [bottom, middle, top], at, start)
+    assert w.task.success(w)
+
+
+def test_two_buttons_in_the_wrong_order_or_with_another_fail():
+    w = World(make_task("press_two_buttons"))
+    ep = w.reset(seed=27)
+    first, second = ep["first"], ep["second"]
+    other = next(b for b in ep["colors"] if b not in (first, second))
+    press(w, second)
+    press(w, first)
+    assert not w.task.success(w), "the other order"
+    w.reset(seed=27)
+    press(w, first)
+    assert not w.task.success(w), "only the first"
+    press(w, other)
+    press(w, second)
+    assert not w.task.success(w), "a third button in between"
+    w.reset(seed=27)
+    press(w, first)
+    press(w, second)
+    press(w, other)
+    assert not w.task.success(w), "a third button after"
+    w.reset(seed=27)
+    press(w, first)
+    press(w, second)
+    assert w.task.success(w)
+
+
+def test_only_the_named_bowl_counts():
+    w = World(make_task("block_in_named_bowl"))
+    ep = w.reset(seed=28)
+    target, bowl = ep["target"], ep["bowl"]
+    wrong_bowl = next(b for b in ("bowl0", "bowl1") if b != bowl)
+    other = next(b for b in ep["colors"] if b.startswith("block") and b != target)
+    start = {b: w.body_pose(b)[0][:2].copy() for b in (target, other)}
+    set_free_pose(w, target, w.body_pose(wrong_bowl)[0][:2], BLOCK_HALF + 0.01, 0.0)
+    settled(w)
+    assert not w.task.success(w), "the named block in the other bowl"
+    set_free_pose(w, target, start[target], BLOCK_HALF + 0.001, 0.0)
+    set_free_pose(w, other, w.body_pose(bowl)[0][:2], BLOCK_HALF + 0.01, 0.0)
+    settled(w)
+    assert not w.task.success(w), "another block in the named bowl"
+    set_free_pose(w, target, w.body_pose(bowl)[0][:2] + [0.02, 0.0], BLOCK_HALF + 0.01, 0.0)
+    set_free_pose(w, other, w.body_pose(wrong_bowl)[0][:2], BLOCK_HALF + 0.01, 0.0)
+    settled(w)
+    assert not w.task.success(w), "the named block right, another block in the other bowl"
+    set_free_pose(w, other, start[other], BLOCK_HALF + 0.001, 0.0)
+    settled(w)
+    assert w.task.success(w)
+
+
+def test_the_wrong_drawer_or_two_drawers_fail():
+    from sim.tasks import DRAWER_CLOSED_MAX
+
+    w = World(make_task("open_named_drawer"))
+    ep = w.reset(seed=29)
+    jadr = w.task._jadr
+    target = ep["target"]
+    others = [d for d in jadr if d != target]
+    assert len(others) == 2
+    for d in others:
+        w.data.qpos[jadr[d]] = DRAWER_OPEN + 0.03
+        assert not w.task.success(w), ("the wrong drawer", d)
+        w.data.qpos[jadr[d]] = 0.0
+    w.data.qpos[jadr[target]] = DRAWER_OPEN - 0.01
+    assert not w.task.success(w), "the named drawer short of open"
+    w.data.qpos[jadr[target]] = DRAWER_OPEN + 0.01
+    assert w.task.success(w)
+    w.data.qpos[jadr[others[0]]] = DRAWER_CLOSED_MAX + 0.01
+    assert not w.task.success(w), "another drawer opened too"
+    w.data.qpos[jadr[others[0]]] = DRAWER_CLOSED_MAX - 0.01
+    assert w.task.success(w)
+
+
+def test_each_drawer_name_is_its_height():
+    """open_named_drawer's words mean heights: the top drawer's handle is the highest, the
+    bottom's the lowest, whichever lateral slots the episode gave them."""
+    w = World(make_task("open_named_drawer"))
+    slots = set()
+    for seed in range(30, 36):
+        ep = w.reset(seed=seed)
+        z = {d: w.data.geom_xpos[w.model.geom(d + "_handle").id][2] for d in w.task.drawers}
+        assert z["chest_bottom"] < z["chest_middle"] < z["chest_top"]
+        assert ep["instruction"].count(ep["target"].split("_")[1]) == 1
+        slots.add(tuple(ep["handle_slots"].values()))
+    assert len(slots) > 1, "handle slots are shuffled per episode"
