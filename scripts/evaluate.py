@@ -381,6 +381,10 @@ def coverage(candidates, answers) -> dict:
     return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
 
 
+#: With --policy expert, how long (wall seconds) an episode's last action may take to finish
+#: after the episode ended, before the next reset.
+EXPERT_DRAIN_S = 10.0
+
 #: Keys of a task's episode dict that name an instructed object (body name).
 NAMED_ROLES = ("target", "top", "middle", "bottom", "first", "second", "bowl")
 
@@ -441,6 +445,16 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             break
         if policy is not None and not policy.alive():
             raise RuntimeError(f"policy node exited ({policy.proc.returncode}); log: {policy.log_path}")
+    if expert is not None:
+        # The scripted expert sends nothing more, and the action it sent last finishes before
+        # the next reset: a reset in the middle of an action (a release whose gripper is still
+        # opening when the block already counts as in the bowl) left the bridge reporting it
+        # done hundreds of millimetres off, and the next episode's first trajectory was then
+        # stopped (path_tolerance) before the arm followed it.
+        expert.halt()
+        t_end = time.monotonic() + EXPERT_DRAIN_S
+        while executed_by.pending() and time.monotonic() < t_end:
+            time.sleep(0.01)
     results = this_episode()
     executed = [r for r in results if r["result"] == "executed"]
     lat = []

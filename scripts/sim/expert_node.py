@@ -72,6 +72,12 @@ class ExpertPolicyNode:
             self.failed = None
             self.rest_count = 0
 
+    def halt(self):
+        """Send nothing more this episode (the action sent last still gets its result)."""
+        with self.lock:
+            self.plan = []
+            self.index = 0
+
     # ------------------------------------------------------------------ callbacks
     def _on_cloud(self, msg):
         if msg.header.frame_id != self.cloud_frame or msg.height * msg.width == 0:
