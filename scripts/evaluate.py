@@ -25,8 +25,12 @@ cloud in ``<name>_camera_color_optical_frame``, on /points with one camera and /
 with several, plus the camera frames on /tf_static), with ``--calib-error-m`` / ``--calib-error-deg``
 of hand-eye calibration error in the published transforms (scripts/sim_cell.py explains them).
 
-Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·(t's index among all tasks,
-sorted) + e``, whichever ``--tasks`` are given: a subset runs the full evaluation's episodes.
+Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·t.seed_index + e``, whichever
+``--tasks`` are given: a subset runs the full evaluation's episodes. Each task's ``seed_index`` is
+fixed (scripts/sim/tasks.py: the five base tasks 0–4, their places in the sorted list of five,
+later tasks 5, 6, ...), so adding a task changes no other task's scenes. ``--tasks`` defaults to
+the five base tasks, the ones the shipped policy is trained on; the harder tasks (stack_three,
+press_two_buttons, block_in_named_bowl, open_named_drawer) run when named.
 ``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
 those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
 3000..3019) is disjoint from every ``--seed`` ≥ 1.
@@ -43,7 +47,9 @@ marker topic) and reports how often they cover every answer.
 Each episode of the JSON also keeps what it takes to read a failure afterwards: ``plan`` (the
 scripted expert's keyframes for the scene at its start: TCP position and gripper_open),
 ``bodies`` (start positions of the scene's coloured objects), ``top`` / ``bottom`` / ``target``
-(the instructed ones, where the task has them), ``opening`` (open_drawer's final opening, m) and
+(the instructed ones, where the task has them; ``named`` has every instructed role, e.g. stack_three's
+``middle``, press_two_buttons' ``first`` / ``second``, block_in_named_bowl's ``bowl``), ``opening``
+(the instructed drawer's final opening, m; open_named_drawer also every drawer's, ``openings``) and
 ``results`` (every action the robot answered: pose, gripper_open, executed or rejected and why,
 sim time received).
 """
@@ -63,7 +69,7 @@ import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from sim.camera_options import add_camera_args, camera_options
-from sim.tasks import TASKS
+from sim.tasks import BASE_TASKS, TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -164,8 +170,9 @@ def wait_for_bridge(results, proc, timeout_s: float = 30.0):
 
 
 def episode_seed(seed: int, task: str, episode: int) -> int:
-    """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed``."""
-    return seed * 100003 + sorted(TASKS).index(task) * 1009 + episode
+    """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed`` (by the
+    task's fixed ``seed_index``, not its place in TASKS)."""
+    return seed * 100003 + TASKS[task].seed_index * 1009 + episode
 
 
 def dataset_scenes(dataset: Path) -> set[tuple[str, int]]:
@@ -386,6 +393,14 @@ def coverage(candidates, answers) -> dict:
     return {"candidates": int(len(candidates)), "near_each_answer": near, "covers_all": all(n > 0 for n in near)}
 
 
+#: With --policy expert, how long (wall seconds) an episode's last action may take to finish
+#: after the episode ended, before the next reset.
+EXPERT_DRAIN_S = 10.0
+
+#: Keys of a task's episode dict that name an instructed object (body name).
+NAMED_ROLES = ("target", "top", "middle", "bottom", "first", "second", "bowl")
+
+
 def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyframes: int, timeout_s: float,
                 cloud_walls: dict, recorder=None, executed_by=None, video=None, video_path: Path | None = None):
     w = cell.world
@@ -445,6 +460,16 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
             break
         if policy is not None and not policy.alive():
             raise RuntimeError(f"policy node exited ({policy.proc.returncode}); log: {policy.log_path}")
+    if expert is not None:
+        # The scripted expert sends nothing more, and the action it sent last finishes before
+        # the next reset: a reset in the middle of an action (a release whose gripper is still
+        # opening when the block already counts as in the bowl) left the bridge reporting it
+        # done hundreds of millimetres off, and the next episode's first trajectory was then
+        # stopped (path_tolerance) before the arm followed it.
+        expert.halt()
+        t_end = time.monotonic() + EXPERT_DRAIN_S
+        while executed_by.pending() and time.monotonic() < t_end:
+            time.sleep(0.01)
     results = this_episode()
     executed = [r for r in results if r["result"] == "executed"]
     lat = []
@@ -474,7 +499,9 @@ def run_episode(cell, policy, expert, seed: int, *, episode_id: int, max_keyfram
         "latency_ms": [round(x, 3) for x in lat],
         "plan": plan_kfs,
         "bodies": bodies, "top": ep.get("top"), "bottom": ep.get("bottom"), "target": ep.get("target"),
+        "named": {k: ep[k] for k in NAMED_ROLES if k in ep},
         "opening": float(w.task.opening(w)) if hasattr(w.task, "opening") else None,
+        **({"openings": w.task.openings(w)} if hasattr(w.task, "openings") else {}),
         "results": [{k: v for k, v in r.items()
                      if k in ("pose", "gripper_open", "result", "reason", "received_sim_time")}
                     for r in results],
@@ -660,7 +687,8 @@ def format_table(report) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", default=sorted(TASKS), choices=sorted(TASKS))
+    ap.add_argument("--tasks", nargs="+", default=sorted(BASE_TASKS), choices=sorted(TASKS),
+                    help="default: the five base tasks the shipped policy is trained on")
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--policy", choices=("expert", "node"), default="expert")
