@@ -180,29 +180,41 @@ HANDLE_STANDOFF = 0.075
 DRAWER_OPEN = 0.10
 
 
-def add_cabinet(spec, name="cabinet"):
-    hx, hy, hz = CAB_HALF
-    t = 0.01
+WALL = 0.01  # cabinet and chest wall thickness (m)
+GREY = (0.75, 0.75, 0.72, 1)
+
+
+def box(body, nm, size, pos, rgba=GREY, **kw):
+    """A box geom on ``body`` (``size``: half extents)."""
+    g = body.add_geom()
+    g.name = nm
+    g.type = mujoco.mjtGeom.mjGEOM_BOX
+    g.size = list(size)
+    g.pos = list(pos)
+    g.rgba = list(rgba)
+    for k, v in kw.items():
+        setattr(g, k, v)
+    return g
+
+
+def carcass(spec, name, half):
+    """A body with top, bottom, side and back walls (open at -x) of half extents ``half``."""
+    hx, hy, hz = half
+    t = WALL
     cab = spec.worldbody.add_body()
     cab.name = name
-    grey = [0.75, 0.75, 0.72, 1]
-
-    def box(body, nm, size, pos, rgba=grey, **kw):
-        g = body.add_geom()
-        g.name = nm
-        g.type = mujoco.mjtGeom.mjGEOM_BOX
-        g.size = list(size)
-        g.pos = list(pos)
-        g.rgba = list(rgba)
-        for k, v in kw.items():
-            setattr(g, k, v)
-        return g
-
     box(cab, name + "_top", (hx, hy, t / 2), (0, 0, 2 * hz - t / 2))
     box(cab, name + "_bottom", (hx, hy, t / 2), (0, 0, t / 2))
     box(cab, name + "_left", (hx, t / 2, hz), (0, hy - t / 2, hz))
     box(cab, name + "_right", (hx, t / 2, hz), (0, -hy + t / 2, hz))
     box(cab, name + "_back", (t / 2, hy, hz), (hx - t / 2, 0, hz))
+    return cab
+
+
+def add_cabinet(spec, name="cabinet"):
+    hx, hy, hz = CAB_HALF
+    t = WALL
+    cab = carcass(spec, name, (hx, hy, hz))
     dr = cab.add_body()
     dr.name = name + "_drawer"
     dr.pos = [0, 0, hz]
@@ -250,27 +262,8 @@ def chest_drawer_z(i):
 
 def add_chest(spec, name="chest"):
     hx, hy, hz = CHEST_HALF
-    t = 0.01
-    cab = spec.worldbody.add_body()
-    cab.name = name
-    grey = [0.75, 0.75, 0.72, 1]
-
-    def box(body, nm, size, pos, rgba=grey, **kw):
-        g = body.add_geom()
-        g.name = nm
-        g.type = mujoco.mjtGeom.mjGEOM_BOX
-        g.size = list(size)
-        g.pos = list(pos)
-        g.rgba = list(rgba)
-        for k, v in kw.items():
-            setattr(g, k, v)
-        return g
-
-    box(cab, name + "_top", (hx, hy, t / 2), (0, 0, 2 * hz - t / 2))
-    box(cab, name + "_bottom", (hx, hy, t / 2), (0, 0, t / 2))
-    box(cab, name + "_left", (hx, t / 2, hz), (0, hy - t / 2, hz))
-    box(cab, name + "_right", (hx, t / 2, hz), (0, -hy + t / 2, hz))
-    box(cab, name + "_back", (t / 2, hy, hz), (hx - t / 2, 0, hz))
+    t = WALL
+    cab = carcass(spec, name, (hx, hy, hz))
     dh = CHEST_SLOT / 2 - 0.003  # drawer box half height: 6 mm between drawers
     ix, iy, iz = hx - t - 0.004, hy - t - 0.004, dh
     front_rgba = [0.3, 0.5, 0.7, 1]
@@ -312,6 +305,21 @@ def set_free_pose(world, body, xy, z, yaw):
     d.qpos[a : a + 3] = [xy[0], xy[1], z]
     d.qpos[a + 3 : a + 7] = _quat_wxyz_z(yaw)
     d.qvel[m.jnt_dofadr[jid] : m.jnt_dofadr[jid] + 6] = 0
+
+
+def add_blocks(spec, n: int) -> list:
+    """Blocks ``block0`` .. ``block{n-1}``; returns their names."""
+    names = [f"block{i}" for i in range(n)]
+    for b in names:
+        add_block(spec, b)
+    return names
+
+
+def place_blocks(world, rng, blocks, colors, positions):
+    """Each block on the table at its position with a random yaw and its colour (jittered)."""
+    for b, c, p in zip(blocks, colors, positions):
+        set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
+        set_rgba(world, b + "_geom", jitter_color(rng, c))
 
 
 def set_static_pose(world, body, xy, yaw, z=0.0):
@@ -410,18 +418,14 @@ class PickPlaceBowl(Task):
     max_keyframes = 8
 
     def build(self, world, spec):
-        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
-        for b in self.blocks:
-            add_block(spec, b)
+        self.blocks = add_blocks(spec, self.n_blocks)
         add_bowl(spec)
 
     def reset(self, world, rng):
         colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
         pts = sample_positions(rng, [R_BOWL] + [R_BLOCK] * self.n_blocks)
         set_static_pose(world, "bowl", pts[0], 0.0)
-        for b, c, p in zip(self.blocks, colors, pts[1:]):
-            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
-            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        place_blocks(world, rng, self.blocks, colors, pts[1:])
         k = (int(rng.integers(self.n_blocks)) + self.variant) % self.n_blocks
         self.target = self.blocks[k]
         return {"task": self.name, "instruction": self.instruction(rng, c=colors[k]), "target": self.target,
@@ -462,16 +466,12 @@ class Stack(Task):
     max_keyframes = 8
 
     def build(self, world, spec):
-        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
-        for b in self.blocks:
-            add_block(spec, b)
+        self.blocks = add_blocks(spec, self.n_blocks)
 
     def reset(self, world, rng):
         colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
         pts = sample_positions(rng, [R_BLOCK] * self.n_blocks)
-        for b, c, p in zip(self.blocks, colors, pts):
-            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
-            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        place_blocks(world, rng, self.blocks, colors, pts)
         i, j = ((int(x) + self.variant % self.n_blocks) % self.n_blocks
                 for x in rng.choice(self.n_blocks, 2, replace=False))
         if self.variant >= self.n_blocks:
@@ -637,9 +637,7 @@ class PickAny(Task):
         names = list(rng.choice(list(COLORS), 3, replace=False))
         colors = [names[0], names[0], names[1], names[2]]
         pts = sample_positions(rng, [R_BLOCK] * 4)
-        for b, c, p in zip(self.blocks, colors, pts):
-            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
-            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        place_blocks(world, rng, self.blocks, colors, pts)
         self.targets = self.blocks[:2]
         self.choice = self.targets[int(rng.integers(2))]
         return {"task": self.name, "instruction": self.instruction(rng, c=names[0]), "targets": list(self.targets),
@@ -682,16 +680,12 @@ class StackThree(Task):
     max_keyframes = 14
 
     def build(self, world, spec):
-        self.blocks = [f"block{i}" for i in range(self.n_blocks)]
-        for b in self.blocks:
-            add_block(spec, b)
+        self.blocks = add_blocks(spec, self.n_blocks)
 
     def reset(self, world, rng):
         colors = list(rng.choice(list(COLORS), self.n_blocks, replace=False))
         pts = sample_positions(rng, [R_BLOCK] * self.n_blocks)
-        for b, c, p in zip(self.blocks, colors, pts):
-            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
-            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        place_blocks(world, rng, self.blocks, colors, pts)
         i, j, k = ((int(x) + self.variant) % self.n_blocks for x in rng.choice(self.n_blocks, 3, replace=False))
         self.bottom, self.middle, self.top = self.blocks[i], self.blocks[j], self.blocks[k]
         return {
@@ -838,9 +832,7 @@ class BlockInNamedBowl(Task):
         for b, c, p in zip(self.bowls, bowl_colors, pts):
             set_static_pose(world, b, p, 0.0)
             set_bowl_rgba(world, b, jitter_color(rng, c))
-        for b, c, p in zip(self.blocks, colors, pts[self.n_bowls:]):
-            set_free_pose(world, b, p, BLOCK_HALF + 0.001, rng.uniform(-np.pi, np.pi))
-            set_rgba(world, b + "_geom", jitter_color(rng, c))
+        place_blocks(world, rng, self.blocks, colors, pts[self.n_bowls:])
         k = (int(rng.integers(self.n_blocks)) + self.variant) % self.n_blocks
         j = (int(rng.integers(self.n_bowls)) + self.variant // self.n_blocks) % self.n_bowls
         self.target, self.bowl = self.blocks[k], self.bowls[j]
