@@ -655,7 +655,6 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
         # the node's scheduling differ between runs; scenes and sampling seeds do not).
         by_run = [float(np.mean([np.mean([r["success"] for r in t["episodes_detail"] if r["repeat"] == k])
                                  for t in report["tasks"].values()])) for k in range(repeats)]
-        report["repeats"] = repeats
         report["mean_success_rate_by_run"] = by_run
         report["rerun_spread"] = max(by_run) - min(by_run)
     return report

@@ -244,12 +244,7 @@ class RobotNode:
     def on_reset(self):
         self._episode += 1
         with self.lock:
-            if self.pending is not None:
-                # The executor answers every action it took: one cut short by the reset failed.
-                info, _ = self.pending
-                info.update(result="rejected", reason="episode reset while executing")
-                self._publish_result(info)
-            self.pending = None
+            self._fail_pending("episode reset while executing")
             self.last_motion_end = self.world.time
             self.next_js = -1.0
 
@@ -501,6 +496,17 @@ class RobotNode:
             info["_target"] = np.array([p.x, p.y, p.z])
             self.pending = (info, self.world.controller.generation)
 
+    def _fail_pending(self, reason: str) -> bool:
+        """The executor answers every action it took: one cut short (a reset, the cell's end)
+        fails with ``reason``. Call with ``self.lock`` held; True if there was one."""
+        if self.pending is None:
+            return False
+        info, _ = self.pending
+        self.pending = None
+        info.update(result="rejected", reason=reason)
+        self._publish_result(info)
+        return True
+
     def _publish_result(self, info):
         info = {k: v for k, v in info.items() if not k.startswith("_")}
         info["state"] = "done" if info["result"] == "executed" else "failed"
@@ -513,12 +519,7 @@ class RobotNode:
 
     def destroy(self):
         with self.lock:
-            if self.pending is not None:
-                # As at a reset: the executor answers every action it took.
-                info, _ = self.pending
-                self.pending = None
-                info.update(result="rejected", reason="the cell stopped while executing")
-                self._publish_result(info)
+            if self._fail_pending("the cell stopped while executing"):
                 self.result_pub.wait_for_all_acked(rclpy_duration(1.0))
         self.action_server.destroy()
         self.node.destroy_node()

@@ -322,6 +322,25 @@ def place_blocks(world, rng, blocks, colors, positions):
         set_rgba(world, b + "_geom", jitter_color(rng, c))
 
 
+def add_buttons(spec, n: int) -> list:
+    """Buttons ``button0`` .. ``button{n-1}``; returns their names."""
+    names = [f"button{i}" for i in range(n)]
+    for b in names:
+        add_button(spec, b)
+    return names
+
+
+def place_buttons(world, rng, buttons) -> list:
+    """Draws a distinct colour and a table position for each button and puts it there; returns
+    the colours, in button order."""
+    colors = list(rng.choice(list(COLORS), len(buttons), replace=False))
+    pts = sample_positions(rng, [R_BUTTON] * len(buttons))
+    for b, c, p in zip(buttons, colors, pts):
+        set_static_pose(world, b, p, 0.0)
+        set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
+    return colors
+
+
 def set_static_pose(world, body, xy, yaw, z=0.0):
     b = world.model.body(body).id
     world.model.body_pos[b] = [xy[0], xy[1], z]
@@ -519,16 +538,10 @@ class PressButton(Task):
     max_keyframes = 6
 
     def build(self, world, spec):
-        self.buttons = [f"button{i}" for i in range(self.n_buttons)]
-        for b in self.buttons:
-            add_button(spec, b)
+        self.buttons = add_buttons(spec, self.n_buttons)
 
     def reset(self, world, rng):
-        colors = list(rng.choice(list(COLORS), self.n_buttons, replace=False))
-        pts = sample_positions(rng, [R_BUTTON] * self.n_buttons)
-        for b, c, p in zip(self.buttons, colors, pts):
-            set_static_pose(world, b, p, 0.0)
-            set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
+        colors = place_buttons(world, rng, self.buttons)
         k = (int(rng.integers(self.n_buttons)) + self.variant) % self.n_buttons
         self.target = self.buttons[k]
         self.pressed = {b: False for b in self.buttons}
@@ -748,16 +761,10 @@ class PressTwoButtons(Task):
     max_keyframes = 9
 
     def build(self, world, spec):
-        self.buttons = [f"button{i}" for i in range(self.n_buttons)]
-        for b in self.buttons:
-            add_button(spec, b)
+        self.buttons = add_buttons(spec, self.n_buttons)
 
     def reset(self, world, rng):
-        colors = list(rng.choice(list(COLORS), self.n_buttons, replace=False))
-        pts = sample_positions(rng, [R_BUTTON] * self.n_buttons)
-        for b, c, p in zip(self.buttons, colors, pts):
-            set_static_pose(world, b, p, 0.0)
-            set_rgba(world, b + "_cap_geom", jitter_color(rng, c))
+        colors = place_buttons(world, rng, self.buttons)
         i, j = ((int(x) + self.variant % self.n_buttons) % self.n_buttons
                 for x in rng.choice(self.n_buttons, 2, replace=False))
         if self.variant >= self.n_buttons:

@@ -68,9 +68,12 @@ impl NodeParams {
         self.validate_cell()?;
         let inv =
             |key: &str, reason: String| Err(ParamError::Invalid { key: key.to_string(), reason });
-        for (key, v) in
-            [("trigger.rest_velocity", self.rest_velocity), ("status_rate_hz", self.status_rate_hz)]
-        {
+        for (key, v) in [
+            ("trigger.rest_velocity", self.rest_velocity),
+            ("status_rate_hz", self.status_rate_hz),
+            ("trigger.moved_rad", self.moved_rad),
+            ("executor.result_timeout_s", self.executor_result_timeout_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return inv(key, format!("must be > 0, got {v}"));
             }
@@ -92,15 +95,6 @@ impl NodeParams {
         }
         if !(self.retry_s.is_finite() && self.retry_s >= 0.0) {
             return inv("trigger.retry_s", format!("must be >= 0, got {}", self.retry_s));
-        }
-        if !(self.moved_rad.is_finite() && self.moved_rad > 0.0) {
-            return inv("trigger.moved_rad", format!("must be > 0, got {}", self.moved_rad));
-        }
-        if !(self.executor_result_timeout_s.is_finite() && self.executor_result_timeout_s > 0.0) {
-            return inv(
-                "executor.result_timeout_s",
-                format!("must be a finite number > 0, got {}", self.executor_result_timeout_s),
-            );
         }
         if !(0..=1000).contains(&self.executor_max_failures) {
             return inv(
