@@ -21,9 +21,11 @@ from bridge_cell import DOWN_XYZW, PARAMS, K, ObstacleMonitor, tcp_now
 from conftest import call_trigger, latched_qos, resume_after_release
 from sim.world import Obstacle
 
-# A long move across the table (about 2.5 s at motion.velocity_scale 0.5): from home
-# (y = +0.13) to y = -0.30.
+# A long move across the table: from home (y = +0.13) to y = -0.30, about 1.3 s at
+# config/sim_bridge.yaml's motion.velocity_scale 0.5. The tests that stop it mid-motion run it at
+# SLOW_SCALE (about 4.5 s), so that a loaded machine cannot finish it before the stop arrives.
 FAR = (0.45, -0.30, 0.20)
+SLOW_SCALE = 0.15
 
 
 def arm_speed(cell) -> float:
@@ -121,11 +123,11 @@ def rclpy_duration(s: float):
 
 
 @pytest.mark.timeout(240)
-def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env):
+def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env, tmp_path):
     """~/pause during a motion stops the arm (failed, check `paused`, a hold trajectory on the
     controller topic); an action while paused fails with `paused` and sends nothing; the idle
     status says `paused`; after ~/resume the next action runs."""
-    cell, client, proc = bridge_env()
+    cell, client, proc = bridge_env(params=params_with(tmp_path, motion__velocity_scale=SLOW_SCALE))
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
     n = len(client.trajectories)
@@ -153,13 +155,13 @@ def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env):
 
 
 @pytest.mark.timeout(240)
-def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(bridge_env):
+def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(bridge_env, tmp_path):
     """`/pdfactor/stop` true (a PLC, an operator button) stops the moving arm (`paused`);
     ~/resume is refused while it says stop; its release alone resumes nothing; ~/resume then
     does."""
     from std_msgs.msg import Bool
 
-    cell, client, proc = bridge_env()
+    cell, client, proc = bridge_env(params=params_with(tmp_path, motion__velocity_scale=SLOW_SCALE))
     stop_pub = client.node.create_publisher(Bool, "/pdfactor/stop", latched_qos())
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
@@ -181,9 +183,9 @@ def test_the_stop_topic_stops_and_only_resume_after_its_release_moves_again(brid
 
 
 @pytest.mark.timeout(240)
-def test_sigterm_during_a_motion_stops_the_arm_before_exit(bridge_env):
+def test_sigterm_during_a_motion_stops_the_arm_before_exit(bridge_env, tmp_path):
     """SIGTERM while the arm moves: the bridge stops it (failed, `shutdown`) and exits 0."""
-    cell, client, proc = bridge_env()
+    cell, client, proc = bridge_env(params=params_with(tmp_path, motion__velocity_scale=SLOW_SCALE))
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
     proc.proc.send_signal(signal.SIGTERM)
@@ -234,7 +236,8 @@ def test_joint_states_that_stop_during_a_motion_stop_the_arm(bridge_env, tmp_pat
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
 
-    cell, client, proc = bridge_env(params=params_with(tmp_path, topics__joint_states="/relay/joint_states"))
+    params = params_with(tmp_path, topics__joint_states="/relay/joint_states", motion__velocity_scale=SLOW_SCALE)
+    cell, client, proc = bridge_env(params=params)
     relay = {"on": True}
     out = client.node.create_publisher(JointState, "/relay/joint_states", qos_profile_sensor_data)
 
@@ -315,11 +318,13 @@ def test_a_box_dropped_into_the_moving_arms_path_stops_it_untouched(bridge_env, 
 
 
 @pytest.mark.timeout(240)
-def test_an_action_flood_while_the_arm_moves_runs_one_at_a_time(bridge_env):
+def test_an_action_flood_while_the_arm_moves_runs_one_at_a_time(bridge_env, tmp_path):
     """50 actions in a burst while the arm moves (a trigger flood upstream): the motion in
     progress finishes, every waiting action but the newest fails with `superseded`, the newest
-    runs; the controller gets exactly two trajectories. Every action gets a final status."""
-    cell, client, proc = bridge_env()
+    runs; the controller gets exactly two trajectories. Every action gets a final status.
+    (The slow motion outlasts execution.max_action_age_s: the newest action waits for it.)"""
+    params = params_with(tmp_path, motion__velocity_scale=SLOW_SCALE, max_action_age_s=10.0)
+    cell, client, proc = bridge_env(params=params)
     first = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, first)
     burst = [client.send((0.50, 0.0, 0.25), DOWN_XYZW) for _ in range(50)]
