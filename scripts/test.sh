@@ -4,7 +4,9 @@
 #                                             pdfactor-tools install, cargo build --release)
 #   2. .venv/bin/ruff check scripts tests    (Python lint, pyproject.toml [tool.ruff]; any finding fails)
 #   3. cargo fmt --check                     (rustfmt.toml)
-#   4. cargo clippy --all-targets -- -D warnings   (Cargo.toml [lints])
+#   4. cargo clippy --release --all-targets -- -D warnings
+#                                            (Cargo.toml [lints]; --release reuses the build scripts and proc
+#                                             macros of step 1: the dev profile would build them all again)
 #   5. cargo test --release                  (all Rust tests, tests/layering.rs among them)
 #   6. .venv/bin/python -m pytest tests/sim tests/train tests/ros
 #                                            (MuJoCo workcell without ROS, PyTorch mirror + parity, ROS 2;
@@ -32,7 +34,7 @@ done
 echo "== cargo fmt --check"
 cargo fmt --check
 echo "== cargo clippy"
-cargo clippy --all-targets --quiet -- -D warnings
+cargo clippy --release --all-targets --quiet -- -D warnings
 
 # In this script nothing may skip for want of a built binary, the venv or the text model.
 export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1

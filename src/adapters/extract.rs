@@ -5,8 +5,8 @@
 //! where `o_0` is the episode origin (the robot at rest before it first moves) and
 //! `o_k = keyframe k-1`, so n keyframes give n samples and the last keyframe is only a target.
 //! The observation is the latest `/points` cloud logged at or before `o_k` (else the
-//! bag's first; decoded by the
-//! node's `cloud_from_msg`, cropped to the scene bounds), the latest instruction at or before it
+//! bag's first; decoded, reduced (`cloud.max_width`, `cloud.voxel_m`) and moved into
+//! base_frame by the node's `cloud_in_frame`, cropped to the scene bounds), the latest instruction at or before it
 //! (else the bag's first), proprioception from the node's forward kinematics of the joints at
 //! `o_k` plus the gripper opening, and the node's text encoder's token features. The target is
 //! the TCP pose at keyframe k (forward kinematics), its gripper state (opening ≥ 0.5) and the
@@ -471,9 +471,13 @@ fn episode(
         let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
         if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(ci) {
             let msg: PointCloud2 = clouds[ci].decode(&bag)?;
-            let cloud = cloud_in_frame(&msg, &p.base_frame, &transforms)
+            let cloud = cloud_in_frame(&msg, &p.base_frame, &transforms, &p.cloud_reduction())
                 .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
-            let hw = [msg.height as i32, msg.width as i32];
+            // The image the featurizer sees: the binned one when the cloud was binned.
+            let hw = match &cloud.grid {
+                Some(g) => [g.height as i32, g.width as i32],
+                None => [msg.height as i32, msg.width as i32],
+            };
             slot.insert((cloud.crop(&ctx.bounds), hw));
         }
         let (cloud, grid_hw) = &decoded[&ci];
@@ -724,6 +728,7 @@ pub fn extract(
             "gripper_joint": params.gripper_joint,
             "gripper_open_position": params.gripper_open_position,
             "gripper_closed_position": params.gripper_closed_position,
+            "cloud": { "max_width": params.cloud_max_width, "voxel_m": params.cloud_voxel_m },
         },
         "bounds": { "min": bounds.min, "max": bounds.max },
         "keyframe_config": {

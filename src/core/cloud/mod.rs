@@ -1,11 +1,15 @@
 //! Point clouds as plain Rust data: decoding of `sensor_msgs/PointCloud2` payloads,
-//! validation, cropping to the scene bounds and normalisation.
+//! validation, resolution reduction, cropping to the scene bounds and normalisation.
 
 mod bounds;
 mod decode;
+mod point_grid;
+mod reduce;
 
 pub use bounds::{BoundsError, SceneBounds};
 pub use decode::{canonical_frame, datatype, decode_point_cloud, CloudError, FieldDesc, RawCloud};
+pub use point_grid::PointGrid;
+pub use reduce::CloudReduction;
 
 /// Organized layout of a cloud that came from a depth image (height > 1).
 #[derive(Debug, Clone, PartialEq)]

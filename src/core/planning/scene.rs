@@ -1,5 +1,6 @@
 //! The planner's collision world: the robot as parry3d primitives from its URDF collision
-//! geometry, the scene cloud as obstacle points in a hash grid, and the table plane.
+//! geometry, the scene cloud as obstacle points in a uniform grid (`PointGrid`), and the
+//! table plane.
 //!
 //! A joint configuration collides when
 //! * a robot primitive comes closer than the clearance to an obstacle point;
@@ -13,12 +14,11 @@
 //! self-filter distance of the robot's own primitives at the current joints (the camera sees
 //! the robot).
 
-use std::collections::HashMap;
-
-use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use parry3d::math::{Pose, Vector};
 use parry3d::shape::{Ball, Cuboid, Cylinder, Shape};
 
+use crate::core::cloud::PointGrid;
 use crate::core::kinematics::urdf::{GeomShape, UrdfModel};
 
 /// Cell size of the obstacle grid (m).
@@ -169,40 +169,29 @@ impl RobotShapes {
     }
 }
 
-/// Obstacle points, indexed by grid cell.
-struct Grid {
-    cells: HashMap<[i32; 3], Vec<Vector>>,
-    len: usize,
+/// Cloud points farther than this from base_link's origin (or above it) are out of every
+/// robot primitive's reach (a UR5/UR5e reaches 0.85 m, its gripper 0.2 m more): not indexed.
+const WORKSPACE_RADIUS_M: f64 = 2.0;
+
+fn vector(p: &[f32; 3]) -> Vector {
+    Vector::new(p[0], p[1], p[2])
 }
 
-impl Grid {
-    /// Keeps, among the points in the cells of the box `lo..hi` grown by `margin`, those for
-    /// which `keep` holds. Returns how many were dropped.
-    fn retain_near(
-        &mut self,
-        lo: [f64; 3],
-        hi: [f64; 3],
-        margin: f64,
-        mut keep: impl FnMut(Vector) -> bool,
-    ) -> usize {
-        let mut dropped = 0;
-        for cx in cell_of(lo[0] - margin)..=cell_of(hi[0] + margin) {
-            for cy in cell_of(lo[1] - margin)..=cell_of(hi[1] + margin) {
-                for cz in cell_of(lo[2] - margin)..=cell_of(hi[2] + margin) {
-                    let Some(pts) = self.cells.get_mut(&[cx, cy, cz]) else { continue };
-                    let before = pts.len();
-                    pts.retain(|v| keep(*v));
-                    dropped += before - pts.len();
-                }
-            }
-        }
-        self.len -= dropped;
-        dropped
-    }
+/// The AABB of primitive `pr` at pose `ps`, grown by `margin`.
+fn grown_aabb(pr: &Primitive, ps: &Pose, margin: f64) -> ([f64; 3], [f64; 3]) {
+    let aabb = pr.shape.compute_aabb(ps);
+    (
+        [aabb.mins.x as f64 - margin, aabb.mins.y as f64 - margin, aabb.mins.z as f64 - margin],
+        [aabb.maxs.x as f64 + margin, aabb.maxs.y as f64 + margin, aabb.maxs.z as f64 + margin],
+    )
 }
 
-fn cell_of(v: f64) -> i32 {
-    (v / CELL).floor() as i32
+/// Drops the points of `grid` within `radius` of `c`. Returns how many.
+fn drop_ball(grid: &mut PointGrid, c: [f64; 3], radius: f64) -> usize {
+    let (lo, hi) = ([0, 1, 2].map(|a| c[a] - radius), [0, 1, 2].map(|a| c[a] + radius));
+    grid.retain_near(lo, hi, |p| {
+        (0..3).map(|a| (p[a] as f64 - c[a]).powi(2)).sum::<f64>().sqrt() >= radius
+    })
 }
 
 /// The flange frame: the links at or below it are the gripper.
@@ -212,7 +201,7 @@ const GRIPPER_ROOT: &str = "tool0";
 pub struct CollisionWorld<'a> {
     robot: &'a RobotShapes,
     config: SceneConfig,
-    grid: Grid,
+    grid: PointGrid,
     /// Clearance of the gripper's primitives: `clearance_m`, or `contact_clearance_m` after
     /// [`CollisionWorld::allow_gripper_contact`].
     gripper_clearance_m: f64,
@@ -229,33 +218,24 @@ impl<'a> CollisionWorld<'a> {
         current_tcp: &Isometry3<f64>,
         goal_tcp: &Isometry3<f64>,
     ) -> Self {
-        let now = robot.world_poses(current_q);
-        let goal = Point3::from(goal_tcp.translation.vector);
-        let cur = Point3::from(current_tcp.translation.vector);
-        let mut cells: HashMap<[i32; 3], Vec<Vector>> = HashMap::new();
-        let mut len = 0;
-        for p in cloud {
-            if !p.iter().all(|v| v.is_finite()) {
-                continue;
-            }
-            let w = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            if w.z < config.table_z + config.table_band_m
-                || (w - goal).norm() < config.target_radius_m
-                || (w - cur).norm() < config.grasp_radius_m
-            {
-                continue;
-            }
-            let v = Vector::new(p[0], p[1], p[2]);
-            if robot.prims.iter().zip(&now).any(|(pr, (_, ps))| {
-                (pr.shape.distance_to_point(ps, v, true) as f64) < config.self_filter_m
-            }) {
-                continue;
-            }
-            cells.entry([cell_of(w.x), cell_of(w.y), cell_of(w.z)]).or_default().push(v);
-            len += 1;
+        let r = WORKSPACE_RADIUS_M;
+        let table_top = config.table_z + config.table_band_m;
+        let mut grid = PointGrid::new(cloud, CELL, [-r, -r, table_top], [r, r, r]);
+        let at = |iso: &Isometry3<f64>| {
+            let t = iso.translation.vector;
+            [t.x, t.y, t.z]
+        };
+        drop_ball(&mut grid, at(goal_tcp), config.target_radius_m);
+        drop_ball(&mut grid, at(current_tcp), config.grasp_radius_m);
+        let self_m = config.self_filter_m;
+        for (pr, (_, ps)) in robot.prims.iter().zip(&robot.world_poses(current_q)) {
+            let (lo, hi) = grown_aabb(pr, ps, self_m);
+            grid.retain_near(lo, hi, |p| {
+                (pr.shape.distance_to_point(ps, vector(p), true) as f64) >= self_m
+            });
         }
         let gripper_clearance_m = config.clearance_m;
-        Self { robot, config, grid: Grid { cells, len }, gripper_clearance_m }
+        Self { robot, config, grid, gripper_clearance_m }
     }
 
     /// A contact motion: from now on the gripper's primitives need only
@@ -276,19 +256,13 @@ impl<'a> CollisionWorld<'a> {
     pub fn allow_target_contact(&mut self, goal_q: &[f64; 6]) -> usize {
         let poses = self.robot.world_poses(goal_q);
         let margin = self.config.clearance_m;
-        let gripper: Vec<_> =
-            self.robot.prims.iter().zip(&poses).filter(|(pr, _)| pr.gripper).collect();
         let mut dropped = 0;
-        for pts in self.grid.cells.values_mut() {
-            let before = pts.len();
-            pts.retain(|v| {
-                !gripper
-                    .iter()
-                    .any(|(pr, (_, ps))| (pr.shape.distance_to_point(ps, *v, true) as f64) < margin)
+        for (pr, (_, ps)) in self.robot.prims.iter().zip(&poses).filter(|(pr, _)| pr.gripper) {
+            let (lo, hi) = grown_aabb(pr, ps, margin);
+            dropped += self.grid.retain_near(lo, hi, |p| {
+                (pr.shape.distance_to_point(ps, vector(p), true) as f64) >= margin
             });
-            dropped += before - pts.len();
         }
-        self.grid.len -= dropped;
         dropped
     }
 
@@ -303,22 +277,15 @@ impl<'a> CollisionWorld<'a> {
         for q in qs {
             let poses = self.robot.world_poses(q);
             for (pr, (_, ps)) in self.robot.prims.iter().zip(&poses) {
-                let aabb = pr.shape.compute_aabb(ps);
-                dropped += self.grid.retain_near(
-                    [aabb.mins.x as f64, aabb.mins.y as f64, aabb.mins.z as f64],
-                    [aabb.maxs.x as f64, aabb.maxs.y as f64, aabb.maxs.z as f64],
-                    self_m,
-                    |v| (pr.shape.distance_to_point(ps, v, true) as f64) >= self_m,
-                );
+                let (lo, hi) = grown_aabb(pr, ps, self_m);
+                dropped += self.grid.retain_near(lo, hi, |p| {
+                    (pr.shape.distance_to_point(ps, vector(p), true) as f64) >= self_m
+                });
             }
         }
         for tcp in tcps {
             let c = tcp.translation.vector;
-            let at = [c.x, c.y, c.z];
-            dropped += self.grid.retain_near(at, at, grasp_m, |v| {
-                let d = Vector::new(v.x - c.x as f32, v.y - c.y as f32, v.z - c.z as f32);
-                (d.length() as f64) >= grasp_m
-            });
+            dropped += drop_ball(&mut self.grid, [c.x, c.y, c.z], grasp_m);
         }
         dropped
     }
@@ -326,7 +293,7 @@ impl<'a> CollisionWorld<'a> {
     /// The first obstacle point (not the table, not the robot itself) that configuration `q`
     /// comes within the clearance of.
     pub fn obstacle_hit(&self, q: &[f64; 6]) -> Option<Hit> {
-        if self.grid.len == 0 {
+        if self.grid.is_empty() {
             return None;
         }
         let poses = self.robot.world_poses(q);
@@ -357,29 +324,15 @@ impl<'a> CollisionWorld<'a> {
     /// An obstacle point within the clearance of primitive `pr` at pose `ps`.
     fn near_point(&self, pr: &Primitive, ps: &Pose) -> Option<[f32; 3]> {
         let margin = if pr.gripper { self.gripper_clearance_m } else { self.config.clearance_m };
-        let aabb = pr.shape.compute_aabb(ps);
-        let (lo, hi) = (
-            [aabb.mins.x as f64 - margin, aabb.mins.y as f64 - margin, aabb.mins.z as f64 - margin],
-            [aabb.maxs.x as f64 + margin, aabb.maxs.y as f64 + margin, aabb.maxs.z as f64 + margin],
-        );
-        for cx in cell_of(lo[0])..=cell_of(hi[0]) {
-            for cy in cell_of(lo[1])..=cell_of(hi[1]) {
-                for cz in cell_of(lo[2])..=cell_of(hi[2]) {
-                    let Some(pts) = self.grid.cells.get(&[cx, cy, cz]) else { continue };
-                    for v in pts {
-                        if (pr.shape.distance_to_point(ps, *v, true) as f64) < margin {
-                            return Some([v.x, v.y, v.z]);
-                        }
-                    }
-                }
-            }
-        }
-        None
+        let (lo, hi) = grown_aabb(pr, ps, margin);
+        self.grid.find_near(lo, hi, |p| {
+            ((pr.shape.distance_to_point(ps, vector(p), true) as f64) < margin).then_some(*p)
+        })
     }
 
     /// Obstacle points kept.
     pub fn obstacle_count(&self) -> usize {
-        self.grid.len
+        self.grid.len()
     }
 
     pub fn config(&self) -> &SceneConfig {
@@ -395,7 +348,7 @@ impl<'a> CollisionWorld<'a> {
             if pr.table && (aabb.mins.z as f64) < self.config.table_z {
                 return Some(Hit::Table { link: name(i), z: aabb.mins.z as f64 });
             }
-            if self.grid.len == 0 {
+            if self.grid.is_empty() {
                 continue;
             }
             if let Some(point) = self.near_point(pr, ps) {
@@ -444,6 +397,7 @@ pub fn lerp(a: &[f64; 6], b: &[f64; 6], t: f64) -> [f64; 6] {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use nalgebra::Point3;
     use std::f64::consts::FRAC_PI_2;
 
     pub(crate) const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];

@@ -2,15 +2,15 @@
 //! cuboids) against the cloud as a set of points, each inflated to a ball of the margin
 //! radius (a point collides when its distance to a gripper box is below the margin).
 //!
-//! The cloud is indexed once per decision in a uniform hash grid; each query only visits the
-//! cells under the gripper's world AABB.
-
-use std::collections::HashMap;
+//! The cloud is indexed once per decision in a uniform grid (`PointGrid`); each query only
+//! visits the cells under the gripper's world AABB.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use parry3d::math::Vector as PVec;
 use parry3d::query::PointQuery;
 use parry3d::shape::Cuboid;
+
+use crate::core::cloud::PointGrid;
 
 /// One axis-aligned box of the gripper model, in the TCP frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,6 +82,18 @@ impl GripperModel {
             }
         }
         best
+    }
+
+    /// The bounds of every box in the TCP frame, grown by `pad`.
+    fn local_bounds(&self, pad: f64) -> ([f64; 3], [f64; 3]) {
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for b in &self.boxes {
+            for a in 0..3 {
+                lo[a] = lo[a].min(b.center[a] - b.half_extents[a] - pad);
+                hi[a] = hi[a].max(b.center[a] + b.half_extents[a] + pad);
+            }
+        }
+        (lo, hi)
     }
 
     fn cuboids(&self, pad: f64) -> Vec<Cuboid> {
@@ -156,54 +168,76 @@ pub struct Contact {
 /// The scene cloud prepared for gripper collision queries.
 #[derive(Debug, Clone)]
 pub struct Obstacles {
-    cell: f64,
-    grid: HashMap<[i32; 3], Vec<[f32; 3]>>,
-    len: usize,
+    grid: PointGrid,
+}
+
+/// Cell edge of the obstacle grid (m): fine enough that a gripper a few centimetres above a
+/// dense surface visits none of its cells.
+const CELL_M: f64 = 0.02;
+
+/// The world AABB of `corners`, grown by `pad` on every side.
+fn aabb(corners: impl Iterator<Item = Point3<f64>>, pad: f64) -> ([f64; 3], [f64; 3]) {
+    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    for c in corners {
+        lo = lo.inf(&c.coords);
+        hi = hi.sup(&c.coords);
+    }
+    lo -= Vector3::repeat(pad);
+    hi += Vector3::repeat(pad);
+    ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z])
+}
+
+fn point(p: &[f32; 3]) -> Point3<f64> {
+    Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 impl Obstacles {
-    /// Indexes the finite points of `xyz` except those the robot itself accounts for (with a
+    /// Indexes the finite points of `xyz` inside the box `lo..=hi` (where a gripper at an
+    /// allowed target can reach) except those the robot itself accounts for (with a
     /// `SelfFilter`): points within its padding of the gripper model at the current TCP or of
     /// the arm capsules (the robot seen by the camera), or within its grasp radius of the
     /// current TCP (what it holds). `None` keeps every point.
-    pub fn new(xyz: &[[f32; 3]], gripper: &GripperModel, filter: Option<&SelfFilter>) -> Self {
-        let cell = 0.05;
-        let cuboids = gripper.cuboids(0.0);
-        let inv = filter.map(|f| f.tcp.inverse());
-        let mut grid: HashMap<[i32; 3], Vec<[f32; 3]>> = HashMap::new();
-        let mut len = 0;
-        for p in xyz {
-            if !p.iter().all(|v| v.is_finite()) {
-                continue;
+    ///
+    /// The grid is built from every point in one pass; the robot's points are then dropped
+    /// cell by cell under each part's bounding box, so the cost of the filter follows the
+    /// points near the robot, not the cloud.
+    pub fn new(
+        xyz: &[[f32; 3]],
+        lo: [f64; 3],
+        hi: [f64; 3],
+        gripper: &GripperModel,
+        filter: Option<&SelfFilter>,
+    ) -> Self {
+        let mut grid = PointGrid::new(xyz, CELL_M, lo, hi);
+        if let Some(f) = filter {
+            let inv = f.tcp.inverse();
+            let c = f.tcp.translation.vector;
+            let (glo, ghi) = aabb(gripper.corners(&f.tcp), f.padding);
+            let cuboids = gripper.cuboids(0.0);
+            grid.retain_near(glo, ghi, |p| {
+                gripper.distance_local(&cuboids, &(inv * point(p))).0 >= f.padding
+            });
+            let r = f.grasp_radius;
+            grid.retain_near([c.x - r, c.y - r, c.z - r], [c.x + r, c.y + r, c.z + r], |p| {
+                (point(p).coords - c).norm() >= r
+            });
+            for (a, b, radius) in &f.arm {
+                let (alo, ahi) = aabb([*a, *b].into_iter(), radius + f.padding);
+                grid.retain_near(alo, ahi, |p| {
+                    segment_distance(&point(p), a, b) >= radius + f.padding
+                });
             }
-            if let (Some(inv), Some(f)) = (&inv, filter) {
-                let w = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                let local = inv * w;
-                if local.coords.norm() < f.grasp_radius
-                    || gripper.distance_local(&cuboids, &local).0 < f.padding
-                    || f.arm.iter().any(|(a, b, r)| segment_distance(&w, a, b) < r + f.padding)
-                {
-                    continue;
-                }
-            }
-            let key = [
-                (p[0] as f64 / cell).floor() as i32,
-                (p[1] as f64 / cell).floor() as i32,
-                (p[2] as f64 / cell).floor() as i32,
-            ];
-            grid.entry(key).or_default().push(*p);
-            len += 1;
         }
-        Self { cell, grid, len }
+        Self { grid }
     }
 
     /// Points kept as obstacles.
     pub fn len(&self) -> usize {
-        self.len
+        self.grid.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.grid.is_empty()
     }
 
     /// The first obstacle point closer than `margin` to the gripper at `tcp`, ignoring points
@@ -215,41 +249,24 @@ impl Obstacles {
         margin: f64,
         grasp_radius: f64,
     ) -> Option<Contact> {
-        if self.len == 0 {
+        if self.grid.is_empty() {
             return None;
         }
-        let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
-        for c in gripper.corners(tcp) {
-            lo = lo.inf(&c.coords);
-            hi = hi.sup(&c.coords);
-        }
-        lo -= Vector3::repeat(margin);
-        hi += Vector3::repeat(margin);
-        let k = |v: f64| (v / self.cell).floor() as i32;
+        let (lo, hi) = aabb(gripper.corners(tcp), margin.max(0.0));
         let cuboids = gripper.cuboids(0.0);
         let inv = tcp.inverse();
-        for i in k(lo.x)..=k(hi.x) {
-            for j in k(lo.y)..=k(hi.y) {
-                for l in k(lo.z)..=k(hi.z) {
-                    let Some(pts) = self.grid.get(&[i, j, l]) else { continue };
-                    for p in pts {
-                        let local = inv * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                        if local.coords.norm() < grasp_radius {
-                            continue;
-                        }
-                        let (d, bi) = gripper.distance_local(&cuboids, &local);
-                        if d < margin {
-                            return Some(Contact {
-                                part: gripper.boxes[bi].name,
-                                point: *p,
-                                distance_m: d,
-                            });
-                        }
-                    }
-                }
+        // The boxes' bounds in the TCP frame: a cheap first test for most visited points.
+        let (llo, lhi) = gripper.local_bounds(margin.max(0.0));
+        self.grid.find_near(lo, hi, |p| {
+            let local = inv * point(p);
+            if (0..3).any(|a| local[a] < llo[a] || local[a] > lhi[a])
+                || local.coords.norm() < grasp_radius
+            {
+                return None;
             }
-        }
-        None
+            let (d, bi) = gripper.distance_local(&cuboids, &local);
+            (d < margin).then(|| Contact { part: gripper.boxes[bi].name, point: *p, distance_m: d })
+        })
     }
 }
 
@@ -273,13 +290,13 @@ mod tests {
         let tcp = down([0.5, 0.0, 0.2]);
         // Tool x stays world x under Rx(π): right finger spans world x 0.5425..0.5745.
         let inside = [[0.56f32, 0.0, 0.2]];
-        let o = Obstacles::new(&inside, &g, None);
+        let o = Obstacles::new(&inside, [-10.0; 3], [10.0; 3], &g, None);
         let c = o.first_contact(&g, &tcp, 0.005, 0.03).expect("point inside the right finger");
         assert_eq!(c.part, "right finger");
         assert!(c.distance_m < 0.0);
         // 8 mm beyond the finger's outer face: clear with a 5 mm margin, hit with 10 mm.
         let near = [[0.5745f32 + 0.008, 0.0, 0.2]];
-        let o = Obstacles::new(&near, &g, None);
+        let o = Obstacles::new(&near, [-10.0; 3], [10.0; 3], &g, None);
         assert!(o.first_contact(&g, &tcp, 0.005, 0.03).is_none());
         assert!(o.first_contact(&g, &tcp, 0.010, 0.03).is_some());
         // The palm's far corner: |(0.0425, 0.0375, 0.152)|.
@@ -302,12 +319,12 @@ mod tests {
                 }
             }
         }
-        let o = Obstacles::new(&cube, &g, None);
+        let o = Obstacles::new(&cube, [-10.0; 3], [10.0; 3], &g, None);
         assert!(o.first_contact(&g, &tcp, 0.005, 0.04).is_none());
         // A 7.8 cm wide object: its faces are 3.5 mm from the finger pads, inside the margin,
         // and only the grasp-region exclusion makes the grasp acceptable.
         let wide = [[0.5 - 0.039f32, 0.0, 0.1], [0.5 + 0.039f32, 0.0, 0.1]];
-        let o_wide = Obstacles::new(&wide, &g, None);
+        let o_wide = Obstacles::new(&wide, [-10.0; 3], [10.0; 3], &g, None);
         assert!(o_wide.first_contact(&g, &tcp, 0.005, 0.04).is_none());
         let c = o_wide
             .first_contact(&g, &tcp, 0.005, 0.0)
@@ -326,10 +343,10 @@ mod tests {
         // Points on the current gripper's boxes (the camera sees the robot).
         let pts: Vec<[f32; 3]> =
             g.corners(&cur).map(|c| [c.x as f32, c.y as f32, c.z as f32]).collect();
-        let all = Obstacles::new(&pts, &g, None);
+        let all = Obstacles::new(&pts, [-10.0; 3], [10.0; 3], &g, None);
         assert_eq!(all.len(), pts.len());
         let f = SelfFilter { tcp: cur, arm: vec![], padding: 0.01, grasp_radius: 0.03 };
-        let filtered = Obstacles::new(&pts, &g, Some(&f));
+        let filtered = Obstacles::new(&pts, [-10.0; 3], [10.0; 3], &g, Some(&f));
         assert_eq!(filtered.len(), 0);
         // Staying put is then not a collision with itself.
         assert!(filtered.first_contact(&g, &cur, 0.005, 0.03).is_none());
@@ -355,7 +372,7 @@ mod tests {
         let f = SelfFilter { tcp, arm: caps.clone(), padding: 0.02, grasp_radius: 0.04 };
         let up = caps[2].0 + (caps[2].1 - caps[2].0) * 0.5;
         let pts = [[up.x as f32, up.y as f32, up.z as f32], [0.8, -0.3, 0.1]];
-        let o = Obstacles::new(&pts, &g, Some(&f));
+        let o = Obstacles::new(&pts, [-10.0; 3], [10.0; 3], &g, Some(&f));
         assert_eq!(o.len(), 1);
         // The kept point is inside the palm of a gripper 10 cm above it.
         assert_eq!(

@@ -196,18 +196,13 @@ impl<'a> Checker<'a> {
                 // Only points a gripper at a target inside the bounds can reach matter.
                 let reach = cfg.gripper.reach() + cfg.collision_margin_m.max(0.0);
                 let (lo, hi) = (self.bounds.min, self.bounds.max);
-                let near: Vec<[f32; 3]> = self
-                    .cloud
-                    .iter()
-                    .filter(|p| {
-                        (0..3).all(|a| {
-                            (p[a] as f64) >= lo[a] as f64 - reach
-                                && (p[a] as f64) <= hi[a] as f64 + reach
-                        })
-                    })
-                    .copied()
-                    .collect();
-                Obstacles::new(&near, &cfg.gripper, Some(&filter))
+                Obstacles::new(
+                    self.cloud,
+                    [0, 1, 2].map(|a| lo[a] as f64 - reach),
+                    [0, 1, 2].map(|a| hi[a] as f64 + reach),
+                    &cfg.gripper,
+                    Some(&filter),
+                )
             });
             if let Some(contact) = obstacles.first_contact(
                 &cfg.gripper,

@@ -53,6 +53,7 @@ use super::status::{
     StopInfo, Stopped,
 };
 use super::{BridgeCore, Execution, Target};
+use crate::core::cloud::CloudReduction;
 use crate::core::frames::TfBuffer;
 use crate::core::kinematics::ur::{arm_joints, UR_JOINT_NAMES};
 use crate::core::planning::scene::CollisionWorld;
@@ -611,7 +612,13 @@ impl ExecutionCore {
         at_s: f64,
         now_s: f64,
     ) -> Result<Option<String>, CloudInputError> {
-        let c = cloud_in_frame(cloud, &self.params.base_frame, &self.transforms)?;
+        // The bridge checks paths against every measured point: no reduction.
+        let c = cloud_in_frame(
+            cloud,
+            &self.params.base_frame,
+            &self.transforms,
+            &CloudReduction::NONE,
+        )?;
         let kin = &self.core.kinematics;
         let traj = &run.ex.trajectory;
         let (t_cloud, t_now) = (at_s - run.started_s, now_s - run.started_s);
@@ -903,7 +910,12 @@ impl ExecutionCore {
             return self.failed(seq, Failure::JointStates, now_s, sink);
         };
         let xyz = match cloud {
-            Some(msg) => match cloud_in_frame(&msg, &self.params.base_frame, &self.transforms) {
+            Some(msg) => match cloud_in_frame(
+                &msg,
+                &self.params.base_frame,
+                &self.transforms,
+                &CloudReduction::NONE,
+            ) {
                 Ok(c) => c.xyz,
                 Err(e) => return self.failed(seq, Failure::CloudRejected(e), now_s, sink),
             },

@@ -360,7 +360,8 @@ impl NodeCore {
                 }
             }
         }
-        let cloud = match cloud_in_frame(msg, &self.params.base_frame, tf) {
+        let reduction = self.params.cloud_reduction();
+        let cloud = match cloud_in_frame(msg, &self.params.base_frame, tf, &reduction) {
             Ok(c) => c,
             // The cloud is newer than a moving frame's newest transform: it may still come (as
             // tf2_ros's message filter waits); the cloud's staleness bounds the wait.

@@ -29,7 +29,7 @@ cell_params! {
         topic_target_pose: String = s("/pdfactor/target_pose"); "topics.target_pose"; "geometry_msgs/PoseStamped of the chosen target, for RViz.";
         topic_markers: String = s("/pdfactor/markers"); "topics.markers"; "visualization_msgs/MarkerArray: target gripper and sampled candidates.";
         topic_status: String = s("/pdfactor/status"); "topics.status"; "pdfactor_msgs/PolicyStatus output (reliable), on every transition and at status_rate_hz.";
-        topic_execution_status: String = s("/pdfactor/bridge_status"); "topics.execution_status"; "std_msgs/String JSON statuses of the executor (reliable; the bridge's topics.status): after an action the node waits for its final status (`state` done or failed, with the action's `sequence`) and infers next on a cloud received after it. '' = no executor reports: trigger.retry_s paces the node instead.";
+        topic_execution_status: String = s("/pdfactor/bridge_status"); "topics.execution_status"; "std_msgs/String JSON statuses of the executor (reliable; the bridge's topics.status): after an action the node waits for its final status (done or failed, by `sequence`) and infers next on a later cloud. '' = none: trigger.retry_s paces the node.";
         topic_stop: String = s("/pdfactor/stop"); "topics.stop"; "std_msgs/Bool stop input (reliable, transient local): true pauses inference until ~/resume; false alone resumes nothing.";
     }
     robot {
@@ -39,11 +39,13 @@ cell_params! {
         safety_collision_nudge_m: f64 = 0.01; "safety.collision_nudge_m"; "A candidate refused only by the collision check is moved to the nearest pose within this distance that passes every check, before lower-ranked candidates are tried (m; 0 = off, at most 0.05).";
     }
     tail {
+        cloud_max_width: i64 = 128; "cloud.max_width"; "Organized clouds wider than this are binned by the smallest integer factor that fits: per k×k block its valid point of median range (pixels; 0 = off). Set it to the training camera's width (the sim's 128).";
+        cloud_voxel_m: f64 = 0.005; "cloud.voxel_m"; "Unorganized clouds: one point (centroid, mean colour) per voxel of this edge (m; 0 = off).";
         rest_velocity: f64 = 0.02; "trigger.rest_velocity"; "The arm is at rest when every joint speed is below this (rad/s).";
         settle_time_s: f64 = 0.3; "trigger.settle_time_s"; "How long the arm must stay at rest before a cloud counts as taken at rest (s).";
         auto_trigger: bool = true; "trigger.auto"; "Infer automatically on a new cloud taken at rest; false = only on the trigger topic.";
-        retry_s: f64 = 2.0; "trigger.retry_s"; "Without topics.execution_status: after an action, wait for the arm to move before inferring again, at most this long (s, on the cloud stamps), so that an action the executor refused is retried after it instead of on every new cloud (0 = infer on the next cloud).";
-        moved_rad: f64 = crate::logic::node::episode::MOVED_RAD; "trigger.moved_rad"; "After an action, the arm counts as having moved (the action executed) once a joint is this far from where it was when the action was decided (rad), or the gripper opening changed by a tenth of its range; speed blips in place (a settling grasp) do not count.";
+        retry_s: f64 = 2.0; "trigger.retry_s"; "Without topics.execution_status: after an action, wait at most this long (s, on the cloud stamps) for the arm to move before inferring again (0 = on the next cloud).";
+        moved_rad: f64 = crate::logic::node::episode::MOVED_RAD; "trigger.moved_rad"; "After an action the arm has moved (executed it) once a joint is this far from where it was at the decision (rad), or the gripper opening changed by a tenth of its range.";
         executor_result_timeout_s: f64 = 60.0; "executor.result_timeout_s"; "No final status for an action this long after it was published ends the episode, with that reason (s; with topics.execution_status).";
         executor_max_failures: i64 = 2; "executor.max_failures"; "A failed action is retried on a cloud received after the failure, up to this many failures in a row; one more ends the episode, with the failure as the reason (0 = the first failure ends it).";
         max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
@@ -55,10 +57,10 @@ cell_params! {
         policy_candidates: i64 = 32; "policy.candidates"; "Candidates sampled in parallel per decision (the densest mode is chosen).";
         policy_steps: i64 = 10; "policy.steps"; "Few-step diffusion sampling steps.";
         policy_eta: f64 = 0.0; "policy.eta"; "DDIM eta (0 = deterministic given the initial noise, 1 = DDPM-like).";
-        text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Directory of the frozen text encoder, family read from its config.json: a sentence-transformers BERT (model_type bert) or a Hugging Face CLIP text model (model_type clip_text_model, or clip with text_config) ('' = all-MiniLM-L6-v2 shipped in the project venv).";
+        text_encoder_dir: String = s(""); "policy.text_encoder_dir"; "Frozen text encoder directory, family from its config.json: a sentence-transformers BERT or a Hugging Face CLIP text model ('' = all-MiniLM-L6-v2 in the project venv).";
         publish_candidates: bool = true; "markers.candidates"; "Publish every sampled candidate as a marker.";
         diagnostics_rate_hz: f64 = 1.0; "diagnostics.rate_hz"; "Rate of diagnostic_msgs/DiagnosticArray on /diagnostics: input rates and ages, state, latencies (Hz; 0 = none).";
-        diagnostics_latency_budget_ms: f64 = 500.0; "diagnostics.latency_budget_ms"; "Inference latency (decode + encode + sampling + safety checks) whose p95 over the last 50 actions above this makes /diagnostics WARN (ms; the micro preset measures 13-56 ms on 2 cores, so a p95 over 500 ms means a starved CPU or a preset too big for it).";
+        diagnostics_latency_budget_ms: f64 = 500.0; "diagnostics.latency_budget_ms"; "/diagnostics WARNs when the p95 inference latency (decode + encode + sampling + safety) of the last 50 actions exceeds this (ms).";
     }
 }
 
@@ -100,6 +102,18 @@ impl NodeParams {
             return inv(
                 "executor.max_failures",
                 format!("must be in 0..=1000, got {}", self.executor_max_failures),
+            );
+        }
+        if !(0..=65536).contains(&self.cloud_max_width) {
+            return inv(
+                "cloud.max_width",
+                format!("must be in 0..=65536, got {}", self.cloud_max_width),
+            );
+        }
+        if !(self.cloud_voxel_m.is_finite() && (0.0..=0.5).contains(&self.cloud_voxel_m)) {
+            return inv(
+                "cloud.voxel_m",
+                format!("must be between 0 and 0.5, got {}", self.cloud_voxel_m),
             );
         }
         if self.max_keyframes < 0 {
@@ -145,6 +159,14 @@ impl NodeParams {
             self.tcp_offset_z,
             &self.robot_urdf,
         )
+    }
+
+    /// How clouds are reduced before the policy sees them (`cloud.*`).
+    pub fn cloud_reduction(&self) -> crate::core::cloud::CloudReduction {
+        crate::core::cloud::CloudReduction {
+            max_width: self.cloud_max_width.max(0) as usize,
+            voxel_m: self.cloud_voxel_m,
+        }
     }
 
     /// How the episode machine waits for the executor: `None` without `topics.execution_status`.
@@ -227,6 +249,11 @@ mod tests {
         )
         .unwrap();
         assert_eq!((p.topic_execution_status.as_str(), p.policy_candidates), ("", 4));
+        let off =
+            NodeParams::from_yaml_str_with(OK, "pdfactor", "t.yaml", &o(&["cloud.max_width:=0"]))
+                .unwrap();
+        assert_eq!(off.cloud_reduction().bin_factor(640), 1);
+        assert_eq!(NodeParams::default().cloud_reduction().bin_factor(640), 5);
         assert!(!p.auto_trigger && p.executor_wait().is_none());
         assert!(NodeParams::from_yaml_str(OK, "pdfactor", "t.yaml")
             .unwrap()
@@ -238,6 +265,8 @@ mod tests {
             ("policy.candidates:=many", "policy.candidates"),
             ("policy.candidates:=0", "policy.candidates"),
             ("executor.result_timeout_s:=0", "executor.result_timeout_s"),
+            ("cloud.max_width:=-1", "cloud.max_width"),
+            ("cloud.voxel_m:=1.0", "cloud.voxel_m"),
         ] {
             let e = NodeParams::from_yaml_str_with(OK, "pdfactor", "t.yaml", &o(&[bad]))
                 .unwrap_err()
