@@ -31,14 +31,15 @@ impl PointGrid {
             (0..3).all(|a| p[a].is_finite() && p[a] as f64 >= lo[a] && p[a] as f64 <= hi[a])
         };
         let (mut pmin, mut pmax) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-        let mut n = 0usize;
+        let mut kept: Vec<[f32; 3]> = Vec::with_capacity(xyz.len());
         for p in xyz.iter().filter(|p| inside(p)) {
             for a in 0..3 {
                 pmin[a] = pmin[a].min(p[a] as f64);
                 pmax[a] = pmax[a].max(p[a] as f64);
             }
-            n += 1;
+            kept.push(*p);
         }
+        let n = kept.len();
         if n == 0 {
             return Self { cell_m, start: vec![0], end: vec![0], ..Self::default() };
         }
@@ -55,17 +56,18 @@ impl PointGrid {
         let cells = dims.iter().product::<usize>();
         // Cell coordinates by truncation from the box's corner (no `floor`: without SSE4.1 it
         // is a libm call per axis and point).
-        let corner = [0, 1, 2].map(|a| origin[a] as f64 * cell_m);
-        let inv = 1.0 / cell_m;
+        // In f32 with a signed conversion (cvttss2si): the unsigned and f64 forms cost several
+        // times more per point.
+        let corner = [0, 1, 2].map(|a| (origin[a] as f64 * cell_m) as f32);
+        let inv = (1.0 / cell_m) as f32;
+        let top = [0, 1, 2].map(|a| dims[a] as i32 - 1);
         let index = |p: &[f32; 3]| {
-            let c =
-                [0, 1, 2].map(|a| (((p[a] as f64 - corner[a]) * inv) as usize).min(dims[a] - 1));
-            ((c[0] * dims[1] + c[1]) * dims[2] + c[2]) as u32
+            let c = |a: usize| (((p[a] - corner[a]) * inv) as i32).clamp(0, top[a]) as u32;
+            (c(0) * dims[1] as u32 + c(1)) * dims[2] as u32 + c(2)
         };
-        let kept: Vec<(u32, [f32; 3])> =
-            xyz.iter().filter(|p| inside(p)).map(|p| (index(p), *p)).collect();
+        let cell_of: Vec<u32> = kept.iter().map(index).collect();
         let mut start = vec![0u32; cells + 1];
-        for &(c, _) in &kept {
+        for &c in &cell_of {
             start[c as usize + 1] += 1;
         }
         for c in 0..cells {
@@ -73,8 +75,8 @@ impl PointGrid {
         }
         let mut end = start[..cells].to_vec();
         let mut points = vec![[0.0f32; 3]; n];
-        for &(c, p) in &kept {
-            points[end[c as usize] as usize] = p;
+        for (&c, p) in cell_of.iter().zip(&kept) {
+            points[end[c as usize] as usize] = *p;
             end[c as usize] += 1;
         }
         start.truncate(cells);
