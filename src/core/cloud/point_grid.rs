@@ -20,6 +20,9 @@ pub struct PointGrid {
     len: usize,
 }
 
+/// Query boxes grow by this on every side (m).
+const BOUNDARY_M: f64 = 1e-5;
+
 /// Most cells a grid allocates; beyond it the cells grow (fewer, larger cells) instead.
 const MAX_CELLS: usize = 1 << 22;
 
@@ -99,7 +102,12 @@ impl PointGrid {
         }
         let mut r: [std::ops::Range<usize>; 3] = [0..0, 0..0, 0..0];
         for a in 0..3 {
-            let (l, h) = ((lo[a] / self.cell_m).floor(), (hi[a] / self.cell_m).floor());
+            // Grown by a margin far above the f32 rounding of the indexing, so that a point on
+            // a cell boundary is found whichever side it was filed on.
+            let (l, h) = (
+                ((lo[a] - BOUNDARY_M) / self.cell_m).floor(),
+                ((hi[a] + BOUNDARY_M) / self.cell_m).floor(),
+            );
             if l.is_nan() || h.is_nan() {
                 return None;
             }

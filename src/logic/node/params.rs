@@ -36,7 +36,7 @@ cell_params! {
         robot_urdf: String = s(""); "robot.urdf"; "Robot description with a `tcp` link, for the proprioception FK (relative paths: from the working directory); '' = the closed form. Checked against robot.model + robot.tcp_offset_z at start.";
     }
     safety {
-        safety_collision_nudge_m: f64 = 0.01; "safety.collision_nudge_m"; "A candidate refused only by the collision check is moved to the nearest pose within this distance that passes every check, before lower-ranked candidates are tried (m; 0 = off, at most 0.05).";
+        safety_collision_nudge_m: f64 = 0.01; "safety.collision_nudge_m"; "A candidate refused only by the collision check moves to the nearest pose this close that passes every check, before lower-ranked candidates are tried (m; 0 = off, at most 0.05).";
     }
     tail {
         cloud_max_width: i64 = 128; "cloud.max_width"; "Organized clouds wider than this are binned by the smallest integer factor that fits: per k×k block its valid point of median range (pixels; 0 = off). Set it to the training camera's width (the sim's 128).";
@@ -47,7 +47,7 @@ cell_params! {
         retry_s: f64 = 2.0; "trigger.retry_s"; "Without topics.execution_status: after an action, wait at most this long (s, on the cloud stamps) for the arm to move before inferring again (0 = on the next cloud).";
         moved_rad: f64 = crate::logic::node::episode::MOVED_RAD; "trigger.moved_rad"; "After an action the arm has moved (executed it) once a joint is this far from where it was at the decision (rad), or the gripper opening changed by a tenth of its range.";
         executor_result_timeout_s: f64 = 60.0; "executor.result_timeout_s"; "No final status for an action this long after it was published ends the episode, with that reason (s; with topics.execution_status).";
-        executor_max_failures: i64 = 2; "executor.max_failures"; "A failed action is retried on a cloud received after the failure, up to this many failures in a row; one more ends the episode, with the failure as the reason (0 = the first failure ends it).";
+        executor_max_failures: i64 = 2; "executor.max_failures"; "Failed actions in a row retried on a later cloud; one more ends the episode with the failure as the reason (0 = the first ends it).";
         max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
         status_rate_hz: f64 = 2.0; "status_rate_hz"; "Rate of periodic status messages (Hz).";
         policy_weights: String = s(""); "policy.weights"; "safetensors file of a trained model ('' requires policy.random_weights).";
