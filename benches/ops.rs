@@ -1,23 +1,11 @@
 //! `cargo bench --bench ops [-- PRESET]`: time of each kernel of one transformer block at the
 //! preset's sizes (16 language tokens), to see where the encoder time goes.
 
-use std::time::Instant;
+mod common;
 
+use common::med;
 use pdfactor::core::model::ModelConfig;
 use pdfactor::core::nn::layers::*;
-
-fn med(mut f: impl FnMut()) -> f64 {
-    f();
-    let mut t: Vec<f64> = (0..15)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(|a, b| a.total_cmp(b));
-    t[t.len() / 2]
-}
 
 fn main() {
     let name = std::env::args().skip(1).find(|a| a != "--bench").unwrap_or_else(|| "tiny".into());

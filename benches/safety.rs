@@ -12,8 +12,9 @@
 //! The scene is the ROS tests' table (`scripts/ros_harness.py` scene_arrays): x 0.3..0.8,
 //! y -0.3..0.3 at z 0, with three blocks, seen from above, every pixel valid.
 
+mod common;
+
 use std::f64::consts::FRAC_PI_2;
-use std::time::Instant;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use pdfactor::core::cloud::{PointGrid, SceneBounds};
@@ -23,20 +24,9 @@ use pdfactor::core::planning::scene::{CollisionWorld, RobotShapes, SceneConfig};
 use pdfactor::core::pose::quat_xyzw_from_rotation;
 use pdfactor::core::safety::{Checker, SafetyConfig};
 
-const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
+use common::med;
 
-fn med(mut f: impl FnMut()) -> f64 {
-    f();
-    let mut t: Vec<f64> = (0..15)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(|a, b| a.total_cmp(b));
-    t[t.len() / 2]
-}
+const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
 
 /// The table scene, `height` rows along x, `width` columns along y.
 fn table_scene(width: usize, height: usize) -> Vec<[f32; 3]> {

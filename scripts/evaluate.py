@@ -132,10 +132,11 @@ class PolicyProcess:
     """`pdfactor <command> --params <params>` (the node, or the bridge with command="bridge")."""
 
     def __init__(self, binary: Path, params: str, domain_id: int, log_path: Path, extra_args=(),
-                 command: str = "node"):
+                 command: str = "node", env_extra: dict | None = None):
         env = dict(os.environ)
         env.update(env_sh_vars())
         env["ROS_DOMAIN_ID"] = str(domain_id)
+        env.update(env_extra or {})
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self.log = open(log_path, "wb")
         self.log_path = log_path

@@ -20,9 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -61,21 +58,19 @@ def overrides_for(row_overrides: list[str]) -> list[str]:
 
 
 def measure(binary: Path, width: int, height: int, overrides: list[str], env_extra: dict, *,
-            decisions: int, rate_hz: float, timeout_s: float) -> dict:
+            decisions: int, rate_hz: float, timeout_s: float, log_name: str) -> dict:
     """One row: the latency fields of `decisions` decisions (medians, p95) and the point count."""
     import rclpy
     from pdfactor_msgs.msg import PolicyStatus
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     import ros_harness as rh
+    from evaluate import PolicyProcess
 
     domain = rh.free_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **env_extra)
-    logs = ROOT / "build" / "latency_table"
-    logs.mkdir(parents=True, exist_ok=True)
-    log = logs / f"node_{width}x{height}_{abs(hash(tuple(overrides))) % 10**6}.log"
-    cmd = [str(binary), "node", "--params", str(ROOT / "config" / "sim.yaml"), *overrides_for(overrides)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+    log = ROOT / "build" / "latency_table" / f"{log_name}.log"
+    node = PolicyProcess(binary, str(ROOT / "config" / "sim.yaml"), domain, log,
+                         extra_args=overrides_for(overrides), env_extra=env_extra)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     h = rh.HarnessNode("latency_table", context=ctx)
@@ -111,17 +106,12 @@ def measure(binary: Path, width: int, height: int, overrides: list[str], env_ext
             with lock:
                 if len(seen) >= decisions + 2:
                     break
-            if proc.poll() is not None:
-                raise RuntimeError(f"the node exited with {proc.returncode}: see {log}")
+            if not node.alive():
+                raise RuntimeError(f"the node exited with {node.proc.returncode}: see {log}")
             time.sleep(0.2)
     finally:
         stop.set()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        node.stop()
         h.close()
         ctx.try_shutdown()
     with lock:
@@ -169,10 +159,11 @@ def main(argv=None) -> int:
     conditions = run_conditions("config/sim.yaml", None)
     cpu = f"{conditions['cpu']}, {conditions['cpu_count']} cores, AVX-512 {'yes' if conditions['cpu_avx512'] else 'no'}"
     rows = []
-    for group, label, w, hgt, overrides, env in ROWS:
+    for i, (group, label, w, hgt, overrides, env) in enumerate(ROWS):
         if group not in groups:
             continue
-        r = measure(a.binary, w, hgt, overrides, env, decisions=a.decisions, rate_hz=a.rate, timeout_s=a.timeout)
+        r = measure(a.binary, w, hgt, overrides, env, decisions=a.decisions, rate_hz=a.rate, timeout_s=a.timeout,
+                    log_name=f"row{i}_{group}")
         r.update(group=group, label=label, width=w, height=hgt, overrides=overrides, env=env)
         rows.append(r)
         print(f"{label}: total p50 {r['total_ms_p50']:.1f} ms (p95 {r['total_ms_p95']:.1f}), "

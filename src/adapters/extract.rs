@@ -6,8 +6,8 @@
 //! `o_k = keyframe k-1`, so n keyframes give n samples and the last keyframe is only a target.
 //! The observation is the latest `/points` cloud logged at or before `o_k` (else the
 //! bag's first; decoded, reduced (`cloud.max_width`, `cloud.voxel_m`) and moved into
-//! base_frame by the node's `cloud_in_frame`, cropped to the scene bounds), the latest instruction at or before it
-//! (else the bag's first), proprioception from the node's forward kinematics of the joints at
+//! base_frame by the node's `cloud_in_frame`, cropped to the scene bounds), the latest
+//! instruction at or before it (else the bag's first), proprioception from the node's forward kinematics of the joints at
 //! `o_k` plus the gripper opening, and the node's text encoder's token features. The target is
 //! the TCP pose at keyframe k (forward kinematics), its gripper state (opening ≥ 0.5) and the
 //! collision-avoidance flag: the expert's flag from `/expert/keyframe` when that topic is in the
