@@ -65,8 +65,13 @@ impl FeatureCache {
 pub trait TextModel: Send {
     /// Token ids of `text` as the model sees them (special tokens included, truncated).
     fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError>;
-    /// Token features of `ids`.
-    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError>;
+    /// Last hidden states of `ids`: `ids.len()` rows of [`Self::hidden_size`], row-major.
+    fn hidden_states(&mut self, ids: &[u32]) -> Result<Vec<f32>, TextError>;
+    /// Token features of `ids` (no cache).
+    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
+        let data = self.hidden_states(ids)?;
+        Ok(TokenFeatures { n_tokens: ids.len(), dim: self.hidden_size(), data })
+    }
     /// Width of each token feature.
     fn hidden_size(&self) -> usize;
     /// The model and where it was loaded from, for the logs.
@@ -103,6 +108,11 @@ impl<M> Cached<M> {
 }
 
 impl<M: TextModel> Cached<M> {
+    /// Token ids of `text` as the model sees them.
+    pub fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
+        self.model.tokenize(text)
+    }
+
     /// Token features of `ids`, computed (not cached).
     pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
         self.model.forward_ids(ids)

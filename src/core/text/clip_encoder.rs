@@ -14,15 +14,15 @@
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
-use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
+use tokenizers::Tokenizer;
 
 use super::cache::{Cached, TextModel};
 use super::clip::{ClipScratch, ClipTextConfig, ClipTextModel, ClipTextWeights};
 use super::files::{
-    check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
-    WEIGHTS_FILE,
+    check_dir, check_vocab, describe_transformer, display, load_tokenizer, parse_json,
+    read_weights, required, token_ids, CONFIG_FILE, TOKENIZER_FILE, WEIGHTS_FILE,
 };
-use super::{ConfigError, TextError, TokenFeatures};
+use super::{ConfigError, TextError};
 use crate::core::nn::layers::Par;
 
 /// A frozen CLIP text model (no cache: [`ClipTextEncoder`] is the cached one).
@@ -71,49 +71,14 @@ impl ClipText {
         let json: Value = parse_json(&config_path)?;
         let config = ClipTextConfig::from_config_json(&json).map_err(config_err)?;
 
-        let mut tokenizer = Tokenizer::from_file(&tokenizer_path)
-            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
-        tokenizer.with_padding(None);
-        tokenizer
-            .with_truncation(Some(TruncationParams {
-                direction: TruncationDirection::Right,
-                max_length: config.max_position_embeddings,
-                strategy: TruncationStrategy::LongestFirst,
-                stride: 0,
-            }))
-            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
-        let tok_vocab = tokenizer.get_vocab_size(true);
-        if tok_vocab > config.vocab_size {
-            return Err(config_err(ConfigError(format!(
-                "vocab_size {} is smaller than {TOKENIZER_FILE}'s vocabulary of {tok_vocab}",
-                config.vocab_size
-            ))));
-        }
+        let tokenizer = load_tokenizer(&tokenizer_path, config.max_position_embeddings)?;
+        check_vocab(&tokenizer, config.vocab_size, &config_path)?;
 
         let bytes = read_weights(&weights_path)?;
         let weights = ClipTextWeights::from_safetensors(&bytes, &config, &display(&weights_path))?;
         drop(bytes);
         let model = ClipTextModel::new(config, weights).map_err(config_err)?;
         Ok(Self { dir: dir.to_path_buf(), tokenizer, model, scratch: ClipScratch::default() })
-    }
-
-    /// Token ids as the model sees them: `<|startoftext|> … <|endoftext|>` (as the tokenizer
-    /// file's post-processor adds them), truncated to the position table, cut after the first
-    /// end of text.
-    pub fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
-        let enc =
-            self.tokenizer.encode(text, true).map_err(|e| TextError::Tokenizer(e.to_string()))?;
-        let mut ids = enc.get_ids().to_vec();
-        if let Some(eos) = self.model.config.eos_position(&ids) {
-            ids.truncate(eos + 1);
-        }
-        Ok(ids)
-    }
-
-    /// Last hidden states for given token ids (no cache, no cut at the end of text).
-    pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
-        let data = self.model.forward(ids, &mut self.scratch)?;
-        Ok(TokenFeatures { n_tokens: ids.len(), dim: self.model.config.hidden_size, data })
     }
 
     /// The text config.
@@ -128,25 +93,29 @@ impl ClipText {
 }
 
 impl TextModel for ClipText {
+    /// Token ids as the model sees them: `<|startoftext|> … <|endoftext|>` (as the tokenizer
+    /// file's post-processor adds them), truncated to the position table, cut after the first
+    /// end of text.
     fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
-        ClipText::tokenize(self, text)
+        let mut ids = token_ids(&self.tokenizer, text)?;
+        if let Some(eos) = self.model.config.eos_position(&ids) {
+            ids.truncate(eos + 1);
+        }
+        Ok(ids)
     }
-    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
-        ClipText::forward_ids(self, ids)
+    fn hidden_states(&mut self, ids: &[u32]) -> Result<Vec<f32>, TextError> {
+        self.model.forward(ids, &mut self.scratch)
     }
     fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
     }
     fn description(&self) -> String {
         let c = &self.model.config;
-        format!(
-            "CLIP text model ({} layers, {} wide, {} heads, {}, max {} tokens; {})",
-            c.num_hidden_layers,
-            c.hidden_size,
-            c.num_attention_heads,
-            c.hidden_act,
+        describe_transformer(
+            &format!("CLIP text model, {}", c.hidden_act),
+            (c.num_hidden_layers, c.hidden_size, c.num_attention_heads),
             c.max_position_embeddings,
-            self.dir.display()
+            &self.dir,
         )
     }
 }

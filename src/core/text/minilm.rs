@@ -16,13 +16,13 @@ use std::path::{Path, PathBuf};
 
 use faer::Par;
 use serde::Deserialize;
-use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
+use tokenizers::Tokenizer;
 
 use super::bert::{BertConfig, BertModel, BertScratch, BertWeights};
 use super::cache::{Cached, TextModel};
 use super::files::{
-    check_dir, display, parse_json, read_weights, required, CONFIG_FILE, TOKENIZER_FILE,
-    WEIGHTS_FILE,
+    check_dir, check_vocab, describe_transformer, display, load_tokenizer, parse_json,
+    read_weights, required, set_truncation, token_ids, CONFIG_FILE, TOKENIZER_FILE, WEIGHTS_FILE,
 };
 use super::{LanguageEncoder, TextError, TokenFeatures};
 
@@ -149,27 +149,8 @@ impl MiniLm {
 
         let (pooling, normalize) = Self::read_pooling(dir)?;
 
-        let mut tokenizer = Tokenizer::from_file(&tokenizer_path)
-            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
-        tokenizer.with_padding(None);
-        tokenizer
-            .with_truncation(Some(TruncationParams {
-                direction: TruncationDirection::Right,
-                max_length: max_seq_length,
-                strategy: TruncationStrategy::LongestFirst,
-                stride: 0,
-            }))
-            .map_err(|e| TextError::Tokenizer(format!("{}: {e}", display(&tokenizer_path))))?;
-        let tok_vocab = tokenizer.get_vocab_size(true);
-        if tok_vocab > config.vocab_size {
-            return Err(TextError::Config {
-                file: display(&config_path),
-                reason: format!(
-                    "vocab_size {} is smaller than {}'s vocabulary of {tok_vocab}",
-                    config.vocab_size, TOKENIZER_FILE
-                ),
-            });
-        }
+        let tokenizer = load_tokenizer(&tokenizer_path, max_seq_length)?;
+        check_vocab(&tokenizer, config.vocab_size, &config_path)?;
 
         let bytes = read_weights(&weights_path)?;
         let weights = BertWeights::from_safetensors(&bytes, &config, &display(&weights_path))?;
@@ -218,20 +199,6 @@ impl MiniLm {
         Ok((pooling, normalize))
     }
 
-    /// Token ids of `text` as the model sees them: `[CLS] … [SEP]`, truncated to
-    /// [`Self::max_seq_length`].
-    pub fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
-        let enc =
-            self.tokenizer.encode(text, true).map_err(|e| TextError::Tokenizer(e.to_string()))?;
-        Ok(enc.get_ids().to_vec())
-    }
-
-    /// Last hidden states for given token ids (no cache).
-    pub fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
-        let data = self.model.forward(ids, &mut self.scratch)?;
-        Ok(TokenFeatures { n_tokens: ids.len(), dim: self.model.config.hidden_size, data })
-    }
-
     /// Maximum number of tokens (special tokens included) after truncation.
     pub fn max_seq_length(&self) -> usize {
         self.max_seq_length
@@ -243,14 +210,7 @@ impl MiniLm {
         if max < 2 || max > limit {
             return Err(TextError::TooLong { tokens: max, max: limit });
         }
-        self.tokenizer
-            .with_truncation(Some(TruncationParams {
-                direction: TruncationDirection::Right,
-                max_length: max,
-                strategy: TruncationStrategy::LongestFirst,
-                stride: 0,
-            }))
-            .map_err(|e| TextError::Tokenizer(e.to_string()))?;
+        set_truncation(&mut self.tokenizer, max)?;
         self.max_seq_length = max;
         Ok(())
     }
@@ -277,25 +237,24 @@ impl MiniLm {
 }
 
 impl TextModel for MiniLm {
+    /// Token ids of `text` as the model sees them: `[CLS] … [SEP]`, truncated to
+    /// [`MiniLm::max_seq_length`].
     fn tokenize(&self, text: &str) -> Result<Vec<u32>, TextError> {
-        MiniLm::tokenize(self, text)
+        token_ids(&self.tokenizer, text)
     }
-    fn forward_ids(&mut self, ids: &[u32]) -> Result<TokenFeatures, TextError> {
-        MiniLm::forward_ids(self, ids)
+    fn hidden_states(&mut self, ids: &[u32]) -> Result<Vec<f32>, TextError> {
+        self.model.forward(ids, &mut self.scratch)
     }
     fn hidden_size(&self) -> usize {
         self.model.config.hidden_size
     }
     fn description(&self) -> String {
         let c = &self.model.config;
-        format!(
-            "{} (BERT {} layers, {} wide, {} heads, max {} tokens; {})",
-            self.name,
-            c.num_hidden_layers,
-            c.hidden_size,
-            c.num_attention_heads,
+        describe_transformer(
+            &format!("{}, BERT", self.name),
+            (c.num_hidden_layers, c.hidden_size, c.num_attention_heads),
             self.max_seq_length,
-            self.dir.display()
+            &self.dir,
         )
     }
 }
