@@ -242,7 +242,7 @@ pub fn decode_point_cloud(raw: &RawCloud<'_>) -> Result<PointCloud, CloudError> 
     Ok(PointCloud {
         xyz,
         rgb,
-        grid: organized.then_some(Grid { height: h, width: w, pixel }),
+        grid: organized.then(|| Grid::single(h, w, pixel)),
         frame_id: canonical_frame(raw.frame_id).to_string(),
         stamp_ns: raw.stamp_ns,
     })

@@ -37,9 +37,11 @@ impl CloudReduction {
         }
     }
 
-    /// `cloud` at the reduced resolution (unchanged when no reduction applies to it).
+    /// `cloud` at the reduced resolution (unchanged when no reduction applies to it). One
+    /// camera's cloud: a fused cloud of several image tiles is left as it is.
     pub fn apply(&self, cloud: PointCloud) -> PointCloud {
         match &cloud.grid {
+            Some(g) if g.height > 1 && g.tiles.len() > 1 => cloud,
             Some(g) if g.height > 1 => {
                 let k = self.bin_factor(g.width);
                 if k > 1 {
@@ -89,7 +91,7 @@ fn bin_organized(cloud: &PointCloud, g: &Grid, k: usize) -> PointCloud {
     let mut out = PointCloud {
         xyz: Vec::with_capacity(blocks),
         rgb: Vec::with_capacity(blocks),
-        grid: Some(Grid { height: bh, width: bw, pixel: Vec::with_capacity(blocks) }),
+        grid: Some(Grid::single(bh, bw, Vec::with_capacity(blocks))),
         frame_id: cloud.frame_id.clone(),
         stamp_ns: cloud.stamp_ns,
     };
@@ -154,7 +156,7 @@ mod tests {
         f: impl Fn(usize, usize) -> Option<([f32; 3], [u8; 3])>,
     ) -> PointCloud {
         let mut c = PointCloud {
-            grid: Some(Grid { height: h, width: w, pixel: Vec::new() }),
+            grid: Some(Grid::single(h, w, Vec::new())),
             frame_id: "camera".into(),
             stamp_ns: 7,
             ..Default::default()

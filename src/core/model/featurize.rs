@@ -8,7 +8,9 @@
 //! `feat = conv2(GELU(conv1(image)))` (3×3, padding 1, both `Conv2d`), read at the kept
 //! pixels. Only the pixels the result depends on are computed: conv2 at kept pixels, conv1 at
 //! kept pixels and their 8 neighbours, as im2col products in chunks (bounded memory, same
-//! numbers as the full-image convolution). Unorganized clouds go through the per-point MLP
+//! numbers as the full-image convolution). A cloud fused from several cameras is one canvas of
+//! image tiles (`Grid::tiles`): each tile is convolved as its own image, zero-padded at its
+//! edges, so that fusing changes no camera's features. Unorganized clouds go through the per-point MLP
 //! `fc2(GELU(fc1(input)))` of the same width.
 
 use crate::core::cloud::Grid;
@@ -27,6 +29,7 @@ const CHUNK: usize = 2048;
 pub struct FeaturizeWorkspace {
     inputs: Vec<f32>,
     pix_map: Vec<i32>,
+    row_tile: Vec<u16>,
     s1_map: Vec<i32>,
     s1_list: Vec<u32>,
     y1: Vec<f32>,
@@ -127,27 +130,27 @@ impl FeaturizerKernels {
                 g.pixel.len()
             )));
         }
+        g.validate().map_err(|e| ModelError::Input(e.to_string()))?;
         let c = self.out_dim();
         let c1 = self.conv1.out_dim;
+        ws.row_tile.clear();
+        ws.row_tile.extend(g.row_tiles());
         ws.pix_map.clear();
         ws.pix_map.resize(npix, -1);
         for (i, &p) in g.pixel.iter().enumerate() {
-            let p = p as usize;
-            if p >= npix {
-                return Err(ModelError::Input(format!("pixel index {p} outside the {h}x{w} grid")));
-            }
-            ws.pix_map[p] = i as i32;
+            ws.pix_map[p as usize] = i as i32;
         }
-        // Pixels conv1 must be evaluated at: kept pixels and their neighbours.
+        // Pixels conv1 must be evaluated at: kept pixels and their neighbours in their tile.
         ws.s1_map.clear();
         ws.s1_map.resize(npix, -1);
         ws.s1_list.clear();
         for &p in &g.pixel {
             let (r, col) = ((p as usize) / w, (p as usize) % w);
+            let [r_lo, r_hi, c_hi] = tile_bounds(g, &ws.row_tile, r);
             for dy in -1i64..=1 {
                 for dx in -1i64..=1 {
                     let (rr, cc) = (r as i64 + dy, col as i64 + dx);
-                    if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 {
+                    if rr < r_lo || cc < 0 || rr >= r_hi || cc >= c_hi {
                         continue;
                     }
                     let q = rr as usize * w + cc as usize;
@@ -167,7 +170,15 @@ impl FeaturizerKernels {
             let k = 9 * 6;
             for (row, &q) in ws.s1_list[start..start + m].iter().enumerate() {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
-                gather_3x3(q as usize, h, w, 6, &ws.pix_map, &ws.inputs, dst);
+                gather_3x3(
+                    q as usize,
+                    w,
+                    tile_bounds(g, &ws.row_tile, q as usize / w),
+                    6,
+                    &ws.pix_map,
+                    &ws.inputs,
+                    dst,
+                );
             }
             self.conv1.forward(&ws.cols[..m * k], m, &mut ws.y1[start * c1..(start + m) * c1]);
         }
@@ -178,7 +189,15 @@ impl FeaturizerKernels {
             let k = 9 * c1;
             for (row, &p) in g.pixel[start..start + m].iter().enumerate() {
                 let dst = &mut ws.cols[row * k..(row + 1) * k];
-                gather_3x3(p as usize, h, w, c1, &ws.s1_map, &ws.y1, dst);
+                gather_3x3(
+                    p as usize,
+                    w,
+                    tile_bounds(g, &ws.row_tile, p as usize / w),
+                    c1,
+                    &ws.s1_map,
+                    &ws.y1,
+                    dst,
+                );
             }
             self.conv2.forward(&ws.cols[..m * k], m, &mut ws.feats[start * c..(start + m) * c]);
         }
@@ -186,15 +205,31 @@ impl FeaturizerKernels {
     }
 }
 
-/// im2col row of the 3×3 neighbourhood of pixel `p` in `(ky, kx, c)` order: `map[q]` is the
-/// row of `src` (rows of `ch`) holding pixel q, or negative for a zero pixel.
-fn gather_3x3(p: usize, h: usize, w: usize, ch: usize, map: &[i32], src: &[f32], dst: &mut [f32]) {
+/// `[first row, end row, end column]` of the tile holding canvas row `r`.
+#[inline]
+fn tile_bounds(g: &Grid, row_tile: &[u16], r: usize) -> [i64; 3] {
+    let t = &g.tiles[row_tile[r] as usize];
+    [t.row0 as i64, (t.row0 + t.height) as i64, t.width as i64]
+}
+
+/// im2col row of the 3×3 neighbourhood of pixel `p` of a canvas `w` wide in `(ky, kx, c)`
+/// order: `map[q]` is the row of `src` (rows of `ch`) holding pixel q, or negative for a zero
+/// pixel; neighbours outside `[r_lo, r_hi, c_hi]` (the pixel's tile) are zero padding.
+fn gather_3x3(
+    p: usize,
+    w: usize,
+    [r_lo, r_hi, c_hi]: [i64; 3],
+    ch: usize,
+    map: &[i32],
+    src: &[f32],
+    dst: &mut [f32],
+) {
     let (r, c) = ((p / w) as i64, (p % w) as i64);
     for ky in 0..3i64 {
         for kx in 0..3i64 {
             let o = &mut dst[((ky * 3 + kx) as usize) * ch..((ky * 3 + kx) as usize + 1) * ch];
             let (rr, cc) = (r + ky - 1, c + kx - 1);
-            let idx = if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 {
+            let idx = if rr < r_lo || cc < 0 || rr >= r_hi || cc >= c_hi {
                 -1
             } else {
                 map[rr as usize * w + cc as usize]
@@ -390,7 +425,7 @@ mod tests {
             .collect();
         let rgb: Vec<[u8; 3]> =
             (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
-        let grid = Grid { height: h, width: w, pixel: pixels.clone() };
+        let grid = Grid::single(h, w, pixels.clone());
         let k = FeaturizerKernels {
             conv1: conv1.to_linear_kkc(),
             conv2: conv2.to_linear_kkc(),
@@ -419,7 +454,73 @@ mod tests {
             }
         }
         // Bad pixel index → error, not panic.
-        let bad = Grid { height: h, width: w, pixel: vec![(h * w) as u32; n] };
+        let bad = Grid::single(h, w, vec![(h * w) as u32; n]);
         assert!(k.run(&xyz, &rgb, Some(&bad), &mut ws).is_err());
+    }
+
+    fn random_cloud(rng: &mut ChaCha8Rng, h: usize, w: usize) -> crate::core::cloud::PointCloud {
+        let pixels: Vec<u32> = (0..(h * w) as u32).filter(|_| rng.random_bool(0.7)).collect();
+        let n = pixels.len();
+        crate::core::cloud::PointCloud {
+            xyz: (0..n)
+                .map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.5])
+                .collect(),
+            rgb: (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect(),
+            grid: Some(Grid::single(h, w, pixels)),
+            frame_id: "base_link".into(),
+            stamp_ns: 0,
+        }
+    }
+
+    #[test]
+    fn fused_cameras_are_convolved_each_in_its_own_image() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let c = 4;
+        let mut conv1 = Conv2d::zeros(6, c, 3);
+        let mut conv2 = Conv2d::zeros(c, c, 3);
+        for v in conv1
+            .weight
+            .iter_mut()
+            .chain(conv1.bias.iter_mut())
+            .chain(conv2.weight.iter_mut())
+            .chain(conv2.bias.iter_mut())
+        {
+            *v = rng.random_range(-0.5..0.5);
+        }
+        let k = FeaturizerKernels {
+            conv1: conv1.to_linear_kkc(),
+            conv2: conv2.to_linear_kkc(),
+            mlp1: Linear::zeros(6, c, true),
+            mlp2: Linear::zeros(c, c, true),
+        };
+        // Two cameras of different sizes: the narrower one's right edge and the shared row
+        // boundary must be padding, not the other camera's pixels.
+        let a = random_cloud(&mut rng, 5, 7);
+        let b = random_cloud(&mut rng, 4, 5);
+        let fused = crate::core::cloud::PointCloud::fuse(&[a.clone(), b.clone()]).unwrap();
+        let g = fused.grid.as_ref().unwrap();
+        assert_eq!((g.height, g.width, g.tiles.len()), (9, 7, 2));
+        let mut ws = FeaturizeWorkspace::default();
+        k.run(&fused.xyz, &fused.rgb, Some(g), &mut ws).unwrap();
+        let got = ws.feats[..fused.len() * c].to_vec();
+        let mut want = Vec::new();
+        for part in [&a, &b] {
+            k.run(&part.xyz, &part.rgb, part.grid.as_ref(), &mut ws).unwrap();
+            want.extend_from_slice(&ws.feats[..part.len() * c]);
+        }
+        assert_eq!(got.len(), want.len());
+        for (i, (x, y)) in got.iter().zip(&want).enumerate() {
+            assert!((x - y).abs() < 1e-5, "feature {i}: fused {x} vs alone {y}");
+        }
+        // The same canvas read as one image mixes the cameras: the tiles matter.
+        let one = Grid::single(g.height, g.width, g.pixel.clone());
+        k.run(&fused.xyz, &fused.rgb, Some(&one), &mut ws).unwrap();
+        let mixed =
+            ws.feats[..fused.len() * c].iter().zip(&want).any(|(x, y)| (x - y).abs() > 1e-3);
+        assert!(mixed);
+        // A pixel past its tile's width is an error.
+        let mut bad = g.clone();
+        bad.pixel[a.len()] = (5 * 7 + 6) as u32; // row 5 is camera b's, 5 wide
+        assert!(k.run(&fused.xyz, &fused.rgb, Some(&bad), &mut ws).is_err());
     }
 }

@@ -14,6 +14,7 @@
 //! | `rgb` | U8 | `[N, 3]` | colours 0..=255 |
 //! | `grid_hw` | I64 or I32 | `[2]` | optional: organized image `(height, width)`; height > 1 selects the conv featurizer |
 //! | `grid_pixel` | I64, I32 or U32 | `[N]` | with `grid_hw`: pixel index `row * width + col` of each point |
+//! | `grid_tiles` | I64 or I32 | `[T, 3]` | optional, with `grid_hw`: the cameras' images `(row0, height, width)` stacked in the canvas (default: one image) |
 //! | `lang` | F32 | `[n_lang, lang_dim]` | language token features (`n_lang` may exceed `max_lang_tokens`: the model keeps the first ones) |
 //! | `proprio` | F32 | `[10]` | `[t_norm (3), rot6d (6), gripper_open (1)]` |
 //! | `actions` | F32 | `[n, 9]` | noisy actions `a_t` (normalised translation + 6D rotation) |
@@ -39,7 +40,7 @@ use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
-use crate::core::cloud::Grid;
+use crate::core::cloud::{Grid, GridTile};
 use crate::core::model::config::PROPRIO_DIM;
 use crate::core::model::featurize::scatter_max;
 use crate::core::model::network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model};
@@ -194,9 +195,28 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
                         .map_err(|_| input_err(format!("grid_pixel value {p} out of range")))
                 })
                 .collect::<Result<Vec<u32>, _>>()?;
-            Some(Grid { height: hw[0] as usize, width: hw[1] as usize, pixel })
+            let (h, w) = (hw[0] as usize, hw[1] as usize);
+            let mut grid = Grid::single(h, w, pixel);
+            if has("grid_tiles") {
+                let t = ints(st, "grid_tiles", &[None, Some(3)])?;
+                if t.iter().any(|&v| v < 0) {
+                    return Err(input_err(format!("grid_tiles must be >= 0, got {t:?}")));
+                }
+                grid.tiles = t
+                    .chunks_exact(3)
+                    .map(|r| GridTile {
+                        row0: r[0] as usize,
+                        height: r[1] as usize,
+                        width: r[2] as usize,
+                    })
+                    .collect();
+            }
+            Some(grid)
         }
         _ => return Err(input_err("grid_hw and grid_pixel go together")),
+    };
+    if grid.is_none() && has("grid_tiles") {
+        return Err(input_err("grid_tiles needs grid_hw and grid_pixel"));
     };
 
     let (lang_shape, lang) = f32s(st, "lang", &[None, Some(cfg.lang_dim)])?;

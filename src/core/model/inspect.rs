@@ -277,7 +277,7 @@ pub fn synthetic_cloud(bounds: &SceneBounds, n: usize) -> PointCloud {
         c.rgb.push([(u * 255.0) as u8, (v * 255.0) as u8, 100]);
         pixel.push(i as u32);
     }
-    c.grid = Some(Grid { height: h, width: w, pixel });
+    c.grid = Some(Grid::single(h, w, pixel));
     c
 }
 

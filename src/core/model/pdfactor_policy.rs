@@ -433,7 +433,7 @@ mod tests {
             }
         }
         if organized {
-            c.grid = Some(Grid { height: h, width: w, pixel });
+            c.grid = Some(Grid::single(h, w, pixel));
         }
         c.frame_id = "base_link".into();
         c

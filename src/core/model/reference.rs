@@ -96,7 +96,7 @@ fn check(organized: bool, python: &Path, script: &str) {
     x_t[0] = 1.7; // outside the box: border padding
     let t = 37usize;
 
-    let grid = Grid { height: gh, width: gw, pixel: pixels.clone() };
+    let grid = Grid::single(gh, gw, pixels.clone());
     let input = EncoderInput {
         xyz_norm: &xyz,
         rgb: &rgb,
