@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from safetensors.numpy import load_file
 
-from .model import CloudBatch
+from .model import CloudBatch, Tiles
 
 FORMAT = "pdfactor-keyframes-v1"
 
@@ -37,7 +37,7 @@ class Sample:
     xyz: np.ndarray  # [P, 3] float32 metres
     rgb: np.ndarray  # [P, 3] uint8
     pixel: np.ndarray  # [P] int32, -1 when unorganized
-    grid_hw: tuple[int, int]
+    grid_hw: tuple[int, int]  # the canvas (height 1 when unorganized)
     lang: np.ndarray  # [T, lang_dim] float32
     proprio: np.ndarray  # [10]
     target_position: np.ndarray  # [3] metres
@@ -46,6 +46,16 @@ class Sample:
     target_collision: float
     episode: int
     keyframe: int
+    grid_tiles: Tiles = ()  # the cameras' images in the canvas; () = one image, the canvas
+
+
+def sample_tiles(t: dict, i: int) -> Tiles:
+    """Sample ``i``'s camera tiles from a shard's ``grid_tiles [S, T, 3]`` (rows of height 0
+    pad shards whose samples have fewer cameras); () for one camera (its image is the canvas)."""
+    if "grid_tiles" not in t:
+        return ()
+    tiles = tuple((int(r0), int(h), int(w)) for r0, h, w in t["grid_tiles"][i] if h > 0)
+    return tiles if len(tiles) > 1 else ()
 
 
 class KeyframeDataset:
@@ -91,7 +101,7 @@ class KeyframeDataset:
                 target_rot6d=t["target_action"][i, 3:].copy(),
                 target_open=float(t["target_gripper_open"][i]),
                 target_collision=float(t["target_collision"][i]), episode=ep,
-                keyframe=int(t["keyframe"][i]),
+                keyframe=int(t["keyframe"][i]), grid_tiles=sample_tiles(t, i),
             ))
 
     def __len__(self) -> int:
@@ -167,7 +177,7 @@ def augment_sample(ds: KeyframeDataset, s: Sample, aug: Augment, rng: np.random.
         xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
         proprio=proprio, target_position=target, target_rot6d=rotate_rot6d(r, s.target_rot6d),
         target_open=s.target_open, target_collision=s.target_collision, episode=s.episode,
-        keyframe=s.keyframe,
+        keyframe=s.keyframe, grid_tiles=s.grid_tiles,
     )
 
 
@@ -185,21 +195,22 @@ class Batch:
     def to(self, device) -> "Batch":
         c = self.cloud
         cloud = CloudBatch(c.xyz.to(device), c.rgb.to(device), c.batch.to(device), c.batch_size, c.grid_hw,
-                           None if c.pixel is None else c.pixel.to(device))
+                           None if c.pixel is None else c.pixel.to(device), c.tiles)
         return Batch(cloud, self.lang.to(device), self.lang_len.to(device), self.proprio.to(device),
                      self.action.to(device), self.open.to(device), self.collision.to(device),
                      self.target_position.to(device))
 
 
 def collate(ds: KeyframeDataset, samples: list[Sample]) -> Batch:
-    """Samples → one :class:`Batch`. Organized when every sample comes from one image size."""
+    """Samples → one :class:`Batch`. Organized when every sample comes from one canvas (image
+    size, and camera tiles for several cameras)."""
     b = len(samples)
     xyz = np.concatenate([ds.normalize(s.xyz) for s in samples])
     rgb = np.concatenate([s.rgb for s in samples])
     batch = np.concatenate([np.full(len(s.xyz), i, dtype=np.int64) for i, s in enumerate(samples)])
-    grids = {s.grid_hw for s in samples}
+    grids = {(s.grid_hw, s.grid_tiles) for s in samples}
     organized = len(grids) == 1 and all(s.grid_hw[0] > 1 and (s.pixel >= 0).all() for s in samples)
-    grid_hw = next(iter(grids)) if organized else None
+    grid_hw, tiles = next(iter(grids)) if organized else (None, ())
     pixel = torch.from_numpy(np.concatenate([s.pixel for s in samples]).astype(np.int64)) if organized else None
     lmax = max(len(s.lang) for s in samples)
     lang = np.zeros((b, lmax, samples[0].lang.shape[1]), dtype=np.float32)
@@ -207,7 +218,8 @@ def collate(ds: KeyframeDataset, samples: list[Sample]) -> Batch:
         lang[i, :len(s.lang)] = s.lang
     action = np.stack([np.concatenate([ds.normalize(s.target_position), s.target_rot6d]) for s in samples])
     return Batch(
-        cloud=CloudBatch(torch.from_numpy(xyz), torch.from_numpy(rgb), torch.from_numpy(batch), b, grid_hw, pixel),
+        cloud=CloudBatch(torch.from_numpy(xyz), torch.from_numpy(rgb), torch.from_numpy(batch), b, grid_hw, pixel,
+                         tiles or None),
         lang=torch.from_numpy(lang),
         lang_len=torch.tensor([len(s.lang) for s in samples], dtype=torch.long),
         proprio=torch.from_numpy(np.stack([s.proprio for s in samples]).astype(np.float32)),

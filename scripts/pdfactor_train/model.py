@@ -35,6 +35,9 @@ from torch import Tensor, nn
 
 from .config import ACTION_DIM, POINT_IN_DIM, PROPRIO_DIM, ModelConfig
 
+# Camera images stacked in an organized canvas: ``(row0, height, width)`` each.
+Tiles = tuple[tuple[int, int, int], ...]
+
 PLANE_NAMES = ("hw", "dh", "wd")
 
 
@@ -133,22 +136,34 @@ class Featurizer(nn.Module):
         return torch.cat([rgb.to(dtype) / 127.5 - 1.0, xyz.to(dtype)], dim=-1)
 
     def forward(self, inputs: Tensor, batch: Tensor, batch_size: int,
-                grid_hw: Optional[tuple[int, int]] = None, pixel: Optional[Tensor] = None) -> Tensor:
+                grid_hw: Optional[tuple[int, int]] = None, pixel: Optional[Tensor] = None,
+                tiles: Optional[Tiles] = None) -> Tensor:
         """``inputs [P, 6]`` → ``[P, C]``. Organized when ``grid_hw`` is given with height > 1
-        (all samples share the image size); ``pixel[P]`` = ``row * width + col``."""
+        (all samples share the canvas); ``pixel[P]`` = ``row * width + col`` in the canvas.
+        ``tiles``: the cameras' images ``(row0, height, width)`` stacked in the canvas (default:
+        one image), each convolved as its own image (zero padding at its edges)."""
         if grid_hw is None or grid_hw[0] <= 1:
             return self.point_mlp(inputs)
         h, w = grid_hw
         if pixel is None:
             raise ValueError("an organized cloud needs pixel indices")
-        flat = batch * (h * w) + pixel
-        img = inputs.new_zeros(batch_size * h * w, POINT_IN_DIM)
-        img = img.index_put((flat,), inputs)
-        img = img.view(batch_size, h, w, POINT_IN_DIM).permute(0, 3, 1, 2)
-        y = self.conv2(F.gelu(self.conv1(img)))  # [B, C, H, W]
-        y = y.permute(0, 2, 3, 1).reshape(batch_size * h * w, -1)
-        return y[flat]
-
+        tiles = tiles or ((0, h, w),)
+        row, col = pixel // w, pixel % w
+        out = inputs.new_zeros(inputs.shape[0], self.conv2.out_channels)
+        for row0, th, tw in tiles:
+            sel = torch.nonzero((row >= row0) & (row < row0 + th), as_tuple=True)[0]
+            if sel.numel() == 0:
+                continue
+            if bool((col[sel] >= tw).any()):
+                raise ValueError(f"a pixel lies right of its {th}x{tw} tile")
+            flat = batch[sel] * (th * tw) + (row[sel] - row0) * tw + col[sel]
+            img = inputs.new_zeros(batch_size * th * tw, POINT_IN_DIM)
+            img = img.index_put((flat,), inputs[sel])
+            img = img.view(batch_size, th, tw, POINT_IN_DIM).permute(0, 3, 1, 2)
+            y = self.conv2(F.gelu(self.conv1(img)))  # [B, C, th, tw]
+            y = y.permute(0, 2, 3, 1).reshape(batch_size * th * tw, -1)
+            out = out.index_copy(0, sel, y[flat])
+        return out
 
 def scatter_max_planes(xyz: Tensor, feats: Tensor, batch: Tensor, batch_size: int,
                        plane_res: list[int]) -> list[Tensor]:
@@ -277,7 +292,8 @@ class Denoiser(nn.Module):
 class CloudBatch:
     """Points of ``batch_size`` observations, flat. ``xyz`` normalised to [-1, 1] by the scene
     bounds, ``rgb`` 0..255 (uint8 or float), ``batch[P]`` the observation of each point. An
-    organized batch (one image size for all) gives ``grid_hw`` and ``pixel[P]``."""
+    organized batch (one canvas for all) gives ``grid_hw``, ``pixel[P]`` and, for several
+    cameras, their image ``tiles``."""
 
     xyz: Tensor
     rgb: Tensor
@@ -285,10 +301,12 @@ class CloudBatch:
     batch_size: int
     grid_hw: Optional[tuple[int, int]] = None
     pixel: Optional[Tensor] = None
+    tiles: Optional[Tiles] = None
 
     @classmethod
-    def single(cls, xyz: Tensor, rgb: Tensor, grid_hw=None, pixel=None) -> "CloudBatch":
-        return cls(xyz, rgb, torch.zeros(xyz.shape[0], dtype=torch.long, device=xyz.device), 1, grid_hw, pixel)
+    def single(cls, xyz: Tensor, rgb: Tensor, grid_hw=None, pixel=None, tiles=None) -> "CloudBatch":
+        return cls(xyz, rgb, torch.zeros(xyz.shape[0], dtype=torch.long, device=xyz.device), 1, grid_hw, pixel,
+                   tiles)
 
 
 @dataclass
@@ -371,7 +389,7 @@ class PDFactor(nn.Module):
         dtype = self.plane_embed.dtype
         b = cloud.batch_size
         inputs = Featurizer.point_inputs(cloud.xyz, cloud.rgb, dtype)
-        feats = self.featurizer(inputs, cloud.batch, b, cloud.grid_hw, cloud.pixel)
+        feats = self.featurizer(inputs, cloud.batch, b, cloud.grid_hw, cloud.pixel, cloud.tiles)
         planes = scatter_max_planes(cloud.xyz.to(dtype), feats, cloud.batch, b, cfg.plane_res)
         toks = []
         for k, plane in enumerate(planes):

@@ -63,10 +63,20 @@ def make_obs(cfg: ModelConfig, gen: torch.Generator, n_points: int, n_lang: int,
         obs["timesteps"][1] = obs["timesteps"][4]
     obs["timesteps"][0] = cfg.diffusion.train_steps - 1
     if grid_hw is not None:
-        h, w = grid_hw
-        assert n_points <= h * w
+        h, w, *tiles = grid_hw
+        valid = torch.arange(h * w)
+        if tiles:
+            # Several cameras: only pixels inside a tile (each is as wide as its camera).
+            (tiles,) = tiles
+            obs["grid_tiles"] = torch.tensor(tiles, dtype=torch.int64)
+            row, col = valid // w, valid % w
+            inside = torch.zeros(h * w, dtype=torch.bool)
+            for r0, th, tw in tiles:
+                inside |= (row >= r0) & (row < r0 + th) & (col < tw)
+            valid = valid[inside]
+        assert n_points <= len(valid)
         obs["grid_hw"] = torch.tensor([h, w], dtype=torch.int64)
-        obs["grid_pixel"] = torch.randperm(h * w, generator=gen)[:n_points].to(torch.int64)
+        obs["grid_pixel"] = valid[torch.randperm(len(valid), generator=gen)[:n_points]].to(torch.int64)
     return obs
 
 
@@ -92,12 +102,14 @@ def run_torch(model: PDFactor, batch: list[dict], device: str = "cpu") -> list[d
     rgb = torch.cat([o["rgb"] for o in batch])
     counts = [o["xyz_norm"].shape[0] for o in batch]
     bidx = torch.cat([torch.full((n,), i, dtype=torch.long, device=xyz.device) for i, n in enumerate(counts)])
-    grid_hw, pixel = None, None
+    grid_hw, pixel, tiles = None, None, None
     if "grid_hw" in batch[0]:
         grid_hw = tuple(int(v) for v in batch[0]["grid_hw"])
         assert all(tuple(int(v) for v in o["grid_hw"]) == grid_hw for o in batch)
         pixel = torch.cat([o["grid_pixel"] for o in batch])
-    cloud = CloudBatch(xyz, rgb, bidx, b, grid_hw, pixel)
+    if "grid_tiles" in batch[0]:
+        tiles = tuple(tuple(int(v) for v in row) for row in batch[0]["grid_tiles"])
+    cloud = CloudBatch(xyz, rgb, bidx, b, grid_hw, pixel, tiles)
     lens = [o["lang"].shape[0] for o in batch]
     lang = torch.zeros(b, max(lens), model.cfg.lang_dim, dtype=dt, device=xyz.device)
     for i, o in enumerate(batch):
@@ -152,6 +164,8 @@ CASES = {
     # name: (n_points, lang lengths of the two observations, organized grid)
     "unorganized": ((300, 170), (4, 2), None),
     "organized": ((90, 120), (9, 3), (10, 14)),  # 9 > max_lang_tokens = 6: truncation
+    # Two cameras fused: a 6×14 and a 5×9 image stacked in one 11×14 canvas.
+    "two cameras": ((100, 110), (5, 3), (11, 14, ((0, 6, 14), (6, 5, 9)))),
 }
 
 
@@ -185,6 +199,11 @@ def test_torch_and_rust_forward_agree(case, nano_model, forward_cmd, tmp_path):
     assert float((rust[0]["field.hw"] - rust[1]["field.hw"]).abs().max()) > 1e-2
     # Rust's padding-free single observation = torch's padded batch: the padding was masked.
     assert (rust[1]["latents"] - runs["float32 batch of 2"][1]["latents"]).abs().max() < TOL
+    if "grid_tiles" in obs[0]:
+        # The tiles matter: read as one image, the canvas mixes the cameras at their edges.
+        one_image = [{k: v for k, v in o.items() if k != "grid_tiles"} for o in obs]
+        mixed = run_torch(model, one_image)[0]["point_feats"]
+        assert float((mixed - rust[0]["point_feats"]).abs().max()) > 1e-2
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
