@@ -539,14 +539,20 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
     if policy == "node" or executor == "bridge":
         if not binary.exists():
             raise FileNotFoundError(f"{binary} not built (cargo build --release)")
+    # Several cameras in their own frames: one cloud topic each (the cell's /<name>/points); the
+    # node fuses them, the bridge takes the first camera's cloud as its obstacles.
+    camera_topics = [f"/{c}/points" for c in cameras] if camera_frame == "optical" and len(cameras) > 1 else []
+    node_topics = ("-p", f"topics.points:=[{','.join(camera_topics)}]") if camera_topics else ()
+    bridge_topics = ("-p", f"topics.points:={camera_topics[0]}") if camera_topics else ()
     if executor == "bridge":
         # On the cell's /clock: at --realtime-factor 2 (or a sim slowed by a loaded CPU) the
         # trajectory runs in sim time, and so must the bridge's path and arrival checks.
         procs.append(PolicyProcess(binary, bridge_params, domain_id, log_dir / "pdfactor_bridge.log",
-                                   ("-p", "use_sim_time:=true"), command="bridge"))
+                                   ("-p", "use_sim_time:=true", *bridge_topics), command="bridge"))
     if policy == "node":
         direct = ("-p", f"topics.execution_status:={DIRECT_RESULT_TOPIC}") if executor == "direct" else ()
-        proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log", (*direct, *node_args))
+        proc = PolicyProcess(binary, params, domain_id, log_dir / "pdfactor_node.log",
+                             (*direct, *node_topics, *node_args))
         procs.append(proc)
     last_ros_ns = 0
     try:

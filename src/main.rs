@@ -62,6 +62,9 @@ enum Command {
         /// The node's parameters file (topics, frames, bounds, robot, gripper mapping).
         #[arg(long)]
         params: PathBuf,
+        /// Override one parameter of the file, as for `node`: `-p topics.points:=[/front/points,/left/points]`.
+        #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+        overrides: Vec<String>,
         /// Output dataset directory.
         #[arg(long)]
         out: PathBuf,
@@ -80,6 +83,9 @@ enum Command {
         /// The node's parameters file (topics, policy, triggers, staleness, safety).
         #[arg(long)]
         params: PathBuf,
+        /// Override one parameter of the file, as for `node`.
+        #[arg(short = 'p', long = "param", value_name = "KEY:=VALUE")]
+        overrides: Vec<String>,
         /// New bag directory for the actions, statuses and target poses (MCAP).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -165,8 +171,8 @@ fn run(cli: Cli) -> Result<()> {
             print!("{report}");
             Ok(())
         }
-        Command::Extract { bags, params, out, samples_per_shard, plot } => {
-            let p = NodeParams::load(&params, "pdfactor")
+        Command::Extract { bags, params, overrides, out, samples_per_shard, plot } => {
+            let p = NodeParams::load_with(&params, "pdfactor", &overrides)
                 .with_context(|| format!("loading {}", params.display()))?;
             let dir = if p.text_encoder_dir.is_empty() {
                 pdfactor::core::text::default_minilm_dir()
@@ -189,8 +195,8 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Replay { bag, params, out, json } => {
-            let p = NodeParams::load(&params, "pdfactor")
+        Command::Replay { bag, params, overrides, out, json } => {
+            let p = NodeParams::load_with(&params, "pdfactor", &overrides)
                 .with_context(|| format!("loading {}", params.display()))?;
             let policy = pdfactor::logic::node::build_policy::build_policy(&p, &params)?;
             let report = pdfactor::adapters::replay::replay(&p, policy, &bag, out.as_deref())

@@ -79,7 +79,7 @@ fn replay_follows_the_node_rules_in_bag_time() {
     let bag_dir = tmp.path().join("synthetic");
     let mut w = BagWriter::create(&bag_dir).unwrap();
     let (tc, tj, ti) = (
-        w.add_topic::<PointCloud2>(&p.topic_points).unwrap(),
+        w.add_topic::<PointCloud2>(&p.cloud_topics[0]).unwrap(),
         w.add_topic::<JointState>(&p.topic_joint_states).unwrap(),
         w.add_topic::<StringMsg>(&p.topic_instruction).unwrap(),
     );

@@ -123,11 +123,23 @@ enum Frames {
     /// Clouds in the optical frame; the static calibration published is `base_from_mount`
     /// followed by `published_mount_from_link`; none at all when None.
     Optical(Option<Isometry3<f64>>),
+    /// Two cameras, each seeing part of the scene: the near half in base_link on the first
+    /// topic, the far half in the optical frame (exact calibration) on `LEFT`.
+    Two,
+}
+
+/// The second camera's topic in the two-camera bags.
+const LEFT: &str = "/left/points";
+
+/// The near half of the scene, for the first of two cameras.
+fn near(p: &[f64; 3]) -> bool {
+    p[0] < 0.55
 }
 
 fn write_bag(dir: &Path, p: &NodeParams, frames: Frames) {
     let mut w = BagWriter::create(dir).unwrap();
-    let tc = w.add_topic::<PointCloud2>(&p.topic_points).unwrap();
+    let tc = w.add_topic::<PointCloud2>(&p.cloud_topics[0]).unwrap();
+    let tc_left = w.add_topic::<PointCloud2>(LEFT).unwrap();
     let tj = w.add_topic::<JointState>(&p.topic_joint_states).unwrap();
     let ti = w.add_topic::<StringMsg>(&p.topic_instruction).unwrap();
     let tf = w.add_topic::<TfMessage>("/tf").unwrap();
@@ -141,7 +153,13 @@ fn write_bag(dir: &Path, p: &NodeParams, frames: Frames) {
             [q.x, q.y, q.z]
         })
         .collect();
-    if let Frames::Optical(Some(mount_from_link)) = &frames {
+    let exact = mount_from_link();
+    let published = match &frames {
+        Frames::Optical(Some(m)) => Some(m),
+        Frames::Two => Some(&exact),
+        _ => None,
+    };
+    if let Some(mount_from_link) = published {
         let msg = TfMessage {
             transforms: vec![
                 transform(0, "front_camera_mount", "front_camera_link", mount_from_link),
@@ -152,7 +170,7 @@ fn write_bag(dir: &Path, p: &NodeParams, frames: Frames) {
     }
     for t in (0..3000).step_by(10) {
         w.write(tj, T0 + t * MS, &joints(t)).unwrap();
-        if t % 100 == 0 && matches!(frames, Frames::Optical(Some(_))) {
+        if t % 100 == 0 && published.is_some() {
             let msg = TfMessage {
                 transforms: vec![transform(
                     t,
@@ -171,6 +189,21 @@ fn write_bag(dir: &Path, p: &NodeParams, frames: Frames) {
             let c = match frames {
                 Frames::Base => cloud(t + 5, "base_link", &in_base),
                 Frames::Optical(_) => cloud(t + 5, OPTICAL, &in_optical),
+                Frames::Two => {
+                    let (near_base, far_optical): (Vec<[f64; 3]>, Vec<[f64; 3]>) = (
+                        in_base.iter().copied().filter(near).collect(),
+                        in_base
+                            .iter()
+                            .zip(&in_optical)
+                            .filter(|(b, _)| !near(b))
+                            .map(|x| *x.1)
+                            .collect(),
+                    );
+                    // The second camera's cloud comes 7 ms later, as unsynchronised cameras do.
+                    w.write(tc_left, T0 + (t + 12) * MS, &cloud(t + 12, OPTICAL, &far_optical))
+                        .unwrap();
+                    cloud(t + 5, "base_link", &near_base)
+                }
             };
             w.write(tc, T0 + (t + 5) * MS, &c).unwrap();
         }
@@ -248,4 +281,31 @@ fn an_optical_frame_cloud_with_its_transforms_gives_the_base_link_actions() {
             && reason.contains("never been published"),
         "{reason}"
     );
+}
+
+#[test]
+fn two_cameras_each_seeing_part_of_the_scene_give_the_one_camera_actions() {
+    let Some(p) = params() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let one_dir = tmp.path().join("one");
+    write_bag(&one_dir, &p, Frames::Base);
+    let one = replay(&p, &one_dir);
+    let two_dir = tmp.path().join("two");
+    write_bag(&two_dir, &p, Frames::Two);
+    let mut p2 = p.clone();
+    p2.cloud_topics.push(LEFT.into());
+    let two = replay(&p2, &two_dir);
+    assert!(two.rejections.is_empty(), "{:?}", two.rejections);
+    assert_eq!(two.actions.len(), one.actions.len());
+    // The fused cloud holds the same points (in another order): the same actions.
+    let d = max_distance_m(&positions(&one), &positions(&two));
+    println!("one camera vs two cameras fused: {d:.2e} m");
+    assert!(d < 1e-4, "one camera vs two cameras fused: {d} m apart");
+    // The action is stamped with the older of the two clouds.
+    let first = &two.actions[0].action.header.stamp;
+    assert_eq!(first.to_nanos(), T0 + 755 * MS);
+    // Only the first camera's half of the scene: other actions.
+    let half = replay(&p, &two_dir);
+    let d_half = max_distance_m(&positions(&one), &positions(&half));
+    assert!(d_half > 3e-4, "half the scene gave the same actions ({d_half} m)");
 }

@@ -279,6 +279,8 @@ struct Sample {
     rgb: Vec<[u8; 3]>,
     pixel: Vec<i32>,
     grid_hw: [i32; 2],
+    /// The cameras' images `(row0, height, width)` in the canvas (one for one camera).
+    grid_tiles: Vec<[i32; 3]>,
     lang: Vec<f32>,
     lang_tokens: usize,
     proprio: [f32; 10],
@@ -318,36 +320,36 @@ fn episode(
 ) -> Result<Vec<Sample>, ExtractError> {
     let p = ctx.params;
     let bag = Bag::open(bag_path)?;
-    bag.check_type::<PointCloud2>(&p.topic_points)?;
+    for topic in &p.cloud_topics {
+        bag.check_type::<PointCloud2>(topic)?;
+    }
     bag.check_type::<JointState>(&p.topic_joint_states)?;
     bag.check_type::<StringMsg>(&p.topic_instruction)?;
     let has_expert = bag.check_type::<KeyframeAction>(EXPERT_TOPIC)?;
     bag.check_type::<TfMessage>(TOPIC_TF)?;
     bag.check_type::<TfMessage>(TOPIC_TF_STATIC)?;
-    let topics = [
-        p.topic_points.as_str(),
+    let mut topics: Vec<&str> = p.cloud_topics.iter().map(String::as_str).collect();
+    topics.extend([
         p.topic_joint_states.as_str(),
         p.topic_instruction.as_str(),
         EXPERT_TOPIC,
         TOPIC_TF,
         TOPIC_TF_STATIC,
-    ];
+    ]);
     let read = bag.read(Some(&topics));
     *bytes += read.bytes;
     let msgs = read.into_result()?;
 
     let mut transforms = TfBuffer::new(f64::INFINITY);
-    let (mut js, mut clouds, mut instr, mut expert): (
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-        Vec<&RawMessage>,
-    ) = Default::default();
+    let (mut js, mut instr, mut expert): (Vec<&RawMessage>, Vec<&RawMessage>, Vec<&RawMessage>) =
+        Default::default();
+    // Each camera's clouds, in the order of topics.points.
+    let mut clouds: Vec<Vec<&RawMessage>> = vec![Vec::new(); p.cloud_topics.len()];
     for m in &msgs {
         if m.topic == p.topic_joint_states {
             js.push(m);
-        } else if m.topic == p.topic_points {
-            clouds.push(m);
+        } else if let Some(k) = p.cloud_topics.iter().position(|t| *t == m.topic) {
+            clouds[k].push(m);
         } else if m.topic == p.topic_instruction {
             instr.push(m);
         } else if m.topic == EXPERT_TOPIC {
@@ -369,15 +371,15 @@ fn episode(
         }
     }
     report.joint_states = frames.len();
-    report.clouds = clouds.len();
+    report.clouds = clouds.iter().map(Vec::len).sum();
     if frames.len() < 2 {
         return Err(ep_err(
             bag_path,
             format!("{} usable joint states on {}", frames.len(), p.topic_joint_states),
         ));
     }
-    if clouds.is_empty() {
-        return Err(ep_err(bag_path, format!("no clouds on {}", p.topic_points)));
+    if let Some(k) = clouds.iter().position(Vec::is_empty) {
+        return Err(ep_err(bag_path, format!("no clouds on {}", p.cloud_topics[k])));
     }
     let instructions: Vec<(i64, String)> = instr
         .iter()
@@ -461,26 +463,41 @@ fn episode(
         .collect();
 
     // Samples.
-    let cloud_times: Vec<i64> = clouds.iter().map(|m| m.log_time_ns).collect();
+    let cloud_times: Vec<Vec<i64>> =
+        clouds.iter().map(|c| c.iter().map(|m| m.log_time_ns).collect()).collect();
     let instr_times: Vec<i64> = instructions.iter().map(|x| x.0).collect();
-    let mut decoded: HashMap<usize, (crate::core::cloud::PointCloud, [i32; 2])> = HashMap::new();
+    let mut decoded: HashMap<Vec<usize>, crate::core::cloud::PointCloud> = HashMap::new();
     let mut samples = Vec::with_capacity(keyframes.len());
     for (k, target) in keyframes.iter().enumerate() {
         let obs_frame = if k == 0 { origin } else { keyframes[k - 1].frame };
         let t_obs = frames[obs_frame].t_ns;
-        let ci = latest_at_or_before(&cloud_times, t_obs).unwrap_or(0);
-        if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(ci) {
-            let msg: PointCloud2 = clouds[ci].decode(&bag)?;
-            let cloud = cloud_in_frame(&msg, &p.base_frame, &transforms, &p.cloud_reduction())
-                .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", clouds[ci].at)))?;
-            // The image the featurizer sees: the binned one when the cloud was binned.
-            let hw = match &cloud.grid {
-                Some(g) => [g.height as i32, g.width as i32],
-                None => [msg.height as i32, msg.width as i32],
-            };
-            slot.insert((cloud.crop(&ctx.bounds), hw));
+        // Each camera's latest cloud at the observation, fused as the node fuses them.
+        let picks: Vec<usize> = cloud_times
+            .iter()
+            .map(|times| latest_at_or_before(times, t_obs).unwrap_or(0))
+            .collect();
+        if let std::collections::hash_map::Entry::Vacant(slot) = decoded.entry(picks.clone()) {
+            let mut parts = Vec::with_capacity(picks.len());
+            for (cam, &ci) in picks.iter().enumerate() {
+                let raw = clouds[cam][ci];
+                let msg: PointCloud2 = raw.decode(&bag)?;
+                let cloud = cloud_in_frame(&msg, &p.base_frame, &transforms, &p.cloud_reduction())
+                    .map_err(|e| ep_err(bag_path, format!("cloud at {}: {e}", raw.at)))?;
+                parts.push(cloud);
+            }
+            let fused = crate::core::cloud::PointCloud::fuse(&parts)
+                .map_err(|e| ep_err(bag_path, format!("clouds at {}: {e}", t_obs)))?;
+            slot.insert(fused.crop(&ctx.bounds));
         }
-        let (cloud, grid_hw) = &decoded[&ci];
+        let cloud = &decoded[&picks];
+        // The image the featurizer sees: the binned one when the cloud was binned.
+        let (grid_hw, grid_tiles) = match &cloud.grid {
+            Some(g) => (
+                [g.height as i32, g.width as i32],
+                g.tiles.iter().map(|t| [t.row0 as i32, t.height as i32, t.width as i32]).collect(),
+            ),
+            None => ([1, cloud.len() as i32], Vec::new()),
+        };
         let ii = latest_at_or_before(&instr_times, t_obs).unwrap_or(0);
         let text = &instructions[ii].1;
         let lang = encoder
@@ -514,7 +531,8 @@ fn episode(
             xyz: cloud.xyz.clone(),
             rgb: cloud.rgb.clone(),
             pixel,
-            grid_hw: *grid_hw,
+            grid_hw,
+            grid_tiles,
             lang: lang.data,
             lang_tokens: lang.n_tokens,
             proprio,
@@ -588,6 +606,15 @@ fn write_shard(
         "grid_hw",
         (Dtype::I32, vec![s, 2], le(samples.iter().flat_map(|x| x.grid_hw), i32::to_le_bytes)),
     );
+    // Several cameras: their tiles per sample, rows of height 0 padding samples with fewer.
+    let n_tiles = samples.iter().map(|x| x.grid_tiles.len()).max().unwrap_or(0);
+    if n_tiles > 1 {
+        let rows = samples.iter().flat_map(|x| {
+            let pad = std::iter::repeat_n([0i32; 3], n_tiles - x.grid_tiles.len());
+            x.grid_tiles.iter().copied().chain(pad).flatten()
+        });
+        tensors.insert("grid_tiles", (Dtype::I32, vec![s, n_tiles, 3], le(rows, i32::to_le_bytes)));
+    }
     tensors.insert(
         "lang",
         (
@@ -721,7 +748,7 @@ pub fn extract(
         "params_file": opts.params_file.as_ref().map(|p| p.display().to_string()),
         "params": {
             "base_frame": params.base_frame,
-            "topics": { "points": params.topic_points, "joint_states": params.topic_joint_states,
+            "topics": { "points": params.cloud_topics, "joint_states": params.topic_joint_states,
                         "instruction": params.topic_instruction, "expert_keyframe": EXPERT_TOPIC },
             "robot_model": params.robot_model,
             "tcp_offset_z": params.tcp_offset_z,

@@ -26,6 +26,7 @@ pub enum ParamValue {
     Double(f64),
     String(String),
     DoubleArray(Vec<f64>),
+    StringArray(Vec<String>),
 }
 
 #[derive(Debug, Error)]
@@ -111,6 +112,28 @@ impl ParamType for Vec<f64> {
     }
     fn to_param(&self) -> ParamValue {
         ParamValue::DoubleArray(self.clone())
+    }
+}
+
+/// A list of strings; a single string is a list of one (`topics.points: /points`).
+impl ParamType for Vec<String> {
+    const TYPE: &'static str = "string[]";
+    fn from_yaml(key: &str, v: &Value) -> Result<Self, ParamError> {
+        if let Some(one) = v.as_str() {
+            return Ok(vec![one.to_string()]);
+        }
+        let seq =
+            v.as_sequence().ok_or_else(|| type_err(key, "a string or a list of strings", v))?;
+        seq.iter()
+            .map(|x| {
+                x.as_str()
+                    .map(str::to_string)
+                    .ok_or_else(|| type_err(key, "a string or a list of strings", v))
+            })
+            .collect()
+    }
+    fn to_param(&self) -> ParamValue {
+        ParamValue::StringArray(self.clone())
     }
 }
 
@@ -382,6 +405,7 @@ pub(crate) fn markdown_rows(
             ParamValue::String(s) if s.is_empty() => "''".into(),
             ParamValue::String(s) => s,
             ParamValue::DoubleArray(a) => format!("{a:?}"),
+            ParamValue::StringArray(a) => format!("[{}]", a.join(", ")),
         };
         out.push_str(&format!("| `{key}` | {ty} | `{d}` | {doc} |\n"));
     }

@@ -140,14 +140,16 @@ pub fn run(
 ) -> Result<ReplayRun, ReplayError> {
     let start = Instant::now();
     let bag = Bag::open(bag_path)?;
-    let has_points = bag.check_type::<PointCloud2>(&params.topic_points)?;
+    let mut points_present = Vec::with_capacity(params.cloud_topics.len());
+    for topic in &params.cloud_topics {
+        points_present.push((topic, bag.check_type::<PointCloud2>(topic)?));
+    }
     bag.check_type::<JointState>(&params.topic_joint_states)?;
     let has_instruction = bag.check_type::<StringMsg>(&params.topic_instruction)?;
     bag.check_type::<Empty>(&params.topic_trigger)?;
     bag.check_type::<KeyframeAction>(EXPERT_TOPIC)?;
-    for (topic, present) in
-        [(&params.topic_points, has_points), (&params.topic_instruction, has_instruction)]
-    {
+    points_present.push((&params.topic_instruction, has_instruction));
+    for (topic, present) in points_present {
         if !present {
             return Err(BagError::MissingTopic {
                 path: bag.path.clone(),
@@ -194,20 +196,21 @@ pub fn run(
         ..ReplayRun::default()
     };
 
-    let topics = [
-        params.topic_points.as_str(),
+    let mut topics: Vec<&str> = params.cloud_topics.iter().map(String::as_str).collect();
+    topics.extend([
         params.topic_joint_states.as_str(),
         params.topic_instruction.as_str(),
         params.topic_trigger.as_str(),
         EXPERT_TOPIC,
         TOPIC_TF,
         TOPIC_TF_STATIC,
-    ];
+    ]);
     let mut stream = bag.stream(Some(&topics));
     let mut joints = JointTracker::new(params);
     // As the live node: the history it would keep, filled in the bag's order.
     let mut transforms = TfBuffer::new(params.tf_history_s);
-    let mut cloud: Option<(PointCloud2, f64)> = None;
+    // The newest cloud of each camera, in the order of topics.points.
+    let mut clouds: Vec<Option<(PointCloud2, f64)>> = vec![None; params.cloud_topics.len()];
     let mut first_ns: Option<i64> = None;
     let mut last_ns = 0i64;
     let skip = |run: &mut ReplayRun, m: &RawMessage, e: BagError| {
@@ -229,16 +232,16 @@ pub fn run(
         let now_s = (m.log_time_ns - t0) as f64 * 1e-9;
         let stamp = Time::from_nanos(m.log_time_ns);
         outs.now_ns = m.log_time_ns;
-        if m.topic == params.topic_points {
+        if let Some(k) = params.cloud_topics.iter().position(|t| *t == m.topic) {
             match m.decode::<PointCloud2>(&bag) {
                 Ok(c) => {
-                    let reset = cloud.as_ref().is_some_and(|(old, _)| {
+                    let reset = clouds[k].as_ref().is_some_and(|(old, _)| {
                         c.header.stamp.to_nanos() < old.header.stamp.to_nanos()
                     });
                     if reset {
                         core.on_cloud_clock_reset();
                     }
-                    cloud = Some((c, now_s));
+                    clouds[k] = Some((c, now_s));
                 }
                 Err(e) => skip(&mut run, &m, e),
             }
@@ -277,13 +280,9 @@ pub fn run(
             // The expert's topic is not a node input: no decision on it.
             continue;
         }
-        let inputs = Inputs {
-            now_s,
-            stamp,
-            cloud: cloud.as_ref().map(|(c, t)| (c, *t)),
-            joints: &joints,
-            tf: &transforms,
-        };
+        let latest: Vec<Option<(&PointCloud2, f64)>> =
+            clouds.iter().map(|c| c.as_ref().map(|(c, t)| (c, *t))).collect();
+        let inputs = Inputs { now_s, stamp, clouds: &latest, joints: &joints, tf: &transforms };
         core.tick(&inputs, &mut outs);
         if let Some(e) = outs.error.take() {
             return Err(ReplayError::Write(e));

@@ -51,8 +51,9 @@ pub enum NodeError {
 }
 
 struct Inbox {
-    /// Latest cloud and its receipt time (s since the node started).
-    cloud: Option<(Arc<PointCloud2>, f64)>,
+    /// Each camera's latest cloud and its receipt time (s on the node's clock), in the order
+    /// of `topics.points`.
+    clouds: Vec<Option<(Arc<PointCloud2>, f64)>>,
     cloud_clock_reset: bool,
     joints: JointTracker,
     instructions: VecDeque<(String, f64)>,
@@ -103,6 +104,7 @@ fn ros_param(v: PV) -> ParameterValue {
         PV::Double(d) => ParameterValue::Double(d),
         PV::String(s) => ParameterValue::String(s),
         PV::DoubleArray(a) => ParameterValue::DoubleArray(a),
+        PV::StringArray(a) => ParameterValue::StringArray(a),
     }
 }
 
@@ -144,7 +146,10 @@ pub fn run_node(
     let mut node: Node = new_node(&context, "pdfactor", options)?;
     params_frozen.store(true, Ordering::SeqCst);
 
-    let t_points = create_topic::<PointCloud2>(&node, &params.topic_points, &sensor_qos())?;
+    let mut t_points = Vec::with_capacity(params.cloud_topics.len());
+    for topic in &params.cloud_topics {
+        t_points.push(create_topic::<PointCloud2>(&node, topic, &sensor_qos())?);
+    }
     let t_instr = create_topic::<StringMsg>(&node, &params.topic_instruction, &reliable_qos(10))?;
     let t_joints = create_topic::<JointState>(&node, &params.topic_joint_states, &sensor_qos())?;
     let t_trigger = create_topic::<Empty>(&node, &params.topic_trigger, &reliable_qos(10))?;
@@ -179,9 +184,13 @@ pub fn run_node(
     // Best effort for clouds (sensor convention; RustDDS's reliable reassembly of large
     // fragmented samples from FastDDS stalls, measured on loopback) and for joint states, which a
     // reliable publisher can still feed.
-    let sub_points = node
-        .create_subscription::<PointCloud2>(&t_points, Some(sensor_qos()))
-        .map_err(|e| DdsError::create("the points subscription", e))?;
+    let mut sub_points = Vec::with_capacity(t_points.len());
+    for t in &t_points {
+        sub_points.push(
+            node.create_subscription::<PointCloud2>(t, Some(sensor_qos()))
+                .map_err(|e| DdsError::create("the points subscription", e))?,
+        );
+    }
     let sub_instr = node
         .create_subscription::<StringMsg>(&t_instr, Some(reliable_qos(10)))
         .map_err(|e| DdsError::create("the instruction subscription", e))?;
@@ -209,7 +218,7 @@ pub fn run_node(
 
     let shared = Arc::new(Shared {
         inbox: Mutex::new(Inbox {
-            cloud: None,
+            clouds: vec![None; params.cloud_topics.len()],
             cloud_clock_reset: false,
             joints: JointTracker::new(&params),
             instructions: VecDeque::new(),
@@ -228,20 +237,23 @@ pub fn run_node(
     let rx_shared = shared.clone();
     let diagnostics_rate_hz = params.diagnostics_rate_hz;
     spawn_dds_thread("pdfactor-dds", spinner, move || {
-        let s = rx_shared.clone();
-        let d = diagnostics.clone();
-        let mut last_stamp: Option<i64> = None;
-        let points = for_each_message("points", sub_points, move |msg: PointCloud2| {
-            let stamp = msg.header.stamp.to_nanos();
-            let reset = last_stamp.is_some_and(|l| stamp < l);
-            last_stamp = Some(stamp);
-            let now = s.now_s();
-            d.with(|d| d.on_input(NodeInput::Points, now));
-            s.with(|i| {
-                i.cloud = Some((Arc::new(msg), now));
-                i.cloud_clock_reset |= reset;
-            });
-        });
+        let mut tasks = Vec::new();
+        for (k, sub) in sub_points.into_iter().enumerate() {
+            let s = rx_shared.clone();
+            let d = diagnostics.clone();
+            let mut last_stamp: Option<i64> = None;
+            tasks.push(for_each_message("points", sub, move |msg: PointCloud2| {
+                let stamp = msg.header.stamp.to_nanos();
+                let reset = last_stamp.is_some_and(|l| stamp < l);
+                last_stamp = Some(stamp);
+                let now = s.now_s();
+                d.with(|d| d.on_input(NodeInput::Points(k), now));
+                s.with(|i| {
+                    i.clouds[k] = Some((Arc::new(msg), now));
+                    i.cloud_clock_reset |= reset;
+                });
+            }));
+        }
         let s = rx_shared.clone();
         let d = diagnostics.clone();
         let instruction = for_each_message("instruction", sub_instr, move |msg: StringMsg| {
@@ -268,7 +280,7 @@ pub fn run_node(
         let stop = for_each_message("stop", sub_stop, move |msg: Bool| {
             s.with(|i| i.stop_signals.push(msg.data))
         });
-        let mut tasks = vec![points, instruction, trigger, joints, stop];
+        tasks.extend([instruction, trigger, joints, stop]);
         if let Some(sub) = sub_execution {
             let s = rx_shared.clone();
             tasks.push(for_each_message("execution_status", sub, move |msg: StringMsg| {
@@ -303,7 +315,12 @@ pub fn run_node(
         tasks
     })?;
 
-    info!(domain_id, "pdfactor node up: {} -> {}", params.topic_points, params.topic_action);
+    info!(
+        domain_id,
+        "pdfactor node up: {} -> {}",
+        params.cloud_topics.join(", "),
+        params.topic_action
+    );
     let mut worker = Worker::new(params, policy, outputs, triggers)?;
     let result = worker.run(&shared, &shutdown);
     if result.is_err() {
@@ -393,7 +410,7 @@ impl Worker {
     fn step(&mut self, shared: &Shared) {
         {
             // Take what arrived; the lock is held only for copies.
-            let (instructions, triggers, cloud, joints, reset, stops, executed) = {
+            let (instructions, triggers, clouds, joints, reset, stops, executed) = {
                 let mut g = shared.inbox.lock().unwrap_or_else(|e| e.into_inner());
                 if !g.changed {
                     let (ng, _) = shared
@@ -407,7 +424,7 @@ impl Worker {
                 (
                     std::mem::take(&mut g.instructions),
                     std::mem::take(&mut g.triggers),
-                    g.cloud.clone(),
+                    g.clouds.clone(),
                     g.joints.clone(),
                     reset,
                     std::mem::take(&mut g.stop_signals),
@@ -434,7 +451,10 @@ impl Worker {
             let inputs = Inputs {
                 now_s,
                 stamp: shared.clock.stamp(),
-                cloud: cloud.as_ref().map(|(m, t)| (m.as_ref(), *t)),
+                clouds: &clouds
+                    .iter()
+                    .map(|c| c.as_ref().map(|(m, t)| (m.as_ref(), *t)))
+                    .collect::<Vec<_>>(),
                 joints: &joints,
                 tf: &shared.transforms,
             };

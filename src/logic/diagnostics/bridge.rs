@@ -64,14 +64,15 @@ pub struct BridgeDiagnostics {
 
 impl BridgeDiagnostics {
     pub fn new(node_name: &str, p: &BridgeParams) -> Self {
-        let rule = |name, topic: &str, stale_after_s, stale_param, missing, stale| InputRule {
-            name,
-            topic: topic.to_string(),
-            stale_after_s: Some(stale_after_s),
-            stale_param,
-            missing,
-            stale,
-        };
+        let rule =
+            |name: &str, topic: &str, stale_after_s, stale_param, missing, stale| InputRule {
+                name: name.to_string(),
+                topic: topic.to_string(),
+                stale_after_s: Some(stale_after_s),
+                stale_param,
+                missing,
+                stale,
+            };
         Self {
             node_name: node_name.to_string(),
             hardware_id: p.robot_model.clone(),

@@ -92,7 +92,7 @@ impl Report {
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputRule {
     /// The input's short name: the status is `<node>: <name>` and messages name it.
-    pub name: &'static str,
+    pub name: String,
     pub topic: String,
     /// Older than this is stale (s) (None: an event stream, never stale).
     pub stale_after_s: Option<f64>,
@@ -130,7 +130,7 @@ pub fn input_status(
     tracker: &RateTracker,
     now_s: f64,
 ) -> (DiagnosticStatus, Option<(Level, String)>) {
-    let mut r = Report::new(node_name, rule.name, hardware_id);
+    let mut r = Report::new(node_name, &rule.name, hardware_id);
     let rate = tracker.rate_hz(now_s);
     let age = tracker.age_s(now_s);
     r.value("topic", &rule.topic)
@@ -176,7 +176,7 @@ mod tests {
 
     fn rule(missing: Level, stale: Level) -> InputRule {
         InputRule {
-            name: "points",
+            name: "points".to_string(),
             topic: "/points".into(),
             stale_after_s: Some(2.0),
             stale_param: "staleness.cloud_s",

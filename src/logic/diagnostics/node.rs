@@ -22,7 +22,8 @@ use crate::msgs::{Header, PolicyStatus, Time};
 /// The node's inputs, each with its receipt-rate tracker.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeInput {
-    Points,
+    /// The cloud of the camera at this index of `topics.points`.
+    Points(usize),
     JointStates,
     Instruction,
 }
@@ -34,8 +35,9 @@ pub struct NodeDiagnostics {
     hardware_id: String,
     base_frame: String,
     latency_budget_ms: f64,
-    rules: [InputRule; 3],
-    rates: [RateTracker; 3],
+    /// One per camera, then joint states and instruction.
+    rules: Vec<InputRule>,
+    rates: Vec<RateTracker>,
     /// The newest status of the core, and when it came.
     status: Option<(PolicyStatus, f64)>,
     /// Decode + encode + sample + safety of each published action (ms).
@@ -50,39 +52,47 @@ pub struct NodeDiagnostics {
 
 impl NodeDiagnostics {
     pub fn new(node_name: &str, p: &NodeParams) -> Self {
-        let rule = |name, topic: &str, stale_after_s, stale_param, missing, stale| InputRule {
-            name,
-            topic: topic.to_string(),
-            stale_after_s,
-            stale_param,
-            missing,
-            stale,
+        let rule = |name: String, topic: &str, stale_after_s, stale_param, missing, stale| {
+            InputRule { name, topic: topic.to_string(), stale_after_s, stale_param, missing, stale }
         };
+        let several = p.cloud_topics.len() > 1;
+        let mut rules: Vec<InputRule> = p
+            .cloud_topics
+            .iter()
+            .map(|topic| {
+                rule(
+                    if several { format!("points {topic}") } else { "points".to_string() },
+                    topic,
+                    Some(p.cloud_timeout_s),
+                    "staleness.cloud_s",
+                    Level::Error,
+                    Level::Warn,
+                )
+            })
+            .collect();
+        rules.push(rule(
+            "joint_states".into(),
+            &p.topic_joint_states,
+            Some(p.joint_states_timeout_s),
+            "staleness.joint_states_s",
+            Level::Error,
+            Level::Warn,
+        ));
+        rules.push(rule(
+            "instruction".into(),
+            &p.topic_instruction,
+            None,
+            "",
+            Level::Ok,
+            Level::Ok,
+        ));
         Self {
             node_name: node_name.to_string(),
             hardware_id: p.robot_model.clone(),
             base_frame: p.base_frame.clone(),
             latency_budget_ms: p.diagnostics_latency_budget_ms,
-            rules: [
-                rule(
-                    "points",
-                    &p.topic_points,
-                    Some(p.cloud_timeout_s),
-                    "staleness.cloud_s",
-                    Level::Error,
-                    Level::Warn,
-                ),
-                rule(
-                    "joint_states",
-                    &p.topic_joint_states,
-                    Some(p.joint_states_timeout_s),
-                    "staleness.joint_states_s",
-                    Level::Error,
-                    Level::Warn,
-                ),
-                rule("instruction", &p.topic_instruction, None, "", Level::Ok, Level::Ok),
-            ],
-            rates: Default::default(),
+            rates: vec![RateTracker::default(); rules.len()],
+            rules,
             status: None,
             inference: LatencyWindow::default(),
             decision: LatencyWindow::default(),
@@ -95,7 +105,13 @@ impl NodeDiagnostics {
 
     /// A message of `input` received at `at_s` (the node's clock).
     pub fn on_input(&mut self, input: NodeInput, at_s: f64) {
-        self.rates[input as usize].record(at_s);
+        let cameras = self.rules.len() - 2;
+        let k = match input {
+            NodeInput::Points(k) => k.min(cameras.saturating_sub(1)),
+            NodeInput::JointStates => cameras,
+            NodeInput::Instruction => cameras + 1,
+        };
+        self.rates[k].record(at_s);
     }
 
     /// A status the core published at `at_s`: its state, and on an action its latencies.
@@ -226,7 +242,7 @@ mod tests {
         while t <= until_s + 1e-9 {
             d.on_input(NodeInput::JointStates, t);
             if ((t * 50.0).round() as i64) % 5 == 0 {
-                d.on_input(NodeInput::Points, t);
+                d.on_input(NodeInput::Points(0), t);
             }
             t += 0.02;
         }

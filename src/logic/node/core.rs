@@ -19,7 +19,7 @@ use crate::logic::node::select::{first_safe_checked, Nudge};
 
 use super::inputs::{JointSample, JointTracker};
 use super::markers::proposal_markers;
-use crate::core::cloud::canonical_frame;
+use crate::core::cloud::{canonical_frame, PointCloud};
 use crate::core::frames::TransformLookup;
 use crate::logic::cloud_input::{cloud_in_frame, CloudInputError};
 use crate::msgs::convert::pose_msg;
@@ -84,8 +84,8 @@ pub struct Inputs<'a> {
     pub now_s: f64,
     /// Stamp for the statuses published now.
     pub stamp: Time,
-    /// Latest cloud and its receipt time.
-    pub cloud: Option<(&'a PointCloud2, f64)>,
+    /// Latest cloud of each camera and its receipt time, in the order of `topics.points`.
+    pub clouds: &'a [Option<(&'a PointCloud2, f64)>],
     pub joints: &'a JointTracker,
     /// The transform tree: a cloud in another frame than `base_frame` is moved along it.
     pub tf: &'a dyn TransformLookup,
@@ -109,6 +109,40 @@ fn same_kind(a: &str, b: &str) -> bool {
     words(a) == words(b)
 }
 
+/// The cameras' clouds as the episode machine sees them: the oldest stamp and the oldest receipt
+/// time, so that a decision needs every camera's cloud fresh and taken at rest; `None` until
+/// every camera has sent one. With several cameras, also the topic the figures are about: the
+/// first without a cloud, the first without a cloud newer than the one of the last decision
+/// (`used_ns`, per camera; then the stamp shown is the last decision's, which the machine reads
+/// as "not new"), or the one received longest ago.
+fn oldest_cloud(
+    clouds: &[Option<(&PointCloud2, f64)>],
+    topics: &[String],
+    used_ns: &[i64],
+) -> (Option<(i64, f64)>, Option<String>) {
+    let name = |k: usize| (clouds.len() > 1).then(|| topics.get(k).cloned().unwrap_or_default());
+    let mut present: Vec<(i64, f64)> = Vec::with_capacity(clouds.len());
+    for (k, c) in clouds.iter().enumerate() {
+        match c {
+            Some((m, t)) => present.push((m.header.stamp.to_nanos(), *t)),
+            None => return (None, name(k)),
+        }
+    }
+    let Some(oldest) = (0..present.len()).min_by(|&a, &b| present[a].1.total_cmp(&present[b].1))
+    else {
+        return (None, None);
+    };
+    let received_s = present[oldest].1;
+    if clouds.len() > 1 && used_ns.len() == present.len() {
+        if let Some(k) = present.iter().zip(used_ns).position(|(c, &used)| c.0 <= used) {
+            let last = used_ns.iter().copied().min().unwrap_or(present[k].0);
+            return (Some((last, received_s)), name(k));
+        }
+    }
+    let stamp = present.iter().map(|c| c.0).min().unwrap_or(present[oldest].0);
+    (Some((stamp, received_s)), name(oldest))
+}
+
 /// Decision logic and policy, shared by the live node and replay.
 pub struct NodeCore {
     params: NodeParams,
@@ -125,6 +159,9 @@ pub struct NodeCore {
     last_instruction_at_s: Option<f64>,
     untrained: bool,
     halt: Halt,
+    /// Each camera's cloud stamp at the last decision (several cameras: the next one waits for
+    /// a newer cloud from every camera).
+    used_cloud_ns: Vec<i64>,
 }
 
 impl NodeCore {
@@ -172,6 +209,7 @@ impl NodeCore {
             last_instruction_at_s: None,
             untrained,
             halt: Halt::default(),
+            used_cloud_ns: Vec::new(),
         })
     }
 
@@ -263,6 +301,7 @@ impl NodeCore {
 
     /// The cloud publisher's clock went backwards.
     pub fn on_cloud_clock_reset(&mut self) {
+        self.used_cloud_ns.clear();
         self.machine.on_cloud_clock_reset();
     }
 
@@ -271,7 +310,9 @@ impl NodeCore {
     pub fn tick(&mut self, inp: &Inputs<'_>, out: &mut dyn Outputs) {
         let now = inp.now_s;
         let age = |t: f64| (now - t) as f32;
-        self.status.cloud_age_s = inp.cloud.map_or(-1.0, |(_, t)| age(t));
+        let (cloud, cloud_source) =
+            oldest_cloud(inp.clouds, &self.params.cloud_topics, &self.used_cloud_ns);
+        self.status.cloud_age_s = cloud.map_or(-1.0, |(_, t)| age(t));
         self.status.joint_state_age_s = inp.joints.joints.map_or(-1.0, |j| age(j.received_s));
         self.status.instruction_age_s = self.last_instruction_at_s.map_or(-1.0, age);
         let at_rest = inp.joints.at_rest();
@@ -281,7 +322,8 @@ impl NodeCore {
         let joints = if problem.is_some() { None } else { inp.joints.joints };
         let snap = Snapshot {
             now_s: now,
-            cloud: inp.cloud.map(|(m, t)| (m.header.stamp.to_nanos(), t)),
+            cloud,
+            cloud_source,
             joints_received_s: joints.map(|j| j.received_s),
             joints_problem: problem,
             at_rest,
@@ -300,14 +342,16 @@ impl NodeCore {
         }
         let (state, reason) = match self.machine.decide(&snap) {
             Decision::Infer { cloud_stamp_ns, triggered } => {
-                let (Some((msg, received_s)), Some(j)) = (inp.cloud, inp.joints.joints) else {
+                let clouds: Vec<(&PointCloud2, f64)> =
+                    inp.clouds.iter().flatten().copied().collect();
+                let (Some(j), true) = (inp.joints.joints, clouds.len() == inp.clouds.len()) else {
                     return;
                 };
                 let gripper = inp.joints.gripper_opening.unwrap_or(1.0);
-                match self
-                    .infer(msg, received_s, inp.tf, &j, gripper, triggered, now, inp.stamp, out)
-                {
+                match self.infer(&clouds, inp.tf, &j, gripper, triggered, now, inp.stamp, out) {
                     Inference::Done { published } => {
+                        self.used_cloud_ns =
+                            clouds.iter().map(|(m, _)| m.header.stamp.to_nanos()).collect();
                         let sequence = published.then_some(self.sequence);
                         self.machine.on_outcome(cloud_stamp_ns, sequence, now);
                         return;
@@ -336,8 +380,7 @@ impl NodeCore {
     #[allow(clippy::too_many_arguments)]
     fn infer(
         &mut self,
-        msg: &PointCloud2,
-        received_s: f64,
+        clouds: &[(&PointCloud2, f64)],
         tf: &dyn TransformLookup,
         joints: &JointSample,
         gripper: f32,
@@ -347,40 +390,62 @@ impl NodeCore {
         out: &mut dyn Outputs,
     ) -> Inference {
         let t0 = Instant::now();
-        let waited_ms = ((now_s - received_s) * 1e3) as f32;
+        let oldest_received_s = clouds.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
+        let waited_ms = ((now_s - oldest_received_s) * 1e3) as f32;
+        let several = clouds.len() > 1;
+        let topics = &self.params.cloud_topics;
+        let named = |k: usize, e: &dyn std::fmt::Display| -> String {
+            if several {
+                format!("{}: {e}", topics[k])
+            } else {
+                e.to_string()
+            }
+        };
         // A transform still to come is known from the header alone: no decoding on every tick
         // of the wait.
-        let cloud_frame = canonical_frame(&msg.header.frame_id);
-        if !cloud_frame.is_empty() && cloud_frame != canonical_frame(&self.params.base_frame) {
-            if let Err(e) =
-                tf.lookup(&self.params.base_frame, cloud_frame, msg.header.stamp.to_nanos())
-            {
-                if e.awaits_newer_transform() {
-                    return Inference::AwaitingTransform(format!("waiting for a transform: {e}"));
+        for (k, (msg, _)) in clouds.iter().enumerate() {
+            let cloud_frame = canonical_frame(&msg.header.frame_id);
+            if !cloud_frame.is_empty() && cloud_frame != canonical_frame(&self.params.base_frame) {
+                if let Err(e) =
+                    tf.lookup(&self.params.base_frame, cloud_frame, msg.header.stamp.to_nanos())
+                {
+                    if e.awaits_newer_transform() {
+                        let e = named(k, &e);
+                        return Inference::AwaitingTransform(format!(
+                            "waiting for a transform: {e}"
+                        ));
+                    }
                 }
             }
         }
         let reduction = self.params.cloud_reduction();
-        let cloud = match cloud_in_frame(msg, &self.params.base_frame, tf, &reduction) {
-            Ok(c) => c,
-            // The cloud is newer than a moving frame's newest transform: it may still come (as
-            // tf2_ros's message filter waits); the cloud's staleness bounds the wait.
-            Err(CloudInputError::Transform(e)) if e.awaits_newer_transform() => {
-                return Inference::AwaitingTransform(format!("waiting for a transform: {e}"));
+        let mut parts = Vec::with_capacity(clouds.len());
+        for (k, (msg, _)) in clouds.iter().enumerate() {
+            match cloud_in_frame(msg, &self.params.base_frame, tf, &reduction) {
+                Ok(c) => parts.push(c),
+                // The cloud is newer than a moving frame's newest transform: it may still come
+                // (as tf2_ros's message filter waits); the cloud's staleness bounds the wait.
+                Err(CloudInputError::Transform(e)) if e.awaits_newer_transform() => {
+                    let e = named(k, &e);
+                    return Inference::AwaitingTransform(format!("waiting for a transform: {e}"));
+                }
+                Err(e) => {
+                    let reason = format!("point cloud rejected: {}", named(k, &e));
+                    self.publish_status(State::Rejected, &reason, None, true, now_s, stamp, out);
+                    return Inference::Done { published: false };
+                }
             }
+        }
+        // Every part is in base_frame now: fusing cannot meet two frames.
+        let cloud = match PointCloud::fuse(&parts) {
+            Ok(c) => c,
             Err(e) => {
-                self.publish_status(
-                    State::Rejected,
-                    &format!("point cloud rejected: {e}"),
-                    None,
-                    true,
-                    now_s,
-                    stamp,
-                    out,
-                );
+                let reason = format!("point clouds not fused: {e}");
+                self.publish_status(State::Rejected, &reason, None, true, now_s, stamp, out);
                 return Inference::Done { published: false };
             }
         };
+        drop(parts);
         self.status.latency_decode_ms = t0.elapsed().as_secs_f32() * 1e3;
         self.publish_status(
             State::Inferring,
@@ -450,7 +515,10 @@ impl NodeCore {
             (c.gripper_open_prob >= 0.5, c.collision_prob >= 0.5)
         };
         self.sequence += 1;
-        let header = Header { stamp: msg.header.stamp, frame_id: self.params.base_frame.clone() };
+        let header = Header {
+            stamp: Time::from_nanos(cloud.stamp_ns),
+            frame_id: self.params.base_frame.clone(),
+        };
         let action = KeyframeAction {
             header: header.clone(),
             pose: pose_msg(c.position, c.orientation_xyzw),
@@ -557,6 +625,33 @@ impl NodeCore {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn several_cameras_are_seen_as_their_oldest_cloud_and_each_must_be_new() {
+        let msg = |stamp_ns| PointCloud2 {
+            header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: "base_link".into() },
+            ..PointCloud2::default()
+        };
+        let topics = vec!["/front/points".to_string(), "/left/points".to_string()];
+        let (a, b) = (msg(100), msg(130));
+        // One camera: its cloud, no name (the reasons stay as they were).
+        assert_eq!(oldest_cloud(&[Some((&a, 5.0))], &topics[..1], &[]), (Some((100, 5.0)), None));
+        // A camera without a cloud: none, and that camera is named.
+        let missing = oldest_cloud(&[Some((&a, 5.0)), None], &topics, &[]);
+        assert_eq!(missing, (None, Some("/left/points".into())));
+        // Both: the oldest stamp and the oldest receipt, that camera named.
+        let both = oldest_cloud(&[Some((&a, 5.0)), Some((&b, 4.0))], &topics, &[]);
+        assert_eq!(both, (Some((100, 4.0)), Some("/left/points".into())));
+        // After a decision on (100, 130), a new front cloud alone is not new: the stamp shown is
+        // the last decision's, and the camera still to send is named.
+        let c = msg(200);
+        let used = [100, 130];
+        let half = oldest_cloud(&[Some((&c, 6.0)), Some((&b, 4.0))], &topics, &used);
+        assert_eq!(half, (Some((100, 4.0)), Some("/left/points".into())));
+        let d = msg(210);
+        let new = oldest_cloud(&[Some((&c, 6.0)), Some((&d, 6.1))], &topics, &used);
+        assert_eq!(new, (Some((200, 6.0)), Some("/front/points".into())));
+    }
 
     #[test]
     fn reasons_that_differ_only_in_their_numbers_are_one_kind() {

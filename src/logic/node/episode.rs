@@ -22,8 +22,12 @@
 #[derive(Debug, Clone, Default)]
 pub struct Snapshot {
     pub now_s: f64,
-    /// Latest cloud: (header stamp ns, receipt time s).
+    /// Latest cloud: (header stamp ns, receipt time s); with several cameras the oldest stamp
+    /// and the oldest receipt time of their latest clouds.
     pub cloud: Option<(i64, f64)>,
+    /// With several cameras, the topic the cloud figures are about (the one without a cloud,
+    /// or the one received longest ago), named in the reasons.
+    pub cloud_source: Option<String>,
     /// Receipt time of the latest usable joint state; `None` if none or unusable.
     pub joints_received_s: Option<f64>,
     /// Why the latest joint state is unusable (unknown joint names, ...), if it is.
@@ -231,25 +235,26 @@ impl EpisodeMachine {
             self.end_episode(&msg);
             return Decision::Ended(msg);
         }
+        let on = s.cloud_source.as_ref().map_or(String::new(), |t| format!(" on {t}"));
         let Some((cloud_ns, cloud_rx)) = s.cloud else {
-            return Decision::Wait("no point cloud received yet".into());
+            return Decision::Wait(format!("no point cloud received yet{on}"));
         };
         let cloud_age = s.now_s - cloud_rx;
         if cloud_age > self.cloud_timeout_s {
             return Decision::Wait(format!(
-                "latest point cloud is stale: {cloud_age:.2} s old (limit {:.2} s)",
+                "latest point cloud{on} is stale: {cloud_age:.2} s old (limit {:.2} s)",
                 self.cloud_timeout_s
             ));
         }
         if cloud_rx < ep.started_s {
-            return Decision::Wait(
-                "waiting for a point cloud received after the instruction".into(),
-            );
+            return Decision::Wait(format!(
+                "waiting for a point cloud{on} received after the instruction"
+            ));
         }
         if let Some((sequence, at_s)) = self.last_result {
             if cloud_rx < at_s {
                 return Decision::Wait(format!(
-                    "waiting for a point cloud received after action {sequence} ended"
+                    "waiting for a point cloud{on} received after action {sequence} ended"
                 ));
             }
         }
@@ -293,7 +298,9 @@ impl EpisodeMachine {
             }
         }
         if self.last_consumed_cloud_ns.is_some_and(|last| cloud_ns <= last) {
-            return Decision::Wait("waiting for a point cloud newer than the last one used".into());
+            return Decision::Wait(format!(
+                "waiting for a point cloud{on} newer than the last one used"
+            ));
         }
         if !s.at_rest {
             return Decision::Wait("waiting for the arm to come to rest".into());
@@ -307,7 +314,7 @@ impl EpisodeMachine {
                 });
                 Decision::Infer { cloud_stamp_ns: cloud_ns, triggered: false }
             }
-            _ => Decision::Wait("latest point cloud was taken before the arm settled".into()),
+            _ => Decision::Wait(format!("latest point cloud{on} was taken before the arm settled")),
         }
     }
 
@@ -392,11 +399,31 @@ mod tests {
         Snapshot {
             now_s: now,
             cloud: Some((cloud_ns, now - 0.1)),
+            cloud_source: None,
             joints_received_s: Some(now - 0.01),
             joints_problem: None,
             at_rest: true,
             settled_from_ns: Some(0),
             posture: None,
+        }
+    }
+
+    #[test]
+    fn reasons_name_the_camera_when_there_are_several() {
+        let mut m = EpisodeMachine::new(true, 0, 2.0, 0.5);
+        m.on_instruction("open the drawer", 0.0);
+        let left = Some("/left/points".to_string());
+        let none = Snapshot { cloud: None, cloud_source: left.clone(), ..ready(1.0, 5) };
+        assert_eq!(
+            m.decide(&none),
+            Decision::Wait("no point cloud received yet on /left/points".into())
+        );
+        let stale = Snapshot { cloud: Some((5, 0.0)), cloud_source: left, ..ready(3.0, 5) };
+        match m.decide(&stale) {
+            Decision::Wait(r) => {
+                assert!(r.starts_with("latest point cloud on /left/points is stale"), "{r}")
+            }
+            d => panic!("{d:?}"),
         }
     }
 

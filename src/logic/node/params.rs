@@ -21,7 +21,7 @@ cell_params! {
     struct NodeParams;
     head {
         base_frame: String = s("base_link"); "base_frame"; "Frame the decisions are made in and every output is expressed in; clouds in other frames are moved into it along /tf and /tf_static.";
-        topic_points: String = s("/points"); "topics.points"; "PointCloud2 input (best-effort, depth 1), in base_frame or in a camera frame that /tf or /tf_static connects to it.";
+        cloud_topics: Vec<String> = vec![s("/points")]; "topics.points"; "PointCloud2 input (best effort, depth 1) in base_frame or a frame /tf or /tf_static connects to it; a list for several cameras (fused in base_frame).";
         topic_instruction: String = s("/instruction"); "topics.instruction"; "std_msgs/String instruction input (reliable). Empty string ends the episode.";
         topic_joint_states: String = s("/joint_states"); "topics.joint_states"; "sensor_msgs/JointState input; joints matched by name.";
         topic_trigger: String = s("/pdfactor/trigger"); "topics.trigger"; "std_msgs/Empty: infer now on the latest inputs, even if the robot is not at rest.";
@@ -103,6 +103,24 @@ impl NodeParams {
                 "executor.max_failures",
                 format!("must be in 0..=1000, got {}", self.executor_max_failures),
             );
+        }
+        if self.cloud_topics.is_empty() || self.cloud_topics.len() > crate::core::cloud::MAX_TILES {
+            return inv(
+                "topics.points",
+                format!(
+                    "needs 1 to {} topics, got {}",
+                    crate::core::cloud::MAX_TILES,
+                    self.cloud_topics.len()
+                ),
+            );
+        }
+        for (k, topic) in self.cloud_topics.iter().enumerate() {
+            if topic.trim().is_empty() {
+                return inv("topics.points", format!("topic {k} is empty"));
+            }
+            if self.cloud_topics[..k].contains(topic) {
+                return inv("topics.points", format!("{topic} is listed twice"));
+            }
         }
         if !(0..=65536).contains(&self.cloud_max_width) {
             return inv(
@@ -195,7 +213,7 @@ mod tests {
     fn loads_nested_keys_and_keeps_defaults() {
         let p = NodeParams::from_yaml_str(OK, "pdfactor", "t.yaml").unwrap();
         assert_eq!(p.base_frame, "world");
-        assert_eq!(p.topic_points, "/cam/points");
+        assert_eq!(p.cloud_topics, vec!["/cam/points".to_string()]);
         assert_eq!(p.scene_min, vec![0.0, -1.0, 0.0]);
         assert_eq!(p.policy_candidates, 8);
         assert_eq!(p.topic_instruction, "/instruction");
