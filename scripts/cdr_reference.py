@@ -130,6 +130,25 @@ MESSAGES: dict[tuple[str, str], dict] = {
         "sequence": 8589934593,  # 2^33 + 1: exercises the upper half of the uint64
         "untrained": True,
     },
+    ("tf2_msgs", "TFMessage"): {"transforms": [
+        {"header": HEADER, "child_frame_id": "front_camera_link",
+         "transform": {"translation": {"x": 1.25, "y": -0.0625, "z": 0.5},
+                       "rotation": {"x": 0.5, "y": -0.5, "z": 0.5, "w": -0.5}}},
+        {"header": {"stamp": STAMP, "frame_id": "front_camera_link"},
+         "child_frame_id": "front_camera_color_optical_frame",
+         "transform": {"translation": {"x": 0.0, "y": 0.015625, "z": 0.0},
+                       "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}},
+    ]},
+    ("rosgraph_msgs", "Clock"): {"clock": STAMP},
+    ("std_msgs", "Float64"): {"data": 0.0390625},
+    ("std_msgs", "Bool"): {"data": True},
+    ("diagnostic_msgs", "DiagnosticArray"): {"header": HEADER, "status": [
+        {"level": 1, "name": "pdfactor: points", "message": "stale: 2.5 s old (staleness.cloud_s 2)",
+         "hardware_id": "ur5e", "values": [{"key": "topic", "value": "/points"},
+                                           {"key": "rate_hz", "value": "0.00"}]},
+        {"level": 2, "name": "pdfactor: policy", "message": "no joint states received", "hardware_id": "ur5e",
+         "values": []},
+    ]},
     ("pdfactor_msgs", "PolicyStatus"): {
         "header": HEADER,
         "state": 3,  # STATE_ACTION_PUBLISHED
@@ -177,7 +196,9 @@ def from_dict(cls, values: dict):
         if name not in types:
             raise KeyError(f"{cls.__name__} has no field {name!r}")
         elem = _element_type(types[name])
-        if isinstance(v, dict):
+        if types[name] == "octet" and isinstance(v, int):
+            v = bytes([v])
+        elif isinstance(v, dict):
             v = from_dict(msg_class(types[name]), v)
         elif isinstance(v, list) and elem is not None:
             v = [from_dict(msg_class(elem), e) for e in v]
@@ -188,8 +209,10 @@ def from_dict(cls, values: dict):
 def to_dict(msg) -> dict:
     """Every field of msg as plain JSON-able values (uint8[] as a list of ints)."""
     out = {}
-    for name in msg.get_fields_and_field_types():
-        out[name] = _plain(getattr(msg, name))
+    for name, typ in msg.get_fields_and_field_types().items():
+        v = getattr(msg, name)
+        # A single byte (diagnostic_msgs' level) as its number.
+        out[name] = v[0] if typ == "octet" and isinstance(v, bytes) else _plain(v)
     return out
 
 
@@ -248,7 +271,7 @@ class CdrWriter:
     def prim(self, typename: str, v) -> None:
         fmt, size = _PRIMITIVES[typename]
         self.align(size)
-        self.body += struct.pack("<" + fmt, v)
+        self.body += struct.pack("<" + fmt, v[0] if isinstance(v, bytes) else v)
 
     def string(self, s: str) -> None:
         raw = s.encode() + b"\0"

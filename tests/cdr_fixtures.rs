@@ -1,6 +1,7 @@
 //! The Rust message structs must produce exactly the CDR bytes rclpy produces for the same
 //! values (fixtures written by scripts/cdr_reference.py with rclpy's serialize_message; a
-//! pytest keeps them in sync with rclpy), and read those bytes back to the same values.
+//! pytest keeps them in sync with rclpy), and read those bytes back to the same values (the
+//! bridge's JointTrajectory is checked against the simulated cell's rclpy controller instead).
 
 use std::path::PathBuf;
 
@@ -81,4 +82,17 @@ fn fixture_cloud_decodes_to_the_documented_points() {
         assert_eq!(cloud.rgb[i].to_vec(), rgb);
     }
     assert_eq!(cloud.grid.as_ref().map(|g| (g.height, g.width)), Some((2, 2)));
+}
+
+#[test]
+fn tf_clock_and_diagnostics_msgs() {
+    check::<pdfactor::msgs::tf::TfMessage>("tf2_msgs/msg/TFMessage");
+    check::<pdfactor::msgs::tf::Clock>("rosgraph_msgs/msg/Clock");
+    check::<pdfactor::msgs::diagnostics::DiagnosticArray>("diagnostic_msgs/msg/DiagnosticArray");
+}
+
+#[test]
+fn gripper_and_stop_msgs() {
+    check::<pdfactor::msgs::control::Float64>("std_msgs/msg/Float64");
+    check::<pdfactor::msgs::operator::Bool>("std_msgs/msg/Bool");
 }
