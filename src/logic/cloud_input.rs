@@ -8,7 +8,7 @@ use thiserror::Error;
 
 use crate::core::cloud::{CloudError, CloudReduction, PointCloud};
 use crate::core::frames::{TfError, TransformLookup};
-use crate::msgs::convert::cloud_from_msg;
+use crate::msgs::convert::reduced_cloud_from_msg;
 use crate::msgs::PointCloud2;
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -28,7 +28,7 @@ pub fn cloud_in_frame(
     tf: &dyn TransformLookup,
     reduction: &CloudReduction,
 ) -> Result<PointCloud, CloudInputError> {
-    let mut cloud = reduction.apply(cloud_from_msg(msg)?);
+    let mut cloud = reduced_cloud_from_msg(msg, reduction)?;
     let frame = crate::core::cloud::canonical_frame(frame);
     if cloud.frame_id != frame {
         let frame_from_cloud = tf.lookup(frame, &cloud.frame_id, cloud.stamp_ns)?;

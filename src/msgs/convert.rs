@@ -1,6 +1,8 @@
 //! Conversions between ROS messages and the core types, in one place.
 
-use crate::core::cloud::{decode_point_cloud, CloudError, FieldDesc, PointCloud, RawCloud};
+use crate::core::cloud::{
+    decode_point_cloud, CloudError, CloudReduction, FieldDesc, PointCloud, RawCloud,
+};
 
 use crate::core::frames::{TfBuffer, TfError};
 use crate::core::pose::isometry;
@@ -10,6 +12,18 @@ use super::{Point, PointCloud2, Pose, Quaternion};
 
 /// Decodes a `sensor_msgs/PointCloud2`, in its own frame.
 pub fn cloud_from_msg(msg: &PointCloud2) -> Result<PointCloud, CloudError> {
+    with_raw(msg, |raw| decode_point_cloud(raw))
+}
+
+/// Decodes a `sensor_msgs/PointCloud2` at the resolution `reduction` gives, in its own frame.
+pub fn reduced_cloud_from_msg(
+    msg: &PointCloud2,
+    reduction: &CloudReduction,
+) -> Result<PointCloud, CloudError> {
+    with_raw(msg, |raw| reduction.decode(raw))
+}
+
+fn with_raw<T>(msg: &PointCloud2, f: impl FnOnce(&RawCloud<'_>) -> T) -> T {
     let fields: Vec<FieldDesc> = msg
         .fields
         .iter()
@@ -31,7 +45,7 @@ pub fn cloud_from_msg(msg: &PointCloud2) -> Result<PointCloud, CloudError> {
         row_step: msg.row_step,
         data: &msg.data,
     };
-    decode_point_cloud(&raw)
+    f(&raw)
 }
 
 /// Position (m) + quaternion xyzw → geometry_msgs/Pose.

@@ -167,85 +167,208 @@ pub fn canonical_frame(frame: &str) -> &str {
     frame.strip_prefix('/').unwrap_or(frame)
 }
 
-/// Decodes and validates a cloud, in its own frame (one leading '/' of the frame_id dropped).
-pub fn decode_point_cloud(raw: &RawCloud<'_>) -> Result<PointCloud, CloudError> {
-    if canonical_frame(raw.frame_id).is_empty() {
-        return Err(CloudError::NoFrame);
-    }
-    if raw.width == 0 || raw.height == 0 {
-        return Err(CloudError::Empty { width: raw.width, height: raw.height });
-    }
-    if raw.point_step == 0 {
-        return Err(CloudError::ZeroPointStep);
-    }
-    let x = coord(raw.fields, "x", raw.point_step)?;
-    let y = coord(raw.fields, "y", raw.point_step)?;
-    let z = coord(raw.fields, "z", raw.point_step)?;
-    let col = color(raw.fields, raw.point_step)?;
+/// A validated cloud layout: where each field is, how rows and points are laid out.
+struct Layout {
+    x: Scalar,
+    y: Scalar,
+    z: Scalar,
+    col: Color,
+    width: usize,
+    height: usize,
+    point_step: usize,
+    row_step: usize,
+    big: bool,
+    /// Offsets of x, y, z when all three are little-endian FLOAT32 (the common layout; read
+    /// without dispatch).
+    f32_le: Option<[usize; 3]>,
+}
 
-    let min_row = raw.width as u64 * raw.point_step as u64;
-    if (raw.row_step as u64) < min_row {
-        return Err(CloudError::RowStepTooSmall {
-            row_step: raw.row_step,
-            width: raw.width,
-            point_step: raw.point_step,
-        });
-    }
-    // The last row only needs width*point_step bytes, but REP/rclpy always send row_step*height:
-    // demanding the full size catches truncation early and precisely.
-    let needed = raw.row_step as u64 * raw.height as u64;
-    if (raw.data.len() as u64) < needed {
-        return Err(CloudError::Truncated {
-            got: raw.data.len(),
-            needed,
-            row_step: raw.row_step,
-            height: raw.height,
-        });
-    }
+impl Layout {
+    fn check(raw: &RawCloud<'_>) -> Result<Self, CloudError> {
+        if canonical_frame(raw.frame_id).is_empty() {
+            return Err(CloudError::NoFrame);
+        }
+        if raw.width == 0 || raw.height == 0 {
+            return Err(CloudError::Empty { width: raw.width, height: raw.height });
+        }
+        if raw.point_step == 0 {
+            return Err(CloudError::ZeroPointStep);
+        }
+        let x = coord(raw.fields, "x", raw.point_step)?;
+        let y = coord(raw.fields, "y", raw.point_step)?;
+        let z = coord(raw.fields, "z", raw.point_step)?;
+        let col = color(raw.fields, raw.point_step)?;
 
-    let (w, h) = (raw.width as usize, raw.height as usize);
-    let (ps, rs) = (raw.point_step as usize, raw.row_step as usize);
-    let big = raw.is_bigendian;
-    let organized = h > 1;
-    let total = w * h;
-    let mut xyz = Vec::with_capacity(total);
-    let mut rgb = Vec::with_capacity(total);
-    let mut pixel = if organized { Vec::with_capacity(total) } else { Vec::new() };
-
-    for row in 0..h {
-        let row_bytes = &raw.data[row * rs..row * rs + w * ps];
-        for (colidx, p) in row_bytes.chunks_exact(ps).enumerate() {
-            let (px, py, pz) =
-                (read_scalar(p, x, big), read_scalar(p, y, big), read_scalar(p, z, big));
-            let (fx, fy, fz) = (px as f32, py as f32, pz as f32);
-            // Cast first: a finite f64 beyond f32's range becomes inf and is dropped too.
-            if !(fx.is_finite() && fy.is_finite() && fz.is_finite()) {
-                continue;
-            }
-            xyz.push([fx, fy, fz]);
-            rgb.push(match col {
-                Color::None => [0, 0, 0],
-                Color::Packed(off) => {
-                    let v = read_u32(p, off, big);
-                    [((v >> 16) & 0xff) as u8, ((v >> 8) & 0xff) as u8, (v & 0xff) as u8]
-                }
-                Color::Separate(r, g, b) => [p[r], p[g], p[b]],
+        let min_row = raw.width as u64 * raw.point_step as u64;
+        if (raw.row_step as u64) < min_row {
+            return Err(CloudError::RowStepTooSmall {
+                row_step: raw.row_step,
+                width: raw.width,
+                point_step: raw.point_step,
             });
-            if organized {
-                pixel.push((row * w + colidx) as u32);
+        }
+        // The last row only needs width*point_step bytes, but REP/rclpy always send
+        // row_step*height: demanding the full size catches truncation early and precisely.
+        let needed = raw.row_step as u64 * raw.height as u64;
+        if (raw.data.len() as u64) < needed {
+            return Err(CloudError::Truncated {
+                got: raw.data.len(),
+                needed,
+                row_step: raw.row_step,
+                height: raw.height,
+            });
+        }
+        Ok(Self {
+            x,
+            y,
+            z,
+            col,
+            width: raw.width as usize,
+            height: raw.height as usize,
+            point_step: raw.point_step as usize,
+            row_step: raw.row_step as usize,
+            big: raw.is_bigendian,
+            f32_le: match (x, y, z, raw.is_bigendian) {
+                (Scalar::F32(a), Scalar::F32(b), Scalar::F32(c), false) => Some([a, b, c]),
+                _ => None,
+            },
+        })
+    }
+
+    /// The point starting at byte `start` if finite (cast to f32 first: a finite f64 beyond
+    /// f32's range becomes inf and is dropped too).
+    #[inline]
+    fn xyz_at(&self, data: &[u8], start: usize) -> Option<[f32; 3]> {
+        let p = &data[start..start + self.point_step];
+        if let Some(offsets) = self.f32_le {
+            let xyz = offsets.map(|o| f32::from_le_bytes([p[o], p[o + 1], p[o + 2], p[o + 3]]));
+            return xyz.iter().all(|v| v.is_finite()).then_some(xyz);
+        }
+        let big = self.big;
+        let xyz = [
+            read_scalar(p, self.x, big) as f32,
+            read_scalar(p, self.y, big) as f32,
+            read_scalar(p, self.z, big) as f32,
+        ];
+        xyz.iter().all(|v| v.is_finite()).then_some(xyz)
+    }
+
+    /// The colour of the point starting at byte `start` (black without a colour field).
+    #[inline]
+    fn rgb_at(&self, data: &[u8], start: usize) -> [u8; 3] {
+        let p = &data[start..start + self.point_step];
+        match self.col {
+            Color::None => [0, 0, 0],
+            Color::Packed(off) => {
+                let v = read_u32(p, off, self.big);
+                [((v >> 16) & 0xff) as u8, ((v >> 8) & 0xff) as u8, (v & 0xff) as u8]
             }
+            Color::Separate(r, g, b) => [p[r], p[g], p[b]],
         }
     }
+
+    /// Byte offset of the point at (row, col).
+    #[inline]
+    fn start(&self, row: usize, col: usize) -> usize {
+        row * self.row_step + col * self.point_step
+    }
+}
+
+fn finish(
+    raw: &RawCloud<'_>,
+    xyz: Vec<[f32; 3]>,
+    rgb: Vec<[u8; 3]>,
+    grid: Option<Grid>,
+    total: usize,
+) -> Result<PointCloud, CloudError> {
     if xyz.is_empty() {
         return Err(CloudError::NoFinitePoints { total: total as u64 });
     }
     Ok(PointCloud {
         xyz,
         rgb,
-        grid: organized.then(|| Grid::single(h, w, pixel)),
+        grid,
         frame_id: canonical_frame(raw.frame_id).to_string(),
         stamp_ns: raw.stamp_ns,
     })
+}
+
+/// Decodes and validates a cloud, in its own frame (one leading '/' of the frame_id dropped).
+pub fn decode_point_cloud(raw: &RawCloud<'_>) -> Result<PointCloud, CloudError> {
+    let l = Layout::check(raw)?;
+    let (w, h) = (l.width, l.height);
+    let organized = h > 1;
+    let total = w * h;
+    let mut xyz = Vec::with_capacity(total);
+    let mut rgb = Vec::with_capacity(total);
+    let mut pixel = if organized { Vec::with_capacity(total) } else { Vec::new() };
+    for row in 0..h {
+        for col in 0..w {
+            let start = l.start(row, col);
+            if let Some(p) = l.xyz_at(raw.data, start) {
+                xyz.push(p);
+                rgb.push(l.rgb_at(raw.data, start));
+                if organized {
+                    pixel.push((row * w + col) as u32);
+                }
+            }
+        }
+    }
+    finish(raw, xyz, rgb, organized.then(|| Grid::single(h, w, pixel)), total)
+}
+
+/// An organized cloud decoded straight into `k × k` bins (`CloudReduction`'s binning: per block
+/// the finite point of median range from the frame's origin, with its colour), without
+/// materialising the full-resolution cloud. The same points as binning
+/// [`decode_point_cloud`]'s cloud; `k` of 1, or an unorganized cloud, decodes as it does.
+pub fn decode_point_cloud_binned(raw: &RawCloud<'_>, k: usize) -> Result<PointCloud, CloudError> {
+    let l = Layout::check(raw)?;
+    let (w, h) = (l.width, l.height);
+    if k <= 1 || h <= 1 {
+        return decode_point_cloud(raw);
+    }
+    let (bh, bw) = (h.div_ceil(k), w.div_ceil(k));
+    let mut xyz = Vec::with_capacity(bh * bw);
+    let mut rgb = Vec::with_capacity(bh * bw);
+    let mut pixel = Vec::with_capacity(bh * bw);
+    // One band of k rows at a time, read row by row (sequential memory): each block of the
+    // band collects its finite points (xyz, byte offset) in row-major order, the order binning
+    // the decoded cloud sees them in.
+    let kk = k * k;
+    let mut band: Vec<([f32; 3], usize)> = vec![([0.0; 3], 0); bw * kk];
+    let mut counts = vec![0usize; bw];
+    let mut members: Vec<(f32, u32)> = Vec::with_capacity(kk);
+    for br in 0..bh {
+        counts.fill(0);
+        for row in br * k..((br + 1) * k).min(h) {
+            for col in 0..w {
+                let start = l.start(row, col);
+                if let Some(p) = l.xyz_at(raw.data, start) {
+                    let bc = col / k;
+                    band[bc * kk + counts[bc]] = (p, start);
+                    counts[bc] += 1;
+                }
+            }
+        }
+        for (bc, &n) in counts.iter().enumerate() {
+            if n == 0 {
+                continue;
+            }
+            let block = &band[bc * kk..bc * kk + n];
+            members.clear();
+            members.extend(
+                block.iter().enumerate().map(|(i, (p, _))| (super::reduce::range2(p), i as u32)),
+            );
+            let mid = (n - 1) / 2;
+            let (_, &mut (_, i), _) =
+                members.select_nth_unstable_by(mid, |a, b| a.0.total_cmp(&b.0));
+            let (p, start) = block[i as usize];
+            xyz.push(p);
+            rgb.push(l.rgb_at(raw.data, start));
+            pixel.push((br * bw + bc) as u32);
+        }
+    }
+    finish(raw, xyz, rgb, Some(Grid::single(bh, bw, pixel)), w * h)
 }
 
 #[cfg(test)]

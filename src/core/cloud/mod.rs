@@ -7,7 +7,10 @@ mod point_grid;
 mod reduce;
 
 pub use bounds::{BoundsError, SceneBounds};
-pub use decode::{canonical_frame, datatype, decode_point_cloud, CloudError, FieldDesc, RawCloud};
+pub use decode::{
+    canonical_frame, datatype, decode_point_cloud, decode_point_cloud_binned, CloudError,
+    FieldDesc, RawCloud,
+};
 pub use point_grid::PointGrid;
 pub use reduce::CloudReduction;
 

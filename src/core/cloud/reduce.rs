@@ -37,6 +37,18 @@ impl CloudReduction {
         }
     }
 
+    /// Decodes `raw` at the reduced resolution: an organized cloud to be binned straight into
+    /// its bins ([`super::decode_point_cloud_binned`], no full-resolution cloud in between),
+    /// anything else decoded, then [`Self::apply`]'d. The same cloud either way.
+    pub fn decode(&self, raw: &super::RawCloud<'_>) -> Result<PointCloud, super::CloudError> {
+        let k = self.bin_factor(raw.width as usize);
+        if raw.height > 1 && k > 1 {
+            super::decode_point_cloud_binned(raw, k)
+        } else {
+            Ok(self.apply(super::decode_point_cloud(raw)?))
+        }
+    }
+
     /// `cloud` at the reduced resolution (unchanged when no reduction applies to it). One
     /// camera's cloud: a fused cloud of several image tiles is left as it is.
     pub fn apply(&self, cloud: PointCloud) -> PointCloud {
@@ -56,7 +68,8 @@ impl CloudReduction {
     }
 }
 
-fn range2(p: &[f32; 3]) -> f32 {
+/// Squared distance from the frame's origin.
+pub(super) fn range2(p: &[f32; 3]) -> f32 {
     p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
 }
 

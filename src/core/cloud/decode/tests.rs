@@ -203,3 +203,48 @@ proptest! {
         if (w as u64) * (h as u64) > 4 { prop_assert!(res.is_err()); }
     }
 }
+
+proptest! {
+    /// Decoding straight into bins gives exactly the points binning the decoded cloud gives:
+    /// invalid pixels, ragged edge blocks, ties in range, padding in row_step.
+    #[test]
+    fn binned_decoding_equals_binning_the_decoded_cloud(
+        w in 2usize..23,
+        h in 2usize..17,
+        k in 1usize..6,
+        seed in any::<u64>(),
+        pad in 0u32..3,
+    ) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let pts: Vec<([f32; 3], [u8; 3])> = (0..w * h)
+            .map(|_| {
+                let p = if rng.random_bool(0.2) {
+                    [f32::NAN, 0.0, 0.0]
+                } else {
+                    // Coarse values: equal ranges happen.
+                    [0, 1, 2].map(|_| rng.random_range(-3i32..4) as f32 * 0.25)
+                };
+                (p, [rng.random(), rng.random(), rng.random()])
+            })
+            .collect();
+        let fields = xyzrgb_fields();
+        let ps = 16 + 4 * pad;
+        let mut data = Vec::new();
+        for (i, chunk) in pack(&pts, false).chunks(16).enumerate() {
+            data.extend_from_slice(chunk);
+            data.extend(std::iter::repeat_n(0xAB, 4 * pad as usize));
+            if (i + 1) % w == 0 {
+                data.extend_from_slice(&[0xCD; 8]); // row padding
+            }
+        }
+        let r = RawCloud { row_step: w as u32 * ps + 8, ..raw(&fields, &data, w as u32, h as u32, ps) };
+        let reduction = crate::core::cloud::CloudReduction { max_width: w.div_ceil(k).max(1), voxel_m: 0.0 };
+        let k = reduction.bin_factor(w);
+        match (decode_point_cloud(&r), decode_point_cloud_binned(&r, k)) {
+            (Ok(full), Ok(binned)) => prop_assert_eq!(reduction.apply(full), binned),
+            (Err(a), Err(b)) => prop_assert_eq!(a, b),
+            (a, b) => prop_assert!(false, "{:?} vs {:?}", a.map(|c| c.len()), b.map(|c| c.len())),
+        }
+    }
+}
