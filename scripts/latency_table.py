@@ -30,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("decode", "encode", "sample", "safety", "total")
 INSTRUCTION = "pick up the red block and put it in the bowl"
+SECOND_CAMERA = "/left/points"  # a row's second camera publishes the same cloud here
 
 # (group, label, width, height, node overrides, environment)
 ROWS = [
@@ -37,6 +38,7 @@ ROWS = [
     ("points", "320×288, binned to 128", 320, 288, [], {}),
     ("points", "640×576 (Azure Kinect NFOV), binned to 128", 640, 576, [], {}),
     ("points", "640×576, full resolution (cloud.max_width 0)", 640, 576, ["cloud.max_width:=0"], {}),
+    ("points", "two cameras, 640×576 each, binned to 128", 640, 576, [f"topics.points:=[/points,{SECOND_CAMERA}]"], {}),
     ("preset", "tiny, 640×576 binned", 640, 576, ["policy.preset:=tiny"], {}),
     ("preset", "small, 640×576 binned", 640, 576, ["policy.preset:=small"], {}),
     ("preset", "base, 640×576 binned", 640, 576, ["policy.preset:=base"], {}),
@@ -85,6 +87,11 @@ def measure(binary: Path, width: int, height: int, overrides: list[str], env_ext
     rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
     h.node.create_subscription(PolicyStatus, "/pdfactor/status", on_status, rel)
     cloud = rh.make_cloud(width=width, height=height)
+    publishers = [h.pubs.cloud]
+    if any(o.startswith("topics.points:=") and SECOND_CAMERA in o for o in overrides):
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import PointCloud2
+        publishers.append(h.node.create_publisher(PointCloud2, SECOND_CAMERA, qos_profile_sensor_data))
     h.pubs.start_joint_states(125.0)
     stop = threading.Event()
 
@@ -92,7 +99,8 @@ def measure(binary: Path, width: int, height: int, overrides: list[str], env_ext
         period, nxt = 1.0 / rate_hz, time.monotonic()
         while not stop.is_set():
             cloud.header.stamp = h.pubs.now()
-            h.pubs.cloud.publish(cloud)
+            for pub in publishers:
+                pub.publish(cloud)
             nxt += period
             time.sleep(max(0.0, nxt - time.monotonic()))
 
@@ -119,7 +127,7 @@ def measure(binary: Path, width: int, height: int, overrides: list[str], env_ext
     if not used:
         raise RuntimeError(f"no decision within {timeout_s:.0f} s: see {log}")
     out = {"decisions": len(used), "rejected": sum(m.state_name == "rejected" for m in used),
-           "pixels": width * height}
+           "pixels": width * height * len(publishers)}
     for f in FIELDS:
         v = np.array([getattr(m, f"latency_{f}_ms") for m in used], dtype=float)
         out[f"{f}_ms_p50"] = float(np.median(v))

@@ -12,7 +12,7 @@ use super::{Point, PointCloud2, Pose, Quaternion};
 
 /// Decodes a `sensor_msgs/PointCloud2`, in its own frame.
 pub fn cloud_from_msg(msg: &PointCloud2) -> Result<PointCloud, CloudError> {
-    with_raw(msg, |raw| decode_point_cloud(raw))
+    with_raw(msg, decode_point_cloud)
 }
 
 /// Decodes a `sensor_msgs/PointCloud2` at the resolution `reduction` gives, in its own frame.

@@ -395,10 +395,8 @@ mod tests {
         out
     }
 
-    #[test]
-    fn sparse_organized_conv_equals_full_image_conv() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let (h, w, c) = (9, 11, 5);
+    /// conv1 (6 → c) and conv2 (c → c), 3×3, weights and biases uniform in ±0.5.
+    fn random_convs(rng: &mut ChaCha8Rng, c: usize) -> (Conv2d, Conv2d) {
         let mut conv1 = Conv2d::zeros(6, c, 3);
         let mut conv2 = Conv2d::zeros(c, c, 3);
         for v in conv1
@@ -410,6 +408,14 @@ mod tests {
         {
             *v = rng.random_range(-0.5..0.5);
         }
+        (conv1, conv2)
+    }
+
+    #[test]
+    fn sparse_organized_conv_equals_full_image_conv() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (h, w, c) = (9, 11, 5);
+        let (conv1, conv2) = random_convs(&mut rng, c);
         // Keep about half of the pixels, in a random order.
         let mut pixels: Vec<u32> = (0..(h * w) as u32).filter(|_| rng.random_bool(0.5)).collect();
         pixels.reverse();
@@ -476,17 +482,7 @@ mod tests {
     fn fused_cameras_are_convolved_each_in_its_own_image() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let c = 4;
-        let mut conv1 = Conv2d::zeros(6, c, 3);
-        let mut conv2 = Conv2d::zeros(c, c, 3);
-        for v in conv1
-            .weight
-            .iter_mut()
-            .chain(conv1.bias.iter_mut())
-            .chain(conv2.weight.iter_mut())
-            .chain(conv2.bias.iter_mut())
-        {
-            *v = rng.random_range(-0.5..0.5);
-        }
+        let (conv1, conv2) = random_convs(&mut rng, c);
         let k = FeaturizerKernels {
             conv1: conv1.to_linear_kkc(),
             conv2: conv2.to_linear_kkc(),
