@@ -26,9 +26,10 @@
 //! |---|---|---|---|
 //! | `xyz` | F32 | `[P, 3]` | cropped cloud points of all samples, concatenated, metres in `base_frame` |
 //! | `rgb` | U8 | `[P, 3]` | colours 0..=255 |
-//! | `pixel` | I32 | `[P]` | organized clouds: pixel index `row * width + col` in the source image; −1 for unorganized clouds |
+//! | `pixel` | I32 | `[P]` | organized clouds: pixel index `row * width + col` in the source image (the canvas); −1 for unorganized clouds |
 //! | `cloud_offsets` | I64 | `[S + 1]` | sample i's points are rows `cloud_offsets[i] .. cloud_offsets[i+1]` |
-//! | `grid_hw` | I32 | `[S, 2]` | source image `(height, width)` (height 1 for an unorganized cloud) |
+//! | `grid_hw` | I32 | `[S, 2]` | source image `(height, width)` (height 1 for an unorganized cloud); with several cameras the canvas their images are stacked in |
+//! | `grid_tiles` | I32 | `[S, T, 3]` | only with several cameras: each camera's image `(row0, height, width)` in the canvas, rows of height 0 padding samples with fewer |
 //! | `lang` | F32 | `[T, lang_dim]` | language token features (incl. [CLS]/[SEP]), concatenated |
 //! | `lang_offsets` | I64 | `[S + 1]` | sample i's tokens are rows `lang_offsets[i] .. lang_offsets[i+1]` |
 //! | `proprio` | F32 | `[S, 10]` | `model::policy::proprio_vector`: `[t_norm (3), rot6d (6), gripper_open (1)]` |
