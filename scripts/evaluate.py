@@ -221,12 +221,14 @@ def sha256_of(path: Path) -> str | None:
     return h.hexdigest()
 
 
-def run_conditions(node_params: str | None, bridge_params: str | None) -> dict:
-    """What a reported number depends on besides the flags: the commit, the node's params file and
-    the sha256 of the weights it names, the bridge's params file, the CPU."""
+def run_conditions(node_params: str | None, bridge_params: str | None, node_args=()) -> dict:
+    """What a reported number depends on besides the flags: the commit, the node's params file,
+    its `-p` overrides (`node_args`) and the sha256 of the weights that ran (a `policy.weights`
+    override wins over the file), the bridge's params file, the CPU."""
     import platform
 
-    out = {"node_params": node_params, "bridge_params": bridge_params, "weights": None, "weights_sha256": None}
+    out = {"node_params": node_params, "bridge_params": bridge_params, "weights": None, "weights_sha256": None,
+           "node_overrides": [a for a in node_args if ":=" in a]}
     try:
         out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                                        check=True).stdout.strip()
@@ -237,6 +239,9 @@ def run_conditions(node_params: str | None, bridge_params: str | None) -> dict:
 
         doc = yaml.safe_load((ROOT / node_params).read_text()) or {}
         weights = (((doc.get("pdfactor") or {}).get("ros__parameters") or {}).get("policy") or {}).get("weights")
+        for a in node_args:
+            if a.startswith("policy.weights:="):
+                weights = a.split(":=", 1)[1]
         if weights:
             out["weights"] = weights
             out["weights_sha256"] = sha256_of(ROOT / weights)
@@ -523,6 +528,11 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
 
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    # Several cameras in their own frames: one cloud topic each (the cell's /<name>/points); the
+    # node fuses them, the bridge takes the first camera's cloud as its obstacles.
+    camera_topics = [f"/{c}/points" for c in cameras] if camera_frame == "optical" and len(cameras) > 1 else []
+    node_topics = ("-p", f"topics.points:=[{','.join(camera_topics)}]") if camera_topics else ()
+    bridge_topics = ("-p", f"topics.points:={camera_topics[0]}") if camera_topics else ()
     calib_seed = seed if calib_seed is None else calib_seed
     report = {"policy": policy, "executor": executor, "seed": seed, "episodes_per_task": episodes, "repeats": repeats,
               "paraphrases": paraphrases,
@@ -530,7 +540,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
               "depth_noise": bool(noise),
               "calib_error": {"error_m": calib_error_m, "error_deg": calib_error_deg, "seed": calib_seed},
               "conditions": run_conditions(params if policy == "node" else None,
-                                           bridge_params if executor == "bridge" else None),
+                                           bridge_params if executor == "bridge" else None,
+                                           (*node_topics, *node_args) if policy == "node" else ()),
               "tasks": {}}
     procs = []
     proc = None
@@ -539,11 +550,6 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
     if policy == "node" or executor == "bridge":
         if not binary.exists():
             raise FileNotFoundError(f"{binary} not built (cargo build --release)")
-    # Several cameras in their own frames: one cloud topic each (the cell's /<name>/points); the
-    # node fuses them, the bridge takes the first camera's cloud as its obstacles.
-    camera_topics = [f"/{c}/points" for c in cameras] if camera_frame == "optical" and len(cameras) > 1 else []
-    node_topics = ("-p", f"topics.points:=[{','.join(camera_topics)}]") if camera_topics else ()
-    bridge_topics = ("-p", f"topics.points:={camera_topics[0]}") if camera_topics else ()
     if executor == "bridge":
         # On the cell's /clock: at --realtime-factor 2 (or a sim slowed by a loaded CPU) the
         # trajectory runs in sim time, and so must the bridge's path and arrival checks.

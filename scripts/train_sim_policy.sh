@@ -6,6 +6,7 @@
 #   scripts/train_sim_policy.sh [WORK_DIR]                # models/micro.safetensors (5 tasks)
 #   scripts/train_sim_policy.sh WORK_DIR press_button      # models/press_button.safetensors
 #   scripts/train_sim_policy.sh WORK_DIR two_cameras       # the shipped weights fine-tuned for two cameras
+#   scripts/train_sim_policy.sh WORK_DIR one_camera_finetune  # its control: the same on the front camera
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
@@ -75,32 +76,39 @@ if [[ $RECIPE == press_button ]]; then
     echo "weights: $PB/press_button.safetensors (copy to models/ to ship)"
     exit 0
 fi
-if [[ $RECIPE == two_cameras ]]; then
-    # The shipped weights fine-tuned for two cameras (front and left, each in its optical frame
-    # with the calibration on /tf_static, fused by the node): stage 2's scenes and variants
-    # recorded with both cameras, extracted as the node fuses them, 2000 steps from
-    # models/micro.safetensors at half stage 2's learning rate.
-    TWO=(--cameras front,left --camera-frame optical)
-    TOPICS=(-p 'topics.points:=[/front/points,/left/points]')
+finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS: the shipped weights fine-tuned on stage 2's scenes recorded with CAMERAS
+    local name=$1 cameras=$2 topics=()
+    local rec=(--cameras "$cameras" --camera-frame optical)
+    # Several cameras publish on /<name>/points: the node's (and extract's) list of them.
+    [[ $cameras == *,* ]] && topics=(-p "topics.points:=[/${cameras//,//points,/}/points]")
     for t in "${TASKS[@]}"; do
-        variants=1
+        local variants=1
         [[ $t == pick_place_bowl || $t == press_button || $t == stack_blocks ]] && variants=3
         [[ $t == open_drawer ]] && variants=2
-        [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants "${TWO[@]}" --out "$WORK/demos_train" --compress
-        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 "${TWO[@]}" --out "$WORK/demos_val" --compress
+        [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants "${rec[@]}" --out "$WORK/demos_train" --compress
+        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 "${rec[@]}" --out "$WORK/demos_val" --compress
     done
     for s in train val; do
-        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml "${TOPICS[@]}" --out "$WORK/ds_$s"
+        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml "${topics[@]}" --out "$WORK/ds_$s"
     done
-    train_once "$WORK/two_cameras" "$WORK/two_cameras.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
+    train_once "$WORK/$name" "$WORK/$name.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
         --preset micro --init models/micro.safetensors --steps 2000 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
         --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
         --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 1000 --ckpt-every 500
-    echo "weights: $WORK/two_cameras.safetensors (node: -p 'topics.points:=[/front/points,/left/points]')"
+    echo "weights: $WORK/$name.safetensors${topics:+ (node: ${topics[*]})}"
+}
+if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
+    # The shipped weights fine-tuned for two cameras (front and left, each in its optical frame
+    # with the calibration on /tf_static, fused by the node), or, as its control, for the front
+    # camera alone with the same recipe: stage 2's scenes and variants recorded with those
+    # cameras, extracted as the node reads them, 2000 steps from models/micro.safetensors at half
+    # stage 2's learning rate. fp32 by default: bf16 autocast pays only with AMX (on AVX2 it ran
+    # 9x slower, pdfactor_train.bench_step).
+    if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button or two_cameras)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras or one_camera_finetune)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
