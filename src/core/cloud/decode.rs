@@ -331,19 +331,54 @@ pub fn decode_point_cloud_binned(raw: &RawCloud<'_>, k: usize) -> Result<PointCl
     let mut xyz = Vec::with_capacity(bh * bw);
     let mut rgb = Vec::with_capacity(bh * bw);
     let mut pixel = Vec::with_capacity(bh * bw);
-    // One band of k rows at a time, read row by row (sequential memory): each block of the
-    // band collects its finite points (xyz, byte offset) in row-major order, the order binning
-    // the decoded cloud sees them in.
+    // Bands of k rows, each read row by row (sequential memory) into its blocks; large clouds
+    // split the bands over rayon's threads. The bands are put together in order.
+    let bands_per_task = if w * h >= PARALLEL_MIN_POINTS { bh.div_ceil(64).max(1) } else { bh };
+    let parts: Vec<BinnedBands> = {
+        use rayon::prelude::*;
+        (0..bh)
+            .step_by(bands_per_task)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|br0| bin_bands(&l, raw.data, k, br0..(br0 + bands_per_task).min(bh)))
+            .collect()
+    };
+    for part in parts {
+        xyz.extend_from_slice(&part.xyz);
+        rgb.extend_from_slice(&part.rgb);
+        pixel.extend_from_slice(&part.pixel);
+    }
+    finish(raw, xyz, rgb, Some(Grid::single(bh, bw, pixel)), w * h)
+}
+
+/// Clouds of at least this many pixels are binned on several threads.
+const PARALLEL_MIN_POINTS: usize = 1 << 16;
+
+/// The binned points of some bands of k rows.
+#[derive(Default)]
+struct BinnedBands {
+    xyz: Vec<[f32; 3]>,
+    rgb: Vec<[u8; 3]>,
+    pixel: Vec<u32>,
+}
+
+/// Bins the bands `bands` (of k rows each): every block collects its finite points (xyz, byte
+/// offset) in row-major order, the order binning the decoded cloud sees them in, and keeps the
+/// one of median range.
+fn bin_bands(l: &Layout, data: &[u8], k: usize, bands: std::ops::Range<usize>) -> BinnedBands {
+    let (w, h) = (l.width, l.height);
+    let bw = w.div_ceil(k);
     let kk = k * k;
+    let mut out = BinnedBands::default();
     let mut band: Vec<([f32; 3], usize)> = vec![([0.0; 3], 0); bw * kk];
     let mut counts = vec![0usize; bw];
     let mut members: Vec<(f32, u32)> = Vec::with_capacity(kk);
-    for br in 0..bh {
+    for br in bands {
         counts.fill(0);
         for row in br * k..((br + 1) * k).min(h) {
             for col in 0..w {
                 let start = l.start(row, col);
-                if let Some(p) = l.xyz_at(raw.data, start) {
+                if let Some(p) = l.xyz_at(data, start) {
                     let bc = col / k;
                     band[bc * kk + counts[bc]] = (p, start);
                     counts[bc] += 1;
@@ -363,12 +398,12 @@ pub fn decode_point_cloud_binned(raw: &RawCloud<'_>, k: usize) -> Result<PointCl
             let (_, &mut (_, i), _) =
                 members.select_nth_unstable_by(mid, |a, b| a.0.total_cmp(&b.0));
             let (p, start) = block[i as usize];
-            xyz.push(p);
-            rgb.push(l.rgb_at(raw.data, start));
-            pixel.push((br * bw + bc) as u32);
+            out.xyz.push(p);
+            out.rgb.push(l.rgb_at(data, start));
+            out.pixel.push((br * bw + bc) as u32);
         }
     }
-    finish(raw, xyz, rgb, Some(Grid::single(bh, bw, pixel)), w * h)
+    out
 }
 
 #[cfg(test)]

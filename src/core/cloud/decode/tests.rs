@@ -248,3 +248,31 @@ proptest! {
         }
     }
 }
+
+/// A cloud large enough to be binned on several threads gives the same points too.
+#[test]
+fn binned_decoding_of_a_large_cloud_equals_binning_the_decoded_cloud() {
+    use rand::{Rng, SeedableRng};
+    let (w, h) = (301usize, 229usize);
+    assert!(w * h >= super::PARALLEL_MIN_POINTS);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let pts: Vec<([f32; 3], [u8; 3])> = (0..w * h)
+        .map(|_| {
+            let p = if rng.random_bool(0.1) {
+                [f32::NAN; 3]
+            } else {
+                [0, 1, 2].map(|_| rng.random_range(-4i32..5) as f32 * 0.125)
+            };
+            (p, [rng.random(), rng.random(), rng.random()])
+        })
+        .collect();
+    let fields = xyzrgb_fields();
+    let data = pack(&pts, false);
+    let r = raw(&fields, &data, w as u32, h as u32, 16);
+    for max_width in [128, 64, 37] {
+        let reduction = crate::core::cloud::CloudReduction { max_width, voxel_m: 0.0 };
+        let k = reduction.bin_factor(w);
+        let binned = decode_point_cloud_binned(&r, k).unwrap();
+        assert_eq!(reduction.apply(decode_point_cloud(&r).unwrap()), binned, "k = {k}");
+    }
+}
