@@ -127,7 +127,7 @@ pub struct PointCloud {
 
 impl PointCloud {
     /// One cloud of several cameras' clouds, each already in the same frame: the points in
-    /// order, the stamp of the oldest. When every part is organized, their images become the
+    /// order, the stamp of the oldest (one part: a copy of it). When every part is organized, their images become the
     /// tiles of one canvas (as wide as the widest, stacked in order); otherwise the result is
     /// unorganized.
     pub fn fuse(parts: &[PointCloud]) -> Result<PointCloud, FuseError> {

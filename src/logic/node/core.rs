@@ -436,8 +436,10 @@ impl NodeCore {
                 }
             }
         }
-        // Every part is in base_frame now: fusing cannot meet two frames.
-        let cloud = match PointCloud::fuse(&parts) {
+        // Every part is in base_frame now: fusing cannot meet two frames. One camera's cloud is
+        // used as it is.
+        let fused = if parts.len() == 1 { Ok(parts.remove(0)) } else { PointCloud::fuse(&parts) };
+        let cloud = match fused {
             Ok(c) => c,
             Err(e) => {
                 let reason = format!("point clouds not fused: {e}");
