@@ -322,11 +322,11 @@ pub fn decode_point_cloud(raw: &RawCloud<'_>) -> Result<PointCloud, CloudError> 
 /// materialising the full-resolution cloud. The same points as binning
 /// [`decode_point_cloud`]'s cloud; `k` of 1, or an unorganized cloud, decodes as it does.
 pub fn decode_point_cloud_binned(raw: &RawCloud<'_>, k: usize) -> Result<PointCloud, CloudError> {
-    let l = Layout::check(raw)?;
-    let (w, h) = (l.width, l.height);
-    if k <= 1 || h <= 1 {
+    if k <= 1 || raw.height <= 1 {
         return decode_point_cloud(raw);
     }
+    let l = Layout::check(raw)?;
+    let (w, h) = (l.width, l.height);
     let (bh, bw) = (h.div_ceil(k), w.div_ceil(k));
     let mut xyz = Vec::with_capacity(bh * bw);
     let mut rgb = Vec::with_capacity(bh * bw);
@@ -394,9 +394,7 @@ fn bin_bands(l: &Layout, data: &[u8], k: usize, bands: std::ops::Range<usize>) -
             members.extend(
                 block.iter().enumerate().map(|(i, (p, _))| (super::reduce::range2(p), i as u32)),
             );
-            let mid = (n - 1) / 2;
-            let (_, &mut (_, i), _) =
-                members.select_nth_unstable_by(mid, |a, b| a.0.total_cmp(&b.0));
+            let i = super::reduce::median_range(&mut members);
             let (p, start) = block[i as usize];
             out.xyz.push(p);
             out.rgb.push(l.rgb_at(data, start));

@@ -68,6 +68,14 @@ impl CloudReduction {
     }
 }
 
+/// The id of the member of median range among a block's `(range², id)` members, in the order
+/// given (ties fall as that order makes them: both binning paths list a block's points
+/// row-major). `members` must not be empty; it is reordered.
+pub(super) fn median_range(members: &mut [(f32, u32)]) -> u32 {
+    let mid = (members.len() - 1) / 2;
+    members.select_nth_unstable_by(mid, |a, b| a.0.total_cmp(&b.0)).1 .1
+}
+
 /// Squared distance from the frame's origin.
 pub(super) fn range2(p: &[f32; 3]) -> f32 {
     p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
@@ -116,8 +124,7 @@ fn bin_organized(cloud: &PointCloud, g: &Grid, k: usize) -> PointCloud {
         }
         members.clear();
         members.extend(order[s..e].iter().map(|&i| (range2(&cloud.xyz[i as usize]), i)));
-        let mid = (members.len() - 1) / 2;
-        let (_, &mut (_, i), _) = members.select_nth_unstable_by(mid, |a, b| a.0.total_cmp(&b.0));
+        let i = median_range(&mut members);
         out.xyz.push(cloud.xyz[i as usize]);
         out.rgb.push(cloud.rgb[i as usize]);
         if let Some(grid) = out.grid.as_mut() {
