@@ -79,18 +79,30 @@ def wait_locked(lock, pred, timeout: float, period: float = 0.02):
     return None
 
 
-def call_trigger(node, service: str, timeout: float = 10.0):
-    """Calls the std_srvs/Trigger `service` from rclpy `node` (spun elsewhere); its response."""
+def trigger_client(node, service: str, timeout: float = 10.0):
+    """A std_srvs/Trigger client of `service` on rclpy `node`, once the service is discovered.
+    Made before the moment it is needed, a call on it is not delayed by discovery (which can
+    take over a second on a loaded machine)."""
     from std_srvs.srv import Trigger
 
     cli = node.create_client(Trigger, service)
     assert cli.wait_for_service(timeout_sec=timeout), f"{service} not offered"
+    return cli
+
+
+def call_trigger(node, service: str, timeout: float = 10.0, client=None):
+    """Calls the std_srvs/Trigger `service` from rclpy `node` (spun elsewhere), on `client` when
+    given (see `trigger_client`), else on a new one; its response."""
+    from std_srvs.srv import Trigger
+
+    cli = client or trigger_client(node, service, timeout)
     fut = cli.call_async(Trigger.Request())
     end = time.monotonic() + timeout
     while not fut.done():
         assert time.monotonic() < end, f"{service} did not answer"
         time.sleep(0.01)
-    node.destroy_client(cli)
+    if client is None:
+        node.destroy_client(cli)
     return fut.result()
 
 

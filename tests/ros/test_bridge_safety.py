@@ -18,14 +18,15 @@ import pytest
 import yaml
 
 from bridge_cell import DOWN_XYZW, PARAMS, K, ObstacleMonitor, tcp_now
-from conftest import call_trigger, latched_qos, resume_after_release
+from conftest import call_trigger, latched_qos, resume_after_release, trigger_client
 from sim.world import Obstacle
 
-# A long move across the table: from home (y = +0.13) to y = -0.30, about 1.3 s at
-# config/sim_bridge.yaml's motion.velocity_scale 0.5. The tests that stop it mid-motion run it at
-# SLOW_SCALE (about 4.5 s), so that a loaded machine cannot finish it before the stop arrives.
+# A long move across the table: from home (y = +0.13) to y = -0.30, 0.84 rad on the base joint,
+# 2.0 s at motion.velocity_scale 0.15 by the bridge's `duration_s`, which a loaded machine
+# finished before ~/pause arrived. The tests that stop it mid-motion run it at SLOW_SCALE
+# (3.9 s), and make their service clients before the motion starts.
 FAR = (0.45, -0.30, 0.20)
-SLOW_SCALE = 0.15
+SLOW_SCALE = 0.07
 
 
 def arm_speed(cell) -> float:
@@ -128,11 +129,12 @@ def test_pause_stops_the_moving_arm_and_nothing_moves_until_resume(bridge_env, t
     controller topic); an action while paused fails with `paused` and sends nothing; the idle
     status says `paused`; after ~/resume the next action runs."""
     cell, client, proc = bridge_env(params=params_with(tmp_path, motion__velocity_scale=SLOW_SCALE))
+    pause = trigger_client(client.node, "/pdfactor_bridge/pause")
     seq = client.send(FAR, DOWN_XYZW)
     wait_moving(cell, client, seq)
     n = len(client.trajectories)
     t0 = time.monotonic()
-    r = call_trigger(client.node, "/pdfactor_bridge/pause")
+    r = call_trigger(client.node, "/pdfactor_bridge/pause", client=pause)
     assert r.success and r.message == "paused"
     s = client.outcome(seq, timeout=5)
     seen_ms = 1e3 * (time.monotonic() - t0)
