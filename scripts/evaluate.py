@@ -561,6 +561,10 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                              (*direct, *node_topics, *node_args))
         procs.append(proc)
     last_ros_ns = 0
+    # The expert numbers its episodes across the whole run, as the node does: the bridge (one per
+    # run) refuses an action whose (episode, sequence) does not follow the last it took, and a
+    # new task's expert starts its sequence again.
+    run_episode_id = 0
     try:
         for task in tasks:
             cell = SimCell(context, task, cameras=camera_specs(cameras, width, height),
@@ -621,10 +625,12 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
                     for e in range(episodes):
                         s = episode_seed(seed, task, e)
                         filmed = video is not None and (video_episodes is None or e < video_episodes) and rep == 0
-                        r = run_episode(cell, proc, expert, s, episode_id=e, max_keyframes=mk, timeout_s=timeout_s,
+                        r = run_episode(cell, proc, expert, s, episode_id=run_episode_id, max_keyframes=mk,
+                                        timeout_s=timeout_s,
                                         cloud_walls=cloud_walls, recorder=recorder if policy == "node" or filmed
                                         else None, executed_by=executed_by, video=video if filmed else None,
                                         video_path=Path(video_dir) / f"{task}_{s}.gif" if filmed else None)
+                        run_episode_id += 1
                         r["repeat"] = rep
                         rows.append(r)
                         again = f" run {rep + 1}/{repeats}" if repeats > 1 else ""

@@ -29,6 +29,7 @@ def test_expert_succeeds_on_every_task_through_ros(rclpy_context):
     for name, t in rep["tasks"].items():
         detail = [(e["seed"], e["end"], e["rejected"]) for e in t["episodes_detail"]]
         assert t["episodes"] == EPISODES
+        assert len({e["seed"] for e in t["episodes_detail"]}) == EPISODES, name
         assert t["success_rate"] >= 0.98, (name, detail)
         # Every episode took real keyframe actions, answered real clouds.
         assert t["keyframes_per_episode"] >= 1, name
@@ -49,17 +50,22 @@ def test_expert_succeeds_on_every_task_through_ros(rclpy_context):
     assert rep["mean_success_rate"] >= 0.98
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(150)
 def test_evaluate_cli_writes_table_and_json(ros_domain_id, tmp_path):
+    """The CLI over two tasks of one episode each: the second task's expert starts its sequence
+    again, and the run's one bridge still takes its actions (episodes are numbered across the
+    run, not per task)."""
     out = tmp_path / "eval.json"
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
     p = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--tasks", "press_button",
-                        "--episodes", "2", "--seed", "3", "--realtime-factor", "3", "--json", str(out)],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=110)
+                        "pick_place_bowl", "--episodes", "1", "--seed", "3", "--realtime-factor", "3",
+                        "--json", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=140)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "press_button" in p.stdout and "mean" in p.stdout
     rep = json.loads(out.read_text())
-    assert rep["policy"] == "expert" and rep["tasks"]["press_button"]["episodes"] == 2
-    assert rep["tasks"]["press_button"]["success_rate"] == 1.0
-    seeds = [e["seed"] for e in rep["tasks"]["press_button"]["episodes_detail"]]
-    assert len(set(seeds)) == 2
+    assert rep["policy"] == "expert" and rep["executor"] == "bridge", rep["executor"]
+    for task in ("press_button", "pick_place_bowl"):
+        t = rep["tasks"][task]
+        assert t["episodes"] == 1 and t["success_rate"] == 1.0, (task, t["episodes_detail"])
+        assert not t["episodes_detail"][0]["rejected"], t["episodes_detail"][0]
