@@ -95,7 +95,7 @@ def call_trigger(node, service: str, timeout: float = 10.0, client=None):
     given (see `trigger_client`), else on a new one; its response."""
     from std_srvs.srv import Trigger
 
-    cli = client or trigger_client(node, service, timeout)
+    cli = client if client is not None else trigger_client(node, service, timeout)
     fut = cli.call_async(Trigger.Request())
     end = time.monotonic() + timeout
     while not fut.done():
