@@ -143,6 +143,35 @@ fn oldest_cloud(
     (Some((stamp, received_s)), name(oldest))
 }
 
+/// With several cameras, why a decision waits for clouds of the same moment: a camera whose
+/// newest cloud is stamped more than `sync_s` before the newest of them, while that newest was
+/// received less than `sync_s` before `now_s` (an approximate-time match whose wait is bounded,
+/// so cameras with a lasting offset still get decisions). `None` with one camera, when the
+/// stamps match, when the wait is over, or before every camera has a cloud.
+fn camera_behind(
+    clouds: &[Option<(&PointCloud2, f64)>],
+    topics: &[String],
+    sync_s: f64,
+    now_s: f64,
+) -> Option<String> {
+    if clouds.len() < 2 || sync_s <= 0.0 {
+        return None;
+    }
+    let present: Option<Vec<(i64, f64)>> =
+        clouds.iter().map(|c| c.map(|(m, t)| (m.header.stamp.to_nanos(), t))).collect();
+    let present = present?;
+    let newest_ns = present.iter().map(|c| c.0).max()?;
+    let newest_received_s = present.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
+    if now_s - newest_received_s >= sync_s {
+        return None;
+    }
+    let k = present.iter().position(|c| ((newest_ns - c.0) as f64) * 1e-9 > sync_s)?;
+    Some(format!(
+        "waiting for a cloud on {} stamped within {sync_s:.2} s of the newest (cloud.sync_s)",
+        topics.get(k).map_or("?", String::as_str)
+    ))
+}
+
 /// Decision logic and policy, shared by the live node and replay.
 pub struct NodeCore {
     params: NodeParams,
@@ -340,7 +369,16 @@ impl NodeCore {
             }
             return;
         }
-        let (state, reason) = match self.machine.decide(&snap) {
+        let decision = match camera_behind(
+            inp.clouds,
+            &self.params.cloud_topics,
+            self.params.cloud_sync_s,
+            now,
+        ) {
+            Some(reason) => Decision::Wait(reason),
+            None => self.machine.decide(&snap),
+        };
+        let (state, reason) = match decision {
             Decision::Infer { cloud_stamp_ns, triggered } => {
                 let clouds: Vec<(&PointCloud2, f64)> =
                     inp.clouds.iter().flatten().copied().collect();
@@ -653,6 +691,44 @@ mod tests {
         let d = msg(210);
         let new = oldest_cloud(&[Some((&c, 6.0)), Some((&d, 6.1))], &topics, &used);
         assert_eq!(new, (Some((200, 6.0)), Some("/front/points".into())));
+    }
+
+    #[test]
+    fn several_cameras_wait_a_bounded_time_for_clouds_of_the_same_moment() {
+        let msg = |stamp_s: f64| PointCloud2 {
+            header: Header {
+                stamp: Time::from_nanos((stamp_s * 1e9) as i64),
+                frame_id: "base_link".into(),
+            },
+            ..PointCloud2::default()
+        };
+        let topics = vec!["/front/points".to_string(), "/left/points".to_string()];
+        let (front, left_old, left) = (msg(10.0), msg(9.5), msg(10.0));
+        // The front cloud of a frame, the left one of the frame before: wait, naming the left.
+        let behind =
+            camera_behind(&[Some((&front, 20.0)), Some((&left_old, 19.5))], &topics, 0.1, 20.02);
+        let reason = behind.expect("waits for the left camera");
+        assert!(reason.contains("/left/points") && reason.contains("cloud.sync_s"), "{reason}");
+        // Not longer than cloud.sync_s after the newest cloud's receipt.
+        assert_eq!(
+            camera_behind(&[Some((&front, 20.0)), Some((&left_old, 19.5))], &topics, 0.1, 20.11),
+            None
+        );
+        // Stamps within the tolerance, one camera, no wait asked, or a camera without a cloud: none.
+        assert_eq!(
+            camera_behind(&[Some((&front, 20.0)), Some((&left, 20.01))], &topics, 0.1, 20.02),
+            None
+        );
+        assert_eq!(
+            camera_behind(&[Some((&front, 20.0)), Some((&msg(9.95), 19.95))], &topics, 0.1, 20.0),
+            None
+        );
+        assert_eq!(camera_behind(&[Some((&front, 20.0))], &topics[..1], 0.1, 20.0), None);
+        assert_eq!(
+            camera_behind(&[Some((&front, 20.0)), Some((&left_old, 19.5))], &topics, 0.0, 20.0),
+            None
+        );
+        assert_eq!(camera_behind(&[Some((&front, 20.0)), None], &topics, 0.1, 20.0), None);
     }
 
     #[test]

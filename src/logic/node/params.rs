@@ -41,6 +41,7 @@ cell_params! {
     tail {
         cloud_max_width: i64 = 128; "cloud.max_width"; "Organized clouds wider than this are binned by the smallest integer factor that fits: per k×k block its valid point of median range (pixels; 0 = off). Set it to the training camera's width (the sim's 128).";
         cloud_voxel_m: f64 = 0.005; "cloud.voxel_m"; "Unorganized clouds: one point (centroid, mean colour) per voxel of this edge (m; 0 = off).";
+        cloud_sync_s: f64 = 0.1; "cloud.sync_s"; "Several cameras: wait at most this long after the newest cloud's receipt for every camera's cloud stamped within this of it (s; 0 = off).";
         rest_velocity: f64 = 0.02; "trigger.rest_velocity"; "The arm is at rest when every joint speed is below this (rad/s).";
         settle_time_s: f64 = 0.3; "trigger.settle_time_s"; "How long the arm must stay at rest before a cloud counts as taken at rest (s).";
         auto_trigger: bool = true; "trigger.auto"; "Infer automatically on a new cloud taken at rest; false = only on the trigger topic.";
@@ -132,6 +133,12 @@ impl NodeParams {
             return inv(
                 "cloud.voxel_m",
                 format!("must be between 0 and 0.5, got {}", self.cloud_voxel_m),
+            );
+        }
+        if !(self.cloud_sync_s.is_finite() && (0.0..=1.0).contains(&self.cloud_sync_s)) {
+            return inv(
+                "cloud.sync_s",
+                format!("must be between 0 and 1, got {}", self.cloud_sync_s),
             );
         }
         if self.max_keyframes < 0 {
@@ -285,6 +292,8 @@ mod tests {
             ("executor.result_timeout_s:=0", "executor.result_timeout_s"),
             ("cloud.max_width:=-1", "cloud.max_width"),
             ("cloud.voxel_m:=1.0", "cloud.voxel_m"),
+            ("cloud.sync_s:=-0.1", "cloud.sync_s"),
+            ("cloud.sync_s:=2", "cloud.sync_s"),
         ] {
             let e = NodeParams::from_yaml_str_with(OK, "pdfactor", "t.yaml", &o(&[bad]))
                 .unwrap_err()
