@@ -369,15 +369,15 @@ impl NodeCore {
             }
             return;
         }
-        let decision = match camera_behind(
-            inp.clouds,
-            &self.params.cloud_topics,
-            self.params.cloud_sync_s,
-            now,
-        ) {
-            Some(reason) => Decision::Wait(reason),
-            None => self.machine.decide(&snap),
-        };
+        // Only a decision about to infer waits for clouds of the same moment: every other
+        // reason (a stale or missing camera, the executor's timeout) is the machine's.
+        let mut decision = self.machine.decide(&snap);
+        if matches!(decision, Decision::Infer { .. }) {
+            let (topics, sync_s) = (&self.params.cloud_topics, self.params.cloud_sync_s);
+            if let Some(reason) = camera_behind(inp.clouds, topics, sync_s, now) {
+                decision = Decision::Wait(reason);
+            }
+        }
         let (state, reason) = match decision {
             Decision::Infer { cloud_stamp_ns, triggered } => {
                 let clouds: Vec<(&PointCloud2, f64)> =
