@@ -121,13 +121,10 @@ fn oldest_cloud(
     used_ns: &[i64],
 ) -> (Option<(i64, f64)>, Option<String>) {
     let name = |k: usize| (clouds.len() > 1).then(|| topics.get(k).cloned().unwrap_or_default());
-    let mut present: Vec<(i64, f64)> = Vec::with_capacity(clouds.len());
-    for (k, c) in clouds.iter().enumerate() {
-        match c {
-            Some((m, t)) => present.push((m.header.stamp.to_nanos(), *t)),
-            None => return (None, name(k)),
-        }
-    }
+    let present = match stamps_and_receipts(clouds) {
+        Ok(p) => p,
+        Err(k) => return (None, name(k)),
+    };
     let Some(oldest) = (0..present.len()).min_by(|&a, &b| present[a].1.total_cmp(&present[b].1))
     else {
         return (None, None);
@@ -141,6 +138,16 @@ fn oldest_cloud(
     }
     let stamp = present.iter().map(|c| c.0).min().unwrap_or(present[oldest].0);
     (Some((stamp, received_s)), name(oldest))
+}
+
+/// Each camera's newest cloud as (header stamp ns, receipt time s), or the first camera
+/// without one.
+fn stamps_and_receipts(clouds: &[Option<(&PointCloud2, f64)>]) -> Result<Vec<(i64, f64)>, usize> {
+    clouds
+        .iter()
+        .enumerate()
+        .map(|(k, c)| c.map(|(m, t)| (m.header.stamp.to_nanos(), t)).ok_or(k))
+        .collect()
 }
 
 /// With several cameras, why a decision waits for clouds of the same moment: a camera whose
@@ -157,9 +164,7 @@ fn camera_behind(
     if clouds.len() < 2 || sync_s <= 0.0 {
         return None;
     }
-    let present: Option<Vec<(i64, f64)>> =
-        clouds.iter().map(|c| c.map(|(m, t)| (m.header.stamp.to_nanos(), t))).collect();
-    let present = present?;
+    let present = stamps_and_receipts(clouds).ok()?;
     let newest_ns = present.iter().map(|c| c.0).max()?;
     let newest_received_s = present.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
     if now_s - newest_received_s >= sync_s {
