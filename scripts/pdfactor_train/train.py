@@ -508,6 +508,11 @@ class Trainer:
                 export_safetensors(self.model, a.export)
                 print(f"exported {a.export}", flush=True)
         if self.world > 1:
+            # Tear down together, the DDP wrapper first: a rank that destroys the group and exits
+            # while the other is still writing its checkpoint could abort in gloo's threads
+            # ("terminate called without an active exception", about 1 run in 10 on 2 cores).
+            torch.distributed.barrier()
+            self.net = self.model
             torch.distributed.destroy_process_group()
 
 
