@@ -7,6 +7,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR press_button      # models/press_button.safetensors
 #   scripts/train_sim_policy.sh WORK_DIR two_cameras       # the shipped weights fine-tuned for two cameras
 #   scripts/train_sim_policy.sh WORK_DIR one_camera_finetune  # its control: the same on the front camera
+#   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
@@ -76,9 +77,10 @@ if [[ $RECIPE == press_button ]]; then
     echo "weights: $PB/press_button.safetensors (copy to models/ to ship)"
     exit 0
 fi
-finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS: the shipped weights fine-tuned on stage 2's scenes recorded with CAMERAS
+finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS [RECORD_ARGS...]: the shipped weights fine-tuned on stage 2's scenes recorded with CAMERAS
     local name=$1 cameras=$2 topics=()
-    local rec=(--cameras "$cameras" --camera-frame optical)
+    shift 2
+    local rec=(--cameras "$cameras" --camera-frame optical "$@")
     # Several cameras publish on /<name>/points: the node's (and extract's) list of them.
     [[ $cameras == *,* ]] && topics=(-p "topics.points:=[/${cameras//,//points,/}/points]")
     for t in "${TASKS[@]}"; do
@@ -98,6 +100,13 @@ finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS: the shipped weights
         --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 1000 --ckpt-every 500
     echo "weights: $WORK/$name.safetensors${topics:+ (node: ${topics[*]})}"
 }
+if [[ $RECIPE == noise_finetune ]]; then
+    # The shipped weights fine-tuned on the front camera with Kinect-like depth noise and
+    # dropout in the recorded clouds (record_demos.py --noise, the evaluation's --noise): the
+    # one_camera_finetune recipe on noisy data, so that one_camera_finetune is its control.
+    finetune_on_cameras noise_finetune front --noise
+    exit 0
+fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     # The shipped weights fine-tuned for two cameras (front and left, each in its optical frame
     # with the calibration on /tf_static, fused by the node), or, as its control, for the front
@@ -108,7 +117,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras or one_camera_finetune)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune or noise_finetune)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
