@@ -15,7 +15,9 @@
 #      /tf_static) into .venv, no colcon (no PyPI wheel ships control_msgs or tf2_msgs)
 #   5. editable install of the project's Python (pyproject.toml: scripts/sim, scripts/pdfactor_train,
 #      evaluate, ros_harness, ...) into .venv, so they import without sys.path edits
-#   6. `cargo build --release` (separate step; skip with --no-rust)
+#   6. .venv-robosuite: robosuite 1.5.2 with mujoco 3.3.0 (scripts/requirements-robosuite.txt), the
+#      physics of the robosuite cell (scripts/robosuite_cell.py); its own venv for its mujoco
+#   7. `cargo build --release` (separate step; skip with --no-rust)
 # Run as root (or with the Debian packages already installed). Idempotent.
 set -euo pipefail
 
@@ -26,6 +28,7 @@ REQS="$ROOT/scripts/requirements.txt"
 MSG_BUILD="$ROOT/build/pdfactor_msgs"
 CONTROL_MSGS_BUILD="$ROOT/build/control_msgs"
 TF2_MSGS_BUILD="$ROOT/build/tf2_msgs"
+RS_VENV="$ROOT/.venv-robosuite"
 
 # Headless MuJoCo rendering (EGL/llvmpipe or OSMesa) + a C/C++ toolchain for the msg build.
 APT_PACKAGES=(g++ make libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
@@ -36,7 +39,7 @@ for arg in "$@"; do
     case "$arg" in
         --no-rust) DO_RUST=0 ;;
         --force) FORCE=1 ;;
-        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,21p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "setup.sh: unknown argument: $arg" >&2; exit 2 ;;
     esac
 done
@@ -220,6 +223,27 @@ step_package() {
     stamp_write package "$key"
 }
 
+step_robosuite_venv() {
+    # robosuite's physics (scripts/robosuite_server.py) runs in a venv of its own: it needs
+    # mujoco 3.3.0, the project's venv has mujoco 4.
+    local key
+    if [[ ! -x "$RS_VENV/bin/python" ]] || ! "$RS_VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
+        say "robosuite venv: creating $RS_VENV"
+        rm -rf "$RS_VENV"
+        "$(command -v python3)" -m venv "$RS_VENV"
+    fi
+    key="$(hash_files scripts/requirements-robosuite.txt)"
+    if stamp_ok robosuite "$key" && "$RS_VENV/bin/python" -c 'import robosuite' > /dev/null 2>&1; then
+        say "robosuite venv: up to date"
+        return
+    fi
+    say "robosuite venv: installing scripts/requirements-robosuite.txt (first time ~1 min)"
+    run_logged "$ROOT/build/pip-robosuite.log" "$RS_VENV/bin/python" -m pip install --disable-pip-version-check \
+        --no-input -q -r "$ROOT/scripts/requirements-robosuite.txt"
+    run_logged "$ROOT/build/pip-robosuite-check.log" "$RS_VENV/bin/python" -m pip check
+    stamp_write robosuite "$key"
+}
+
 step_check() {
     "$VENV/bin/python" - <<'EOF' || die "venv self-check failed"
 import rclpy, mujoco, numpy, rosbags, PIL  # noqa: F401
@@ -252,6 +276,7 @@ step_venv
 step_cmake_paths
 step_msgs
 step_package
+step_robosuite_venv
 step_check
 if [[ $DO_RUST == 1 ]]; then step_rust; else say "rust: skipped (--no-rust)"; fi
 say "done. Use: source scripts/env.sh"

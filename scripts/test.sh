@@ -10,8 +10,9 @@
 #   5. cargo test --release                  (all Rust tests, tests/layering.rs among them)
 #   6. .venv/bin/python -m pytest tests/sim tests/train tests/ros
 #                                            (MuJoCo workcell without ROS, PyTorch mirror + parity, ROS 2;
-#                                             PDFACTOR_REQUIRE_BINARY=1 and PDFACTOR_REQUIRE_TEXT_MODEL=1,
-#                                             so a missing binary or text model fails instead of skipping)
+#                                             PDFACTOR_REQUIRE_BINARY=1, PDFACTOR_REQUIRE_TEXT_MODEL=1 and
+#                                             PDFACTOR_REQUIRE_ROBOSUITE=1, so a missing binary, text model
+#                                             or robosuite venv fails instead of skipping)
 # Usage: scripts/test.sh [extra pytest args...]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -36,8 +37,8 @@ cargo fmt --check
 echo "== cargo clippy"
 cargo clippy --release --all-targets --quiet -- -D warnings
 
-# In this script nothing may skip for want of a built binary, the venv or the text model.
-export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1
+# In this script nothing may skip for want of a built binary, a venv or the text model.
+export PDFACTOR_REQUIRE_TEXT_MODEL=1 PDFACTOR_REQUIRE_BINARY=1 PDFACTOR_REQUIRE_ROBOSUITE=1
 # The Rust model's numpy and PyTorch reference-forward tests run against the project venv.
 export PDFACTOR_PYTHON="$ROOT/.venv/bin/python" PDFACTOR_TORCH_PYTHON="$ROOT/.venv/bin/python"
 echo "== cargo test --release"

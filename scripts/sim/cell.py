@@ -40,7 +40,9 @@ def camera_specs(names=("front",), width=128, height=96):
 
 
 class SimCell:
-    """``camera_frame``: "base_link" (one merged, calibrated cloud on /points) or "optical" (each
+    """``world``: a prebuilt world instead of the MuJoCo cell's (``RobosuiteWorld``: a robosuite
+    task; then ``task``, ``cameras`` and ``obstacles`` stay unset; its creator closes it).
+    ``camera_frame``: "base_link" (one merged, calibrated cloud on /points) or "optical" (each
     camera's cloud in its optical frame plus /tf_static; see camera.py). ``calib_error_m`` /
     ``calib_error_deg`` (optical only): the published base_link→camera_link transforms are off by
     exactly that much, in directions drawn from ``calib_seed`` (default: ``seed``)."""
@@ -51,12 +53,17 @@ class SimCell:
                  noise: DepthNoise | None = None, direct_mode: bool = True, allow_untrained: bool = False,
                  realtime_factor: float = 1.0, publish_clock: bool = True, seed: int = 0, obstacles=(),
                  camera_frame: str = "base_link", calib_error_m: float = 0.0, calib_error_deg: float = 0.0,
-                 calib_seed: int | None = None):
+                 calib_seed: int | None = None, world=None):
         self.context = context
         calibration = CalibrationError(calib_error_m, calib_error_deg, seed if calib_seed is None else calib_seed)
         check_camera_options(camera_frame, calibration)  # bad options fail before the world is built
-        self.world = World(make_task(task) if task else None,
-                           WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
+        if world is not None and (task or cameras or obstacles):
+            raise ValueError("SimCell: a given world brings its own task, cameras and obstacles")
+        if world is not None and direct_mode and not hasattr(world, "ik"):
+            raise ValueError("SimCell: direct mode executes actions by the world's IK, which this world lacks: "
+                             "use direct_mode=False and pdfactor bridge")
+        self.world = world or World(make_task(task) if task else None,
+                                    WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
         self.clock = SimClock()
         self.camera = CameraNode(context, self.world, self.clock, rate_hz=camera_rate_hz, noise=noise, seed=seed,
                                  camera_frame=camera_frame, calibration=calibration)
@@ -135,7 +142,7 @@ class SimCell:
             ep = w.reset(seed=seed)
             # Keep sim time (and so stamps) monotonic across episodes.
             settle = w.time
-            w.data.time = t_prev + settle + 0.01
+            w.set_time(t_prev + settle + 0.01)
         self.robot.on_reset()
         self.camera.reset_schedule()
         self.episode = dict(ep, seed=seed, start_sim_time=w.time)

@@ -145,11 +145,10 @@ class Settle:
 class Controller:
     def __init__(self, world):
         self.world = world
-        # The Menagerie servos: force = kp*(ctrl - q) - kv*qd. Commanding
+        # The world's arm servos: force = kp*(ctrl - q) - kv*qd (World: the Menagerie actuators;
+        # RobosuiteWorld: a computed-torque law of that form). Commanding
         # ctrl = q_ref + (kv/kp)*qd_ref makes that a PD law with velocity feed-forward.
-        m = world.model
-        act = world.arm_act
-        self.kv_over_kp = -m.actuator_biasprm[act, 2] / m.actuator_gainprm[act, 0]
+        self.kv_over_kp = world.servo_kv_over_kp
         self.reset(np.zeros(6))
 
     def reset(self, q):

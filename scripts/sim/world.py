@@ -149,6 +149,8 @@ class World:
         self.pad_geoms = [m.geom(GRIPPER_PREFIX + n).id for n in ("left_pad1", "left_pad2", "right_pad1", "right_pad2")]
         self.gripper_bodies = {i for i in range(m.nbody) if m.body(i).name.startswith(GRIPPER_PREFIX)}
         self.arm_range = m.jnt_range[[m.joint(n).id for n in ARM_JOINTS]].copy()
+        # The Menagerie servos: force = kp*(ctrl - q) - kv*qd (per joint).
+        self.servo_kv_over_kp = -m.actuator_biasprm[self.arm_act, 2] / m.actuator_gainprm[self.arm_act, 0]
         self.controller = Controller(self)
         self._kin_data = mujoco.MjData(self.model)
         self._renderers = {}
@@ -234,6 +236,10 @@ class World:
     @property
     def time(self) -> float:
         return float(self.data.time)
+
+    def set_time(self, time_s: float) -> None:
+        """Set sim time (the cell keeps it monotonic across episodes)."""
+        self.data.time = float(time_s)
 
     def step(self, duration: float | None = None, nsteps: int | None = None) -> None:
         if nsteps is None:

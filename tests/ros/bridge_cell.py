@@ -133,19 +133,24 @@ def tcp_now(cell):
 
 
 def start_bridge(started, rclpy_context, ros_domain_id, tmp_path, obstacles=(), params: Path = PARAMS,
-                 monitor=None, env_extra=None, camera_frame="base_link"):
+                 monitor=None, env_extra=None, camera_frame="base_link", world=None):
     """A cell, a client and a `pdfactor bridge` process (appended to `started`), once the bridge
     says idle. camera_frame "base_link": the front and left cameras merged into one calibrated
     cloud; "optical": the front camera's cloud in its optical frame, the calibration on
-    /tf_static."""
+    /tf_static. ``world``: the cell's world instead of an empty MuJoCo table (a RobosuiteWorld;
+    its camera in the optical frame; the caller closes it)."""
     if not BINARY.exists():
         msg = f"{BINARY} not built (cargo build --release)"
         if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
             pytest.fail(msg)
         pytest.skip(msg)
-    names = ["front", "left"] if camera_frame == "base_link" else ["front"]
-    cell = SimCell(rclpy_context, None, cameras=camera_specs(names), direct_mode=False,
-                   obstacles=list(obstacles), seed=1, camera_frame=camera_frame)
+    if world is not None:
+        camera_frame = "optical"
+        cell = SimCell(rclpy_context, None, world=world, direct_mode=False, seed=1, camera_frame=camera_frame)
+    else:
+        names = ["front", "left"] if camera_frame == "base_link" else ["front"]
+        cell = SimCell(rclpy_context, None, cameras=camera_specs(names), direct_mode=False,
+                       obstacles=list(obstacles), seed=1, camera_frame=camera_frame)
     if monitor is not None:
         cell.on_chunk.append(monitor)
     client = Client(rclpy_context)
@@ -164,6 +169,7 @@ def start_bridge(started, rclpy_context, ros_domain_id, tmp_path, obstacles=(), 
         f"no bridge status:\n{proc.log_text()}"
     if camera_frame == "optical":
         # /tf_static is latched; its delivery to a late reader can follow the match by a while.
-        proc.wait_for_log("front_camera_color_optical_frame' received", timeout=30)
+        camera = cell.world.config.cameras[0].name
+        proc.wait_for_log(f"{camera}_camera_color_optical_frame' received", timeout=30)
     time.sleep(1.0)  # joint states and a cloud reach the bridge
     return cell, client, proc

@@ -1,0 +1,273 @@
+"""A robosuite UR5e task as the cell's world: what ``World`` offers the cell's nodes (state,
+servo targets, stepping, cameras), with the physics in a child process in robosuite's own venv
+(scripts/robosuite_server.py: robosuite 1.5.2 needs mujoco 3.3.0, the project's MuJoCo cell
+mujoco 4).
+
+    world = RobosuiteWorld("Lift", seed=3)          # starts the server, builds the task
+    cell = SimCell(context, None, world=world)     # the same ROS 2 interfaces as the MuJoCo cell
+    ...
+    world.close()
+
+One request per chunk of physics steps: the cell's ``Controller`` computes its servo target at
+the chunk's start and the server holds it for the chunk (4 steps, 8 ms), so the state read
+between chunks (``arm_q`` ...) is the last reply's. Frames are ``base_link`` (robosuite's
+``robot0_base`` body), see the server's docstring.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import numpy as np
+
+from .controller import Controller
+from .kinematics import TCP_OFFSET_Z, quat_xyzw_from_matrix
+from .world import CameraSpec, World
+
+ROOT = Path(__file__).resolve().parents[2]
+SERVER = ROOT / "scripts" / "robosuite_server.py"
+DEFAULT_PYTHON = ROOT / ".venv-robosuite" / "bin" / "python"
+# robosuite's fixed cameras that look at the table (robot0_robotview and eye_in_hand move or
+# look elsewhere).
+CAMERAS = ("agentview", "frontview", "sideview", "birdview")
+# robosuite's single-arm tasks this cell runs (their scenes and _check_success()).
+TASKS = ("Lift", "Stack", "PickPlaceCan", "Door")
+
+
+class RobosuiteError(RuntimeError):
+    """The robosuite server failed a request (its traceback is in the message) or is missing."""
+
+
+def robosuite_python() -> Path:
+    """The robosuite venv's interpreter: $PDFACTOR_ROBOSUITE_PYTHON or .venv-robosuite (setup.sh)."""
+    return Path(os.environ.get("PDFACTOR_ROBOSUITE_PYTHON", DEFAULT_PYTHON))
+
+
+def _decode(t) -> np.ndarray:
+    dtype, shape, data = t
+    return np.frombuffer(data, dtype=np.dtype(dtype)).reshape(shape).copy()
+
+
+@dataclass
+class RobosuiteConfig:
+    cameras: list = field(default_factory=list)
+    obstacles: list = field(default_factory=list)
+
+
+class RobosuiteWorld:
+    """``task``: Lift, Stack, PickPlaceCan or Door (robosuite's own scenes and success checks).
+    ``cameras``: names of robosuite cameras (default agentview) rendered at ``width``×``height``."""
+
+    CHUNK_STEPS = 4
+
+    def __init__(self, task: str, *, cameras=("agentview",), width: int = 128, height: int = 96, seed: int = 0,
+                 python: Path | None = None, settle_s: float = 0.3):
+        if task not in TASKS:
+            raise ValueError(f"unknown robosuite task {task!r}: expected one of {', '.join(TASKS)}")
+        unknown = [c for c in cameras if c not in CAMERAS]
+        if unknown or not cameras:
+            raise ValueError(f"robosuite cameras must be among {', '.join(CAMERAS)}, got {list(cameras)}")
+        python = Path(python or robosuite_python())
+        if not python.exists():
+            raise RobosuiteError(f"{python} not found: run scripts/setup.sh (it installs the robosuite venv "
+                                 "from scripts/requirements-robosuite.txt)")
+        self.task_name = task
+        self.settle_s = settle_s
+        self.lock = threading.RLock()
+        self._pipe_lock = threading.Lock()
+        parent, child = _socketpair()
+        self._proc = subprocess.Popen([str(python), str(SERVER), "--fd", str(child.fileno())],
+                                      pass_fds=(child.fileno(),), cwd=str(ROOT))
+        child.close()
+        self._conn = parent
+        try:
+            info = self._call("make", task=task, seed=int(seed),
+                              cameras=[{"name": c, "width": width, "height": height} for c in cameras])
+        except RobosuiteError:
+            self.close()
+            raise
+        self.timestep_s = info["timestep_s"]
+        self.arm_range = _decode(info["arm_range"])
+        self.grip_site_in_tool0 = _decode(info["grip_site_in_hand"])
+        self.servo_kv_over_kp = float(info["kv_over_kp"])
+        self._camera_fovy = {n: c["fovy_deg"] for n, c in info["cameras"].items()}
+        self._camera_pose = {}
+        self.task = None  # no project task: success is robosuite's own check
+        self.controller = Controller(self)
+        self._ctrl = np.zeros(6)
+        self._finger = 0.0
+        self._state = {}
+        self.episode = {}
+        self.reset(seed)
+        self.config = RobosuiteConfig(cameras=[self._camera_spec(c, width, height) for c in cameras])
+
+    # ------------------------------------------------------------------ pipe
+    def _call(self, op: str, **kw) -> dict:
+        with self._pipe_lock:
+            if self._proc.poll() is not None:
+                raise RobosuiteError(f"the robosuite server exited with status {self._proc.returncode}")
+            try:
+                self._conn.send({"op": op, **kw})
+                reply = self._conn.recv()
+            except (EOFError, OSError) as e:
+                raise RobosuiteError(f"the robosuite server went away during {op!r}: {e}") from e
+        if not reply.get("ok"):
+            raise RobosuiteError(f"robosuite {op!r} failed: {reply.get('error')}\n{reply.get('traceback', '')}")
+        return reply
+
+    def close(self) -> None:
+        try:
+            self._call("close")
+        except RobosuiteError:
+            pass
+        self._conn.close()
+        try:
+            self._proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+
+    def _take(self, reply: dict) -> dict:
+        self._state = {
+            "time_s": reply["time_s"],
+            "arm_q": _decode(reply["arm_q"]),
+            "arm_qd": _decode(reply["arm_qd"]),
+            "arm_effort": _decode(reply["arm_effort"]),
+            "finger_q": reply["finger_q"],
+            "finger_qd": reply["finger_qd"],
+            "tool0_pos": _decode(reply["tool0_pos"]),
+            "tool0_R": _decode(reply["tool0_R"]),
+            "fingers_pos": _decode(reply["fingers_pos"]),
+        }
+        return reply
+
+    # ------------------------------------------------------------------ episodes
+    def reset(self, seed: int | None = None) -> dict:
+        with self.lock:
+            reply = self._take(self._call("reset", seed=int(seed or 0), settle_s=self.settle_s))
+            self.controller.reset(self._state["arm_q"])
+            self._finger = 0.0
+            self.episode = {"task": self.task_name,
+                            "objects": {k: _decode(v).tolist() for k, v in reply["objects"].items()}}
+            return self.episode
+
+    def set_time(self, time_s: float) -> None:
+        with self.lock:
+            self._call("set_time", time_s=float(time_s))
+            self._state["time_s"] = float(time_s)
+
+    def success(self) -> bool:
+        """robosuite's own ``_check_success()`` on the current state."""
+        with self.lock:
+            return bool(self._call("success")["success"])
+
+    def object_positions(self) -> dict[str, np.ndarray]:
+        """Each task object's position in base_link (robosuite's ``<name>_pos`` observables)."""
+        with self.lock:
+            reply = self._call("objects")
+        return {k: _decode(v) for k, v in reply.items() if k != "ok"}
+
+    def set_arm(self, q) -> None:
+        """Teleport the arm to ``q`` at rest and hold it there (tests)."""
+        with self.lock:
+            self._take(self._call("set_arm", q=np.asarray(q, dtype=np.float64).tobytes()))
+            self.controller.reset(self._state["arm_q"])
+
+    # ------------------------------------------------------------------ physics
+    @property
+    def time(self) -> float:
+        return float(self._state["time_s"])
+
+    def step(self, duration: float | None = None, nsteps: int | None = None) -> None:
+        if nsteps is None:
+            nsteps = max(1, int(round((duration or 0.0) / self.timestep_s)))
+        with self.lock:
+            while nsteps > 0:
+                n = min(nsteps, self.CHUNK_STEPS)
+                self.controller.apply(self.time)
+                self._take(self._call("step", nsteps=n, ctrl=self._ctrl.tobytes(), finger=float(self._finger)))
+                nsteps -= n
+
+    def arm_q(self) -> np.ndarray:
+        return self._state["arm_q"].copy()
+
+    def arm_qd(self) -> np.ndarray:
+        return self._state["arm_qd"].copy()
+
+    def finger_q(self) -> float:
+        return float(self._state["finger_q"])
+
+    def finger_qd(self) -> float:
+        return float(self._state["finger_qd"])
+
+    def arm_effort(self) -> np.ndarray:
+        return self._state["arm_effort"].copy()
+
+    def set_arm_ctrl(self, q) -> None:
+        self._ctrl = np.asarray(q, dtype=np.float64).copy()
+
+    def set_gripper_ctrl(self, finger_pos: float) -> None:
+        self._finger = float(finger_pos)
+
+    def tool0_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(position, rotation) of the flange (robosuite's ``robot0_right_hand``) in base_link."""
+        return self._state["tool0_pos"].copy(), self._state["tool0_R"].copy()
+
+    def finger_positions(self) -> np.ndarray:
+        """2x3: the left and right inner finger bodies' origins in base_link."""
+        return self._state["fingers_pos"].copy()
+
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(position, rotation) of the TCP in base_link: tool0 + TCP_OFFSET_Z along its z, the
+        project's convention (robosuite's own grip site, ``grip_site_in_tool0``, is 7 mm short
+        of it: 0.145 m)."""
+        p, R = self.tool0_pose()
+        return p + R[:, 2] * TCP_OFFSET_Z, R
+
+    def tcp_pose_xyzw(self):
+        p, R = self.tcp_pose()
+        return p, quat_xyzw_from_matrix(R)
+
+    # ------------------------------------------------------------------ cameras
+    def _render(self, cam: CameraSpec) -> dict:
+        reply = self._call("render", name=cam.name, width=cam.width, height=cam.height)
+        self._camera_pose[cam.name] = (_decode(reply["pos"]), _decode(reply["R"]))
+        return reply
+
+    def _camera_spec(self, name: str, width: int, height: int) -> CameraSpec:
+        spec = CameraSpec(name, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), self._camera_fovy[name], width, height)
+        pos, R = self.camera_pose_cv(spec)
+        return CameraSpec(name, tuple(pos), tuple(pos + R[:, 2]), spec.fovy, width, height)
+
+    camera_intrinsics = World.camera_intrinsics
+    depth_to_optical_points = World.depth_to_optical_points
+    depth_to_points = World.depth_to_points
+
+    def camera_pose_cv(self, cam: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
+        """(position, R) of the camera's optical frame in base_link (robosuite's cameras are fixed)."""
+        if cam.name not in self._camera_pose:
+            with self.lock:
+                self._render(cam)
+        p, R = self._camera_pose[cam.name]
+        return p.copy(), R.copy()
+
+    def render_rgbd(self, cam: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb uint8 HxWx3, depth float32 HxW metres along the optical axis; NaN = no return)."""
+        with self.lock:
+            reply = self._render(cam)
+        return _decode(reply["rgb"]), _decode(reply["depth"])
+
+    def close_renderers(self) -> None:
+        """The renderers live in the server (freed by ``close``)."""
+
+
+def _socketpair() -> tuple[Connection, Connection]:
+    import socket
+
+    a, b = socket.socketpair()
+    ca, cb = Connection(a.detach()), Connection(b.detach())
+    return ca, cb

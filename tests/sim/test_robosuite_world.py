@@ -1,0 +1,122 @@
+"""The robosuite cell's world (scripts/sim/robosuite_world.py + scripts/robosuite_server.py):
+its frames against the project's kinematics, its servo, its clouds, its seeded episodes. Runs
+robosuite in its own venv (.venv-robosuite); skips without it unless PDFACTOR_REQUIRE_ROBOSUITE
+is set (scripts/test.sh sets it), which makes that a failure."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+from sim import kinematics as K
+from sim.robosuite_world import RobosuiteWorld, robosuite_python
+
+TABLE_TOP_Z = 0.8 - 0.912  # robosuite's table top (world z 0.8) below the robot's base (0.912)
+
+
+@pytest.fixture(scope="module")
+def lift():
+    if not robosuite_python().exists():
+        msg = f"{robosuite_python()} missing (scripts/setup.sh installs it)"
+        if os.environ.get("PDFACTOR_REQUIRE_ROBOSUITE"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    w = RobosuiteWorld("Lift", seed=0)
+    yield w
+    w.close()
+
+
+def test_tool0_is_the_ur5e_kinematics_at_random_configurations(lift):
+    """base_link = robosuite's robot0_base, joint zeros the UR's: tool0 = Rz(pi)·DH(q). robosuite's
+    link offsets are the UR5e's rounded to the millimetre (0.163 for 0.1625, 0.392 for 0.3922),
+    hence the few millimetres; a wrong base turn or joint offset would be decimetres off."""
+    rng = np.random.default_rng(7)
+    pos_err, rot_err = [], []
+    for _ in range(40):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        q[2] = rng.uniform(-2.8, 2.8)
+        lift.set_arm(q)
+        p, R = lift.tool0_pose()
+        T = K.tool0_in_base_link(q)
+        pos_err.append(np.linalg.norm(p - T[:3, 3]))
+        rot_err.append(np.degrees(K.rotation_angle(R, T[:3, :3])))
+    assert max(pos_err) < 0.003, f"tool0 up to {1e3 * max(pos_err):.2f} mm from the UR5e's FK"
+    assert max(rot_err) < 0.01, f"tool0 up to {max(rot_err):.4f} deg from the UR5e's FK"
+    p, R = lift.tcp_pose()
+    T = K.tcp_in_base_link(q)
+    assert np.linalg.norm(p - T[:3, 3]) < 0.003
+    # The fingers close along tool0's x axis (the project's convention; robosuite's own mount
+    # has them along y, the server turns the adapter).
+    left, right = lift.finger_positions()
+    axis_in_tool0 = R.T @ (right - left)
+    assert abs(axis_in_tool0[0]) > 0.1 and np.abs(axis_in_tool0[1:]).max() < 0.01, axis_in_tool0
+
+
+def test_the_servo_follows_a_joint_move_and_holds_against_gravity(lift):
+    lift.reset(seed=0)
+    q0 = lift.arm_q()
+    target = q0 + np.array([0.3, -0.2, 0.25, 0.1, 0.3, -0.4])
+    lift.controller.move_through([target])
+    lift.step(3.0)
+    assert np.abs(lift.arm_q() - target).max() < 2e-3, lift.arm_q() - target
+    assert np.abs(lift.arm_qd()).max() < 1e-2
+    # The forearm stretched out: the computed-torque law carries gravity, no sag while holding.
+    stretched = np.array([0.0, -0.6, 0.3, -1.2, -1.57, 0.0])
+    lift.controller.move_through([stretched])
+    lift.step(4.0)
+    before = lift.arm_q()
+    lift.step(1.0)
+    assert np.abs(lift.arm_q() - stretched).max() < 2e-3
+    assert np.abs(lift.arm_q() - before).max() < 1e-4
+    assert np.abs(lift.arm_effort()).max() > 1.0  # holding takes torque
+    lift.controller.set_gripper_target(K.GRIPPER_CLOSED)
+    lift.step(1.0)
+    closed = lift.finger_q()
+    lift.controller.set_gripper_target(K.GRIPPER_OPEN)
+    lift.step(1.0)
+    assert closed > 0.4 and lift.finger_q() < 0.05, (closed, lift.finger_q())
+
+
+def test_the_cloud_puts_the_table_and_the_cube_where_they_are_in_base_link(lift):
+    lift.reset(seed=3)
+    cube = lift.object_positions()["cube"]
+    cam = lift.config.cameras[0]
+    rgb, depth = lift.render_rgbd(cam)
+    assert rgb.shape == (cam.height, cam.width, 3) and depth.shape == (cam.height, cam.width)
+    pts = lift.depth_to_points(cam, depth).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    d_xy = np.linalg.norm(pts[:, :2] - cube[:2], axis=1)
+    on_table = pts[(d_xy > 0.08) & (np.abs(pts[:, 1]) < 0.3) & (pts[:, 0] > 0.3) & (pts[:, 0] < 0.85)]
+    assert len(on_table) > 500
+    assert abs(np.median(on_table[:, 2]) - TABLE_TOP_Z) < 0.002, np.median(on_table[:, 2])
+    on_cube = pts[d_xy < 0.01]
+    assert len(on_cube) >= 3, "the camera does not see the cube"
+    # The cube's top face (half size 2.0-2.2 cm) above its centre.
+    top = np.max(on_cube[:, 2]) - cube[2]
+    assert 0.017 < top < 0.025, top
+
+
+def test_episodes_are_seeded(lift):
+    a = lift.reset(seed=11)["objects"]["cube"]
+    q_a = lift.arm_q()
+    b = lift.reset(seed=12)["objects"]["cube"]
+    c = lift.reset(seed=11)["objects"]["cube"]
+    assert np.allclose(a, c, atol=1e-9) and np.allclose(q_a, lift.arm_q(), atol=1e-9)
+    assert np.linalg.norm(np.subtract(a, b)) > 1e-3
+    # Nothing lifted: robosuite's own check says no.
+    assert lift.success() is False
+
+
+def test_a_bad_task_or_camera_is_a_clear_error():
+    if not robosuite_python().exists():
+        pytest.skip("no robosuite venv")
+    with pytest.raises(ValueError, match="robosuite cameras must be among"):
+        RobosuiteWorld("Lift", cameras=("robot0_eye_in_hand",))
+    with pytest.raises(ValueError, match="unknown robosuite task 'Lifting'"):
+        RobosuiteWorld("Lifting")
+    from sim.robosuite_world import RobosuiteError
+
+    with pytest.raises(RobosuiteError, match="not found: run scripts/setup.sh"):
+        RobosuiteWorld("Lift", python=robosuite_python().parent / "no-such-python")
