@@ -30,7 +30,10 @@ Episode ``e`` of task ``t`` uses scene seed ``seed·100003 + 1009·t.seed_index 
 fixed (scripts/sim/tasks.py: the five base tasks 0–4, their places in the sorted list of five,
 later tasks 5, 6, ...), so adding a task changes no other task's scenes. ``--tasks`` defaults to
 the five base tasks, the ones the shipped policy is trained on; the harder tasks (stack_three,
-press_two_buttons, block_in_named_bowl, open_named_drawer) run when named.
+press_two_buttons, block_in_named_bowl, open_named_drawer) run when named. robosuite's tasks
+(``--tasks robosuite_lift robosuite_stack``, scripts/sim/robosuite_tasks.py, seed_index 100, 101)
+run in the robosuite cell instead (docs/robosuite.md): its agentview camera in the optical frame,
+config/robosuite_bridge.yaml, robosuite's ``_check_success()``; not mixed with the MuJoCo tasks.
 ``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
 those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
 3000..3019) is disjoint from every ``--seed`` ≥ 1.
@@ -69,6 +72,7 @@ import numpy as np
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from sim.camera_options import add_camera_args, camera_options
+from sim.robosuite_tasks import TASKS as ROBOSUITE_TASKS
 from sim.tasks import BASE_TASKS, TASKS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,6 +128,9 @@ def mean_rate_interval(tasks: list[tuple[int, int]], z: float = Z95) -> tuple[fl
 
 EXECUTORS = ("bridge", "direct")
 BRIDGE_PARAMS = "config/sim_bridge.yaml"
+# robosuite's tasks (sim/robosuite_tasks.py) run in the robosuite cell: its table, its camera.
+ROBOSUITE_BRIDGE_PARAMS = "config/robosuite_bridge.yaml"
+ROBOSUITE_CAMERA = "agentview"
 BRIDGE_STATUS_TOPIC = "/pdfactor/bridge_status"
 DIRECT_RESULT_TOPIC = "/fake_robot/action_result"
 
@@ -173,7 +180,17 @@ def wait_for_bridge(results, proc, timeout_s: float = 30.0):
 def episode_seed(seed: int, task: str, episode: int) -> int:
     """The scene seed of episode ``episode`` of ``task`` in the evaluation of ``seed`` (by the
     task's fixed ``seed_index``, not its place in TASKS)."""
-    return seed * 100003 + TASKS[task].seed_index * 1009 + episode
+    return seed * 100003 + {**TASKS, **ROBOSUITE_TASKS}[task].seed_index * 1009 + episode
+
+
+def robosuite_run(tasks) -> bool:
+    """Whether ``tasks`` are robosuite's (one run holds either kind, not both: one bridge with
+    one table serves it)."""
+    kinds = {t in ROBOSUITE_TASKS for t in tasks}
+    if len(kinds) > 1:
+        raise ValueError(f"tasks {', '.join(tasks)}: robosuite's ({', '.join(ROBOSUITE_TASKS)}) and the MuJoCo "
+                         "cell's tasks run in separate evaluations")
+    return kinds == {True}
 
 
 def dataset_scenes(dataset: Path) -> set[tuple[str, int]]:
@@ -528,6 +545,13 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
 
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    robosuite = robosuite_run(tasks)
+    if robosuite:
+        if executor != "bridge":
+            raise ValueError("robosuite's tasks run through the bridge only (the robosuite cell has no direct mode)")
+        cameras, camera_frame = (ROBOSUITE_CAMERA,), "optical"
+        if bridge_params == BRIDGE_PARAMS:
+            bridge_params = ROBOSUITE_BRIDGE_PARAMS
     # Several cameras in their own frames: one cloud topic each (the cell's /<name>/points); the
     # node fuses them, the bridge takes the first camera's cloud as its obstacles.
     camera_topics = [f"/{c}/points" for c in cameras] if camera_frame == "optical" and len(cameras) > 1 else []
@@ -537,6 +561,7 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
     report = {"policy": policy, "executor": executor, "seed": seed, "episodes_per_task": episodes, "repeats": repeats,
               "paraphrases": paraphrases,
               "realtime_factor": realtime_factor, "cameras": list(cameras), "camera_frame": camera_frame,
+              "simulator": "robosuite 1.5.2" if robosuite else "MuJoCo cell",
               "depth_noise": bool(noise),
               "calib_error": {"error_m": calib_error_m, "error_deg": calib_error_deg, "seed": calib_seed},
               "conditions": run_conditions(params if policy == "node" else None,
@@ -567,11 +592,18 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
     run_episode_id = 0
     try:
         for task in tasks:
-            cell = SimCell(context, task, cameras=camera_specs(cameras, width, height),
-                           camera_rate_hz=camera_rate_hz, noise=DepthNoise(enabled=noise),
-                           realtime_factor=realtime_factor, seed=seed, camera_frame=camera_frame,
-                           calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed,
-                           direct_mode=executor == "direct")
+            common = dict(camera_rate_hz=camera_rate_hz, noise=DepthNoise(enabled=noise),
+                          realtime_factor=realtime_factor, seed=seed, camera_frame=camera_frame,
+                          calib_error_m=calib_error_m, calib_error_deg=calib_error_deg, calib_seed=calib_seed,
+                          direct_mode=executor == "direct")
+            world = None
+            if robosuite:
+                from sim.robosuite_world import RobosuiteWorld
+
+                world = RobosuiteWorld(task, cameras=cameras, width=width, height=height, seed=seed)
+                cell = SimCell(context, None, world=world, **common)
+            else:
+                cell = SimCell(context, task, cameras=camera_specs(cameras, width, height), **common)
             if paraphrases == "held-out":
                 from sim.heldout import use_heldout
 
@@ -639,6 +671,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             finally:
                 cell.stop()
                 last_ros_ns = cell.clock.ros_ns(cell.world.time)
+                if world is not None:
+                    world.close()
                 if expert is not None:
                     expert.destroy()
                 if recorder is not None:
@@ -705,8 +739,9 @@ def format_table(report) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tasks", nargs="+", default=sorted(BASE_TASKS), choices=sorted(TASKS),
-                    help="default: the five base tasks the shipped policy is trained on")
+    ap.add_argument("--tasks", nargs="+", default=sorted(BASE_TASKS), choices=sorted(TASKS) + sorted(ROBOSUITE_TASKS),
+                    help="default: the five base tasks the shipped policy is trained on; robosuite_* run in the "
+                         "robosuite cell (its camera in the optical frame, config/robosuite_bridge.yaml)")
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--policy", choices=("expert", "node"), default="expert")

@@ -58,6 +58,7 @@ from sim.camera import TF_STATIC_TOPIC, capture_streams, cloud_streams
 from sim.camera_options import add_camera_args, camera_options
 from sim.expert import run_episode
 from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
+from sim.robosuite_tasks import TASKS as ROBOSUITE_TASKS
 from sim.tasks import TASKS, make_task
 from sim.world import World, WorldConfig
 
@@ -275,7 +276,8 @@ def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--task", required=True, choices=sorted(TASKS))
+    ap.add_argument("--task", required=True, choices=sorted(TASKS) + sorted(ROBOSUITE_TASKS),
+                    help="robosuite_*: robosuite's scene and physics (docs/robosuite.md), its agentview camera")
     ap.add_argument("--episodes", type=int, required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0, help="first episode seed; episode i uses seed + i")
@@ -291,14 +293,22 @@ def main(argv=None):
                     help="record each scene this many times, each instructing a different object "
                          "(1..n_variants of the task)")
     a = ap.parse_args(argv)
-    n_variants = TASKS[a.task].n_variants
+    n_variants = {**TASKS, **ROBOSUITE_TASKS}[a.task].n_variants
     if not 1 <= a.variants <= n_variants:
         ap.error(f"--variants {a.variants}: task {a.task} offers 1..{n_variants} (objects an instruction can name)")
     cam = camera_options(ap, a)
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    world = World(make_task(a.task), WorldConfig(cameras=cam["cameras"]))
+    if a.task in ROBOSUITE_TASKS:
+        from sim.robosuite_world import RobosuiteWorld
+
+        if a.cameras != "front":
+            ap.error(f"--cameras {a.cameras}: robosuite's tasks record their agentview camera")
+        world = RobosuiteWorld(a.task, width=a.width, height=a.height, seed=a.seed)
+        cam["cameras"] = world.config.cameras
+    else:
+        world = World(make_task(a.task), WorldConfig(cameras=cam["cameras"]))
     if cam["camera_frame"] == "optical":
         for c in cam["cameras"]:
             print(cam["calibration"].describe(c.name))
@@ -308,16 +318,20 @@ def main(argv=None):
     epoch = time.time_ns()
     t_wall = time.perf_counter()
     runs = [(a.seed + i, v) for i in range(a.episodes) for v in range(a.variants)]
-    for episode_id, (seed, v) in enumerate(runs):
-        e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
-                           noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
-                           variant=v, camera_frame=cam["camera_frame"], calibration=cam["calibration"])
-        epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
-        index["episodes"] = [x for x in index["episodes"]
-                             if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]
-        index["episodes"].append(e)
-        print(f"{a.task} seed {seed}{f' variant {v}' if v else ''}: {'OK' if e['success'] else 'FAILED'} "
-              f"kf {e['keyframes']} {e['sim_time_s']:.1f}s sim  counts {e['counts']}  '{e['instruction']}'")
+    try:
+        for episode_id, (seed, v) in enumerate(runs):
+            e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
+                               noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
+                               variant=v, camera_frame=cam["camera_frame"], calibration=cam["calibration"])
+            epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
+            index["episodes"] = [x for x in index["episodes"]
+                                 if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]
+            index["episodes"].append(e)
+            print(f"{a.task} seed {seed}{f' variant {v}' if v else ''}: {'OK' if e['success'] else 'FAILED'} "
+                  f"kf {e['keyframes']} {e['sim_time_s']:.1f}s sim  counts {e['counts']}  '{e['instruction']}'")
+    finally:
+        if a.task in ROBOSUITE_TASKS:
+            world.close()
     index_path.write_text(json.dumps(index, indent=1))
     ok = sum(1 for x in index["episodes"][-len(runs):] if x["success"])
     print(f"{ok}/{len(runs)} successful, {time.perf_counter() - t_wall:.1f}s wall, index: {index_path}")

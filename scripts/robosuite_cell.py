@@ -3,7 +3,7 @@
 (and a real cell), so that `pdfactor bridge` and `pdfactor node` drive it unchanged.
 
     source scripts/env.sh
-    .venv/bin/python scripts/robosuite_cell.py --task Lift --seed 3 [--camera agentview]
+    .venv/bin/python scripts/robosuite_cell.py --task robosuite_lift --seed 3 [--camera agentview]
         [--width 128 --height 96] [--rate 5] [--noise] [--calib-error-m M --calib-error-deg D]
         [--realtime-factor 1] [--episode-every 60] [--reset-on-success] [--duration S]
 
@@ -16,9 +16,10 @@ scripts/robosuite_server.py): its scene, placement randomisation (seeded per epi
   * /joint_states (the six UR joints + ``finger_joint``, 0 open .. 0.8 closed), /clock;
 and executes /scaled_joint_trajectory_controller/joint_trajectory, the FollowJointTrajectory
 action of the same controller and /gripper_controller/command (scripts/sim/README.md has the
-details of each). base_link is robosuite's ``robot0_base`` frame; its table top is at
-z = -0.112 m (config/robosuite_bridge.yaml). robosuite has no language: no /instruction yet.
-Actions on /pdfactor/action are left to `pdfactor bridge`. Ctrl-C stops it.
+details of each), and publishes each episode's instruction on /instruction (robosuite has no
+language: sim/robosuite_tasks.py writes them). base_link is robosuite's ``robot0_base`` frame;
+its table top is at z = -0.112 m (config/robosuite_bridge.yaml). Actions on /pdfactor/action are
+left to `pdfactor bridge`. Ctrl-C stops it.
 """
 from __future__ import annotations
 
@@ -29,12 +30,13 @@ import sys
 import time
 
 import sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from sim.robosuite_world import CAMERAS, TASKS
+from sim.robosuite_tasks import TASKS
+from sim.robosuite_world import CAMERAS
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--task", default="Lift", choices=TASKS)
+    ap.add_argument("--task", default="robosuite_lift", choices=sorted(TASKS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--camera", default="agentview", choices=CAMERAS)
     ap.add_argument("--width", type=int, default=128)
@@ -81,7 +83,7 @@ def main(argv=None):
     seed = a.seed
     ep = cell.reset(seed)
     print(f"[robosuite_cell] {a.task} seed {seed}: cloud on {cell.camera.streams[0].topic} in "
-          f"{cell.camera.streams[0].frame_id}; objects {ep['objects']}", flush=True)
+          f"{cell.camera.streams[0].frame_id}; '{ep['instruction']}', objects {ep['objects']}", flush=True)
     t_wall0 = time.monotonic()
     last_report = 0.0
     try:
@@ -96,7 +98,8 @@ def main(argv=None):
                       f"after {t_ep:.1f}s", flush=True)
                 seed += 1
                 ep = cell.reset(seed)
-                print(f"[robosuite_cell] {a.task} seed {seed}: objects {ep['objects']}", flush=True)
+                print(f"[robosuite_cell] {a.task} seed {seed}: '{ep['instruction']}', objects {ep['objects']}",
+                      flush=True)
             now = time.monotonic() - t_wall0
             if now - last_report > 10.0:
                 last_report = now

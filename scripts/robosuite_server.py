@@ -57,10 +57,12 @@ class Server:
         self.cameras = cameras
         self._bind()
         self._renderers = {}
-        # What robosuite's own cameras show: the visual geoms (group 1), not the collision ones.
+        # What robosuite's own cameras show: the visual geoms (group 1), neither the collision
+        # geoms nor the sites (robosuite marks the grip axis with a long cylinder site).
         self._visual_only = mujoco.MjvOption()
         self._visual_only.geomgroup[:] = 0
         self._visual_only.geomgroup[1] = 1
+        self._visual_only.sitegroup[:] = 0
 
     def _bind(self):
         """Model indices; after every reset (robosuite may rebuild the model)."""
@@ -114,6 +116,7 @@ class Server:
             "grip_site_in_hand": _array(self._grip_site_in_hand()[0]),
             "cameras": cams,
             "kv_over_kp": KV / KP,
+            "table_z": float(self._in_base(self.env.model.mujoco_arena.table_offset)[2]),
         }
 
     def _grip_site_in_hand(self):
@@ -132,7 +135,7 @@ class Server:
         self.d.ctrl[self.grip_act] = 0.0
         self._step(int(round(float(msg.get("settle_s", 0.3)) / self.m.opt.timestep)))
         self.ctrl = self.d.qpos[self.arm_qadr].copy()
-        return dict(self.state(None), objects=self.objects(None), instruction_context=env.__class__.__name__)
+        return dict(self.state(None), **self.objects(None))
 
     def set_time(self, msg):
         self.d.time = float(msg["time_s"])
@@ -172,13 +175,14 @@ class Server:
         }
 
     def objects(self, _msg):
-        """Positions of the task's objects in base_link (robosuite's observables, e.g. cube_pos)."""
-        obs = self.env._get_observations(force_update=True)
+        """Pose (position, rotation) of each of the task's objects (robosuite's mujoco_objects,
+        by name: cube, cubeA, ...) in base_link, from its root body."""
         out = {}
-        for k, v in obs.items():
-            if k.endswith("_pos") and not k.startswith(("robot", "gripper")) and "_to_" not in k:
-                out[k[:-4]] = _array(self._in_base(np.asarray(v, dtype=np.float64)))
-        return out
+        for obj in self.env.model.mujoco_objects:
+            b = self.m.body(obj.root_body).id
+            p, R = self._in_base(self.d.xpos[b], self.d.xmat[b].reshape(3, 3))
+            out[obj.name] = {"pos": _array(p), "R": _array(R)}
+        return {"objects": out}
 
     def success(self, _msg):
         return {"success": bool(self.env._check_success())}

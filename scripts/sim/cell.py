@@ -59,9 +59,6 @@ class SimCell:
         check_camera_options(camera_frame, calibration)  # bad options fail before the world is built
         if world is not None and (task or cameras or obstacles):
             raise ValueError("SimCell: a given world brings its own task, cameras and obstacles")
-        if world is not None and direct_mode and not hasattr(world, "ik"):
-            raise ValueError("SimCell: direct mode executes actions by the world's IK, which this world lacks: "
-                             "use direct_mode=False and pdfactor bridge")
         self.world = world or World(make_task(task) if task else None,
                                     WorldConfig(cameras=cameras or camera_specs(), obstacles=list(obstacles)))
         self.clock = SimClock()

@@ -8,8 +8,9 @@ import numpy as np
 
 from .kinematics import GRIPPER_CLOSED, GRIPPER_OPEN, matrix_from_quat_xyzw
 
+# Heights above the world's table top (``world.table_z``: 0 in the MuJoCo cell, -0.112 m in
+# robosuite's): the detour height, and the box (base_link) outside which keyframes are refused.
 SAFE_Z = 0.22
-# Keyframes outside this box (base_link) are refused.
 REACH_MIN = np.array([0.15, -0.6, -0.01])
 REACH_MAX = np.array([0.9, 0.6, 0.7])
 
@@ -17,7 +18,9 @@ REACH_MAX = np.array([0.9, 0.6, 0.7])
 class KeyframeExecutor:
     def __init__(self, world, safe_z: float = SAFE_Z):
         self.world = world
-        self.safe_z = safe_z
+        table = np.array([0.0, 0.0, world.table_z])
+        self.safe_z = safe_z + world.table_z
+        self.reach_min, self.reach_max = REACH_MIN + table, REACH_MAX + table
 
     def plan(self, pos, quat_xyzw, gripper_open: bool, collision_avoidance: bool):
         """Queue the motions for one keyframe on the world's controller.
@@ -26,7 +29,7 @@ class KeyframeExecutor:
         pos = np.asarray(pos, dtype=np.float64)
         if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(quat_xyzw)) or np.linalg.norm(quat_xyzw) < 1e-6:
             return False, "non-finite pose"
-        if np.any(pos < REACH_MIN) or np.any(pos > REACH_MAX):
+        if np.any(pos < self.reach_min) or np.any(pos > self.reach_max):
             return False, f"target {np.round(pos, 3).tolist()} outside the reachable box"
         R = matrix_from_quat_xyzw(quat_xyzw)
         with w.lock:

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from .controller import Controller
-from .kinematics import TCP_OFFSET_Z, quat_xyzw_from_matrix
+from .kinematics import TCP_OFFSET_Z, quat_xyzw_from_matrix, rotation_error, tcp_in_base_link
+from .robosuite_tasks import make_task
 from .world import CameraSpec, World
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,8 +35,6 @@ DEFAULT_PYTHON = ROOT / ".venv-robosuite" / "bin" / "python"
 # robosuite's fixed cameras that look at the table (robot0_robotview and eye_in_hand move or
 # look elsewhere).
 CAMERAS = ("agentview", "frontview", "sideview", "birdview")
-# robosuite's single-arm tasks this cell runs (their scenes and _check_success()).
-TASKS = ("Lift", "Stack", "PickPlaceCan", "Door")
 
 
 class RobosuiteError(RuntimeError):
@@ -59,15 +58,18 @@ class RobosuiteConfig:
 
 
 class RobosuiteWorld:
-    """``task``: Lift, Stack, PickPlaceCan or Door (robosuite's own scenes and success checks).
-    ``cameras``: names of robosuite cameras (default agentview) rendered at ``width``×``height``."""
+    """``task``: a name of sim.robosuite_tasks.TASKS (robosuite_lift, robosuite_stack: robosuite's
+    scene and success check, the project's instructions and expert). ``cameras``: names of
+    robosuite cameras (default agentview) rendered at ``width``×``height``."""
 
     CHUNK_STEPS = 4
 
     def __init__(self, task: str, *, cameras=("agentview",), width: int = 128, height: int = 96, seed: int = 0,
                  python: Path | None = None, settle_s: float = 0.3):
-        if task not in TASKS:
-            raise ValueError(f"unknown robosuite task {task!r}: expected one of {', '.join(TASKS)}")
+        try:
+            self.task = make_task(task)
+        except KeyError as e:
+            raise ValueError(e.args[0]) from None
         unknown = [c for c in cameras if c not in CAMERAS]
         if unknown or not cameras:
             raise ValueError(f"robosuite cameras must be among {', '.join(CAMERAS)}, got {list(cameras)}")
@@ -75,7 +77,6 @@ class RobosuiteWorld:
         if not python.exists():
             raise RobosuiteError(f"{python} not found: run scripts/setup.sh (it installs the robosuite venv "
                                  "from scripts/requirements-robosuite.txt)")
-        self.task_name = task
         self.settle_s = settle_s
         self.lock = threading.RLock()
         self._pipe_lock = threading.Lock()
@@ -85,7 +86,7 @@ class RobosuiteWorld:
         child.close()
         self._conn = parent
         try:
-            info = self._call("make", task=task, seed=int(seed),
+            info = self._call("make", task=self.task.env, seed=int(seed),
                               cameras=[{"name": c, "width": width, "height": height} for c in cameras])
         except RobosuiteError:
             self.close()
@@ -96,7 +97,8 @@ class RobosuiteWorld:
         self.servo_kv_over_kp = float(info["kv_over_kp"])
         self._camera_fovy = {n: c["fovy_deg"] for n, c in info["cameras"].items()}
         self._camera_pose = {}
-        self.task = None  # no project task: success is robosuite's own check
+        self.table_z = float(info["table_z"])
+        self._objects = {}
         self.controller = Controller(self)
         self._ctrl = np.zeros(6)
         self._finger = 0.0
@@ -147,13 +149,20 @@ class RobosuiteWorld:
 
     # ------------------------------------------------------------------ episodes
     def reset(self, seed: int | None = None) -> dict:
+        """A new episode: robosuite's placement drawn from ``seed``, the instruction from the
+        same seed (a generator of its own, so robosuite's draws do not shift it)."""
         with self.lock:
-            reply = self._take(self._call("reset", seed=int(seed or 0), settle_s=self.settle_s))
+            seed = int(seed or 0)
+            reply = self._take(self._call("reset", seed=seed, settle_s=self.settle_s))
+            self._take_objects(reply)
             self.controller.reset(self._state["arm_q"])
             self._finger = 0.0
-            self.episode = {"task": self.task_name,
-                            "objects": {k: _decode(v).tolist() for k, v in reply["objects"].items()}}
+            self.episode = dict(self.task.reset(self, np.random.default_rng([seed, 1])),
+                                objects={k: p.round(4).tolist() for k, (p, _) in self._objects.items()})
             return self.episode
+
+    def _take_objects(self, reply: dict) -> None:
+        self._objects = {k: (_decode(v["pos"]), _decode(v["R"])) for k, v in reply["objects"].items()}
 
     def set_time(self, time_s: float) -> None:
         with self.lock:
@@ -165,11 +174,17 @@ class RobosuiteWorld:
         with self.lock:
             return bool(self._call("success")["success"])
 
-    def object_positions(self) -> dict[str, np.ndarray]:
-        """Each task object's position in base_link (robosuite's ``<name>_pos`` observables)."""
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(position, rotation) of one of the task's objects (robosuite's names: cube, cubeA,
+        cubeB, ...) in base_link, now."""
         with self.lock:
-            reply = self._call("objects")
-        return {k: _decode(v) for k, v in reply.items() if k != "ok"}
+            self._take_objects(self._call("objects"))
+            if name not in self._objects:
+                raise KeyError(f"no object {name!r} in {self.task.env}: {', '.join(self._objects)}")
+            p, R = self._objects[name]
+        return p.copy(), R.copy()
+
+    body_pose = object_pose
 
     def set_arm(self, q) -> None:
         """Teleport the arm to ``q`` at rest and hold it there (tests)."""
@@ -227,6 +242,39 @@ class RobosuiteWorld:
         of it: 0.145 m)."""
         p, R = self.tool0_pose()
         return p + R[:, 2] * TCP_OFFSET_Z, R
+
+    def fk_tcp(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP at ``q`` by the UR5e's kinematics (the node's and the bridge's; robosuite's
+        own links are within 2.6 mm of it)."""
+        T = tcp_in_base_link(q)
+        return T[:3, 3].copy(), T[:3, :3].copy()
+
+    def ik(self, pos, R, q_seed, iters: int = 100, tol_pos: float = 1e-5, tol_rot: float = 1e-5):
+        """Damped least squares on the UR5e's kinematics (finite-difference Jacobian) from
+        ``q_seed``, within the joint ranges. Returns (q, ok)."""
+        q = np.array(q_seed, dtype=np.float64)
+        lo, hi = self.arm_range[:, 0], self.arm_range[:, 1]
+        pos, R = np.asarray(pos, dtype=np.float64), np.asarray(R, dtype=np.float64)
+        h = 1e-6
+        for _ in range(iters):
+            T = tcp_in_base_link(q)
+            e = np.concatenate([pos - T[:3, 3], rotation_error(R, T[:3, :3])])
+            if np.linalg.norm(e[:3]) < tol_pos and np.linalg.norm(e[3:]) < tol_rot:
+                return q, True
+            J = np.empty((6, 6))
+            for j in range(6):
+                dq = np.zeros(6)
+                dq[j] = h
+                Tj = tcp_in_base_link(q + dq)
+                J[:, j] = np.concatenate([(Tj[:3, 3] - T[:3, 3]) / h, rotation_error(Tj[:3, :3], T[:3, :3]) / h])
+            step = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
+            n = np.abs(step).max()
+            if n > 0.3:
+                step *= 0.3 / n
+            q = np.clip(q + step, lo, hi)
+        T = tcp_in_base_link(q)
+        ok = np.linalg.norm(pos - T[:3, 3]) < 3e-3 and np.linalg.norm(rotation_error(R, T[:3, :3])) < 1e-2
+        return q, bool(ok)
 
     def tcp_pose_xyzw(self):
         p, R = self.tcp_pose()

@@ -120,6 +120,7 @@ class World:
     def __init__(self, task=None, config: WorldConfig | None = None):
         self.config = config or WorldConfig()
         self.task = task
+        self.table_z = TABLE_TOP_Z
         spec = build_robot_spec(self.config.decimate)
         spec.option.timestep = self.config.timestep
         spec.visual.quality.offsamples = 0

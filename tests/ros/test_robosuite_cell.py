@@ -37,7 +37,7 @@ def _need_robosuite():
 @pytest.fixture
 def lift_world():
     _need_robosuite()
-    w = RobosuiteWorld("Lift", seed=1)
+    w = RobosuiteWorld("robosuite_lift", seed=1)
     yield w
     w.close()
 
@@ -45,7 +45,7 @@ def lift_world():
 @pytest.mark.timeout(240)
 def test_the_bridge_moves_the_robosuite_arm_to_commanded_targets(lift_world, bridge_env):
     cell, client, proc = bridge_env(world=lift_world, params=PARAMS)
-    cube = lift_world.object_positions()["cube"]
+    cube = lift_world.object_pose("cube")[0]
     # Over robosuite's table (top at z = -0.112), clear of the cube.
     targets = [
         ((0.45, -0.20, 0.05), DOWN_XYZW, True),
@@ -73,7 +73,7 @@ def test_the_bridge_moves_the_robosuite_arm_to_commanded_targets(lift_world, bri
     assert len(client.trajectories) == len(targets)
     assert list(client.trajectories[0].joint_names) == list(K.ARM_JOINTS)
     # The arm passed the cube without moving it.
-    assert np.linalg.norm(lift_world.object_positions()["cube"] - cube) < 1e-3
+    assert np.linalg.norm(lift_world.object_pose("cube")[0] - cube) < 1e-3
     assert lift_world.success() is False
 
 
@@ -135,7 +135,7 @@ def test_robosuite_cell_publishes_the_cloud_and_its_frames(rclpy_context, ros_do
     env.update(ENV_SH)
     env["ROS_DOMAIN_ID"] = str(ros_domain_id)
     lis = Listener(rclpy_context)
-    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "robosuite_cell.py"), "--task", "Lift",
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "robosuite_cell.py"), "--task", "robosuite_lift",
                              "--seed", "2", "--duration", "60"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
@@ -154,4 +154,27 @@ def test_robosuite_cell_publishes_the_cloud_and_its_frames(rclpy_context, ros_do
         proc.terminate()
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0, out
-    assert "Lift seed 2: cloud on /points in agentview_camera_color_optical_frame" in out, out
+    assert "robosuite_lift seed 2: cloud on /points in agentview_camera_color_optical_frame" in out, out
+
+
+@pytest.mark.timeout(300)
+def test_the_scripted_experts_lift_and_stack_through_the_bridge(rclpy_context):
+    """robosuite's Lift and Stack judged by robosuite's _check_success(), the scripted expert
+    driving the whole path (cloud → expert node → pdfactor bridge → trajectory topic → physics)."""
+    _need_robosuite()
+    import evaluate as E
+
+    rep = E.evaluate(rclpy_context, ["robosuite_lift", "robosuite_stack"], 2, seed=42, policy="expert",
+                     realtime_factor=2.0, timeout_s=40.0)
+    print(E.format_table(rep))
+    assert rep["simulator"] == "robosuite 1.5.2" and rep["camera_frame"] == "optical"
+    assert rep["cameras"] == ["agentview"]
+    assert rep["conditions"]["bridge_params"].endswith("robosuite_bridge.yaml"), rep["conditions"]
+    for name, t in rep["tasks"].items():
+        assert t["episodes"] == 2 and t["success_rate"] == 1.0, (name, [(e["end"], e["rejected"])
+                                                                       for e in t["episodes_detail"]])
+        for e in t["episodes_detail"]:
+            assert not e["rejected"] and e["instruction"], e
+            assert 3 <= e["keyframes"] <= len(e["plan"]), e
+    with pytest.raises(ValueError, match="separate evaluations"):
+        E.evaluate(rclpy_context, ["robosuite_lift", "press_button"], 1, seed=42)

@@ -4,6 +4,7 @@ robosuite in its own venv (.venv-robosuite); skips without it unless PDFACTOR_RE
 is set (scripts/test.sh sets it), which makes that a failure."""
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -23,7 +24,7 @@ def lift():
         if os.environ.get("PDFACTOR_REQUIRE_ROBOSUITE"):
             pytest.fail(msg)
         pytest.skip(msg)
-    w = RobosuiteWorld("Lift", seed=0)
+    w = RobosuiteWorld("robosuite_lift", seed=0)
     yield w
     w.close()
 
@@ -81,7 +82,7 @@ def test_the_servo_follows_a_joint_move_and_holds_against_gravity(lift):
 
 def test_the_cloud_puts_the_table_and_the_cube_where_they_are_in_base_link(lift):
     lift.reset(seed=3)
-    cube = lift.object_positions()["cube"]
+    cube = lift.object_pose("cube")[0]
     cam = lift.config.cameras[0]
     rgb, depth = lift.render_rgbd(cam)
     assert rgb.shape == (cam.height, cam.width, 3) and depth.shape == (cam.height, cam.width)
@@ -90,6 +91,7 @@ def test_the_cloud_puts_the_table_and_the_cube_where_they_are_in_base_link(lift)
     d_xy = np.linalg.norm(pts[:, :2] - cube[:2], axis=1)
     on_table = pts[(d_xy > 0.08) & (np.abs(pts[:, 1]) < 0.3) & (pts[:, 0] > 0.3) & (pts[:, 0] < 0.85)]
     assert len(on_table) > 500
+    assert abs(lift.table_z - TABLE_TOP_Z) < 1e-9
     assert abs(np.median(on_table[:, 2]) - TABLE_TOP_Z) < 0.002, np.median(on_table[:, 2])
     on_cube = pts[d_xy < 0.01]
     assert len(on_cube) >= 3, "the camera does not see the cube"
@@ -99,11 +101,13 @@ def test_the_cloud_puts_the_table_and_the_cube_where_they_are_in_base_link(lift)
 
 
 def test_episodes_are_seeded(lift):
-    a = lift.reset(seed=11)["objects"]["cube"]
+    ep_a = lift.reset(seed=11)
     q_a = lift.arm_q()
-    b = lift.reset(seed=12)["objects"]["cube"]
-    c = lift.reset(seed=11)["objects"]["cube"]
+    ep_b = lift.reset(seed=12)
+    ep_c = lift.reset(seed=11)
+    a, b, c = (e["objects"]["cube"] for e in (ep_a, ep_b, ep_c))
     assert np.allclose(a, c, atol=1e-9) and np.allclose(q_a, lift.arm_q(), atol=1e-9)
+    assert ep_a["instruction"] == ep_c["instruction"] and ep_a["instruction"] in lift.task.templates
     assert np.linalg.norm(np.subtract(a, b)) > 1e-3
     # Nothing lifted: robosuite's own check says no.
     assert lift.success() is False
@@ -113,10 +117,38 @@ def test_a_bad_task_or_camera_is_a_clear_error():
     if not robosuite_python().exists():
         pytest.skip("no robosuite venv")
     with pytest.raises(ValueError, match="robosuite cameras must be among"):
-        RobosuiteWorld("Lift", cameras=("robot0_eye_in_hand",))
+        RobosuiteWorld("robosuite_lift", cameras=("robot0_eye_in_hand",))
     with pytest.raises(ValueError, match="unknown robosuite task 'Lifting'"):
         RobosuiteWorld("Lifting")
     from sim.robosuite_world import RobosuiteError
 
     with pytest.raises(RobosuiteError, match="not found: run scripts/setup.sh"):
-        RobosuiteWorld("Lift", python=robosuite_python().parent / "no-such-python")
+        RobosuiteWorld("robosuite_lift", python=robosuite_python().parent / "no-such-python")
+
+
+def test_ik_reaches_the_expert_keyframes_on_the_ur5e_kinematics(lift):
+    lift.reset(seed=5)
+    q = lift.arm_q()
+    for kf in lift.task.expert(lift):
+        R = K.matrix_from_quat_xyzw(kf.quat)
+        q, ok = lift.ik(kf.pos, R, q)
+        assert ok, kf
+        p, Rq = lift.fk_tcp(q)
+        assert np.linalg.norm(p - kf.pos) < 1e-4 and K.rotation_angle(Rq, R) < 1e-4
+    _, ok = lift.ik([2.0, 0.0, 0.0], K.top_down(0.0), lift.arm_q())  # out of reach
+    assert not ok
+
+
+def test_record_demos_records_a_robosuite_expert_episode(tmp_path):
+    """record_demos.py --task robosuite_lift: the expert in the loop of robosuite's physics
+    (direct execution by the UR5e kinematics), the cloud in agentview's optical frame."""
+    if not robosuite_python().exists():
+        pytest.skip("no robosuite venv")
+    import record_demos as R
+
+    assert R.main(["--task", "robosuite_lift", "--episodes", "1", "--seed", "1000", "--out", str(tmp_path),
+                   "--camera-frame", "optical"]) == 0
+    (e,) = json.loads((tmp_path / "index.json").read_text())["episodes"]
+    assert e["success"] and e["cameras"] == ["agentview"] and e["bag"] == "robosuite_lift_1000"
+    assert e["counts"]["/tf_static"] == 1 and e["counts"]["/expert/keyframe"] == 3 and e["counts"]["/points"] >= 10
+    assert e["instruction"] in R.ROBOSUITE_TASKS["robosuite_lift"].templates

@@ -1,0 +1,113 @@
+"""robosuite's tasks as the cell's tasks: robosuite's scene and success check, the project's
+instructions (robosuite has no language) and a scripted keyframe expert over robosuite's object
+poses (privileged state, as the MuJoCo tasks' experts).
+
+Each task is one robosuite environment (``env``); ``success`` is robosuite's own
+``_check_success()``; ``expert`` plans TCP keyframes in base_link (``sim.tasks.Keyframe``) that
+`pdfactor bridge` executes; ``seed_index`` places its evaluation scenes (scripts/evaluate.py's
+``episode_seed``) after the MuJoCo tasks'.
+"""
+from __future__ import annotations
+
+from .tasks import Keyframe, body_yaw, grasp_yaw
+
+# The TCP is the project's (tool0 + 0.152 m, the node's gripper model); robosuite's 2F-85 is
+# shorter: its pads span 0.118-0.152 m from the flange and its fingers have an open linkage (no
+# equality constraints), so a pad that meets a cube's top edge rides up over it. With the TCP
+# 1 cm below an object's centre the pads close on its sides; 4 mm below it, the right finger
+# rode over the cube in 2 of 3 scenes, at 1 cm below 6 of 6 lifts held (robosuite's cubes have
+# 2.0-2.5 cm half heights; the fingertips stay 8 mm above the table).
+GRASP_ABOVE_CENTRE_M = -0.010
+
+
+class RobosuiteTask:
+    name = ""
+    env = ""
+    seed_index = -1
+    templates: tuple = ()
+    max_keyframes = 8
+    n_variants = 1
+    variant = 0
+    heldout: tuple = ()
+    heldout_next = 0
+
+    def instruction(self, rng) -> str:
+        if self.heldout:
+            text = self.heldout[self.heldout_next % len(self.heldout)]
+            self.heldout_next += 1
+            return text
+        return self.templates[rng.integers(len(self.templates))]
+
+    def reset(self, world, rng) -> dict:
+        return {"task": self.name, "instruction": self.instruction(rng)}
+
+    def success(self, world) -> bool:
+        return world.success()
+
+    def expert(self, world, rng=None) -> list:
+        raise NotImplementedError
+
+    @staticmethod
+    def grasp_keyframes(world, obj: str, lift_z: float, pregrasp_dz: float = 0.10):
+        """Pre-grasp above ``obj``, the grasp (fingers across its narrower horizontal side) and
+        the lift to ``lift_z`` (base_link z)."""
+        p, R = world.object_pose(obj)
+        yaw = grasp_yaw(body_yaw(R))
+        gz = p[2] + GRASP_ABOVE_CENTRE_M
+        return [
+            Keyframe.top_down([p[0], p[1], gz + pregrasp_dz], yaw, True, True, "pregrasp"),
+            Keyframe.top_down([p[0], p[1], gz], yaw, False, False, "grasp"),
+            Keyframe.top_down([p[0], p[1], lift_z], yaw, False, False, "lift"),
+        ], yaw
+
+
+class Lift(RobosuiteTask):
+    """robosuite Lift: the red cube lifted 4 cm above the table."""
+
+    name = "robosuite_lift"
+    env = "Lift"
+    seed_index = 100
+    templates = ("lift the red cube", "pick up the red block", "raise the cube off the table",
+                 "pick the cube up")
+    max_keyframes = 5
+
+    def expert(self, world, rng=None):
+        kfs, _ = self.grasp_keyframes(world, "cube", lift_z=world.table_z + 0.15)
+        return kfs
+
+
+class Stack(RobosuiteTask):
+    """robosuite Stack: the red cube (cubeA, 4 cm) on the green one (cubeB, 5 cm), let go."""
+
+    name = "robosuite_stack"
+    env = "Stack"
+    seed_index = 101
+    templates = ("stack the red cube on the green cube", "put the red block on top of the green block",
+                 "place the red cube onto the green one", "stack red on green")
+    max_keyframes = 8
+
+    def expert(self, world, rng=None):
+        lift_z = world.table_z + 0.18
+        kfs, yaw = self.grasp_keyframes(world, "cubeA", lift_z=lift_z)
+        pa, _ = world.object_pose("cubeA")
+        pb, _ = world.object_pose("cubeB")
+        half_a = pa[2] - world.table_z
+        half_b = pb[2] - world.table_z
+        # Released with the red cube's bottom 1 cm above the green cube's top (the cube's centre
+        # is where the grasp put the TCP, GRASP_ABOVE_CENTRE_M below it).
+        release_z = pb[2] + half_b + half_a + 0.01 + GRASP_ABOVE_CENTRE_M
+        kfs += [
+            Keyframe.top_down([pb[0], pb[1], lift_z], yaw, False, True, "above"),
+            Keyframe.top_down([pb[0], pb[1], release_z], yaw, True, False, "release"),
+            Keyframe.top_down([pb[0], pb[1], lift_z], yaw, True, False, "retreat"),
+        ]
+        return kfs
+
+
+TASKS = {t.name: t for t in (Lift, Stack)}
+
+
+def make_task(name: str) -> RobosuiteTask:
+    if name not in TASKS:
+        raise KeyError(f"unknown robosuite task {name!r}; known: {', '.join(TASKS)}")
+    return TASKS[name]()
