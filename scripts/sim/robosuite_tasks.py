@@ -9,6 +9,9 @@ Each task is one robosuite environment (``env``); ``success`` is robosuite's own
 """
 from __future__ import annotations
 
+import numpy as np
+
+from .kinematics import wrap_angle
 from .tasks import Keyframe, body_yaw, grasp_yaw
 
 # The TCP is the project's (tool0 + 0.152 m, the node's gripper model); robosuite's 2F-85 is
@@ -18,6 +21,8 @@ from .tasks import Keyframe, body_yaw, grasp_yaw
 # rode over the cube in 2 of 3 scenes, at 1 cm below 6 of 6 lifts held (robosuite's cubes have
 # 2.0-2.5 cm half heights; the fingertips stay 8 mm above the table).
 GRASP_ABOVE_CENTRE_M = -0.010
+# How far out of the TCP's axis the open fingers reach (robosuite's pads open at 5.8 cm).
+FINGER_REACH_M = 0.06
 
 
 class RobosuiteTask:
@@ -48,11 +53,20 @@ class RobosuiteTask:
         raise NotImplementedError
 
     @staticmethod
-    def grasp_keyframes(world, obj: str, lift_z: float, pregrasp_dz: float = 0.10):
-        """Pre-grasp above ``obj``, the grasp (fingers across its narrower horizontal side) and
-        the lift to ``lift_z`` (base_link z)."""
+    def grasp_keyframes(world, obj: str, lift_z: float, pregrasp_dz: float = 0.10, avoid: str | None = None):
+        """Pre-grasp above ``obj``, the grasp (fingers across two opposite faces) and the lift
+        to ``lift_z`` (base_link z). ``avoid``: another object; of the two face pairs, the
+        fingers take the one that keeps them farther from it."""
         p, R = world.object_pose(obj)
         yaw = grasp_yaw(body_yaw(R))
+        if avoid is not None:
+            q, _ = world.object_pose(avoid)
+
+            def clearance(y):
+                across = np.array([np.cos(y), np.sin(y)]) * FINGER_REACH_M
+                return min(np.linalg.norm(p[:2] + across - q[:2]), np.linalg.norm(p[:2] - across - q[:2]))
+
+            yaw = max((yaw, wrap_angle(yaw + np.pi / 2)), key=clearance)
         gz = p[2] + GRASP_ABOVE_CENTRE_M
         return [
             Keyframe.top_down([p[0], p[1], gz + pregrasp_dz], yaw, True, True, "pregrasp"),
@@ -88,7 +102,7 @@ class Stack(RobosuiteTask):
 
     def expert(self, world, rng=None):
         lift_z = world.table_z + 0.18
-        kfs, yaw = self.grasp_keyframes(world, "cubeA", lift_z=lift_z)
+        kfs, yaw = self.grasp_keyframes(world, "cubeA", lift_z=lift_z, avoid="cubeB")
         pa, _ = world.object_pose("cubeA")
         pb, _ = world.object_pose("cubeB")
         half_a = pa[2] - world.table_z

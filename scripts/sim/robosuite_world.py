@@ -86,11 +86,14 @@ class RobosuiteWorld:
         child.close()
         self._conn = parent
         try:
-            info = self._call("make", task=self.task.env, seed=int(seed),
-                              cameras=[{"name": c, "width": width, "height": height} for c in cameras])
-        except RobosuiteError:
-            self.close()
+            self._start(seed, cameras, width, height)
+        except Exception:
+            self.close()  # no server left behind
             raise
+
+    def _start(self, seed: int, cameras, width: int, height: int) -> None:
+        info = self._call("make", task=self.task.env, seed=int(seed),
+                          cameras=[{"name": c, "width": width, "height": height} for c in cameras])
         self.timestep_s = info["timestep_s"]
         self.arm_range = _decode(info["arm_range"])
         self.grip_site_in_tool0 = _decode(info["grip_site_in_hand"])
@@ -238,8 +241,9 @@ class RobosuiteWorld:
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(position, rotation) of the TCP in base_link: tool0 + TCP_OFFSET_Z along its z, the
-        project's convention (robosuite's own grip site, ``grip_site_in_tool0``, is 7 mm short
-        of it: 0.145 m)."""
+        project's convention and the node's gripper model. robosuite's 2F-85 is shorter: its
+        pads centre 0.134 m from the flange, its grip site (``grip_site_in_tool0``) 0.145 m
+        (sim/robosuite_tasks.py grasps accordingly)."""
         p, R = self.tool0_pose()
         return p + R[:, 2] * TCP_OFFSET_Z, R
 
