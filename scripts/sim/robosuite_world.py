@@ -3,7 +3,7 @@ servo targets, stepping, cameras), with the physics in a child process in robosu
 (scripts/robosuite_server.py: robosuite 1.5.2 needs mujoco 3.3.0, the project's MuJoCo cell
 mujoco 4).
 
-    world = RobosuiteWorld("Lift", seed=3)          # starts the server, builds the task
+    world = RobosuiteWorld("robosuite_lift", seed=3)   # starts the server, builds the task
     cell = SimCell(context, None, world=world)     # the same ROS 2 interfaces as the MuJoCo cell
     ...
     world.close()
