@@ -164,6 +164,21 @@ class PolicyProcess:
         self.log.close()
 
 
+def wait_for_transform(proc, child_frame: str, timeout_s: float = 30.0):
+    """Block until ``proc`` (node or bridge) logs that it holds the transform to ``child_frame``:
+    a latched /tf_static can reach a late reader well after its subscription matched, and an
+    action answered before it is refused (no transform to base_link)."""
+    needle = f"'{child_frame}' received".encode()
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if not proc.alive():
+            raise RuntimeError(f"pdfactor exited (code {proc.proc.returncode}); log: {proc.log_path}")
+        if needle in proc.log_path.read_bytes():
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"no transform to {child_frame} within {timeout_s:.0f} s; log: {proc.log_path}")
+
+
 def wait_for_bridge(results, proc, timeout_s: float = 30.0):
     """Block until the bridge publishes its status topic (it is up and discovered)."""
     t_end = time.monotonic() + timeout_s
@@ -646,6 +661,8 @@ def evaluate(context, tasks, episodes: int, seed: int, *, policy: str = "expert"
             time.sleep(0.5)  # discovery
             if executor == "bridge":
                 wait_for_bridge(executed_by, procs[0])
+                if camera_frame == "optical":
+                    wait_for_transform(procs[0], cell.camera.streams[0].frame_id)
             if proc is not None:
                 wait_for_policy(cell, proc)
             rows = []
