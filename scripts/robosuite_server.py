@@ -34,6 +34,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from sim.render import render_rgbd  # noqa: E402  (mujoco and numpy only: safe in this venv)
+
 # Servo gains of the computed-torque law (1/s^2 and 1/s): a 20 rad/s, critically damped loop.
 KP = 400.0
 KV = 40.0
@@ -205,18 +207,7 @@ class Server:
         if r is None:
             r = mujoco.Renderer(self.m, h, w)
             self._renderers[key] = r
-        r.update_scene(self.d, name, scene_option=self._visual_only)
-        fl = r.scene.flags
-        fl[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        fl[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        fl[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
-        r.disable_depth_rendering()
-        rgb = r.render().copy()
-        r.enable_depth_rendering()
-        depth = r.render().copy()
-        r.disable_depth_rendering()
-        far = self.m.vis.map.zfar * self.m.stat.extent
-        depth[~np.isfinite(depth) | (depth >= 0.99 * far) | (depth <= 0)] = np.nan
+        rgb, depth = render_rgbd(r, self.m, self.d, name, scene_option=self._visual_only)
         cid = self.m.camera(name).id
         R_cv = self.d.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
         p, R = self._in_base(self.d.cam_xpos[cid], R_cv)

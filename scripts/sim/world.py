@@ -23,6 +23,7 @@ import numpy as np
 from . import assets
 from .controller import Controller
 from .kinematics import ARM_JOINTS, GRIPPER_CLOSED, HOME_Q, TCP_OFFSET_Z, quat_xyzw_from_matrix
+from .render import render_rgbd
 
 TABLE_TOP_Z = 0.0
 TABLE_CENTER = (0.35, 0.0)
@@ -408,21 +409,7 @@ class World:
 
     def render_rgbd(self, cam: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
         """(rgb uint8 HxWx3, depth float32 HxW metres along the optical axis; NaN = no return)."""
-        r = self._renderer(cam)
-        with self.lock:
-            r.update_scene(self.data, cam.name)
-        fl = r.scene.flags
-        fl[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        fl[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        fl[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
-        r.disable_depth_rendering()
-        rgb = r.render().copy()
-        r.enable_depth_rendering()
-        depth = r.render().copy()
-        r.disable_depth_rendering()
-        far = self.model.vis.map.zfar * self.model.stat.extent
-        depth[~np.isfinite(depth) | (depth >= 0.99 * far) | (depth <= 0)] = np.nan
-        return rgb, depth
+        return render_rgbd(self._renderer(cam), self.model, self.data, cam.name, lock=self.lock)
 
     def depth_to_optical_points(self, cam: CameraSpec, depth: np.ndarray) -> np.ndarray:
         """HxWx3 float64 points in the camera's optical frame (x right, y down, z forward; NaN
