@@ -19,6 +19,7 @@ from sim import kinematics as K
 from sim.robosuite_world import RobosuiteWorld, robosuite_python
 
 from bridge_cell import quat_angle_deg, tcp_now, yawed
+from ros_harness import HarnessNode
 from conftest import ENV_SH, ROOT
 
 PARAMS = ROOT / "config" / "robosuite_bridge.yaml"
@@ -81,8 +82,6 @@ class Listener:
     """The cloud, /tf_static and /joint_states of a cell in another process."""
 
     def __init__(self, context):
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState, PointCloud2
         from tf2_msgs.msg import TFMessage
@@ -91,21 +90,13 @@ class Listener:
         rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
         latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.node = Node("robosuite_test_listener", context=context)
+        # ros_harness spins the node in a thread of its own.
+        self.harness = HarnessNode("robosuite_test_listener", context=context, record=False, publish=False)
         self.lock = threading.Lock()
         self.got = {"/points": [], "/tf_static": [], "/joint_states": []}
         for topic, kind, qos in (("/points", PointCloud2, be), ("/tf_static", TFMessage, latched),
                                  ("/joint_states", JointState, rel)):
-            self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), qos)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
+            self.harness.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), qos)
 
     def _add(self, topic, msg):
         with self.lock:
@@ -121,9 +112,7 @@ class Listener:
         return False
 
     def close(self):
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.node.destroy_node()
+        self.harness.close()
 
 
 @pytest.mark.timeout(120)
