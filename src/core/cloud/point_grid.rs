@@ -316,6 +316,19 @@ mod tests {
         v
     }
 
+    /// The grid's points inside the box [lo, hi], sorted (`find_near` visits a superset).
+    fn found_in_box(g: &PointGrid, lo: [f64; 3], hi: [f64; 3]) -> Vec<[f32; 3]> {
+        let mut seen = Vec::new();
+        g.find_near(lo, hi, |p| {
+            if (0..3).all(|a| p[a] as f64 >= lo[a] && p[a] as f64 <= hi[a]) {
+                seen.push(*p);
+            }
+            None::<()>
+        });
+        seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        seen
+    }
+
     fn pseudo_random_cloud(n: usize) -> Vec<[f32; 3]> {
         let mut s = 12345u64;
         let mut r = || {
@@ -334,15 +347,7 @@ mod tests {
         assert_eq!(g.len(), 5000);
         for (lo, hi) in [([-0.3, -0.2, 0.0], [0.1, 0.4, 0.05]), ([0.9, 0.9, 0.9], [3.0, 3.0, 3.0])]
         {
-            let mut seen = Vec::new();
-            g.find_near(lo, hi, |p| {
-                if (0..3).all(|a| p[a] as f64 >= lo[a] && p[a] as f64 <= hi[a]) {
-                    seen.push(*p);
-                }
-                None::<()>
-            });
-            seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
-            assert_eq!(seen, brute(&xyz[..5000], lo, hi));
+            assert_eq!(found_in_box(&g, lo, hi), brute(&xyz[..5000], lo, hi));
         }
         assert!(g.find_near([2.0; 3], [3.0; 3], |_| Some(())).is_none());
     }
@@ -404,19 +409,8 @@ mod tests {
             xyz.iter().filter(|p| p.iter().all(|v| v.abs() <= 0.5)).copied().collect();
         assert_eq!(small.len(), inside.len());
         for (lo, hi) in [([-0.3, -0.2, 0.0], [0.1, 0.4, 0.05]), ([-0.5; 3], [0.5; 3])] {
-            let collect = |g: &PointGrid| {
-                let mut seen = Vec::new();
-                g.find_near(lo, hi, |p| {
-                    if (0..3).all(|a| p[a] as f64 >= lo[a] && p[a] as f64 <= hi[a]) {
-                        seen.push(*p);
-                    }
-                    None::<()>
-                });
-                seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
-                seen
-            };
-            assert_eq!(collect(&small), brute(&inside, lo, hi));
-            assert_eq!(collect(&huge), brute(&xyz, lo, hi));
+            assert_eq!(found_in_box(&small, lo, hi), brute(&inside, lo, hi));
+            assert_eq!(found_in_box(&huge, lo, hi), brute(&xyz, lo, hi));
         }
     }
 
