@@ -17,13 +17,17 @@ from sim.robosuite_world import RobosuiteWorld, robosuite_python
 TABLE_TOP_Z = 0.8 - 0.912  # robosuite's table top (world z 0.8) below the robot's base (0.912)
 
 
-@pytest.fixture(scope="module")
-def lift():
+def _need_robosuite():
     if not robosuite_python().exists():
         msg = f"{robosuite_python()} missing (scripts/setup.sh installs it)"
         if os.environ.get("PDFACTOR_REQUIRE_ROBOSUITE"):
             pytest.fail(msg)
         pytest.skip(msg)
+
+
+@pytest.fixture(scope="module")
+def lift():
+    _need_robosuite()
     w = RobosuiteWorld("robosuite_lift", seed=0)
     yield w
     w.close()
@@ -114,8 +118,7 @@ def test_episodes_are_seeded(lift):
 
 
 def test_a_bad_task_or_camera_is_a_clear_error():
-    if not robosuite_python().exists():
-        pytest.skip("no robosuite venv")
+    _need_robosuite()
     with pytest.raises(ValueError, match="robosuite cameras must be among"):
         RobosuiteWorld("robosuite_lift", cameras=("robot0_eye_in_hand",))
     with pytest.raises(ValueError, match="unknown robosuite task 'Lifting'"):
@@ -142,8 +145,7 @@ def test_ik_reaches_the_expert_keyframes_on_the_ur5e_kinematics(lift):
 def test_record_demos_records_a_robosuite_expert_episode(tmp_path):
     """record_demos.py --task robosuite_lift: the expert in the loop of robosuite's physics
     (direct execution by the UR5e kinematics), the cloud in agentview's optical frame."""
-    if not robosuite_python().exists():
-        pytest.skip("no robosuite venv")
+    _need_robosuite()
     import record_demos as R
 
     assert R.main(["--task", "robosuite_lift", "--episodes", "1", "--seed", "1000", "--out", str(tmp_path),
