@@ -19,6 +19,8 @@ pdfactor:
       settle_time_s: 0.3
       max_keyframes: 12
       retry_s: 2.0
+    safety:
+      grasp_radius_m: 0.085   # robosuite's can reaches 7.9 cm from the TCP that holds it
     staleness:
       cloud_s: 2.0
       joint_states_s: 0.5

@@ -14,11 +14,14 @@ pdfactor_bridge:
     scene:                       # the table and what stands on it
       min: [0.15, -0.45, -0.13]
       max: [1.0, 0.45, 0.5]
+    safety:
+      grasp_radius_m: 0.085      # the object held at the current TCP and grasped at the target: robosuite's can reaches 7.9 cm from the TCP
     planner:
       table_z: -0.112            # robosuite's table top in base_link
       clearance_m: 0.015
       contact_clearance_m: 0.003
       target_radius_m: 0.06
+      grasp_radius_m: 0.085      # the held object, as safety.grasp_radius_m
     motion:
       velocity_scale: 0.5
       acceleration: 2.0

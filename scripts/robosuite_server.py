@@ -118,8 +118,44 @@ class Server:
             "grip_site_in_hand": _array(self._grip_site_in_hand()[0]),
             "cameras": cams,
             "kv_over_kp": KV / KP,
-            "table_z": float(self._in_base(self.env.model.mujoco_arena.table_offset)[2]),
+            "table_z": float(self._table_top_in_base()),
+            "bins": self._bins(),
         }
+
+    def _table_top_in_base(self) -> float:
+        """Height of the surface the objects stand on: the table's top (robosuite's TableArena
+        tasks) or the floor of the bin that holds them (the bins of PickPlace)."""
+        arena = self.env.model.mujoco_arena
+        if hasattr(arena, "table_offset"):
+            return float(self._in_base(arena.table_offset)[2])
+        return float(self._bins()["bin1"]["floor_top"][2])
+
+    def _bins(self) -> dict:
+        """PickPlace's two bins in base_link: each one's floor centre (the top of its floor
+        box), inner half extents (x, y) and wall top; where robosuite's success check wants each
+        of the task's objects (``targets``: the centre of its quadrant of bin2, which dividers
+        split into four) and the quadrants' half size. Empty for the other tasks."""
+        env, m = self.env, self.m
+        if not hasattr(env, "bin2_pos"):
+            return {}
+        out = {}
+        for name in ("bin1", "bin2"):
+            body = m.body(name).id
+            geoms = [g for g in range(m.ngeom)
+                     if m.geom_bodyid[g] == body and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+            floor = min(geoms, key=lambda g: m.geom_pos[g][2])
+            walls = [g for g in geoms if m.geom_pos[g][2] > m.geom_pos[floor][2]]
+            top_world = self.d.geom_xpos[floor] + np.array([0.0, 0.0, m.geom_size[floor][2]])
+            wall_top = max(self.d.geom_xpos[g][2] + m.geom_size[g][2] for g in walls)
+            # The outer walls' inner faces (bin2 also has two dividers through its centre).
+            inner = [max(abs(m.geom_pos[g][a]) - m.geom_size[g][a] for g in walls if m.geom_size[g][a] < 0.05)
+                     for a in (0, 1)]
+            out[name] = {"floor_top": self._in_base(top_world).tolist(), "inner_half": inner,
+                         "wall_top_z": float(self._in_base([0.0, 0.0, wall_top])[2])}
+        out["targets"] = {obj.name: self._in_base(env.target_bin_placements[i]).tolist()
+                          for i, obj in enumerate(env.objects)}
+        out["quadrant_half"] = [float(env.bin_size[0]) / 4.0, float(env.bin_size[1]) / 4.0]
+        return out
 
     def _grip_site_in_hand(self):
         Rh = self.d.xmat[self.hand].reshape(3, 3)

@@ -101,6 +101,8 @@ class RobosuiteWorld:
         self._camera_fovy = {n: c["fovy_deg"] for n, c in info["cameras"].items()}
         self._camera_pose = {}
         self.table_z = float(info["table_z"])
+        # PickPlace's bins (the server's ``_bins``); empty for the table tasks.
+        self.bins = info.get("bins", {})
         self._objects = {}
         self.controller = Controller(self)
         self._ctrl = np.zeros(6)

@@ -146,15 +146,16 @@ def test_robosuite_cell_publishes_the_cloud_and_its_frames(rclpy_context, ros_do
     assert "robosuite_lift seed 2: cloud on /points in agentview_camera_color_optical_frame" in out, out
 
 
-@pytest.mark.timeout(300)
-def test_the_scripted_experts_lift_and_stack_through_the_bridge(rclpy_context):
-    """robosuite's Lift and Stack judged by robosuite's _check_success(), the scripted expert
-    driving the whole path (cloud → expert node → pdfactor bridge → trajectory topic → physics)."""
+@pytest.mark.timeout(420)
+def test_the_scripted_experts_lift_stack_and_pick_place_can_through_the_bridge(rclpy_context):
+    """robosuite's Lift, Stack and PickPlaceCan judged by robosuite's _check_success(), the scripted
+    expert driving the whole path (cloud → expert node → pdfactor bridge → trajectory topic →
+    physics)."""
     _need_robosuite()
     import evaluate as E
 
-    rep = E.evaluate(rclpy_context, ["robosuite_lift", "robosuite_stack"], 2, seed=42, policy="expert",
-                     realtime_factor=2.0, timeout_s=40.0)
+    rep = E.evaluate(rclpy_context, ["robosuite_lift", "robosuite_stack", "robosuite_pick_place_can"], 2, seed=42,
+                     policy="expert", realtime_factor=2.0, timeout_s=40.0)
     print(E.format_table(rep))
     assert rep["simulator"] == "robosuite 1.5.2" and rep["camera_frame"] == "optical"
     assert rep["cameras"] == ["agentview"]

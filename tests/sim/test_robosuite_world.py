@@ -154,3 +154,64 @@ def test_record_demos_records_a_robosuite_expert_episode(tmp_path):
     assert e["success"] and e["cameras"] == ["agentview"] and e["bag"] == "robosuite_lift_1000"
     assert e["counts"]["/tf_static"] == 1 and e["counts"]["/expert/keyframe"] == 3 and e["counts"]["/points"] >= 10
     assert e["instruction"] in R.ROBOSUITE_TASKS["robosuite_lift"].templates
+
+
+# PickPlace's bins: robosuite's bin1 at world (0.1, -0.25), bin2 at (0.1, 0.28), each floor box's
+# top at world z 0.82; the robot's base at (-0.5, -0.1, 0.912) in that arena.
+BIN1_IN_BASE = (0.6, -0.15, 0.82 - 0.912)
+BIN2_IN_BASE = (0.6, 0.38, 0.82 - 0.912)
+
+
+@pytest.fixture(scope="module")
+def can():
+    _need_robosuite()
+    w = RobosuiteWorld("robosuite_pick_place_can", seed=0)
+    yield w
+    w.close()
+
+
+def test_pick_place_can_bins_are_where_the_cloud_sees_them(can):
+    """The bins the expert plans with (the server reads them from robosuite's model) are where
+    the camera sees their floors; the can's target quadrant lies in bin2."""
+    can.reset(seed=4)
+    b1, b2 = can.bins["bin1"], can.bins["bin2"]
+    assert np.allclose(b1["floor_top"], BIN1_IN_BASE, atol=1e-6)
+    assert np.allclose(b2["floor_top"], BIN2_IN_BASE, atol=1e-6)
+    assert abs(can.table_z - BIN1_IN_BASE[2]) < 1e-6, "the objects stand on bin1's floor"
+    for b in (b1, b2):
+        assert np.allclose(b["inner_half"], [0.19, 0.24]) and abs(b["wall_top_z"] - (0.9 - 0.912)) < 1e-6, b
+    cam = can.config.cameras[0]
+    pts = can.depth_to_points(cam, can.render_rgbd(cam)[1]).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    p_can = can.object_pose("Can")[0]
+    for b in (b1, b2):
+        c = np.asarray(b["floor_top"])
+        inside = np.all(np.abs(pts[:, :2] - c[:2]) < np.asarray(b["inner_half"]) - 0.03, axis=1)
+        # Over the floor's footprint the camera sees the floor, the ghost markers in bin2 and,
+        # between the legs, the ground under the bins.
+        over = pts[inside & (np.linalg.norm(pts[:, :2] - p_can[:2], axis=1) > 0.06)]
+        floor = over[np.abs(over[:, 2] - c[2]) < 0.01]
+        assert len(floor) > 200 and abs(np.median(floor[:, 2]) - c[2]) < 0.002, (len(floor), len(over))
+    near_can = pts[np.linalg.norm(pts[:, :2] - p_can[:2], axis=1) < 0.02]
+    assert len(near_can) >= 3 and 0.03 < near_can[:, 2].max() - p_can[2] < 0.045, "the can's top 4 cm above its origin"
+    t = np.asarray(can.bins["targets"]["Can"])
+    assert np.all(np.abs(t[:2] - BIN2_IN_BASE[:2]) < np.asarray(b2["inner_half"])), t
+
+
+def test_pick_place_can_expert_grasps_clear_of_the_walls_and_releases_in_the_quadrant(can):
+    task = can.task
+    for seed in (1, 2, 3, 5):
+        can.reset(seed=seed)
+        kfs = task.expert(can)
+        assert [k.name for k in kfs] == ["pregrasp", "grasp", "lift", "above", "release", "retreat"]
+        q = can.arm_q()
+        for kf in kfs:
+            q, ok = can.ik(kf.pos, K.matrix_from_quat_xyzw(kf.quat), q)
+            assert ok, (seed, kf)
+        grasp, release = kfs[1], kfs[4]
+        yaw = K.yaw_of_top_down(K.matrix_from_quat_xyzw(grasp.quat))
+        b1 = can.bins["bin1"]
+        assert task.wall_clearance(grasp.pos[:2], yaw, b1["floor_top"][:2], b1["inner_half"]) > 0.01, seed
+        t, half = np.asarray(can.bins["targets"]["Can"]), np.asarray(can.bins["quadrant_half"])
+        assert np.all(np.abs(release.pos[:2] - t[:2]) <= half - task.RELEASE_MARGIN_M + 1e-9), (seed, release.pos)
+        assert release.gripper_open and not kfs[3].gripper_open
