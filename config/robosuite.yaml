@@ -25,9 +25,9 @@ pdfactor:
       cloud_s: 2.0
       joint_states_s: 0.5
     policy:
-      # No weights trained on robosuite's scenes ship yet: train them from recorded
-      # demonstrations (docs/robosuite.md) and set policy.weights.
-      weights: models/micro.safetensors
+      # The shipped weights fine-tuned on robosuite's Lift, Stack and PickPlaceCan
+      # (scripts/train_sim_policy.sh WORK robosuite; models/README.md).
+      weights: models/robosuite.safetensors
       seed: 0
       candidates: 32
       steps: 40

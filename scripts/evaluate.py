@@ -31,9 +31,10 @@ fixed (scripts/sim/tasks.py: the five base tasks 0–4, their places in the sort
 later tasks 5, 6, ...), so adding a task changes no other task's scenes. ``--tasks`` defaults to
 the five base tasks, the ones the shipped policy is trained on; the harder tasks (stack_three,
 press_two_buttons, block_in_named_bowl, open_named_drawer) run when named. robosuite's tasks
-(``--tasks robosuite_lift robosuite_stack``, scripts/sim/robosuite_tasks.py, seed_index 100, 101)
-run in the robosuite cell instead (docs/robosuite.md): its agentview camera in the optical frame,
-config/robosuite_bridge.yaml, robosuite's ``_check_success()``; not mixed with the MuJoCo tasks.
+(``--tasks robosuite_lift robosuite_stack robosuite_pick_place_can``, scripts/sim/robosuite_tasks.py,
+seed_index 100, 101, 102) run in the robosuite cell instead (docs/robosuite.md): its agentview
+camera in the optical frame, config/robosuite_bridge.yaml, robosuite's ``_check_success()``; not
+mixed with the MuJoCo tasks.
 ``--dataset DIR`` (repeatable: the training and validation datasets) refuses to run when one of
 those scenes is in a dataset; the shipped policy's data (seeds 1000..1019, 2000..2003,
 3000..3019) is disjoint from every ``--seed`` ≥ 1.

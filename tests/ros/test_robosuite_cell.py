@@ -20,7 +20,7 @@ from sim.robosuite_world import RobosuiteWorld, robosuite_python
 
 from bridge_cell import quat_angle_deg, tcp_now, yawed
 from ros_harness import HarnessNode
-from conftest import ENV_SH, ROOT
+from conftest import BINARY, ENV_SH, ROOT
 
 PARAMS = ROOT / "config" / "robosuite_bridge.yaml"
 # Tool z down, the fingers closing along base_link y.
@@ -168,3 +168,31 @@ def test_the_scripted_experts_lift_stack_and_pick_place_can_through_the_bridge(r
             assert 3 <= e["keyframes"] <= len(e["plan"]), e
     with pytest.raises(ValueError, match="separate evaluations"):
         E.evaluate(rclpy_context, ["robosuite_lift", "press_button"], 1, seed=42)
+
+
+@pytest.mark.timeout(240)
+def test_the_shipped_robosuite_policy_reaches_for_the_cube(rclpy_context, ros_domain_id, tmp_path):
+    """The node with config/robosuite.yaml (models/robosuite.safetensors) in the loop of the
+    robosuite cell through the bridge: its first action is the pre-grasp over robosuite's cube
+    (the MuJoCo cell's weights land 6-8 cm away). Success rates are measured by
+    scripts/evaluate.py (models/README.md), not asserted here."""
+    _need_robosuite()
+    import evaluate as E
+
+    if not BINARY.exists():
+        if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
+            pytest.fail("target/release/pdfactor not built and PDFACTOR_REQUIRE_BINARY is set")
+        pytest.skip("target/release/pdfactor not built")
+    weights = ROOT / "models" / "robosuite.safetensors"
+    rep = E.evaluate(rclpy_context, ["robosuite_lift"], 1, seed=7, policy="node", params="config/robosuite.yaml",
+                     realtime_factor=1.0, timeout_s=25.0, max_keyframes=3, domain_id=ros_domain_id,
+                     log_dir=tmp_path)
+    assert rep["conditions"]["weights_sha256"] == E.sha256_of(weights), rep["conditions"]
+    (ep,) = rep["tasks"]["robosuite_lift"]["episodes_detail"]
+    log = (tmp_path / "pdfactor_node.log").read_text(errors="replace")
+    assert ep["results"], f"no action in episode {ep['seed']}; node log:\n{log[-4000:]}"
+    assert not any(r.startswith("untrained") for r in ep["rejected"]), ep["rejected"]
+    first = ep["results"][0]
+    cube_xy = np.array(ep["plan"][0][:2])  # the expert's pre-grasp: over the cube's centre
+    assert first["gripper_open"] and first["result"] == "executed", first
+    assert np.linalg.norm(np.array(first["pose"][:2]) - cube_xy) < 0.025, (first["pose"], cube_xy)
