@@ -9,6 +9,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR one_camera_finetune  # its control: the same on the front camera
 #   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
+#   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
@@ -108,24 +109,27 @@ if [[ $RECIPE == noise_finetune ]]; then
     finetune_on_cameras noise_finetune front --noise
     exit 0
 fi
-if [[ $RECIPE == robosuite ]]; then
+if [[ $RECIPE == robosuite || $RECIPE == robosuite_noise ]]; then
     # robosuite's UR5e cell (docs/robosuite.md): the shipped weights fine-tuned on robosuite's
     # Lift, Stack and PickPlaceCan scenes (its own placement randomisation), agentview 128x96 in its optical
     # frame, extracted over robosuite's table (config/robosuite.yaml). 20 training scenes per
     # task (seeds 1000..1019), 4 validation scenes (2000..2003); `scripts/evaluate.py --seed 1`
-    # draws from neither.
+    # draws from neither. robosuite_noise: the same scenes recorded with the evaluation's depth
+    # noise and dropout (record_demos.py --noise), in WORK_DIR/robosuite_noise/.
+    RS=$WORK NOISE=() NAME=robosuite
+    [[ $RECIPE == robosuite_noise ]] && RS=$WORK/robosuite_noise NOISE=(--noise) NAME=robosuite_noise
     for t in robosuite_lift robosuite_stack robosuite_pick_place_can; do
-        [[ -d $WORK/demos_train/${t}_1019 ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --camera-frame optical --out "$WORK/demos_train" --compress
-        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --camera-frame optical --out "$WORK/demos_val" --compress
+        [[ -d $RS/demos_train/${t}_1019 ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --camera-frame optical "${NOISE[@]}" --out "$RS/demos_train" --compress
+        [[ -d $RS/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --camera-frame optical "${NOISE[@]}" --out "$RS/demos_val" --compress
     done
     for s in train val; do
-        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/robosuite.yaml --out "$WORK/ds_$s"
+        [[ -f $RS/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$RS/demos_$s" --params config/robosuite.yaml --out "$RS/ds_$s"
     done
-    train_once "$WORK/robosuite" "$WORK/robosuite.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
+    train_once "$WORK/$NAME" "$WORK/$NAME.safetensors" --data "$RS/ds_train" --val "$RS/ds_val" \
         --preset micro --init models/micro.safetensors --steps 2400 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
         --task-weight robosuite_stack=1.5 --task-weight robosuite_pick_place_can=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 45 --eval-every 1000 --ckpt-every 500
-    echo "weights: $WORK/robosuite.safetensors (node: --params config/robosuite.yaml -p policy.weights:=...)"
+    echo "weights: $WORK/$NAME.safetensors (node: --params config/robosuite.yaml -p policy.weights:=...)"
     exit 0
 fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
@@ -138,7 +142,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune or robosuite)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, robosuite or robosuite_noise)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
