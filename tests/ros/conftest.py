@@ -209,6 +209,16 @@ class NodeProcess:
         return self.proc.returncode
 
 
+def need_binary():
+    """Skips the calling test when target/release/pdfactor is missing; fails it instead when
+    PDFACTOR_REQUIRE_BINARY is set (CI)."""
+    if not BINARY.exists():
+        msg = f"{BINARY.relative_to(ROOT)} not built (cargo build --release)"
+        if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
+            pytest.fail(msg + " and PDFACTOR_REQUIRE_BINARY is set")
+        pytest.skip(msg)
+
+
 @pytest.fixture
 def pdfactor_node(request, ros_domain_id, tmp_path):
     """Factory starting the release binary as a ROS node on the test's domain."""
@@ -217,11 +227,7 @@ def pdfactor_node(request, ros_domain_id, tmp_path):
 
     def start(params: str | os.PathLike = DEFAULT_PARAMS, args: tuple[str, ...] = (),
               env: dict[str, str] | None = None) -> NodeProcess:
-        if not BINARY.exists():
-            msg = f"{BINARY.relative_to(ROOT)} not built (cargo build --release)"
-            if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
-                pytest.fail(msg + " and PDFACTOR_REQUIRE_BINARY is set")
-            pytest.skip(msg)
+        need_binary()
         params_path = Path(params)
         if not params_path.is_absolute():
             params_path = ROOT / params_path

@@ -20,7 +20,7 @@ from sim.robosuite_world import RobosuiteWorld, robosuite_python
 
 from bridge_cell import quat_angle_deg, tcp_now, yawed
 from ros_harness import HarnessNode
-from conftest import BINARY, ENV_SH, ROOT
+from conftest import ENV_SH, ROOT, need_binary
 
 PARAMS = ROOT / "config" / "robosuite_bridge.yaml"
 # Tool z down, the fingers closing along base_link y.
@@ -179,10 +179,7 @@ def test_the_shipped_robosuite_policy_reaches_for_the_cube(rclpy_context, ros_do
     _need_robosuite()
     import evaluate as E
 
-    if not BINARY.exists():
-        if os.environ.get("PDFACTOR_REQUIRE_BINARY"):
-            pytest.fail("target/release/pdfactor not built and PDFACTOR_REQUIRE_BINARY is set")
-        pytest.skip("target/release/pdfactor not built")
+    need_binary()
     weights = ROOT / "models" / "robosuite.safetensors"
     rep = E.evaluate(rclpy_context, ["robosuite_lift"], 1, seed=7, policy="node", params="config/robosuite.yaml",
                      realtime_factor=1.0, timeout_s=25.0, max_keyframes=3, domain_id=ros_domain_id,

@@ -25,12 +25,17 @@ def _need_robosuite():
         pytest.skip(msg)
 
 
-@pytest.fixture(scope="module")
-def lift():
+def _world(task: str):
+    """A RobosuiteWorld for ``task`` (seed 0), closed when the module's tests are done."""
     _need_robosuite()
-    w = RobosuiteWorld("robosuite_lift", seed=0)
+    w = RobosuiteWorld(task, seed=0)
     yield w
     w.close()
+
+
+@pytest.fixture(scope="module")
+def lift():
+    yield from _world("robosuite_lift")
 
 
 def test_tool0_is_the_ur5e_kinematics_at_random_configurations(lift):
@@ -164,10 +169,7 @@ BIN2_IN_BASE = (0.6, 0.38, 0.82 - 0.912)
 
 @pytest.fixture(scope="module")
 def can():
-    _need_robosuite()
-    w = RobosuiteWorld("robosuite_pick_place_can", seed=0)
-    yield w
-    w.close()
+    yield from _world("robosuite_pick_place_can")
 
 
 def test_pick_place_can_bins_are_where_the_cloud_sees_them(can):
