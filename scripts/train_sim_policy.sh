@@ -10,6 +10,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
+#   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
 #
 # WORK_DIR (default out/train_sim) receives demos_train/ demos_val/ (rosbag2 MCAP, one bag per
 # episode), ds_train/ ds_val/ (`pdfactor extract` datasets) and one folder per training run
@@ -132,6 +133,28 @@ if [[ $RECIPE == robosuite || $RECIPE == robosuite_noise ]]; then
     echo "weights: $WORK/$NAME.safetensors (node: --params config/robosuite.yaml -p policy.weights:=...)"
     exit 0
 fi
+if [[ $RECIPE == fine ]]; then
+    # The second stage of PDFactor-2 (node: policy.stages 2, policy.fine_weights): the shipped
+    # weights fine-tuned on the five tasks' training scenes (as the micro recipe's last stage
+    # records them), every keyframe seen 3x closer about its target plus U(+-4 cm) per axis.
+    for t in "${TASKS[@]}"; do
+        variants=1
+        [[ $t == pick_place_bowl || $t == press_button || $t == stack_blocks ]] && variants=3
+        [[ $t == open_drawer ]] && variants=2
+        [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
+        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --out "$WORK/demos_val" --compress
+    done
+    for s in train val; do
+        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
+    done
+    train_once "$WORK/fine" "$WORK/fine.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
+        --preset micro --init models/micro.safetensors --zoom 3 --zoom-jitter-m 0.04 --steps 3000 --batch 8 --k 32 \
+        --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
+        --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
+        --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 45 --eval-every 1000 --ckpt-every 500
+    echo "weights: $WORK/fine.safetensors (node: -p policy.stages:=2 -p policy.fine_weights:=...)"
+    exit 0
+fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     # The shipped weights fine-tuned for two cameras (front and left, each in its optical frame
     # with the calibration on /tf_static, fused by the node), or, as its control, for the front
@@ -142,7 +165,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, robosuite or robosuite_noise)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the

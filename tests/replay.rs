@@ -154,6 +154,22 @@ fn replay_follows_the_node_rules_in_bag_time() {
     );
     assert!(report.table().contains("actions: 9 "));
 
+    // policy.stages 2 (a random second stage): the same decisions. (Training-init random weights
+    // answer at the scene box's corners, where the zoomed view is empty and the first stage's
+    // answer stands; the second stage's answers are core::model::pdfactor_policy's tests.)
+    let mut p3 = p.clone();
+    p3.policy_stages = 2;
+    let policy = pdfactor::logic::node::build_policy::build_policy(
+        &p3,
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/test.yaml"),
+    )
+    .unwrap();
+    let info = policy.info().description;
+    assert!(info.contains("second stage micro at zoom 4"), "{info}");
+    let run2 = pdfactor::adapters::replay::driver::run(&p3, policy, &bag_dir, None).unwrap();
+    let decided2: Vec<i64> = run2.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
+    assert_eq!(decided2, decided);
+
     // trigger.retry_s = 2: the arm stays still after 755 and 3255, so the next action waits for
     // the motion (2000–3000 ms) or for a cloud stamped 2 s later (5255, used when the joint
     // states return at 5500).

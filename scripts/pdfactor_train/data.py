@@ -12,6 +12,12 @@ the cloud points, the proprioceptive TCP pose and the target pose alike (rotatio
 so both 6D columns rotate). Points that leave the scene box are dropped, as the node's crop
 would; a draw that would move the target or the current TCP out of the box is redrawn (up to 10
 times, then the sample is used unaugmented).
+
+Second stage (PDFactor-2, ``--zoom``): :func:`zoom_sample` shows a sample as the node's second
+stage sees it, the scene box shrunk ``zoom`` times about a centre near the target and stretched
+back onto the box (``src/core/model/zoom.rs`` owns the convention; the parity test checks the
+two agree). The trainer draws the centre as the target plus ``U(±jitter)`` per axis, standing in
+for the first stage's error.
 """
 
 from __future__ import annotations
@@ -179,6 +185,39 @@ def augment_sample(ds: KeyframeDataset, s: Sample, aug: Augment, rng: np.random.
         target_open=s.target_open, target_collision=s.target_collision, episode=s.episode,
         keyframe=s.keyframe, grid_tiles=s.grid_tiles,
     )
+
+
+def zoom_view(ds: KeyframeDataset, center: np.ndarray, zoom: float, p: np.ndarray) -> np.ndarray:
+    """Points ``p`` (metres) as the second stage sees them: ``(p − center)·zoom + scene_center``,
+    in float32 as the Rust side computes it."""
+    scene_center = np.float32(0.5) * (ds.scene_min + ds.scene_max)
+    return ((p.astype(np.float32) - center.astype(np.float32)) * np.float32(zoom) + scene_center).astype(np.float32)
+
+
+def zoom_sample(ds: KeyframeDataset, s: Sample, center: np.ndarray, zoom: float) -> Optional[Sample]:
+    """Sample ``s`` as the second stage sees it with the view about ``center`` (metres): points,
+    proprioceptive TCP and target moved by :func:`zoom_view`, the points outside the box dropped
+    (rotations unchanged). ``None`` when no point is left: the node keeps the first stage's
+    answer there, so such views are not trained on."""
+    xyz = zoom_view(ds, center, zoom, s.xyz)
+    keep = ds.inside(xyz)
+    if not keep.any():
+        return None
+    proprio = s.proprio.copy()
+    proprio[:3] = ds.normalize(zoom_view(ds, center, zoom, ds.denormalize(s.proprio[:3])))
+    return Sample(
+        xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
+        proprio=proprio, target_position=zoom_view(ds, center, zoom, s.target_position),
+        target_rot6d=s.target_rot6d, target_open=s.target_open, target_collision=s.target_collision,
+        episode=s.episode, keyframe=s.keyframe, grid_tiles=s.grid_tiles,
+    )
+
+
+def jittered_zoom(ds: KeyframeDataset, s: Sample, zoom: float, jitter_m: float,
+                  rng: np.random.Generator) -> Optional[Sample]:
+    """:func:`zoom_sample` about the target plus ``U(±jitter_m)`` per axis."""
+    center = s.target_position + rng.uniform(-jitter_m, jitter_m, size=3).astype(np.float32)
+    return zoom_sample(ds, s, center, zoom)
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """Weights files in the layout the Rust model loads (src/core/model/weights.rs).
 
 One safetensors file, every tensor F32, names and shapes of :func:`model.tensor_specs`, metadata
-``format = "pdfactor-v1"`` and ``pdfactor_config`` = the model config JSON.
+``format = "pdfactor-v1"`` and ``pdfactor_config`` = the model config JSON; a second stage of
+PDFactor-2 also ``pdfactor_zoom``, its zoom factor (src/core/model/zoom.rs).
 
     python -m pdfactor_train.export --preset micro --seed 0 --out models/random_micro.safetensors
 """
@@ -21,6 +22,7 @@ from .model import PDFactor, tensor_specs
 
 FORMAT_TAG = "pdfactor-v1"
 CONFIG_KEY = "pdfactor_config"
+ZOOM_KEY = "pdfactor_zoom"
 
 
 def state_tensors(model: PDFactor) -> dict[str, torch.Tensor]:
@@ -43,12 +45,21 @@ def state_tensors(model: PDFactor) -> dict[str, torch.Tensor]:
     return out
 
 
-def export_safetensors(model: PDFactor, path: str | Path) -> None:
-    """Writes ``model`` for the Rust loader."""
+def export_safetensors(model: PDFactor, path: str | Path, zoom: float | None = None) -> None:
+    """Writes ``model`` for the Rust loader; ``zoom``: as a second stage of this factor."""
     tensors = state_tensors(model)
     meta = {"format": FORMAT_TAG, CONFIG_KEY: model.cfg.to_json()}
+    if zoom is not None:
+        meta[ZOOM_KEY] = repr(float(zoom))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     save_file(tensors, str(path), metadata=meta)
+
+
+def read_zoom(path: str | Path) -> float | None:
+    """A second stage's zoom factor (``None`` for a first stage)."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    return float(meta[ZOOM_KEY]) if ZOOM_KEY in meta else None
 
 
 def read_config(path: str | Path) -> ModelConfig:

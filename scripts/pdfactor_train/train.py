@@ -17,6 +17,12 @@ atomically every ``--ckpt-every`` steps and at the end), ``args.json``. ``--resu
 from ``checkpoint.pt`` and reproduces the uninterrupted run's loss curve (same device and thread
 count). ``--export`` writes the final weights in the Rust layout (src/core/model/weights.rs).
 
+Second stage of PDFactor-2 (``--zoom Z``, the node's ``policy.fine_weights``): every training and
+validation keyframe is seen zoomed in ``Z`` times about its target plus ``U(±--zoom-jitter-m)``
+per axis (:func:`.data.zoom_sample`; validation draws its centres once, seeded); keyframes whose
+view holds no point are left out. Validation errors are then in base-frame metres (the view's
+divided by ``Z``), and the export carries the factor.
+
 Multi-GPU: launch with ``torchrun --nproc-per-node N -m pdfactor_train.train ...``; each rank
 draws its own batches (seed + rank), gradients are averaged by DDP, rank 0 logs and saves.
 """
@@ -24,6 +30,7 @@ draws its own batches (seed + rank), gradients are averaged by DDP, rank 0 logs 
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 from collections import Counter
 import json
@@ -39,7 +46,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .data import Augment, KeyframeDataset, augment_sample, collate, split_episodes
+from .data import Augment, KeyframeDataset, augment_sample, collate, jittered_zoom, split_episodes
 from .export import export_safetensors, load_safetensors
 from .loss import LossWeights, Targets, batch_loss
 from .model import PDFactor
@@ -50,7 +57,9 @@ from .schedule import alphas_cumprod
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
 CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None,
-                     "w_translation": 1.0}
+                     "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04}
+#: Seed of the validation views' centres (``--zoom``).
+VAL_ZOOM_SEED = 12345
 
 
 def parse_task_weights(items: list[str]) -> dict[str, float]:
@@ -121,16 +130,17 @@ def sample_best(model: PDFactor, ds: KeyframeDataset, b, candidates: int, steps:
 
 @torch.no_grad()
 def score_keyframes(model: PDFactor, ds: KeyframeDataset, candidates: int, steps: int, device,
-                    seed: int = 12345) -> dict[str, torch.Tensor]:
+                    seed: int = 12345, zoom: float = 0.0) -> dict[str, torch.Tensor]:
     """Every sample of ``ds`` drawn as the node draws it (:func:`sample_best`) and scored against
     its target, in dataset order: ``trans_cm``, ``rot_deg``, ``open_ok``, ``collision_ok`` (1.0
-    where the head's side is right)."""
+    where the head's side is right). ``zoom``: the samples are second-stage views of this factor
+    (translation errors are divided by it, back to base-frame centimetres)."""
     gen = torch.Generator().manual_seed(seed)
     te, re, oa, ca = [], [], [], []
     for start in range(0, len(ds), 16):
         b = collate(ds, ds.samples[start:start + 16]).to(device)
         enc, pick, p_m = sample_best(model, ds, b, candidates, steps, gen)
-        te.append((p_m - b.target_position).norm(dim=-1) * 100.0)
+        te.append((p_m - b.target_position).norm(dim=-1) * 100.0 / (zoom if zoom > 0 else 1.0))
         re.append(rotation_error_deg(rot6d_to_matrix(pick[:, 3:]), rot6d_to_matrix(b.action[:, 3:])))
         z = model.sample_field(enc.field, pick[:, None, :3])[:, 0]
         lo_open, lo_coll = model.heads(z)
@@ -191,6 +201,10 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--keyframes", type=parse_keyframes, metavar="I,J,...",
                     help="train and validate only on the samples observed at these keyframe indices "
                          "(0 = an episode's first observation); e.g. the ones that must find a named object")
+    ap.add_argument("--zoom", type=float, default=0.0,
+                    help="train a second stage of PDFactor-2 seeing the scene this many times closer (0 = first stage)")
+    ap.add_argument("--zoom-jitter-m", type=float, default=0.04,
+                    help="with --zoom: the view's centre is the target plus U(±this) metres per axis")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--val-candidates", type=int, default=32)
@@ -281,6 +295,12 @@ class Trainer:
         self.weights = LossWeights(args.w_pose, args.w_open, args.w_collision, args.w_translation)
         self.step = 0
         self.elapsed_s = 0.0
+        if args.zoom:
+            if not 1.5 <= args.zoom <= 16.0:
+                raise ValueError(f"--zoom {args.zoom}: a second stage's factor lies in 1.5..16")
+            if self.val_ds is not None:
+                self.val_ds = zoomed_dataset(self.val_ds, args.zoom, args.zoom_jitter_m,
+                                             np.random.default_rng(VAL_ZOOM_SEED))
 
     @staticmethod
     def _device(name: str) -> torch.device:
@@ -385,8 +405,14 @@ class Trainer:
         return self.rng.choice(len(self.train_ds), size=self.args.batch, p=self.draw_p)
 
     def next_batch(self):
-        idx = self.draw_indices()
-        samples = [augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng) for i in idx]
+        samples: list = []
+        while len(samples) < self.args.batch:
+            for i in self.draw_indices()[:self.args.batch - len(samples)]:
+                s = augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng)
+                if self.args.zoom:
+                    s = jittered_zoom(self.train_ds, s, self.args.zoom, self.args.zoom_jitter_m, self.rng)
+                if s is not None:
+                    samples.append(s)
         return collate(self.train_ds, samples).to(self.device)
 
     def train_step(self) -> dict[str, float]:
@@ -414,7 +440,8 @@ class Trainer:
     def validate(self) -> dict[str, float]:
         """Samples every held-out keyframe as the node would and scores the densest candidate."""
         self.model.eval()
-        sc = score_keyframes(self.model, self.val_ds, self.args.val_candidates, self.args.val_steps, self.device)
+        sc = score_keyframes(self.model, self.val_ds, self.args.val_candidates, self.args.val_steps, self.device,
+                             zoom=self.args.zoom)
         te, re = sc["trans_cm"], sc["rot_deg"]
         return {"trans_cm_mean": te.mean().item(), "trans_cm_median": te.median().item(),
                 "trans_within_2cm": (te < 2.0).float().mean().item(),
@@ -505,7 +532,7 @@ class Trainer:
             print(f"stopped ({stopped}) at step {self.step}/{a.steps} after {self.elapsed_s / 60:.1f} min "
                   f"of training", flush=True)
             if a.export and stopped != "stop-after":
-                export_safetensors(self.model, a.export)
+                export_safetensors(self.model, a.export, zoom=a.zoom or None)
                 print(f"exported {a.export}", flush=True)
         if self.world > 1:
             # Tear down together, the DDP wrapper first: a rank that destroys the group and exits
@@ -514,6 +541,16 @@ class Trainer:
             torch.distributed.barrier()
             self.net = self.model
             torch.distributed.destroy_process_group()
+
+
+def zoomed_dataset(ds: KeyframeDataset, zoom: float, jitter_m: float, rng: np.random.Generator) -> KeyframeDataset:
+    """``ds`` with every sample replaced by one second-stage view (:func:`.data.jittered_zoom`),
+    empty views left out."""
+    out = copy.copy(ds)
+    out.samples = [z for z in (jittered_zoom(ds, s, zoom, jitter_m, rng) for s in ds.samples) if z is not None]
+    if not out.samples:
+        raise ValueError(f"{ds.root}: no validation keyframe has a point in its zoomed view")
+    return out
 
 
 def truncate_log(path: Path, last_step: int) -> None:

@@ -15,13 +15,15 @@ import math
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
 from conftest import nano_config
 from pdfactor_train.config import DiffusionConfig, ModelConfig
-from pdfactor_train.export import export_safetensors, load_safetensors
+from pdfactor_train.data import KeyframeDataset, Sample, zoom_sample
+from pdfactor_train.export import export_safetensors, load_safetensors, read_zoom
 from pdfactor_train.model import PLANE_NAMES, CloudBatch, PDFactor, tensor_specs
 from pdfactor_train.schedule import alphas_cumprod
 
@@ -302,3 +304,66 @@ def test_nano_specs_match_rust_and_export_round_trips(example_bin, nano_model, t
     assert back.cfg == model.cfg
     for (k, v), (k2, v2) in zip(model.state_dict().items(), back.state_dict().items()):
         assert k == k2 and torch.equal(v, v2), k
+
+
+def scene_dataset(scene_min, scene_max) -> KeyframeDataset:
+    """A dataset object holding only a scene box (what the zoom functions read)."""
+    ds = KeyframeDataset.__new__(KeyframeDataset)
+    ds.scene_min = np.asarray(scene_min, dtype=np.float32)
+    ds.scene_max = np.asarray(scene_max, dtype=np.float32)
+    return ds
+
+
+@pytest.mark.parametrize("organized", [False, True])
+def test_second_stage_view_matches_rust(organized, nano_model, forward_cmd, tmp_path):
+    """PDFactor-2's second stage: the trainer's zoomed view (``data.zoom_sample``) and the node's
+    (``core::model::zoom``, through ``forward --inputs`` with ``zoom``) give the same points,
+    proprioception and network outputs, and Rust reads the factor the export writes."""
+    model, _ = nano_model
+    weights = tmp_path / "fine.safetensors"
+    export_safetensors(model, weights, zoom=2.0)
+    assert read_zoom(weights) == 2.0
+    cfg = model.cfg
+    gen = torch.Generator().manual_seed(11 + organized)
+    n = 600
+    obs = make_obs(cfg, gen, n, 4, (30, 25) if organized else None)
+    obs["xyz_norm"] = torch.rand(n, 3, generator=gen) * 2.0 - 1.0  # inside the box, as extract crops
+    ds = scene_dataset([0.2, -0.5, -0.05], [1.0, 0.5, 0.6])
+    xyz = ds.denormalize(obs["xyz_norm"].numpy())
+    center = ds.denormalize(np.array([0.2, -0.3, 0.1], dtype=np.float32))
+    pixel = obs["grid_pixel"].numpy().astype(np.int32) if organized else np.full(n, -1, np.int32)
+    s = Sample(xyz=xyz, rgb=obs["rgb"].numpy(), pixel=pixel, grid_hw=(30, 25) if organized else (1, n),
+               lang=obs["lang"].numpy(), proprio=obs["proprio"].numpy(), target_position=center,
+               target_rot6d=np.zeros(6, np.float32), target_open=1.0, target_collision=0.0, episode=0, keyframe=0)
+    z = zoom_sample(ds, s, center, 2.0)
+    assert z is not None and 40 < len(z.xyz) < n / 2, len(z.xyz)
+    seen = dict(obs, xyz_norm=torch.from_numpy(ds.normalize(z.xyz)), rgb=torch.from_numpy(z.rgb),
+                proprio=torch.from_numpy(z.proprio))
+    if organized:
+        seen["grid_pixel"] = torch.from_numpy(z.pixel.astype(np.int64))
+    zoom_in = dict(obs, zoom=torch.tensor([*center.tolist(), 2.0]),
+                   scene_bounds=torch.from_numpy(np.stack([ds.scene_min, ds.scene_max])))
+    rust = run_rust(forward_cmd, weights, zoom_in, tmp_path, f"zoom{organized}")
+    assert torch.equal(rust["zoom.xyz_norm"], seen["xyz_norm"])
+    assert float((rust["zoom.proprio"] - seen["proprio"]).abs().max()) < 1e-6
+    # The view moved the TCP (it is not the first stage's proprioception).
+    assert float((seen["proprio"][:3] - obs["proprio"][:3]).abs().min()) > 1e-2
+    d = compare(run_torch(model, [seen])[0], rust)
+    report(f"[zoom, organized={organized}]", d)
+    assert max(d.values()) < TOL, d
+    assert float(rust["field.hw"].abs().max()) > 1e-2
+    # Without the view the network sees another scene: the comparison is not vacuous.
+    plain = run_rust(forward_cmd, weights, obs, tmp_path, f"plain{organized}")
+    assert float((plain["field.hw"] - rust["field.hw"]).abs().max()) > 1e-2
+
+
+def test_rust_refuses_a_zoom_factor_out_of_range(nano_model, forward_cmd, tmp_path):
+    model, _ = nano_model
+    weights = tmp_path / "bad.safetensors"
+    export_safetensors(model, weights, zoom=1.0)
+    obs = make_obs(model.cfg, torch.Generator().manual_seed(2), 20, 2)
+    inp, out = tmp_path / "in.safetensors", tmp_path / "out.safetensors"
+    save_file({k: v.contiguous() for k, v in obs.items()}, str(inp))
+    r = subprocess.run(forward_cmd + ["forward", "--weights", str(weights), "--inputs", str(inp), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "zoom factor 1 outside" in r.stderr, r.stderr

@@ -20,6 +20,8 @@
 //! | `actions` | F32 | `[n, 9]` | noisy actions `a_t` (normalised translation + 6D rotation) |
 //! | `timesteps` | I64 or I32 | `[n]` | integer training timestep of each action row, `0 ≤ t < train_steps` |
 //! | `query_points` | F32 | `[m, 3]` | normalised points at which the field and the heads are read |
+//! | `zoom` | F32 | `[4]` | optional: a second stage's view (`super::zoom`), centre (metres) and factor; the cloud and the proprioception above are then the first stage's, and the encoder sees them zoomed in |
+//! | `scene_bounds` | F32 | `[2, 3]` | with `zoom`: the scene box (min, max) of the normalisation |
 //!
 //! # Outputs (all F32 unless noted)
 //!
@@ -34,16 +36,18 @@
 //! | `eps` | `[n, 9]` | `Model::denoise_eps` (rows grouped by timestep, one batched call per distinct t) |
 //! | `open_logit`, `collision_logit` | `[m]` | `Model::head_logits` at `query_points` |
 //! | `alphas_cumprod` | `[train_steps]` (F64) | the model's training noise schedule ᾱ_t |
+//! | `zoom.xyz_norm`, `zoom.proprio` | `[N', 3]`, `[10]` | with `zoom`: the points and proprioception the encoder saw |
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
-use crate::core::cloud::{Grid, GridTile};
+use crate::core::cloud::{Grid, GridTile, PointCloud, SceneBounds};
 use crate::core::model::config::PROPRIO_DIM;
 use crate::core::model::featurize::scatter_max;
 use crate::core::model::network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model};
+use crate::core::model::zoom::{check_zoom, ZoomView};
 use crate::core::model::{Field, ModelError};
 use crate::core::nn::layers::silu_inplace;
 use crate::core::pose::ACTION_DIM;
@@ -235,6 +239,30 @@ fn forward_tensors(model: &Model, st: &SafeTensors<'_>) -> Result<Outputs, Model
     let n_q = q_shape[0];
 
     let mut outs = Outputs::default();
+    let (xyz, rgb, grid, proprio) = if has("zoom") {
+        let (_, z) = f32s(st, "zoom", &[Some(4)])?;
+        let (_, sb) = f32s(st, "scene_bounds", &[Some(2), Some(3)])?;
+        let bounds = SceneBounds::new([sb[0], sb[1], sb[2]], [sb[3], sb[4], sb[5]])?;
+        let view = ZoomView::new(&bounds, [z[0], z[1], z[2]], check_zoom(z[3])?);
+        let cloud = PointCloud {
+            xyz: xyz.iter().map(|p| bounds.denormalize(*p)).collect(),
+            rgb,
+            grid,
+            frame_id: String::new(),
+            stamp_ns: 0,
+        };
+        let seen = view.view_cloud(&cloud.crop(&bounds), &bounds);
+        let tcp = bounds.denormalize([proprio[0], proprio[1], proprio[2]]);
+        let mut zoomed = proprio;
+        zoomed[..3].copy_from_slice(&bounds.normalize(view.to_view(tcp)));
+        let xyz: Vec<[f32; 3]> = seen.xyz.iter().map(|p| bounds.normalize(*p)).collect();
+        outs.f32("zoom.xyz_norm", vec![xyz.len(), 3], xyz.as_flattened());
+        outs.f32("zoom.proprio", vec![PROPRIO_DIM], &zoomed);
+        (xyz, seen.rgb, seen.grid, zoomed)
+    } else {
+        (xyz, rgb, grid, proprio)
+    };
+    let n_points = xyz.len();
 
     // Encoder: cloud + instruction + proprioception → field.
     let input = EncoderInput {

@@ -10,6 +10,8 @@
 //!   step.
 //! - [`policy`]: [`PdfactorPolicy`], the [`crate::core::policy::Policy`] implementation.
 //! - [`inspect`]: parameter/FLOP report and a quick benchmark.
+//! - [`zoom`]: PDFactor-2's second-stage view of the scene, zoomed in on the first stage's
+//!   translation.
 //!
 //! ```no_run
 //! use pdfactor::core::cloud::SceneBounds;
@@ -41,6 +43,7 @@ pub mod pdfactor_policy;
 mod reference;
 pub mod rope;
 pub mod weights;
+pub mod zoom;
 
 use thiserror::Error;
 
@@ -50,6 +53,7 @@ pub use inspect::{inspect_report, quick_bench, BenchReport};
 pub use network::{DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource};
 pub use pdfactor_policy::{PdfactorPolicy, PolicyConfig};
 pub use weights::Params;
+pub use zoom::ZoomView;
 
 #[derive(Debug, Error)]
 pub enum ModelError {

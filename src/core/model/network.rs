@@ -207,6 +207,8 @@ pub struct Model {
     rope: RopeTable,
     schedule: NoiseSchedule,
     source: WeightsSource,
+    /// A second stage's zoom factor (`super::zoom`); `None` for a first stage.
+    zoom: Option<f32>,
 }
 
 impl Model {
@@ -259,7 +261,7 @@ impl Model {
             cfg.rope_theta,
         );
         let schedule = NoiseSchedule::new(&cfg.diffusion)?;
-        Ok(Self { cfg, params, featurizer, patch, den_ada, rope, schedule, source })
+        Ok(Self { cfg, params, featurizer, patch, den_ada, rope, schedule, source, zoom: None })
     }
 
     /// Seeded random weights with the training initialisation (adaLN modulations and the ε
@@ -278,18 +280,31 @@ impl Model {
 
     /// Loads a weights file; the config comes from its metadata.
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        let (cfg, p) = Params::load(path, None)?;
-        Self::new(cfg, p, WeightsSource::File(path.display().to_string()))
+        let (cfg, p, zoom) = Params::load(path, None)?;
+        Ok(Self::new(cfg, p, WeightsSource::File(path.display().to_string()))?.with_zoom(zoom))
     }
 
     /// Loads a weights file and checks that it holds `expected`.
     pub fn load_expecting(path: &Path, expected: &ModelConfig) -> Result<Self, ModelError> {
-        let (cfg, p) = Params::load(path, Some(expected))?;
-        Self::new(cfg, p, WeightsSource::File(path.display().to_string()))
+        let (cfg, p, zoom) = Params::load(path, Some(expected))?;
+        Ok(Self::new(cfg, p, WeightsSource::File(path.display().to_string()))?.with_zoom(zoom))
     }
 
+    /// Writes the weights file (with the zoom factor of a second stage).
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
-        self.params.clone().save(&self.cfg, path)
+        self.params.clone().save(&self.cfg, self.zoom, path)
+    }
+
+    /// The same network as a second stage of this zoom factor (`None`: a first stage). The
+    /// factor must lie in `zoom::ZOOM_RANGE`; files are checked when read.
+    pub fn with_zoom(mut self, zoom: Option<f32>) -> Self {
+        self.zoom = zoom;
+        self
+    }
+
+    /// A second stage's zoom factor; `None` for a first stage.
+    pub fn zoom(&self) -> Option<f32> {
+        self.zoom
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -733,6 +748,11 @@ mod tests {
         let back = Model::load_expecting(&path, &cfg).unwrap();
         assert_eq!(back.params(), model.params());
         assert!(matches!(back.source(), WeightsSource::File(_)));
+        assert_eq!(back.zoom(), None);
+        // A second stage keeps its zoom factor through the file.
+        let fine = dir.path().join("fine.safetensors");
+        model.clone().with_zoom(Some(3.5)).save(&fine).unwrap();
+        assert_eq!(Model::load(&fine).unwrap().zoom(), Some(3.5));
         let e = Model::load(&dir.path().join("missing.safetensors")).unwrap_err().to_string();
         assert!(e.contains("missing.safetensors"), "{e}");
     }

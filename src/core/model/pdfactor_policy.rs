@@ -5,6 +5,12 @@
 //! latent re-sampled at each candidate's translation every step), rank them by the density
 //! of their translations, read the gripper/collision heads at each final translation, and
 //! convert to metres and quaternions (`crate::core::pose`).
+//!
+//! With a second stage (PDFactor-2, [`PdfactorPolicy::with_fine_stage`]) the same observation is
+//! then seen zoomed in on the first stage's choice (`super::zoom`), and a second network samples
+//! the candidates again there: their translations come back to the base frame, their rotations
+//! and gripper states are the second stage's, and they are ranked within the selection radius
+//! divided by the zoom factor.
 
 use std::path::Path;
 use std::time::Instant;
@@ -22,6 +28,7 @@ use crate::core::model::field::Field;
 use crate::core::model::network::{
     DenoiserWorkspace, EncoderInput, EncoderWorkspace, Model, WeightsSource,
 };
+use crate::core::model::zoom::ZoomView;
 use crate::core::model::ModelError;
 use crate::core::policy::{
     ActionProposal, Candidate, InferenceTiming, Observation, Policy, PolicyError, PolicyInfo,
@@ -109,32 +116,145 @@ fn ms(t: Instant) -> f32 {
     t.elapsed().as_secs_f32() * 1e3
 }
 
-/// PDFactor as a [`Policy`].
-pub struct PdfactorPolicy {
+/// One stage's network with its workspaces and sampler.
+struct Stage {
     model: Model,
-    encoder: Box<dyn LanguageEncoder>,
-    cfg: PolicyConfig,
     sampler: DdimSampler,
-    rng: ChaCha8Rng,
     enc_ws: EncoderWorkspace,
     den_ws: DenoiserWorkspace,
-    samp_ws: SamplerWorkspace,
     field: Field,
-    xyz_norm: Vec<[f32; 3]>,
     actions: Vec<f32>,
     open: Vec<f32>,
     collision: Vec<f32>,
 }
 
+/// A stage's candidates in the frame its translations were decoded to, before ranking.
+struct StageOutput {
+    positions: Vec<[f64; 3]>,
+    candidates: Vec<Candidate>,
+    encode_ms: f32,
+    sample_ms: f32,
+}
+
+impl Stage {
+    fn new(model: Model, cfg: &PolicyConfig) -> Result<Self, ModelError> {
+        let mcfg = model.config().clone();
+        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler)?;
+        let n = cfg.candidates;
+        Ok(Self {
+            enc_ws: EncoderWorkspace::new(&mcfg),
+            den_ws: DenoiserWorkspace::new(&mcfg, n),
+            field: Field::new(&mcfg),
+            actions: vec![0.0; n * ACTION_DIM],
+            open: vec![0.0; n],
+            collision: vec![0.0; n],
+            model,
+            sampler,
+        })
+    }
+
+    /// Samples `n` actions from the current field into `self.actions` (allocation-free in
+    /// steady state).
+    fn sample(&mut self, n: usize, rng: &mut ChaCha8Rng, samp_ws: &mut SamplerWorkspace) {
+        let mut eps = FieldEps { model: &self.model, field: &self.field, ws: &mut self.den_ws };
+        self.sampler.sample(&mut eps, &mut self.actions, n, rng, samp_ws);
+    }
+
+    /// Encodes `input`, samples `n` candidates and reads their heads; `to_base` maps a
+    /// translation in metres of this stage's scene box to the base frame.
+    fn run(
+        &mut self,
+        input: &EncoderInput<'_>,
+        bounds: &SceneBounds,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+        samp_ws: &mut SamplerWorkspace,
+        to_base: impl Fn([f32; 3]) -> [f32; 3],
+    ) -> Result<StageOutput, PolicyError> {
+        self.model
+            .embed(input, &mut self.enc_ws)
+            .map_err(|e| PolicyError::InvalidObservation(e.to_string()))?;
+        let t1 = Instant::now();
+        self.model.transform(&mut self.enc_ws, &mut self.field);
+        let encode_ms = ms(t1);
+        let t2 = Instant::now();
+        self.sample(n, rng, samp_ws);
+        self.model.head_logits(
+            &self.field,
+            &self.actions,
+            ACTION_DIM,
+            n,
+            &mut self.den_ws,
+            &mut self.open,
+            &mut self.collision,
+        );
+        let mut positions = Vec::with_capacity(n);
+        let mut candidates = Vec::with_capacity(n);
+        for i in 0..n {
+            let a = &self.actions[i * ACTION_DIM..(i + 1) * ACTION_DIM];
+            if a.iter().any(|v| !v.is_finite()) {
+                return Err(PolicyError::NonFiniteAction);
+            }
+            let p = to_base(bounds.denormalize([a[0], a[1], a[2]]));
+            let position = [p[0] as f64, p[1] as f64, p[2] as f64];
+            let mut r6 = [0.0f64; 6];
+            for k in 0..6 {
+                r6[k] = a[3 + k] as f64;
+            }
+            let q = quat_xyzw_from_rot6d(&r6);
+            if q.iter().chain(&position).any(|v| !v.is_finite()) {
+                return Err(PolicyError::NonFiniteAction);
+            }
+            positions.push(position);
+            candidates.push(Candidate {
+                position,
+                orientation_xyzw: q,
+                gripper_open_prob: sigmoid(self.open[i]),
+                collision_prob: sigmoid(self.collision[i]),
+                density: 0.0,
+            });
+        }
+        Ok(StageOutput { positions, candidates, encode_ms, sample_ms: ms(t2) })
+    }
+}
+
+/// The candidates of a stage, densest first (within `radius_m` of each other, metres).
+fn ranked(out: StageOutput, radius_m: f64) -> Vec<Candidate> {
+    let ranking = rank_by_density(&out.positions, radius_m);
+    let mut candidates = out.candidates;
+    for (c, d) in candidates.iter_mut().zip(&ranking.density) {
+        c.density = *d;
+    }
+    ranking.order.iter().map(|&i| candidates[i].clone()).collect()
+}
+
+/// PDFactor as a [`Policy`]: one stage, or two (PDFactor-2, [`Self::with_fine_stage`]).
+pub struct PdfactorPolicy {
+    coarse: Stage,
+    /// The second stage and its zoom factor.
+    fine: Option<(Stage, f32)>,
+    encoder: Box<dyn LanguageEncoder>,
+    cfg: PolicyConfig,
+    rng: ChaCha8Rng,
+    samp_ws: SamplerWorkspace,
+    xyz_norm: Vec<[f32; 3]>,
+}
+
 impl PdfactorPolicy {
-    /// Errors when the encoder's width differs from the model's `lang_dim`, or a setting is
-    /// out of range.
+    /// Errors when the encoder's width differs from the model's `lang_dim`, a setting is out
+    /// of range, or `model` is a second stage (it has a zoom factor).
     pub fn new(
         model: Model,
         encoder: Box<dyn LanguageEncoder>,
         cfg: PolicyConfig,
     ) -> Result<Self, ModelError> {
         let mcfg = model.config().clone();
+        if let Some(z) = model.zoom() {
+            return Err(ModelError::Config(format!(
+                "these weights are a second stage (zoom {z}), not a first: run them with \
+                 policy.stages 2 as policy.fine_weights"
+            )));
+        }
         if encoder.dim() != mcfg.lang_dim {
             return Err(ModelError::Config(format!(
                 "language encoder {} gives {}-d features, the model expects {}",
@@ -153,23 +273,38 @@ impl PdfactorPolicy {
             )));
         }
         SceneBounds::new(cfg.bounds.min, cfg.bounds.max)?;
-        let sampler = DdimSampler::new(model.schedule(), &cfg.sampler)?;
-        let n = cfg.candidates;
         Ok(Self {
-            enc_ws: EncoderWorkspace::new(&mcfg),
-            den_ws: DenoiserWorkspace::new(&mcfg, n),
-            samp_ws: SamplerWorkspace::default(),
-            field: Field::new(&mcfg),
+            coarse: Stage::new(model, &cfg)?,
+            fine: None,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            samp_ws: SamplerWorkspace::default(),
             xyz_norm: Vec::new(),
-            actions: vec![0.0; n * ACTION_DIM],
-            open: vec![0.0; n],
-            collision: vec![0.0; n],
-            model,
             encoder,
             cfg,
-            sampler,
         })
+    }
+
+    /// Adds PDFactor-2's second stage: `fine` (a model with a zoom factor, `zoom`) refines
+    /// every decision in the view zoomed in on the first stage's choice; its candidates are
+    /// the proposal's. Errors when `fine` has no zoom factor or another language width.
+    pub fn with_fine_stage(mut self, fine: Model) -> Result<Self, ModelError> {
+        let Some(zoom) = fine.zoom() else {
+            return Err(ModelError::Config(
+                "the second stage's weights have no zoom factor (pdfactor_zoom): they are a \
+                 first stage"
+                    .into(),
+            ));
+        };
+        crate::core::model::zoom::check_zoom(zoom)?;
+        if fine.config().lang_dim != self.encoder.dim() {
+            return Err(ModelError::Config(format!(
+                "the second stage expects {}-d language features, the encoder gives {}",
+                fine.config().lang_dim,
+                self.encoder.dim()
+            )));
+        }
+        self.fine = Some((Stage::new(fine, &self.cfg)?, zoom));
+        Ok(self)
     }
 
     /// Loads a weights file (config from its metadata).
@@ -191,25 +326,23 @@ impl PdfactorPolicy {
         Self::new(Model::random(model_cfg, seed)?, encoder, cfg)
     }
 
+    /// The first stage's model.
     pub fn model(&self) -> &Model {
-        &self.model
+        &self.coarse.model
+    }
+
+    /// The second stage's model, when there is one.
+    pub fn fine_model(&self) -> Option<&Model> {
+        self.fine.as_ref().map(|(s, _)| &s.model)
     }
 
     pub fn config(&self) -> &PolicyConfig {
         &self.cfg
     }
 
-    /// The field of the last `act` call.
+    /// The first stage's field of the last `act` call.
     pub fn field(&self) -> &Field {
-        &self.field
-    }
-
-    /// Samples `candidates` actions from the current field into `self.actions`
-    /// (allocation-free in steady state).
-    fn sample(&mut self) {
-        let n = self.cfg.candidates;
-        let mut eps = FieldEps { model: &self.model, field: &self.field, ws: &mut self.den_ws };
-        self.sampler.sample(&mut eps, &mut self.actions, n, &mut self.rng, &mut self.samp_ws);
+        &self.coarse.field
     }
 
     fn act_inner(&mut self, obs: &Observation<'_>) -> Result<ActionProposal, PolicyError> {
@@ -245,7 +378,7 @@ impl PdfactorPolicy {
         self.xyz_norm.clear();
         self.xyz_norm.extend(cloud.xyz.iter().map(|p| bounds.normalize(*p)));
         let lang = self.encoder.encode(obs.instruction)?;
-        let mcfg = self.model.config();
+        let mcfg = self.coarse.model.config();
         if lang.dim != mcfg.lang_dim || lang.data.len() < lang.n_tokens * lang.dim {
             return Err(PolicyError::LanguageShape(format!(
                 "encoder returned {} tokens of width {} ({} numbers), model expects width {}",
@@ -263,59 +396,46 @@ impl PdfactorPolicy {
             n_lang: lang.n_tokens.min(mcfg.max_lang_tokens),
             proprio,
         };
-        self.model
-            .embed(&input, &mut self.enc_ws)
-            .map_err(|e| PolicyError::InvalidObservation(e.to_string()))?;
-        let prepare_ms = ms(t0);
-        let t1 = Instant::now();
-        self.model.transform(&mut self.enc_ws, &mut self.field);
-        let encode_ms = ms(t1);
-        let t2 = Instant::now();
-        self.sample();
         let n = self.cfg.candidates;
-        self.model.head_logits(
-            &self.field,
-            &self.actions,
-            ACTION_DIM,
-            n,
-            &mut self.den_ws,
-            &mut self.open,
-            &mut self.collision,
-        );
-        let mut positions = Vec::with_capacity(n);
-        let mut candidates = Vec::with_capacity(n);
-        for i in 0..n {
-            let a = &self.actions[i * ACTION_DIM..(i + 1) * ACTION_DIM];
-            if a.iter().any(|v| !v.is_finite()) {
-                return Err(PolicyError::NonFiniteAction);
+        let radius_m = self.cfg.selection_radius_m as f64;
+        let prepare_ms = ms(t0);
+        let out = self.coarse.run(&input, &bounds, n, &mut self.rng, &mut self.samp_ws, |p| p)?;
+        let (mut encode_ms, mut sample_ms) = (out.encode_ms, out.sample_ms);
+        let mut ordered = ranked(out, radius_m);
+        if let Some((fine, zoom)) = self.fine.as_mut() {
+            // PDFactor-2: the same observation zoomed in on the first stage's choice.
+            let p = ordered[0].position;
+            let view = ZoomView::new(&bounds, [p[0] as f32, p[1] as f32, p[2] as f32], *zoom);
+            let seen = view.view_cloud(&cloud, &bounds);
+            // Nothing within the view (a target in free space): the first stage's answer
+            // stands, as the trainer leaves such keyframes out of the second stage's data.
+            if !seen.is_empty() {
+                self.xyz_norm.clear();
+                self.xyz_norm.extend(seen.xyz.iter().map(|p| bounds.normalize(*p)));
+                let t = obs.proprio.tcp_in_base.translation.vector;
+                let mut fine_proprio = proprio;
+                fine_proprio[..3].copy_from_slice(
+                    &bounds.normalize(view.to_view([t.x as f32, t.y as f32, t.z as f32])),
+                );
+                let fcfg = fine.model.config();
+                let input = EncoderInput {
+                    xyz_norm: &self.xyz_norm,
+                    rgb: &seen.rgb,
+                    grid: seen.grid.as_ref(),
+                    lang: &lang.data,
+                    n_lang: lang.n_tokens.min(fcfg.max_lang_tokens),
+                    proprio: fine_proprio,
+                };
+                let out = fine.run(&input, &bounds, n, &mut self.rng, &mut self.samp_ws, |v| {
+                    view.to_base(v)
+                })?;
+                encode_ms += out.encode_ms;
+                sample_ms += out.sample_ms;
+                // The radius in the view, as the trainer ranks the second stage's samples.
+                ordered = ranked(out, radius_m / *zoom as f64);
             }
-            let p = bounds.denormalize([a[0], a[1], a[2]]);
-            let position = [p[0] as f64, p[1] as f64, p[2] as f64];
-            let mut r6 = [0.0f64; 6];
-            for k in 0..6 {
-                r6[k] = a[3 + k] as f64;
-            }
-            let q = quat_xyzw_from_rot6d(&r6);
-            if q.iter().chain(&position).any(|v| !v.is_finite()) {
-                return Err(PolicyError::NonFiniteAction);
-            }
-            positions.push(position);
-            candidates.push(Candidate {
-                position,
-                orientation_xyzw: q,
-                gripper_open_prob: sigmoid(self.open[i]),
-                collision_prob: sigmoid(self.collision[i]),
-                density: 0.0,
-            });
         }
-        let ranking = rank_by_density(&positions, self.cfg.selection_radius_m as f64);
-        for (c, d) in candidates.iter_mut().zip(&ranking.density) {
-            c.density = *d;
-        }
-        let ordered: Vec<Candidate> =
-            ranking.order.iter().map(|&i| candidates[i].clone()).collect();
         let chosen = ordered[0].clone();
-        let sample_ms = ms(t2);
         Ok(ActionProposal {
             gripper_open: chosen.gripper_open_prob > 0.5,
             collision_avoidance: chosen.collision_prob > 0.5,
@@ -333,17 +453,24 @@ impl Policy for PdfactorPolicy {
     }
 
     fn info(&self) -> PolicyInfo {
-        let cfg = self.model.config();
-        let (src, trained) = match self.model.source() {
+        let source = |m: &Model| match m.source() {
             WeightsSource::File(p) => (p.clone(), true),
             WeightsSource::Random { seed, .. } => (format!("random weights, seed {seed}"), false),
         };
+        let cfg = self.coarse.model.config();
+        let (src, mut trained) = source(&self.coarse.model);
+        let mut fine = String::new();
+        if let Some((stage, zoom)) = &self.fine {
+            let (fsrc, ftrained) = source(&stage.model);
+            trained &= ftrained;
+            fine = format!("; second stage {} at zoom {zoom} ({fsrc})", stage.model.config().name);
+        }
         PolicyInfo {
             description: format!(
-                "pdfactor {} ({src}; {} candidates x {} steps; text: {})",
+                "pdfactor {} ({src}{fine}; {} candidates x {} steps; text: {})",
                 cfg.name,
                 self.cfg.candidates,
-                self.sampler.num_steps(),
+                self.coarse.sampler.num_steps(),
                 self.encoder.describe()
             ),
             trained,
@@ -504,6 +631,49 @@ mod tests {
         }
     }
 
+    fn two_stage(seed: u64) -> PdfactorPolicy {
+        let fine = Model::random_dense(ModelConfig::micro(), 9).unwrap().with_zoom(Some(4.0));
+        policy(seed, true).with_fine_stage(fine).unwrap()
+    }
+
+    #[test]
+    fn the_second_stage_answers_inside_the_view_of_the_first_stages_choice() {
+        let c = cloud(true);
+        let pr = proprio();
+        let obs = Observation { cloud: &c, instruction: "pick the red block", proprio: &pr };
+        // The first stage draws the same noise alone and before a second stage.
+        let first = policy(6, true).act(&obs).unwrap().chosen.position;
+        let mut p = two_stage(6);
+        let a = p.act(&obs).unwrap();
+        assert_eq!(a.candidates.len(), 16);
+        let view =
+            ZoomView::new(&bounds(), [first[0] as f32, first[1] as f32, first[2] as f32], 4.0);
+        assert!(!view.view_cloud(&c.crop(&bounds()), &bounds()).is_empty(), "{first:?}");
+        let half = bounds().size().map(|s| s / 8.0 + 1e-5);
+        for cand in &a.candidates {
+            let d = [0, 1, 2].map(|k| (cand.position[k] - first[k]).abs() as f32);
+            assert!((0..3).all(|k| d[k] <= half[k]), "{:?} vs {first:?}", cand.position);
+            let v = view.to_view(cand.position.map(|x| x as f32));
+            assert!(bounds().contains(&v), "{v:?}");
+        }
+        assert_ne!(a.chosen.position, first);
+        let info = p.info();
+        assert!(info.description.contains("second stage micro at zoom 4"), "{}", info.description);
+        // Deterministic given the seed, like one stage.
+        assert_eq!(two_stage(6).act(&obs).unwrap().candidates, a.candidates);
+    }
+
+    #[test]
+    fn stages_are_not_interchangeable() {
+        let enc = || Box::new(HashTextEncoder { dim: 384 });
+        let fine = Model::random(ModelConfig::micro(), 1).unwrap().with_zoom(Some(3.0));
+        let e = PdfactorPolicy::new(fine, enc(), PolicyConfig::new(bounds())).err().unwrap();
+        assert!(e.to_string().contains("second stage"), "{e}");
+        let not_fine = Model::random(ModelConfig::micro(), 1).unwrap();
+        let e = policy(1, false).with_fine_stage(not_fine).err().unwrap();
+        assert!(e.to_string().contains("no zoom factor"), "{e}");
+    }
+
     #[test]
     fn training_init_policy_runs_and_reports_untrained() {
         let mut p = policy(2, false);
@@ -580,9 +750,11 @@ mod tests {
         let c = cloud(false);
         let pr = proprio();
         p.act(&Observation { cloud: &c, instruction: "stack the blocks", proprio: &pr }).unwrap();
-        p.sample(); // warm-up of any lazily grown buffer
+        let n = p.cfg.candidates;
+        // Warm-up of any lazily grown buffer.
+        p.coarse.sample(n, &mut p.rng, &mut p.samp_ws);
         let before = crate::core::model::alloc_counter::count();
-        p.sample();
+        p.coarse.sample(n, &mut p.rng, &mut p.samp_ws);
         let after = crate::core::model::alloc_counter::count();
         assert_eq!(after - before, 0, "allocations in the sampling loop");
     }

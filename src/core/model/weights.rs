@@ -3,7 +3,8 @@
 //! # The weights contract (PyTorch trainer ⇄ Rust inference)
 //!
 //! One safetensors file, every tensor `F32`, little endian, plus metadata:
-//! `"format": "pdfactor-v1"` and `"pdfactor_config"`: the [`ModelConfig`] as JSON. Linear
+//! `"format": "pdfactor-v1"` and `"pdfactor_config"`: the [`ModelConfig`] as JSON; a second
+//! stage of PDFactor-2 also has `"pdfactor_zoom"`, its zoom factor (`super::zoom`). Linear
 //! weights are `[out, in]` and convolution weights `[out, in, kh, kw]`, exactly as
 //! `torch.nn.Linear` / `torch.nn.Conv2d` store them. Loading checks that every tensor below is
 //! present with this shape and dtype, that no other tensor is present, and that all values are
@@ -58,6 +59,7 @@ use rand_distr::{Distribution, Normal};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use crate::core::model::config::{ModelConfig, POINT_IN_DIM, PROPRIO_DIM};
+use crate::core::model::zoom::{check_zoom, ZOOM_KEY};
 use crate::core::model::ModelError;
 use crate::core::nn::layers::Linear;
 use crate::core::pose::ACTION_DIM;
@@ -392,6 +394,15 @@ impl Params {
 
     /// Serialises to safetensors bytes with the config in the metadata.
     pub fn to_safetensors(&mut self, cfg: &ModelConfig) -> Result<Vec<u8>, ModelError> {
+        self.to_safetensors_with(cfg, None)
+    }
+
+    /// As [`Self::to_safetensors`], a second stage's zoom factor (`zoom::ZOOM_KEY`) too.
+    pub fn to_safetensors_with(
+        &mut self,
+        cfg: &ModelConfig,
+        zoom: Option<f32>,
+    ) -> Result<Vec<u8>, ModelError> {
         let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         self.visit(&mut |name, shape, _, data| {
             let mut bytes = Vec::with_capacity(data.len() * 4);
@@ -410,10 +421,13 @@ impl Params {
             .collect::<Result<Vec<_>, _>>()?;
         let config_json =
             serde_json::to_string(cfg).map_err(|e| ModelError::Format(e.to_string()))?;
-        let meta = HashMap::from([
+        let mut meta = HashMap::from([
             ("format".to_string(), FORMAT_TAG.to_string()),
             (CONFIG_KEY.to_string(), config_json),
         ]);
+        if let Some(z) = zoom {
+            meta.insert(ZOOM_KEY.to_string(), z.to_string());
+        }
         safetensors::serialize(views, Some(meta)).map_err(|e| ModelError::Format(e.to_string()))
     }
 
@@ -518,25 +532,49 @@ impl Params {
         Ok((cfg, params))
     }
 
-    pub fn save(&mut self, cfg: &ModelConfig, path: &Path) -> Result<(), ModelError> {
-        let bytes = self.to_safetensors(cfg)?;
+    pub fn save(
+        &mut self,
+        cfg: &ModelConfig,
+        zoom: Option<f32>,
+        path: &Path,
+    ) -> Result<(), ModelError> {
+        let bytes = self.to_safetensors_with(cfg, zoom)?;
         std::fs::write(path, bytes)
             .map_err(|e| ModelError::Io { path: path.display().to_string(), reason: e.to_string() })
     }
 
+    /// Reads a weights file: its config, parameters and second-stage zoom factor (`None` for
+    /// a first stage).
     pub fn load(
         path: &Path,
         expected: Option<&ModelConfig>,
-    ) -> Result<(ModelConfig, Params), ModelError> {
+    ) -> Result<(ModelConfig, Params, Option<f32>), ModelError> {
         let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;
-        Self::from_safetensors(&bytes, expected).map_err(|e| match e {
+        let io = |e| match e {
             ModelError::Format(m) => ModelError::Io { path: path.display().to_string(), reason: m },
             other => other,
-        })
+        };
+        let (cfg, params) = Self::from_safetensors(&bytes, expected).map_err(io)?;
+        let zoom = zoom_of(&bytes).map_err(io)?;
+        Ok((cfg, params, zoom))
     }
+}
+
+/// The zoom factor in a weights file's metadata (`None` when it has none: a first stage).
+pub fn zoom_of(bytes: &[u8]) -> Result<Option<f32>, ModelError> {
+    let (_, meta) =
+        SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format(e.to_string()))?;
+    let Some(text) = meta.metadata().as_ref().and_then(|m| m.get(ZOOM_KEY)) else {
+        return Ok(None);
+    };
+    let z: f32 = text
+        .trim()
+        .parse()
+        .map_err(|_| ModelError::Format(format!("{ZOOM_KEY} {text:?} is not a number")))?;
+    check_zoom(z).map(Some)
 }
 
 #[cfg(test)]

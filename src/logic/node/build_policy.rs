@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use crate::core::diffusion::SamplerConfig;
-use crate::core::model::{ModelConfig, ModelError, PdfactorPolicy, PolicyConfig};
+use crate::core::model::{Model, ModelConfig, ModelError, PdfactorPolicy, PolicyConfig};
 use crate::core::policy::Policy;
 use crate::core::text::{default_minilm_dir, load_encoder};
 
@@ -16,6 +16,10 @@ use super::params::{NodeParams, ParamError};
 pub enum BuildPolicyError {
     #[error("policy.weights: {path}: file not found")]
     WeightsMissing { path: String },
+    #[error("policy.fine_weights: {path}: file not found")]
+    FineWeightsMissing { path: String },
+    #[error("policy.fine_weights: {path}: {source}")]
+    FineWeights { path: String, source: ModelError },
     #[error("policy.preset: unknown preset '{0}' (micro, tiny, small, base)")]
     Preset(String),
     #[error("text encoder: no directory given (policy.text_encoder_dir) and none found in the project venv; run scripts/setup.sh or set PDFACTOR_TEXT_ENCODER_DIR")]
@@ -47,6 +51,9 @@ fn resolve(path: &str, params_file: &Path) -> PathBuf {
     }
 }
 
+/// The zoom factor of a random second stage (`policy.stages` 2 without `policy.fine_weights`).
+pub const RANDOM_ZOOM: f32 = 4.0;
+
 pub fn build_policy(
     params: &NodeParams,
     params_file: &Path,
@@ -71,6 +78,15 @@ pub fn build_policy(
         }
         Some(w)
     };
+    let fine_weights = if params.policy_stages < 2 || params.policy_fine_weights.is_empty() {
+        None
+    } else {
+        let w = resolve(&params.policy_fine_weights, params_file);
+        if !w.is_file() {
+            return Err(BuildPolicyError::FineWeightsMissing { path: w.display().to_string() });
+        }
+        Some(w)
+    };
 
     let text_dir = if params.text_encoder_dir.is_empty() {
         default_minilm_dir().ok_or(BuildPolicyError::NoTextEncoder)?
@@ -89,5 +105,23 @@ pub fn build_policy(
             PdfactorPolicy::random(model_cfg, params.policy_seed as u64, encoder, cfg)?
         }
     };
+    if params.policy_stages < 2 {
+        return Ok(Box::new(policy));
+    }
+    let fine = match fine_weights {
+        Some(w) => Model::load(&w).map_err(|source| BuildPolicyError::FineWeights {
+            path: w.display().to_string(),
+            source,
+        })?,
+        None => {
+            // Plumbing only (validate() allows it with policy.random_weights).
+            let model_cfg = policy.model().config().clone();
+            Model::random(model_cfg, params.policy_seed as u64 + 1)?.with_zoom(Some(RANDOM_ZOOM))
+        }
+    };
+    let path = params.policy_fine_weights.clone();
+    let policy = policy
+        .with_fine_stage(fine)
+        .map_err(|source| BuildPolicyError::FineWeights { path, source })?;
     Ok(Box::new(policy))
 }

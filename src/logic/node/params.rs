@@ -52,6 +52,8 @@ cell_params! {
         max_keyframes: i64 = 20; "trigger.max_keyframes"; "Keyframes per episode after which the episode ends (0 = no limit).";
         status_rate_hz: f64 = 2.0; "status_rate_hz"; "Rate of periodic status messages (Hz).";
         policy_weights: String = s(""); "policy.weights"; "safetensors file of a trained model ('' requires policy.random_weights).";
+        policy_stages: i64 = 1; "policy.stages"; "1 = PDFactor; 2 = PDFactor-2: a second network refines each decision in the view zoomed in on the first stage's choice (policy.fine_weights).";
+        policy_fine_weights: String = s(""); "policy.fine_weights"; "With policy.stages 2: safetensors file of the second stage (its zoom factor in its metadata; '' requires policy.random_weights, zoom 4).";
         policy_preset: String = s("micro"); "policy.preset"; "Model preset when running random weights: micro, tiny, small, base.";
         policy_random_weights: bool = false; "policy.random_weights"; "Run seeded random weights (plumbing tests only: actions are marked untrained).";
         policy_seed: i64 = 0; "policy.seed"; "Seed for random weights and for sampling noise.";
@@ -153,6 +155,15 @@ impl NodeParams {
                 format!("must be in 1..=1024, got {}", self.policy_candidates),
             );
         }
+        if !(1..=2).contains(&self.policy_stages) {
+            return inv("policy.stages", format!("must be 1 or 2, got {}", self.policy_stages));
+        }
+        if self.policy_stages == 1 && !self.policy_fine_weights.is_empty() {
+            return inv(
+                "policy.fine_weights",
+                "is set but policy.stages is 1: set policy.stages 2 to run it".into(),
+            );
+        }
         if !(1..=1000).contains(&self.policy_steps) {
             return inv("policy.steps", format!("must be in 1..=1000, got {}", self.policy_steps));
         }
@@ -169,6 +180,12 @@ impl NodeParams {
         }
         if self.policy_weights.is_empty() && !self.policy_random_weights {
             return inv("policy.weights", "no weights file given; set policy.weights, or policy.random_weights: true for plumbing tests".into());
+        }
+        if self.policy_stages == 2
+            && self.policy_fine_weights.is_empty()
+            && !self.policy_random_weights
+        {
+            return inv("policy.fine_weights", "policy.stages is 2 but no second-stage weights file is given; set policy.fine_weights".into());
         }
         Ok(())
     }
@@ -253,6 +270,24 @@ mod tests {
         let y = OK.replace("random_weights: true", "random_weights: false");
         let e = NodeParams::from_yaml_str(&y, "pdfactor", "t.yaml").unwrap_err();
         assert!(e.to_string().contains("policy.weights"), "{e}");
+    }
+
+    #[test]
+    fn two_stages_need_a_second_weights_file() {
+        let two = OK.replace("candidates: 8", "candidates: 8\n      stages: 2");
+        let p = NodeParams::from_yaml_str(&two, "pdfactor", "t.yaml").unwrap();
+        assert_eq!((p.policy_stages, p.policy_fine_weights.as_str()), (2, ""));
+        let trained = two.replace("random_weights: true", "weights: a.safetensors");
+        let e = NodeParams::from_yaml_str(&trained, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("policy.fine_weights"), "{e}");
+        let both = trained.replace("stages: 2", "stages: 2\n      fine_weights: b.safetensors");
+        assert!(NodeParams::from_yaml_str(&both, "pdfactor", "t.yaml").is_ok());
+        let one = both.replace("stages: 2", "stages: 1");
+        let e = NodeParams::from_yaml_str(&one, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("policy.stages is 1"), "{e}");
+        let three = two.replace("stages: 2", "stages: 3");
+        let e = NodeParams::from_yaml_str(&three, "pdfactor", "t.yaml").unwrap_err();
+        assert!(e.to_string().contains("policy.stages"), "{e}");
     }
 
     #[test]
