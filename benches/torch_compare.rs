@@ -4,8 +4,10 @@
 //! unorganized points, 16 language tokens): times the encoder part `Model::transform` (blocks +
 //! final norm + field projection) in Rust and in PyTorch eager (`benches/reference/
 //! torch_forward.py`, `torch.set_num_threads(2)`), alternating runs so that both see the same
-//! machine load, and prints both medians, the speed-up, the faer sgemm GFLOP/s of this run and
-//! the encoder's share of it, and the max abs difference of the field.
+//! machine load, and prints both medians, the speed-up, the sgemm GFLOP/s of this run (1024³:
+//! faer's, the `gemm` crate's and PyTorch's `torch.mm`) and the encoder's share of the best of
+//! them, what a 1.5× speed-up over PyTorch would need of that sgemm, and the max abs difference
+//! of the field.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -15,6 +17,47 @@ use std::time::Instant;
 use pdfactor::core::model::inspect::{sgemm_gflops, FlopCounts};
 use pdfactor::core::model::{EncoderInput, EncoderWorkspace, Field, Model, ModelConfig};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+/// The `gemm` crate's sgemm on n×n matrices, row major, all of rayon's threads: GFLOP/s.
+fn gemm_crate_gflops(n: usize) -> f64 {
+    let a: Vec<f32> = (0..n * n).map(|i| ((i * 7) % 13) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..n * n).map(|i| ((i * 3) % 11) as f32 * 0.1).collect();
+    let mut c = vec![0.0f32; n * n];
+    let s = n as isize;
+    let mut times = Vec::new();
+    for _ in 0..16 {
+        let t0 = Instant::now();
+        // SAFETY: a, b and c hold n×n elements each, addressed row major (column stride 1,
+        // row stride n), and c does not alias a or b.
+        unsafe {
+            gemm::gemm(
+                n,
+                n,
+                n,
+                c.as_mut_ptr(),
+                1,
+                s,
+                false,
+                a.as_ptr(),
+                1,
+                s,
+                b.as_ptr(),
+                1,
+                s,
+                0.0f32,
+                1.0f32,
+                false,
+                false,
+                false,
+                gemm::Parallelism::Rayon(0),
+            );
+        }
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    std::hint::black_box(&c);
+    times.sort_by(|a, b| a.total_cmp(b));
+    2.0 * (n as f64).powi(3) / times[times.len() / 2] / 1e9
+}
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
@@ -80,6 +123,7 @@ fn main() {
     let opath = dir_path.join("out.safetensors");
     let mut rust = Vec::new();
     let mut torch = Vec::new();
+    let mut torch_sgemm = Vec::new();
     // Alternate: a torch run of `reps` reps, then `reps` Rust reps, three rounds.
     for _ in 0..3 {
         let out = Command::new(&py)
@@ -97,6 +141,9 @@ fn main() {
         let text = String::from_utf8_lossy(&out.stdout);
         if let Some(v) = text.lines().find_map(|l| l.strip_prefix("torch_encoder_ms: ")) {
             torch.push(v.trim().parse::<f64>().unwrap_or(f64::NAN));
+        }
+        if let Some(v) = text.lines().find_map(|l| l.strip_prefix("torch_sgemm_gflops: ")) {
+            torch_sgemm.push(v.trim().parse::<f64>().unwrap_or(f64::NAN));
         }
         model.transform(&mut ws, &mut field);
         for _ in 0..reps {
@@ -122,13 +169,19 @@ fn main() {
     let t = torch[torch.len() / 2];
     let flops = FlopCounts::new(&cfg, tokens, 0, false).transformer as f64;
     let sg = sgemm_gflops(1024);
+    let sg_gemm = gemm_crate_gflops(1024);
+    torch_sgemm.sort_by(|a, b| a.total_cmp(b));
+    let sg_torch = torch_sgemm.get(torch_sgemm.len() / 2).copied().unwrap_or(f64::NAN);
+    let best = sg.max(sg_gemm).max(sg_torch);
     let gf = flops / (r * 1e-3) / 1e9;
+    let torch_gf = flops / (t * 1e-3) / 1e9;
     println!("preset: {name} ({} plane + {tokens} language tokens)", cfg.num_plane_tokens());
     println!("rust_encoder_ms: {r:.3}");
     println!("torch_encoder_ms: {t:.3}");
     println!("speedup_vs_torch: {:.2}", t / r);
-    println!("encoder_gflops: {gf:.1}");
-    println!("sgemm_gflops: {sg:.1}");
-    println!("encoder_over_sgemm: {:.2}", gf / sg);
+    println!("encoder_gflops: {gf:.1} (torch {torch_gf:.1})");
+    println!("sgemm_gflops: faer {sg:.1}, gemm crate {sg_gemm:.1}, torch.mm {sg_torch:.1}");
+    println!("encoder_over_best_sgemm: {:.2} (torch {:.2})", gf / best, torch_gf / best);
+    println!("speedup_1.5x_needs: {:.2} of the best sgemm", 1.5 * torch_gf / best);
     println!("field_max_abs_diff: {diff:.2e} (max |field| {maxv:.2e}; dense random weights grow the residual stream)");
 }

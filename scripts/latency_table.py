@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""The node's decision latency through ROS 2, split by stage, versus cloud size, preset,
-candidates × steps and threads: the README's scaling table.
+"""The node's decision latency through ROS 2, split by stage, versus cloud size, one or two
+policy stages, preset, candidates × steps and threads: the README's scaling table.
 
     source scripts/env.sh
     .venv/bin/python scripts/latency_table.py [--decisions 20] [--rows all|points|...] [--json out.json]
@@ -39,6 +39,8 @@ ROWS = [
     ("points", "640×576 (Azure Kinect NFOV), binned to 128", 640, 576, [], {}),
     ("points", "640×576, full resolution (cloud.max_width 0)", 640, 576, ["cloud.max_width:=0"], {}),
     ("points", "two cameras, 640×576 each, binned to 128", 640, 576, [f"topics.points:=[/points,{SECOND_CAMERA}]"], {}),
+    ("stages", "two stages (PDFactor-2), 640×576 binned", 640, 576,
+     ["policy.stages:=2", "policy.fine_weights:=models/micro_fine.safetensors"], {}),
     ("preset", "tiny, 640×576 binned", 640, 576, ["policy.preset:=tiny"], {}),
     ("preset", "small, 640×576 binned", 640, 576, ["policy.preset:=small"], {}),
     ("preset", "base, 640×576 binned", 640, 576, ["policy.preset:=base"], {}),
@@ -150,7 +152,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--decisions", type=int, default=20, help="decisions per row (after 2 warm-up ones)")
     ap.add_argument("--rate", type=float, default=5.0, help="cloud rate (Hz)")
-    ap.add_argument("--rows", default="all", help="comma list of row groups: points, preset, sampling, threads")
+    ap.add_argument("--rows", default="all", help="comma list of row groups: points, stages, preset, sampling, threads")
     ap.add_argument("--binary", type=Path, default=ROOT / "target" / "release" / "pdfactor")
     ap.add_argument("--timeout", type=float, default=120.0, help="seconds per row")
     ap.add_argument("--json", type=Path, default=None)

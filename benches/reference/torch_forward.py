@@ -185,6 +185,19 @@ class Net:
         return eps, open_l, coll_l
 
 
+def sgemm_gflops(n: int, reps: int = 15) -> float:
+    """torch.mm on n×n float32 matrices (this process's threads): median GFLOP/s."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    c = torch.empty(n, n)
+    times = []
+    for _ in range(reps + 1):
+        t0 = time.perf_counter()
+        torch.mm(a, b, out=c)
+        times.append(time.perf_counter() - t0)
+    times = sorted(times[1:])
+    return 2.0 * n**3 / times[len(times) // 2] / 1e9
+
+
 def main():
     torch.set_num_threads(int(os.environ.get("PDFACTOR_TORCH_THREADS", "2")))
     W, meta = load_st(sys.argv[1])
@@ -203,6 +216,7 @@ def main():
                 times.append((time.perf_counter() - t0) * 1e3)
             times = sorted(times[1:])
             print(f"torch_encoder_ms: {times[len(times) // 2]:.3f}")
+            print(f"torch_sgemm_gflops: {sgemm_gflops(1024):.1f}")
         out = {"field_hw": field[0], "field_dh": field[1], "field_wd": field[2]}
         if "x_t" in I:
             eps, open_l, coll_l = net.denoise(field, I["x_t"], float(imeta["t"]))

@@ -132,6 +132,9 @@ struct Stage {
 struct StageOutput {
     positions: Vec<[f64; 3]>,
     candidates: Vec<Candidate>,
+    /// Featurizer, planes and tokens (`Model::embed`).
+    embed_ms: f32,
+    /// The transformer and the field (`Model::transform`).
     encode_ms: f32,
     sample_ms: f32,
 }
@@ -171,9 +174,11 @@ impl Stage {
         samp_ws: &mut SamplerWorkspace,
         to_base: impl Fn([f32; 3]) -> [f32; 3],
     ) -> Result<StageOutput, PolicyError> {
+        let t0 = Instant::now();
         self.model
             .embed(input, &mut self.enc_ws)
             .map_err(|e| PolicyError::InvalidObservation(e.to_string()))?;
+        let embed_ms = ms(t0);
         let t1 = Instant::now();
         self.model.transform(&mut self.enc_ws, &mut self.field);
         let encode_ms = ms(t1);
@@ -214,7 +219,7 @@ impl Stage {
                 density: 0.0,
             });
         }
-        Ok(StageOutput { positions, candidates, encode_ms, sample_ms: ms(t2) })
+        Ok(StageOutput { positions, candidates, embed_ms, encode_ms, sample_ms: ms(t2) })
     }
 }
 
@@ -398,12 +403,14 @@ impl PdfactorPolicy {
         };
         let n = self.cfg.candidates;
         let radius_m = self.cfg.selection_radius_m as f64;
-        let prepare_ms = ms(t0);
+        let mut prepare_ms = ms(t0);
         let out = self.coarse.run(&input, &bounds, n, &mut self.rng, &mut self.samp_ws, |p| p)?;
+        prepare_ms += out.embed_ms;
         let (mut encode_ms, mut sample_ms) = (out.encode_ms, out.sample_ms);
         let mut ordered = ranked(out, radius_m);
         if let Some((fine, zoom)) = self.fine.as_mut() {
             // PDFactor-2: the same observation zoomed in on the first stage's choice.
+            let t_view = Instant::now();
             let p = ordered[0].position;
             let view = ZoomView::new(&bounds, [p[0] as f32, p[1] as f32, p[2] as f32], *zoom);
             let seen = view.view_cloud(&cloud, &bounds);
@@ -426,13 +433,17 @@ impl PdfactorPolicy {
                     n_lang: lang.n_tokens.min(fcfg.max_lang_tokens),
                     proprio: fine_proprio,
                 };
+                prepare_ms += ms(t_view);
                 let out = fine.run(&input, &bounds, n, &mut self.rng, &mut self.samp_ws, |v| {
                     view.to_base(v)
                 })?;
+                prepare_ms += out.embed_ms;
                 encode_ms += out.encode_ms;
                 sample_ms += out.sample_ms;
                 // The radius in the view, as the trainer ranks the second stage's samples.
                 ordered = ranked(out, radius_m / *zoom as f64);
+            } else {
+                prepare_ms += ms(t_view);
             }
         }
         let chosen = ordered[0].clone();
