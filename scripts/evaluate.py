@@ -257,11 +257,12 @@ def sha256_of(path: Path) -> str | None:
 def run_conditions(node_params: str | None, bridge_params: str | None, node_args=()) -> dict:
     """What a reported number depends on besides the flags: the commit, the node's params file,
     its `-p` overrides (`node_args`) and the sha256 of the weights that ran (a `policy.weights`
-    override wins over the file), the bridge's params file, the CPU."""
+    override wins over the file; a second stage's `policy.fine_weights` too), the bridge's params
+    file, the CPU."""
     import platform
 
     out = {"node_params": node_params, "bridge_params": bridge_params, "weights": None, "weights_sha256": None,
-           "node_overrides": [a for a in node_args if ":=" in a]}
+           "fine_weights": None, "fine_weights_sha256": None, "node_overrides": [a for a in node_args if ":=" in a]}
     try:
         out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                                        check=True).stdout.strip()
@@ -271,13 +272,15 @@ def run_conditions(node_params: str | None, bridge_params: str | None, node_args
         import yaml
 
         doc = yaml.safe_load((ROOT / node_params).read_text()) or {}
-        weights = (((doc.get("pdfactor") or {}).get("ros__parameters") or {}).get("policy") or {}).get("weights")
-        for a in node_args:
-            if a.startswith("policy.weights:="):
-                weights = a.split(":=", 1)[1]
-        if weights:
-            out["weights"] = weights
-            out["weights_sha256"] = sha256_of(ROOT / weights)
+        policy = ((doc.get("pdfactor") or {}).get("ros__parameters") or {}).get("policy") or {}
+        for key in ("weights", "fine_weights"):
+            path = policy.get(key)
+            for a in node_args:
+                if a.startswith(f"policy.{key}:="):
+                    path = a.split(":=", 1)[1]
+            if path:
+                out[key] = path
+                out[f"{key}_sha256"] = sha256_of(ROOT / path)
     cpu = platform.processor() or None
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

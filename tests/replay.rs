@@ -4,7 +4,8 @@
 //! instruction, one action per new cloud taken at rest, none while moving or on a cloud taken
 //! before the arm settled, none while the joint states are stale — and the cloud that waited for
 //! fresh joint states is used once they return. Seeded random weights (config/test.yaml) with
-//! the reach/step/collision checks off, so every decision publishes.
+//! the reach/step/collision checks off, so every decision publishes. `policy.stages: 2` replays
+//! the same decisions, and the shipped stages refuse to be swapped.
 //!
 //! Needs the text encoder of the project venv; skipped without it unless
 //! PDFACTOR_REQUIRE_TEXT_MODEL is set.
@@ -186,4 +187,30 @@ fn replay_follows_the_node_rules_in_bag_time() {
     let decided: Vec<i64> = run.actions.iter().map(|a| (a.decided_ns - T0) / MS).collect();
     assert_eq!(used, vec![755, 3255, 5255], "decided at {decided:?}");
     assert_eq!(decided, vec![755, 3255, 5500]);
+}
+
+/// The shipped stages cannot be swapped: a second stage as `policy.weights`, or a first stage
+/// as `policy.fine_weights`, is refused with the parameter named.
+#[test]
+fn swapped_stages_are_refused_with_the_parameter_named() {
+    let Some(p) = params() else { return };
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let file = root.join("config/test.yaml");
+    let build = |p: &NodeParams| {
+        pdfactor::logic::node::build_policy::build_policy(p, &file).err().map(|e| e.to_string())
+    };
+    let mut fine_first = p.clone();
+    fine_first.policy_random_weights = false;
+    fine_first.policy_weights = root.join("models/micro_fine.safetensors").display().to_string();
+    let e = build(&fine_first).expect("a second stage as the first is refused");
+    assert!(e.starts_with("policy.weights:") && e.contains("second stage (zoom 3)"), "{e}");
+    let mut first_fine = fine_first.clone();
+    first_fine.policy_weights = root.join("models/micro.safetensors").display().to_string();
+    first_fine.policy_stages = 2;
+    first_fine.policy_fine_weights = first_fine.policy_weights.clone();
+    let e = build(&first_fine).expect("a first stage as the second is refused");
+    assert!(e.starts_with("policy.fine_weights:") && e.contains("no zoom factor"), "{e}");
+    let mut both = first_fine.clone();
+    both.policy_fine_weights = fine_first.policy_weights.clone();
+    assert_eq!(build(&both), None);
 }

@@ -52,16 +52,19 @@ def test_training_initialisation():
             assert float(p.abs().max()) > 0.8 * a, name
 
 
-@pytest.mark.parametrize("name", ["micro", "press_button", "robosuite"])
+@pytest.mark.parametrize("name", ["micro", "press_button", "robosuite", "micro_fine"])
 def test_shipped_weights_load_as_the_micro_network(name):
     """models/*.safetensors are read in the exported layout (every tensor of the config, right
-    shapes) and are trained weights, not the seeded initialisation."""
+    shapes) and are trained weights, not the seeded initialisation; only the second stage has a
+    zoom factor."""
     from conftest import REPO, moved_from_init
-    from pdfactor_train.export import load_safetensors
+    from pdfactor_train.export import load_safetensors, read_zoom
 
-    m = load_safetensors(REPO / "models" / f"{name}.safetensors")
+    path = REPO / "models" / f"{name}.safetensors"
+    m = load_safetensors(path)
     assert m.cfg == ModelConfig.micro()
     assert moved_from_init(m)
+    assert read_zoom(path) == (3.0 if name == "micro_fine" else None)
 
 
 def test_cpu_attention_is_sdpa_with_masked_keys():
