@@ -60,6 +60,8 @@ CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": []
                      "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04}
 #: Seed of the validation views' centres (``--zoom``).
 VAL_ZOOM_SEED = 12345
+#: Draws of a batch's keyframes before a second stage's training gives up on empty views.
+MAX_BATCH_DRAWS = 100
 
 
 def parse_task_weights(items: list[str]) -> dict[str, float]:
@@ -406,14 +408,17 @@ class Trainer:
 
     def next_batch(self):
         samples: list = []
-        while len(samples) < self.args.batch:
+        for _ in range(MAX_BATCH_DRAWS):
             for i in self.draw_indices()[:self.args.batch - len(samples)]:
                 s = augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng)
                 if self.args.zoom:
                     s = jittered_zoom(self.train_ds, s, self.args.zoom, self.args.zoom_jitter_m, self.rng)
                 if s is not None:
                     samples.append(s)
-        return collate(self.train_ds, samples).to(self.device)
+            if len(samples) == self.args.batch:
+                return collate(self.train_ds, samples).to(self.device)
+        raise ValueError(f"--zoom {self.args.zoom}: {MAX_BATCH_DRAWS} draws left {len(samples)} of "
+                         f"{self.args.batch} keyframes with a point in their view")
 
     def train_step(self) -> dict[str, float]:
         self.net.train()

@@ -416,3 +416,39 @@ def test_task_weight_scales_a_task_share(dataset, tmp_path):
     share = (tasks[t.draw_indices()] == "press_button").mean()
     assert 0.70 < share < 0.80, share
 
+
+
+def test_second_stage_views_and_training(dataset, tmp_path):
+    """--zoom: every view keeps the target inside the box, stretched about it by the factor; the
+    run trains, validates in base-frame centimetres and exports the factor for the node."""
+    from pdfactor_train.data import jittered_zoom, zoom_sample
+    from pdfactor_train.export import read_zoom
+
+    ds = KeyframeDataset(dataset)
+    rng = np.random.default_rng(0)
+    s = ds.samples[0]
+    on_target = zoom_sample(ds, s, s.target_position, 3.0)
+    centre = 0.5 * (ds.scene_min + ds.scene_max)
+    np.testing.assert_allclose(on_target.target_position, centre, atol=1e-6)
+    # A point 1 cm from the target appears 3 cm from the box's centre; points farther than the
+    # view's half size are gone.
+    d = np.abs(on_target.xyz - centre)
+    assert (d <= 0.5 * (ds.scene_max - ds.scene_min) + 1e-6).all() and 0 < len(on_target.xyz) < len(s.xyz)
+    for s in ds.samples:
+        z = jittered_zoom(ds, s, 3.0, 0.04, rng)
+        if z is not None:
+            assert ds.inside(z.target_position)
+            np.testing.assert_array_equal(z.target_rot6d, s.target_rot6d)
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    out = tmp_path / "fine"
+    _run(dataset, out, cfg, "--zoom", "3", "--export", str(tmp_path / "fine.safetensors"))
+    assert read_zoom(tmp_path / "fine.safetensors") == 3.0
+    with open(out / "val.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows] == ["3", "6"]
+    # An untrained second stage misses by about a third of the view (21 cm in the base frame on
+    # this data); read in the view's metres, without the division by the factor, it is 3× that.
+    assert 0.0 < float(rows[-1]["trans_cm_mean"]) < 40.0
+    with pytest.raises(ValueError, match="--zoom"):
+        _run(dataset, tmp_path / "bad", cfg, "--zoom", "1")
