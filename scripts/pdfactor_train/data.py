@@ -215,9 +215,12 @@ def zoom_sample(ds: KeyframeDataset, s: Sample, center: np.ndarray, zoom: float)
 
 def jittered_zoom(ds: KeyframeDataset, s: Sample, zoom: float, jitter_m: float,
                   rng: np.random.Generator) -> Optional[Sample]:
-    """:func:`zoom_sample` about the target plus ``U(±jitter_m)`` per axis."""
+    """:func:`zoom_sample` about the target plus ``U(±jitter_m)`` per axis; ``None`` also when the
+    target falls outside the view (a jitter larger than the view), which the sampler could not
+    reach."""
     center = s.target_position + rng.uniform(-jitter_m, jitter_m, size=3).astype(np.float32)
-    return zoom_sample(ds, s, center, zoom)
+    z = zoom_sample(ds, s, center, zoom)
+    return z if z is not None and ds.inside(z.target_position) else None
 
 
 @dataclass
