@@ -40,6 +40,10 @@ the seed's own episode, ``OUT/<task>_<seed>``; variant v > 0 is ``OUT/<task>_<se
 stack_blocks offers 6: variants 3–5 swap the top and bottom blocks of variants 0–2. open_drawer
 offers 2: variant 1 mirrors the scene (the cabinet on the other side of the table, the drawer
 pulled the other way).
+
+``--wordings extra`` draws each instruction from the task's training wordings and the extra
+training paraphrases of ``sim/extra_wordings.py`` together (by a generator of its own, so the
+scenes are those of ``--wordings training``).
 """
 from __future__ import annotations
 
@@ -57,6 +61,7 @@ from sim import frames as F
 from sim.camera import TF_STATIC_TOPIC, capture_streams, cloud_streams
 from sim.camera_options import add_camera_args, camera_options
 from sim.expert import run_episode
+from sim.extra_wordings import use_extra_wordings
 from sim.kinematics import ARM_JOINTS, GRIPPER_CLOSED, GRIPPER_JOINT
 from sim.robosuite_tasks import TASKS as ROBOSUITE_TASKS
 from sim.tasks import TASKS, make_task
@@ -198,15 +203,19 @@ def episode_name(task: str, seed: int, variant: int = 0) -> str:
 
 def record_episode(world, out_dir: Path, seed: int, episode_id: int, typestore, epoch_ns: int, *, camera_rate=5.0,
                    js_rate=125.0, noise: C.DepthNoise | None = None, tail_s=0.5, compress=False, keep_failed=False,
-                   variant: int = 0, camera_frame: str = "base_link", calibration: F.CalibrationError | None = None):
+                   variant: int = 0, camera_frame: str = "base_link", calibration: F.CalibrationError | None = None,
+                   extra_wordings: bool = False):
     """Simulate one expert episode (the scene of ``seed``, instructing its ``variant``-th target)
-    and write it as a bag. Returns the index entry."""
+    and write it as a bag; ``extra_wordings``: its instruction drawn from the task's training
+    templates and ``sim.extra_wordings`` together. Returns the index entry."""
     noise = noise or C.DepthNoise()
     calibration = calibration or F.CalibrationError()
     cams = world.config.cameras
     streams = cloud_streams(cams, camera_frame)
     rng = np.random.default_rng(seed + 7)
     world.task.variant = variant
+    if extra_wordings:
+        use_extra_wordings(world.task, seed, variant)
     world.reset(seed=seed)
     ep = world.episode
     name = episode_name(world.task.name, seed, variant)
@@ -292,7 +301,12 @@ def main(argv=None):
     ap.add_argument("--variants", type=int, default=1,
                     help="record each scene this many times, each instructing a different object "
                          "(1..n_variants of the task)")
+    ap.add_argument("--wordings", choices=("training", "extra"), default="training",
+                    help="extra: each instruction drawn from the task's training wordings and the "
+                         "extra training paraphrases of sim/extra_wordings.py together")
     a = ap.parse_args(argv)
+    if a.wordings == "extra" and a.task in ROBOSUITE_TASKS:
+        ap.error(f"--wordings extra: robosuite's task {a.task} has no extra wordings")
     n_variants = {**TASKS, **ROBOSUITE_TASKS}[a.task].n_variants
     if not 1 <= a.variants <= n_variants:
         ap.error(f"--variants {a.variants}: task {a.task} offers 1..{n_variants} (objects an instruction can name)")
@@ -322,7 +336,8 @@ def main(argv=None):
         for episode_id, (seed, v) in enumerate(runs):
             e = record_episode(world, out, seed, episode_id, ts, epoch, camera_rate=a.camera_rate, js_rate=a.js_rate,
                                noise=C.DepthNoise(enabled=a.noise), compress=a.compress, keep_failed=a.keep_failed,
-                               variant=v, camera_frame=cam["camera_frame"], calibration=cam["calibration"])
+                               variant=v, camera_frame=cam["camera_frame"], calibration=cam["calibration"],
+                               extra_wordings=a.wordings == "extra")
             epoch += int((e["sim_time_s"] + 1.0) * 1e9)  # episodes follow each other in time
             index["episodes"] = [x for x in index["episodes"]
                                  if (x["task"], x["seed"], x.get("variant", 0)) != (e["task"], e["seed"], v)]

@@ -8,6 +8,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR two_cameras       # the shipped weights fine-tuned for two cameras
 #   scripts/train_sim_policy.sh WORK_DIR one_camera_finetune  # its control: the same on the front camera
 #   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
+#   scripts/train_sim_policy.sh WORK_DIR extra_wordings  # the same with the extra training paraphrases
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
@@ -110,6 +111,13 @@ if [[ $RECIPE == noise_finetune ]]; then
     finetune_on_cameras noise_finetune front --noise
     exit 0
 fi
+if [[ $RECIPE == extra_wordings ]]; then
+    # The one_camera_finetune recipe on the same scenes, each instruction drawn from the task's
+    # training wordings and the extra paraphrases of scripts/sim/extra_wordings.py together
+    # (record_demos.py --wordings extra); one_camera_finetune is its control.
+    finetune_on_cameras extra_wordings front --wordings extra
+    exit 0
+fi
 if [[ $RECIPE == robosuite || $RECIPE == robosuite_noise ]]; then
     # robosuite's UR5e cell (docs/robosuite.md): the shipped weights fine-tuned on robosuite's
     # Lift, Stack and PickPlaceCan scenes (its own placement randomisation), agentview 128x96 in its optical
@@ -165,7 +173,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, robosuite, robosuite_noise or fine)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the

@@ -402,9 +402,16 @@ class Task:
     #: Held-out wordings used instead of ``templates`` (``sim.heldout.use_heldout``), in turn.
     heldout: tuple = ()
     heldout_next = 0
+    #: Extra training wordings drawn with ``templates`` by ``wording_rng``
+    #: (``sim.extra_wordings.use_extra_wordings``).
+    extra_wordings: tuple = ()
+    wording_rng = None
 
     def instruction(self, rng, **kw):
         template = self.templates[rng.integers(len(self.templates))]
+        if self.extra_wordings:
+            choices = self.templates + self.extra_wordings
+            template = choices[self.wording_rng.integers(len(choices))]
         if self.heldout:
             template = self.heldout[self.heldout_next % len(self.heldout)]
             self.heldout_next += 1
