@@ -9,6 +9,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR one_camera_finetune  # its control: the same on the front camera
 #   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR extra_wordings  # the same with the extra training paraphrases
+#   scripts/train_sim_policy.sh WORK_DIR calib_finetune  # the same with calibration-error augmentation
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
@@ -81,6 +82,7 @@ if [[ $RECIPE == press_button ]]; then
     echo "weights: $PB/press_button.safetensors (copy to models/ to ship)"
     exit 0
 fi
+FINETUNE_ARGS=()  # more training arguments of finetune_on_cameras (calib_finetune)
 finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS [RECORD_ARGS...]: the shipped weights fine-tuned on stage 2's scenes recorded with CAMERAS
     local name=$1 cameras=$2 topics=()
     shift 2
@@ -101,7 +103,8 @@ finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS [RECORD_ARGS...]: th
         --preset micro --init models/micro.safetensors --steps 2000 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
         --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
-        --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 1000 --ckpt-every 500
+        --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 1000 --ckpt-every 500 \
+        "${FINETUNE_ARGS[@]}"
     echo "weights: $WORK/$name.safetensors${topics:+ (node: ${topics[*]})}"
 }
 if [[ $RECIPE == noise_finetune ]]; then
@@ -116,6 +119,14 @@ if [[ $RECIPE == extra_wordings ]]; then
     # training wordings and the extra paraphrases of scripts/sim/extra_wordings.py together
     # (record_demos.py --wordings extra); one_camera_finetune is its control.
     finetune_on_cameras extra_wordings front --wordings extra
+    exit 0
+fi
+if [[ $RECIPE == calib_finetune ]]; then
+    # The one_camera_finetune recipe (the same scenes; a WORK_DIR that holds them is reused) with
+    # the trainer's calibration-error augmentation: every cloud moved by up to 2 cm and 2 degrees
+    # against the TCP and target; one_camera_finetune is its control.
+    FINETUNE_ARGS=(--aug-calib-m 0.02 --aug-calib-deg 2)
+    finetune_on_cameras calib_finetune front
     exit 0
 fi
 if [[ $RECIPE == robosuite || $RECIPE == robosuite_noise ]]; then
@@ -173,7 +184,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, robosuite, robosuite_noise or fine)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the

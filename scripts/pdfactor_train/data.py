@@ -13,6 +13,10 @@ so both 6D columns rotate). Points that leave the scene box are dropped, as the 
 would; a draw that would move the target or the current TCP out of the box is redrawn (up to 10
 times, then the sample is used unaugmented).
 
+Calibration error (``--aug-calib-m``, ``--aug-calib-deg``, off by default):
+:func:`calibration_error_sample` moves the cloud alone, after the rigid motion above, as a
+hand-eye calibration that is off by up to those bounds would; proprioception and target stay.
+
 Second stage (PDFactor-2, ``--zoom``): :func:`zoom_sample` shows a sample as the node's second
 stage sees it, the scene box shrunk ``zoom`` times about a centre near the target and stretched
 back onto the box (``src/core/model/zoom.rs`` owns the convention; the parity test checks the
@@ -182,6 +186,40 @@ def augment_sample(ds: KeyframeDataset, s: Sample, aug: Augment, rng: np.random.
     return Sample(
         xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
         proprio=proprio, target_position=target, target_rot6d=rotate_rot6d(r, s.target_rot6d),
+        target_open=s.target_open, target_collision=s.target_collision, episode=s.episode,
+        keyframe=s.keyframe, grid_tiles=s.grid_tiles,
+    )
+
+
+def axis_angle_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rotation by ``angle_rad`` about the unit vector ``axis`` (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return (np.eye(3) + math.sin(angle_rad) * k + (1.0 - math.cos(angle_rad)) * (k @ k)).astype(np.float32)
+
+
+def random_unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def calibration_error_sample(ds: KeyframeDataset, s: Sample, error_m: float, error_deg: float,
+                             rng: np.random.Generator) -> Sample:
+    """Sample ``s`` as a cell with a wrong hand-eye calibration records it: the cloud alone moved
+    by a rotation of ``U(0, error_deg)`` about a random axis through the scene centre and a
+    translation of ``U(0, error_m)`` in a random direction; the TCP (joint encoders) and the
+    target stay where they are. Points that leave the box are dropped. A camera's rotation
+    error also shifts points by about its distance times the angle; ``error_m`` covers that."""
+    if error_m <= 0.0 and error_deg <= 0.0:
+        return s
+    centre = 0.5 * (ds.scene_min + ds.scene_max)
+    r = axis_angle_matrix(random_unit(rng), math.radians(rng.uniform(0.0, error_deg)))
+    d = (random_unit(rng) * rng.uniform(0.0, error_m)).astype(np.float32)
+    xyz = ((s.xyz - centre) @ r.T + centre + d).astype(np.float32)
+    keep = ds.inside(xyz)
+    return Sample(
+        xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
+        proprio=s.proprio, target_position=s.target_position, target_rot6d=s.target_rot6d,
         target_open=s.target_open, target_collision=s.target_collision, episode=s.episode,
         keyframe=s.keyframe, grid_tiles=s.grid_tiles,
     )

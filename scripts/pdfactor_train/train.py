@@ -46,7 +46,8 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .data import Augment, KeyframeDataset, augment_sample, collate, jittered_zoom, split_episodes
+from .data import (Augment, KeyframeDataset, augment_sample, calibration_error_sample, collate, jittered_zoom,
+                   split_episodes)
 from .export import export_safetensors, load_safetensors
 from .loss import LossWeights, Targets, batch_loss
 from .model import PDFactor
@@ -57,7 +58,8 @@ from .schedule import alphas_cumprod
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
 CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None,
-                     "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04}
+                     "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04, "aug_calib_m": 0.0,
+                     "aug_calib_deg": 0.0}
 #: Seed of the validation views' centres (``--zoom``).
 VAL_ZOOM_SEED = 12345
 #: Draws of a batch's keyframes before a second stage's training gives up on empty views.
@@ -194,6 +196,12 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--aug-shift", type=float, default=0.125, help="translation augmentation, ± metres per axis")
     ap.add_argument("--aug-shift-z", type=float, default=0.04, help="vertical translation augmentation, ± metres")
     ap.add_argument("--aug-yaw", type=float, default=45.0, help="yaw augmentation, ± degrees")
+    ap.add_argument("--aug-calib-m", type=float, default=0.0,
+                    help="calibration-error augmentation: the cloud alone shifted up to this many metres "
+                         "(the TCP and target stay; 0 = off)")
+    ap.add_argument("--aug-calib-deg", type=float, default=0.0,
+                    help="calibration-error augmentation: the cloud alone rotated up to this many degrees "
+                         "about the scene centre (0 = off)")
     ap.add_argument("--balance", choices=("sample", "task"), default="sample",
                     help="sample: every keyframe equally likely in a batch; task: every task equally likely "
                          "(then a keyframe of it), so a task with few or short episodes keeps its share")
@@ -227,6 +235,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if not args.w_translation > 0.0:
         ap.error(f"--w-translation must be > 0, got {args.w_translation}")
+    if not (0.0 <= args.aug_calib_m <= 0.1 and 0.0 <= args.aug_calib_deg <= 10.0):
+        ap.error(f"--aug-calib-m {args.aug_calib_m} / --aug-calib-deg {args.aug_calib_deg}: a calibration "
+                 "error lies in 0..0.1 m and 0..10 degrees")
     if args.schedule_steps is not None and args.schedule_steps < args.steps:
         ap.error(f"--schedule-steps ({args.schedule_steps}) must be at least --steps ({args.steps})")
     return args
@@ -364,7 +375,8 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw",
-                    "init", "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps"):
+                    "init", "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps",
+                    "zoom", "zoom_jitter_m", "aug_calib_m", "aug_calib_deg"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "
@@ -411,6 +423,8 @@ class Trainer:
         for _ in range(MAX_BATCH_DRAWS):
             for i in self.draw_indices()[:self.args.batch - len(samples)]:
                 s = augment_sample(self.train_ds, self.train_ds.samples[i], self.aug, self.rng)
+                s = calibration_error_sample(self.train_ds, s, self.args.aug_calib_m, self.args.aug_calib_deg,
+                                             self.rng)
                 if self.args.zoom:
                     s = jittered_zoom(self.train_ds, s, self.args.zoom, self.args.zoom_jitter_m, self.rng)
                 if s is not None:

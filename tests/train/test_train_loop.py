@@ -18,7 +18,8 @@ import torch
 
 from conftest import PY, moved_from_init
 from pdfactor_train.config import DiffusionConfig, ModelConfig
-from pdfactor_train.data import Augment, KeyframeDataset, augment_sample, collate, rz, split_episodes
+from pdfactor_train.data import (Augment, KeyframeDataset, augment_sample, calibration_error_sample, collate, rz,
+                                 split_episodes)
 from pdfactor_train.export import load_safetensors
 from pdfactor_train.sample import density, linspace_timesteps, rot6d_to_matrix, rotation_error_deg
 from pdfactor_train.train import lr_factor, main as train_main, parse_keyframes
@@ -237,6 +238,51 @@ def test_bf16_autocast_trains_the_same_model_in_fp32_weights(dataset, tmp_path):
     assert moved_from_init(m)
     with pytest.raises(ValueError, match="--precision"):
         _run(dataset, tmp_path / "fp32", cfg, "--resume", "--precision", "bf16")
+
+
+def test_calibration_error_moves_the_cloud_alone_within_its_bounds(dataset):
+    """The cloud moves rigidly (pairwise distances kept) by at most the bounds; TCP and target
+    stay; zero bounds leave the sample as it is."""
+    ds = KeyframeDataset(dataset)
+    rng = np.random.default_rng(5)
+    centre = 0.5 * (ds.scene_min + ds.scene_max)
+    moved = 0
+    for s in ds.samples:
+        keep = ds.inside(s.xyz)
+        a = calibration_error_sample(ds, s, 0.02, 2.0, rng)
+        assert ds.inside(a.xyz).all() and 0 < len(a.xyz) <= len(s.xyz)
+        np.testing.assert_array_equal(a.proprio, s.proprio)
+        np.testing.assert_array_equal(a.target_position, s.target_position)
+        # recover the motion from three kept points (matched by pixel index): a rotation within
+        # 2 degrees and a translation of the centre within 2 cm
+        src = {int(p): x for p, x in zip(s.pixel[keep], s.xyz[keep])}
+        pairs = [(src[int(p)], x) for p, x in zip(a.pixel, a.xyz) if int(p) in src]
+        assert len(pairs) >= 3
+        p0 = np.array([q for q, _ in pairs]) - centre
+        p1 = np.array([q for _, q in pairs]) - centre
+        m0, m1 = p0.mean(0), p1.mean(0)
+        u, _, vt = np.linalg.svd((p0 - m0).T @ (p1 - m1))
+        r = (u @ vt).T
+        assert np.linalg.det(r) > 0
+        np.testing.assert_allclose((p0 - m0) @ r.T, p1 - m1, atol=1e-4)
+        angle = math.degrees(math.acos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+        assert angle <= 2.0 + 1e-2
+        assert np.linalg.norm(m1 - m0 @ r.T) <= 0.02 + 1e-4
+        moved += angle > 0.01
+    assert moved >= len(ds.samples) - 1
+    assert calibration_error_sample(ds, ds.samples[0], 0.0, 0.0, rng) is ds.samples[0]
+
+
+def test_calibration_error_is_checked_and_part_of_a_resumed_run(dataset, tmp_path):
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit):
+        _run(dataset, out, cfg, "--aug-calib-deg", "45")
+    _run(dataset, out, cfg, "--stop-after", "2", "--aug-calib-m", "0.01", "--aug-calib-deg", "1")
+    with pytest.raises(ValueError, match="--aug-calib-m"):
+        _run(dataset, out, cfg, "--resume", "--aug-calib-deg", "1")
+    _run(dataset, out, cfg, "--resume", "--aug-calib-m", "0.01", "--aug-calib-deg", "1")
 
 
 def test_refuses_to_clobber_or_resume_a_different_run(dataset, tmp_path):
