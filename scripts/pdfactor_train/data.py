@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
@@ -217,12 +217,7 @@ def calibration_error_sample(ds: KeyframeDataset, s: Sample, error_m: float, err
     d = (random_unit(rng) * rng.uniform(0.0, error_m)).astype(np.float32)
     xyz = ((s.xyz - centre) @ r.T + centre + d).astype(np.float32)
     keep = ds.inside(xyz)
-    return Sample(
-        xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
-        proprio=s.proprio, target_position=s.target_position, target_rot6d=s.target_rot6d,
-        target_open=s.target_open, target_collision=s.target_collision, episode=s.episode,
-        keyframe=s.keyframe, grid_tiles=s.grid_tiles,
-    )
+    return replace(s, xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep])
 
 
 def zoom_view(ds: KeyframeDataset, center: np.ndarray, zoom: float, p: np.ndarray) -> np.ndarray:
@@ -243,12 +238,8 @@ def zoom_sample(ds: KeyframeDataset, s: Sample, center: np.ndarray, zoom: float)
         return None
     proprio = s.proprio.copy()
     proprio[:3] = ds.normalize(zoom_view(ds, center, zoom, ds.denormalize(s.proprio[:3])))
-    return Sample(
-        xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], grid_hw=s.grid_hw, lang=s.lang,
-        proprio=proprio, target_position=zoom_view(ds, center, zoom, s.target_position),
-        target_rot6d=s.target_rot6d, target_open=s.target_open, target_collision=s.target_collision,
-        episode=s.episode, keyframe=s.keyframe, grid_tiles=s.grid_tiles,
-    )
+    return replace(s, xyz=xyz[keep], rgb=s.rgb[keep], pixel=s.pixel[keep], proprio=proprio,
+                   target_position=zoom_view(ds, center, zoom, s.target_position))
 
 
 def jittered_zoom(ds: KeyframeDataset, s: Sample, zoom: float, jitter_m: float,
