@@ -10,6 +10,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR noise_finetune  # the same on the front camera with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR extra_wordings  # the same with the extra training paraphrases
 #   scripts/train_sim_policy.sh WORK_DIR calib_finetune  # the same with calibration-error augmentation
+#   scripts/train_sim_policy.sh WORK_DIR nine_tasks      # the shipped weights fine-tuned on the base and harder tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
@@ -83,19 +84,32 @@ if [[ $RECIPE == press_button ]]; then
     exit 0
 fi
 FINETUNE_ARGS=()  # more training arguments of finetune_on_cameras (calib_finetune)
+variants_of() {  # variants_of TASK: how many times each training scene is recorded (record_demos.py --variants)
+    case $1 in
+        pick_place_bowl | press_button | stack_blocks) echo 3 ;;  # once per nameable object
+        open_drawer) echo 2 ;;                                      # as drawn and mirrored
+        stack_three) echo 4 ;;                                      # the roles shifted through the four blocks
+        press_two_buttons | block_in_named_bowl) echo 6 ;;          # every named pair, in both orders
+        open_named_drawer) echo 3 ;;                                # once per drawer
+        *) echo 1 ;;
+    esac
+}
+record_tasks() {  # record_tasks DIR TASK...: 20 training scenes per task x variants_of, 4 validation scenes, recorded with REC
+    local dir=$1 t v
+    shift
+    for t in "$@"; do
+        v=$(variants_of "$t")
+        [[ -d $dir/demos_train/$(last_bag "$t" "$v") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants "$v" "${REC[@]}" --out "$dir/demos_train" --compress
+        [[ -d $dir/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 "${REC[@]}" --out "$dir/demos_val" --compress
+    done
+}
 finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS [RECORD_ARGS...]: the shipped weights fine-tuned on stage 2's scenes recorded with CAMERAS
     local name=$1 cameras=$2 topics=()
     shift 2
-    local rec=(--cameras "$cameras" --camera-frame optical "$@")
+    REC=(--cameras "$cameras" --camera-frame optical "$@")
     # Several cameras publish on /<name>/points: the node's (and extract's) list of them.
     [[ $cameras == *,* ]] && topics=(-p "topics.points:=[/${cameras//,//points,/}/points]")
-    for t in "${TASKS[@]}"; do
-        local variants=1
-        [[ $t == pick_place_bowl || $t == press_button || $t == stack_blocks ]] && variants=3
-        [[ $t == open_drawer ]] && variants=2
-        [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants "${rec[@]}" --out "$WORK/demos_train" --compress
-        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 "${rec[@]}" --out "$WORK/demos_val" --compress
-    done
+    record_tasks "$WORK" "${TASKS[@]}"
     for s in train val; do
         [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml "${topics[@]}" --out "$WORK/ds_$s"
     done
@@ -156,13 +170,8 @@ if [[ $RECIPE == fine ]]; then
     # The second stage of PDFactor-2 (node: policy.stages 2, policy.fine_weights): the shipped
     # weights fine-tuned on the five tasks' training scenes (as the micro recipe's last stage
     # records them), every keyframe seen 3x closer about its target plus U(+-4 cm) per axis.
-    for t in "${TASKS[@]}"; do
-        variants=1
-        [[ $t == pick_place_bowl || $t == press_button || $t == stack_blocks ]] && variants=3
-        [[ $t == open_drawer ]] && variants=2
-        [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
-        [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --out "$WORK/demos_val" --compress
-    done
+    REC=()
+    record_tasks "$WORK" "${TASKS[@]}"
     for s in train val; do
         [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
     done
@@ -172,6 +181,37 @@ if [[ $RECIPE == fine ]]; then
         --task-weight stack_blocks=2 --task-weight pick_place_bowl=1.5 --task-weight press_button=1.5 \
         --task-weight open_drawer=1.5 --w-translation 4 --aug-shift-z 0 --time-limit-min 45 --eval-every 1000 --ckpt-every 500
     echo "weights: $WORK/fine.safetensors (node: -p policy.stages:=2 -p policy.fine_weights:=...)"
+    exit 0
+fi
+if [[ $RECIPE == nine_tasks ]]; then
+    # The shipped weights fine-tuned on the five base tasks and the four harder ones together
+    # (stack_three, press_two_buttons, block_in_named_bowl, open_named_drawer; their scenes hold
+    # distractors: a fourth block, a third button, a third block and a second bowl, three
+    # drawers), front camera in its optical frame. The base tasks' bags are one_camera_finetune's
+    # (WORK_DIR/demos_*, recorded if missing), linked into WORK_DIR/nine_tasks_data/; the harder
+    # ones are recorded there, 20 scenes each times their variants, 4 validation scenes.
+    N=$WORK/nine_tasks_data
+    REC=(--cameras front --camera-frame optical)
+    record_tasks "$WORK" "${TASKS[@]}"
+    mkdir -p "$N/demos_train" "$N/demos_val"
+    for s in train val; do
+        for b in "$WORK/demos_$s"/*/; do
+            b=${b%/}
+            [[ -e $N/demos_$s/$(basename "$b") ]] || ln -s "$(cd "$b" && pwd)" "$N/demos_$s/$(basename "$b")"
+        done
+    done
+    record_tasks "$N" stack_three press_two_buttons block_in_named_bowl open_named_drawer
+    for s in train val; do
+        [[ -f $N/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$N/demos_$s" --params config/sim.yaml --out "$N/ds_$s"
+    done
+    train_once "$WORK/nine_tasks" "$WORK/nine_tasks.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
+        --preset micro --init models/micro.safetensors --steps 4000 --batch 8 --k 32 \
+        --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
+        --task-weight stack_blocks=2 --task-weight stack_three=2 --task-weight pick_place_bowl=1.5 \
+        --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5 \
+        --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=1.5 \
+        --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 2000 --ckpt-every 500
+    echo "weights: $WORK/nine_tasks.safetensors"
     exit 0
 fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
@@ -184,7 +224,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, robosuite, robosuite_noise or fine)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, nine_tasks, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
@@ -211,7 +251,6 @@ train_once "$WORK/stage_stack_words" "$WORK/stage_stack_words.safetensors" --dat
 # pick_any_block 20 episodes each, open_drawer's each recorded with its mirror too (--variants 2:
 # the cabinet on the other side of the table, 20 per side); validation 4 episodes per task
 # (seeds 2000..2003).
-COLOUR_TASKS=(pick_place_bowl press_button stack_blocks)
 # press_button's bags are stage 1's and stack_blocks' are the stack stage's variants 0-2 (byte for
 # byte what --variants 3 records): linked, not recorded again. A bag directory recorded here by
 # an earlier run stays.
@@ -222,13 +261,8 @@ for b in "$WORK"/press_button/demos_train/press_button_* "$SW"/demos_train/stack
     link="$WORK/demos_train/$name"
     [[ -d $link && ! -L $link ]] || ln -sfn "$(cd "$b" && pwd)" "$link"
 done
-for t in "${TASKS[@]}"; do
-    variants=1
-    [[ " ${COLOUR_TASKS[*]} " == *" $t "* ]] && variants=3
-    [[ $t == open_drawer ]] && variants=2
-    [[ -d $WORK/demos_train/$(last_bag "$t" "$variants") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants $variants --out "$WORK/demos_train" --compress
-    [[ -d $WORK/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --out "$WORK/demos_val" --compress
-done
+REC=()
+record_tasks "$WORK" "${TASKS[@]}"
 for s in train val; do
     [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
 done
