@@ -16,7 +16,7 @@ pdfactor:
     trigger:
       rest_velocity: 0.02
       settle_time_s: 0.3
-      max_keyframes: 12
+      max_keyframes: 14           # the largest of the tasks' own limits (stack_three; scripts/sim/tasks.py), at which the evaluator ends each episode
       retry_s: 2.0               # wait for the arm to move after an action (up to 2 s of clouds); with 0 the node re-inferred on every cloud while the cell was busy (gripper closing, settling) and each refused action counted against max_keyframes
     staleness:
       cloud_s: 2.0

@@ -750,6 +750,9 @@ class StackThree(Task):
         return kfs
 
 
+RELEASE_ABOVE_CAP_M = 0.12  # press_two_buttons' release height over the cap: 4 cm over its approach
+
+
 class PressTwoButtons(Task):
     """Two named buttons in a named order; the third is not to be pressed."""
 
@@ -795,6 +798,10 @@ class PressTwoButtons(Task):
         return self.order == [self.first, self.second]
 
     def expert(self, world, rng=None):
+        """Above, press and release each button in turn. The release rises 4 cm higher than the
+        approach: a policy that sees only the current cloud and TCP (the button springs back)
+        could not otherwise tell "above the first button, about to press it" from "the first
+        button pressed, go to the second"."""
         top = BUTTON_CAP_REST_TOP
         press_z = top + FINGERTIP_BELOW_TCP - 0.016  # as PressButton's
         kfs = []
@@ -803,7 +810,8 @@ class PressTwoButtons(Task):
             kfs += [
                 Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, True, f"above_{name}"),
                 Keyframe.top_down([p[0], p[1], press_z], HOME_YAW, False, False, f"press_{name}"),
-                Keyframe.top_down([p[0], p[1], top + 0.08], HOME_YAW, False, False, f"release_{name}"),
+                Keyframe.top_down([p[0], p[1], top + RELEASE_ABOVE_CAP_M], HOME_YAW, False, False,
+                                  f"release_{name}"),
             ]
         return kfs
 

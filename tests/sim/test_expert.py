@@ -113,3 +113,26 @@ def test_the_pose_recorded_while_pressing_presses_the_button_again():
         assert w.data.qpos[cap] < BUTTON_PRESSED - 0.002, (seed, w.data.qpos[cap])
         w.task.on_step(w)
         assert w.task.success(w), seed
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_no_two_expert_states_ask_for_different_next_keyframes(task):
+    """The policy sees the cloud and the TCP, not how many keyframes came before. Where the scene
+    looks the same again (press_two_buttons: the button springs back), two expert keyframes that
+    leave the TCP at the same pose with the gripper the same must be followed by the same target,
+    or a policy that imitates them cannot tell which comes next: press_two_buttons' expert used to
+    rise after the first press to its approach height, and the trained policy pressed the first
+    button again and again. No expert relies on the scene alone to break such a tie."""
+    w = World(make_task(task))
+    for seed in (1000, 1001, 1002):
+        w.reset(seed=seed)
+        plan = w.task.expert(w)
+        for i in range(len(plan) - 1):
+            for j in range(i + 1, len(plan) - 1):
+                a, b = plan[i], plan[j]
+                same_state = (np.linalg.norm(a.pos - b.pos) < 0.01 and a.gripper_open == b.gripper_open
+                              and abs(abs(float(np.dot(a.quat, b.quat))) - 1.0) < 1e-3)
+                if same_state:
+                    na, nb = plan[i + 1], plan[j + 1]
+                    assert np.linalg.norm(na.pos - nb.pos) < 0.01 and na.gripper_open == nb.gripper_open, (
+                        seed, a.name, b.name, na.name, nb.name)
