@@ -89,7 +89,7 @@ variants_of() {  # variants_of TASK: how many times each training scene is recor
         pick_place_bowl | press_button | stack_blocks) echo 3 ;;  # once per nameable object
         open_drawer) echo 2 ;;                                      # as drawn and mirrored
         stack_three) echo 4 ;;                                      # the roles shifted through the four blocks
-        press_two_buttons | block_in_named_bowl) echo 6 ;;          # every named pair, in both orders
+        press_two_buttons | block_in_named_bowl) echo 6 ;;          # the named pair or block rotated, the order or bowl swapped
         open_named_drawer) echo 3 ;;                                # once per drawer
         *) echo 1 ;;
     esac
