@@ -56,14 +56,20 @@ last_bag() {  # last_bag TASK VARIANTS: the name record_demos.py gives the last 
     if (( $2 > 1 )); then echo "${1}_1019v$(($2 - 1))"; else echo "${1}_1019"; fi
 }
 
+extract_sets() {  # extract_sets DIR PARAMS [EXTRACT_ARGS...]: DIR/demos_{train,val} -> DIR/ds_{train,val} with `pdfactor extract`, each once
+    local dir=$1 params=$2 s
+    shift 2
+    for s in train val; do
+        [[ -f $dir/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$dir/demos_$s" --params "$params" "$@" --out "$dir/ds_$s"
+    done
+}
+
 one_task_data() {  # one_task_data DIR TASK VARIANTS: 20 training scenes (seeds 1000..1019) x VARIANTS and 20 held-out scenes (3000..3019), extracted into DIR/ds_train, DIR/ds_val
     local dir=$1 task=$2 variants=$3
     mkdir -p "$dir"
     [[ -d $dir/demos_train/$(last_bag "$task" "$variants") ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 1000 --variants "$variants" --out "$dir/demos_train" --compress
     [[ -d $dir/demos_val/${task}_3019 ]] || $PY scripts/record_demos.py --task "$task" --episodes 20 --seed 3000 --out "$dir/demos_val" --compress
-    for s in train val; do
-        [[ -f $dir/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$dir/demos_$s" --params config/sim.yaml --out "$dir/ds_$s"
-    done
+    extract_sets "$dir" config/sim.yaml
 }
 press_button_data() {  # the 20 press_button training scenes x 3 buttons and 20 held-out scenes, extracted
     PB="$WORK/press_button"
@@ -110,9 +116,7 @@ finetune_on_cameras() {  # finetune_on_cameras NAME CAMERAS [RECORD_ARGS...]: th
     # Several cameras publish on /<name>/points: the node's (and extract's) list of them.
     [[ $cameras == *,* ]] && topics=(-p "topics.points:=[/${cameras//,//points,/}/points]")
     record_tasks "$WORK" "${TASKS[@]}"
-    for s in train val; do
-        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml "${topics[@]}" --out "$WORK/ds_$s"
-    done
+    extract_sets "$WORK" config/sim.yaml "${topics[@]}"
     train_once "$WORK/$name" "$WORK/$name.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
         --preset micro --init models/micro.safetensors --steps 2000 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
@@ -156,9 +160,7 @@ if [[ $RECIPE == robosuite || $RECIPE == robosuite_noise ]]; then
         [[ -d $RS/demos_train/${t}_1019 ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --camera-frame optical "${NOISE[@]}" --out "$RS/demos_train" --compress
         [[ -d $RS/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 --camera-frame optical "${NOISE[@]}" --out "$RS/demos_val" --compress
     done
-    for s in train val; do
-        [[ -f $RS/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$RS/demos_$s" --params config/robosuite.yaml --out "$RS/ds_$s"
-    done
+    extract_sets "$RS" config/robosuite.yaml
     train_once "$WORK/$NAME" "$WORK/$NAME.safetensors" --data "$RS/ds_train" --val "$RS/ds_val" \
         --preset micro --init models/micro.safetensors --steps 2400 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
@@ -172,9 +174,7 @@ if [[ $RECIPE == fine ]]; then
     # records them), every keyframe seen 3x closer about its target plus U(+-4 cm) per axis.
     REC=()
     record_tasks "$WORK" "${TASKS[@]}"
-    for s in train val; do
-        [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
-    done
+    extract_sets "$WORK" config/sim.yaml
     train_once "$WORK/fine" "$WORK/fine.safetensors" --data "$WORK/ds_train" --val "$WORK/ds_val" \
         --preset micro --init models/micro.safetensors --zoom 3 --zoom-jitter-m 0.04 --steps 3000 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
@@ -201,9 +201,7 @@ if [[ $RECIPE == nine_tasks ]]; then
         done
     done
     record_tasks "$N" stack_three press_two_buttons block_in_named_bowl open_named_drawer
-    for s in train val; do
-        [[ -f $N/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$N/demos_$s" --params config/sim.yaml --out "$N/ds_$s"
-    done
+    extract_sets "$N" config/sim.yaml
     train_once "$WORK/nine_tasks" "$WORK/nine_tasks.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
         --preset micro --init models/micro.safetensors --steps 4000 --batch 8 --k 32 \
         --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
@@ -263,9 +261,7 @@ for b in "$WORK"/press_button/demos_train/press_button_* "$SW"/demos_train/stack
 done
 REC=()
 record_tasks "$WORK" "${TASKS[@]}"
-for s in train val; do
-    [[ -f $WORK/ds_$s/manifest.json ]] || target/release/pdfactor extract --bags "$WORK/demos_$s" --params config/sim.yaml --out "$WORK/ds_$s"
-done
+extract_sets "$WORK" config/sim.yaml
 # Stage 2 (21.4 min, so 56.6 min in all): all five tasks from the stack stage's weights, drawn by task
 # (--balance task) with stack_blocks twice and pick_place_bowl / press_button / open_drawer 1.5x
 # the share of pick_any_block; batch 8 (1.7x the updates per second of batch 16 here); each
