@@ -11,6 +11,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR extra_wordings  # the same with the extra training paraphrases
 #   scripts/train_sim_policy.sh WORK_DIR calib_finetune  # the same with calibration-error augmentation
 #   scripts/train_sim_policy.sh WORK_DIR nine_tasks      # the shipped weights fine-tuned on the base and harder tasks
+#   scripts/train_sim_policy.sh WORK_DIR nine_tasks_focus  # those weights trained on, the worst-fitted keyframes drawn more
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
@@ -183,7 +184,7 @@ if [[ $RECIPE == fine ]]; then
     echo "weights: $WORK/fine.safetensors (node: -p policy.stages:=2 -p policy.fine_weights:=...)"
     exit 0
 fi
-if [[ $RECIPE == nine_tasks ]]; then
+if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus ]]; then
     # The shipped weights fine-tuned on the five base tasks and the four harder ones together
     # (stack_three, press_two_buttons, block_in_named_bowl, open_named_drawer; their scenes hold
     # distractors: a fourth block, a third button, a third block and a second bowl, three
@@ -209,7 +210,24 @@ if [[ $RECIPE == nine_tasks ]]; then
         --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5 \
         --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=1.5 \
         --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 2000 --ckpt-every 500
-    echo "weights: $WORK/nine_tasks.safetensors"
+    if [[ $RECIPE == nine_tasks ]]; then echo "weights: $WORK/nine_tasks.safetensors"; exit 0; fi
+    # nine_tasks_focus: 5000 more steps from those weights, with the two tasks they never solved
+    # drawn more often and, within each task, the keyframes they fitted worst on their own
+    # training data (below 80% within 2 cm, pdfactor_train.breakdown) three times as often as the rest.
+    FOCUS=()
+    for k in block_in_named_bowl:0 block_in_named_bowl:3 open_drawer:0 open_named_drawer:0 pick_place_bowl:3 \
+             press_two_buttons:3 stack_blocks:3 stack_three:0 stack_three:3 stack_three:4 stack_three:6 \
+             stack_three:9 stack_three:10; do
+        FOCUS+=(--keyframe-weight "$k=3")
+    done
+    train_once "$WORK/nine_tasks_focus" "$WORK/nine_tasks_focus.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
+        --preset micro --init "$WORK/nine_tasks.safetensors" --steps 5000 --batch 8 --k 32 \
+        --lr 3e-4 --warmup 100 --seed 1 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
+        --task-weight stack_blocks=2 --task-weight stack_three=4 --task-weight pick_place_bowl=1.5 \
+        --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5 \
+        --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=3 "${FOCUS[@]}" \
+        --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 2500 --ckpt-every 500
+    echo "weights: $WORK/nine_tasks_focus.safetensors"
     exit 0
 fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
@@ -222,7 +240,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, nine_tasks, robosuite, robosuite_noise or fine)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, nine_tasks, nine_tasks_focus, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the

@@ -57,7 +57,8 @@ from .schedule import alphas_cumprod
 
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
-CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframes": None,
+CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframe_weight": [],
+                     "keyframes": None,
                      "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04, "aug_calib_m": 0.0,
                      "aug_calib_deg": 0.0}
 #: Seed of the validation views' centres (``--zoom``).
@@ -83,6 +84,25 @@ def parse_task_weights(items: list[str]) -> dict[str, float]:
     return out
 
 
+def parse_keyframe_weights(items: list[str]) -> dict[tuple[str, int], float]:
+    """``["stack_three:9=3", ...]`` (``--keyframe-weight``) → ``{("stack_three", 9): 3.0}``."""
+    out: dict[tuple[str, int], float] = {}
+    for item in items:
+        name, sep, w = item.partition("=")
+        task, colon, index = name.rpartition(":")
+        try:
+            weight, kf = float(w), int(index)
+        except ValueError:
+            weight, kf = float("nan"), -1
+        if not sep or not colon or not task or kf < 0 or not (weight > 0 and math.isfinite(weight)):
+            raise ValueError(f"--keyframe-weight {item!r}: expected TASK:I=W with I a keyframe index ≥ 0 "
+                             "and W a positive number")
+        if (task, kf) in out:
+            raise ValueError(f"--keyframe-weight {item!r}: {task}:{kf} is weighted twice")
+        out[(task, kf)] = weight
+    return out
+
+
 def parse_keyframes(text: str) -> list[int]:
     """``"0,3"`` (``--keyframes``) → ``[0, 3]``: distinct indices ≥ 0, sorted."""
     try:
@@ -95,15 +115,18 @@ def parse_keyframes(text: str) -> list[int]:
     return sorted(ks)
 
 
-def sample_probabilities(ds: KeyframeDataset, balance: str, task_weights: Optional[dict[str, float]] = None
-                         ) -> Optional[np.ndarray]:
+def sample_probabilities(ds: KeyframeDataset, balance: str, task_weights: Optional[dict[str, float]] = None,
+                         keyframe_weights: Optional[dict[tuple[str, int], float]] = None) -> Optional[np.ndarray]:
     """Per-keyframe draw probabilities for ``--balance``: None for uniform over keyframes; for
     ``task``, a task's share of the draws is its weight (``--task-weight``, default 1) over the
-    sum of the weights, spread evenly over its keyframes; the task read from the bag name."""
+    sum of the weights, spread over its keyframes in proportion to their keyframe weights
+    (``--keyframe-weight``, default 1: evenly); the task read from the bag name. A keyframe
+    weight moves draws between a task's keyframe indices, not between tasks."""
     task_weights = task_weights or {}
+    keyframe_weights = keyframe_weights or {}
     if balance == "sample":
-        if task_weights:
-            raise ValueError("--task-weight needs --balance task")
+        if task_weights or keyframe_weights:
+            raise ValueError("--task-weight and --keyframe-weight need --balance task")
         return None
     if balance != "task":
         raise ValueError(f"--balance {balance!r}: expected sample or task")
@@ -113,7 +136,15 @@ def sample_probabilities(ds: KeyframeDataset, balance: str, task_weights: Option
     if unknown:
         raise ValueError(f"--task-weight names tasks without training keyframes: {', '.join(unknown)} "
                          f"(the data has {', '.join(sorted(counts))})")
-    p = np.array([task_weights.get(t, 1.0) / counts[t] for t in tasks])
+    present = {(t, s.keyframe) for t, s in zip(tasks, ds.samples)}
+    missing = sorted(f"{t}:{k}" for t, k in set(keyframe_weights) - present)
+    if missing:
+        raise ValueError(f"--keyframe-weight names keyframes the training data does not hold: {', '.join(missing)}")
+    kw = np.array([keyframe_weights.get((t, s.keyframe), 1.0) for t, s in zip(tasks, ds.samples)])
+    task_kw = Counter()
+    for t, w in zip(tasks, kw):
+        task_kw[t] += w
+    p = np.array([task_weights.get(t, 1.0) * w / task_kw[t] for t, w in zip(tasks, kw)])
     return p / p.sum()
 
 
@@ -208,6 +239,10 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     ap.add_argument("--task-weight", action="append", default=[], metavar="TASK=W",
                     help="with --balance task: TASK gets W times the share of a task of weight 1 "
                          "(repeatable; e.g. stack_blocks=2 to draw a hard task more often)")
+    ap.add_argument("--keyframe-weight", action="append", default=[], metavar="TASK:I=W",
+                    help="with --balance task: the samples observed at keyframe index I of TASK get W times "
+                         "the share of one of TASK's keyframes of weight 1, within TASK's share (repeatable; "
+                         "e.g. stack_three:9=3 for a keyframe the policy fits worst)")
     ap.add_argument("--keyframes", type=parse_keyframes, metavar="I,J,...",
                     help="train and validate only on the samples observed at these keyframe indices "
                          "(0 = an episode's first observation); e.g. the ones that must find a named object")
@@ -300,7 +335,8 @@ class Trainer:
                                       {"params": no_decay, "weight_decay": 0.0}], lr=args.lr)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
             self.opt, lambda s: lr_factor(s, args.warmup, schedule_steps(args), args.lr_floor))
-        self.draw_p = sample_probabilities(self.train_ds, args.balance, parse_task_weights(args.task_weight))
+        self.draw_p = sample_probabilities(self.train_ds, args.balance, parse_task_weights(args.task_weight),
+                                           parse_keyframe_weights(args.keyframe_weight))
         self.rng = np.random.default_rng([args.seed, self.rank])
         self.gen = torch.Generator().manual_seed(args.seed * 1000 + self.rank)
         self.ab = alphas_cumprod(cfg.diffusion)
@@ -375,8 +411,8 @@ class Trainer:
         if state["config"] != self.model.cfg.to_json():
             raise ValueError(f"{path}: checkpoint was trained with another model config")
         for key in ("data", "steps", "batch", "k", "lr", "warmup", "seed", "aug_shift", "aug_shift_z", "aug_yaw",
-                    "init", "precision", "balance", "task_weight", "keyframes", "w_translation", "schedule_steps",
-                    "zoom", "zoom_jitter_m", "aug_calib_m", "aug_calib_deg"):
+                    "init", "precision", "balance", "task_weight", "keyframe_weight", "keyframes", "w_translation",
+                    "schedule_steps", "zoom", "zoom_jitter_m", "aug_calib_m", "aug_calib_deg"):
             was = state["args"].get(key, CKPT_ARG_DEFAULTS.get(key))
             if was != getattr(self.args, key):
                 raise ValueError(f"{path}: --{key.replace('_', '-')} was {was!r} in the "

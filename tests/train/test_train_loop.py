@@ -463,6 +463,47 @@ def test_task_weight_scales_a_task_share(dataset, tmp_path):
     assert 0.70 < share < 0.80, share
 
 
+def test_keyframe_weight_moves_draws_within_a_task(dataset, tmp_path):
+    """--keyframe-weight pick_place_bowl:3=4: the bowl's keyframe 3 (its place keyframe) gets 4
+    times the draws of another bowl keyframe, the bowl keeps half of all draws and press_button's
+    keyframes stay as they were; malformed weights, keyframes the data lacks and weights without
+    task balance are refused, and a checkpoint does not resume under other keyframe weights."""
+    from pdfactor_train.train import Trainer, parse_args, parse_keyframe_weights, sample_probabilities
+
+    ds = KeyframeDataset(dataset)
+    tasks = np.array([ds.task_of(s) for s in ds.samples])
+    kfs = np.array([s.keyframe for s in ds.samples])
+    bowl, place = tasks == "pick_place_bowl", (tasks == "pick_place_bowl") & (kfs == 3)
+    assert place.sum() == 2 and bowl.sum() == 10, (place.sum(), bowl.sum())
+    weights = parse_keyframe_weights(["pick_place_bowl:3=4"])
+    assert weights == {("pick_place_bowl", 3): 4.0}
+    p = sample_probabilities(ds, "task", None, weights)
+    assert np.isclose(p[bowl].sum(), 0.5) and np.allclose(p[tasks == "press_button"], 1 / 8)
+    assert np.allclose(p[place], 0.5 * 4 / 16) and np.allclose(p[bowl & ~place], 0.5 / 16)
+    for bad in (["pick_place_bowl=2"], ["pick_place_bowl:x=2"], ["pick_place_bowl:-1=2"], [":3=2"],
+                ["pick_place_bowl:3=0"], ["pick_place_bowl:3"]):
+        with pytest.raises(ValueError, match="TASK:I=W"):
+            parse_keyframe_weights(bad)
+    with pytest.raises(ValueError, match="twice"):
+        parse_keyframe_weights(["pick_place_bowl:3=2", "pick_place_bowl:3=3"])
+    with pytest.raises(ValueError, match="press_button:7"):
+        sample_probabilities(ds, "task", None, {("press_button", 7): 2.0})
+    with pytest.raises(ValueError, match="--balance task"):
+        sample_probabilities(ds, "sample", None, weights)
+    cfg = tmp_path / "model.json"
+    cfg.write_text(small_config().to_json())
+    t = Trainer(parse_args(["--data", str(dataset), "--val-fraction", "0", "--out", str(tmp_path / "x"), "--config",
+                            str(cfg), "--balance", "task", "--keyframe-weight", "pick_place_bowl:3=4",
+                            "--batch", "4000"]))
+    drawn = t.draw_indices()
+    share = place[drawn].mean()  # 1/4 of the draws, against 1/10 without the weight
+    assert 0.21 < share < 0.29, share
+    _run(dataset, tmp_path / "kw", cfg, "--stop-after", "2", "--balance", "task", "--keyframe-weight",
+         "pick_place_bowl:3=4")
+    with pytest.raises(ValueError, match="--keyframe-weight"):
+        _run(dataset, tmp_path / "kw", cfg, "--resume", "--balance", "task")
+
+
 
 def test_second_stage_views_and_training(dataset, tmp_path):
     """--zoom: every view keeps the target inside the box, stretched about it by the factor; the
