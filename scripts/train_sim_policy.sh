@@ -12,6 +12,7 @@
 #   scripts/train_sim_policy.sh WORK_DIR calib_finetune  # the same with calibration-error augmentation
 #   scripts/train_sim_policy.sh WORK_DIR nine_tasks      # the shipped weights fine-tuned on the base and harder tasks
 #   scripts/train_sim_policy.sh WORK_DIR nine_tasks_focus  # those weights trained on, the worst-fitted keyframes drawn more
+#   scripts/train_sim_policy.sh WORK_DIR nine_tasks_noise  # those trained on, with as many new scenes recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR robosuite       # the shipped weights fine-tuned on robosuite's tasks
 #   scripts/train_sim_policy.sh WORK_DIR robosuite_noise # the same on clouds recorded with depth noise
 #   scripts/train_sim_policy.sh WORK_DIR fine            # PDFactor-2's second stage for the shipped weights
@@ -53,8 +54,17 @@ train_once() {  # train_once RUN_DIR WEIGHTS [train args...]: skipped once WEIGH
     $PY -m pdfactor_train.train --out "$run" --export "$weights" "$@" "${resume[@]}"
 }
 
-last_bag() {  # last_bag TASK VARIANTS: the name record_demos.py gives the last bag of seeds 1000..1019
-    if (( $2 > 1 )); then echo "${1}_1019v$(($2 - 1))"; else echo "${1}_1019"; fi
+last_bag() {  # last_bag TASK VARIANTS [LAST_SEED]: the name record_demos.py gives the last bag of seeds 1000..1019 (or ..LAST_SEED)
+    local last=${3:-1019}
+    if (( $2 > 1 )); then echo "${1}_${last}v$(($2 - 1))"; else echo "${1}_${last}"; fi
+}
+link_bags() {  # link_bags SRC DST: every bag of SRC linked into DST (once)
+    local b
+    mkdir -p "$2"
+    for b in "$1"/*/; do
+        b=${b%/}
+        [[ -e $2/$(basename "$b") ]] || ln -s "$(cd "$b" && pwd)" "$2/$(basename "$b")"
+    done
 }
 
 extract_sets() {  # extract_sets DIR PARAMS [EXTRACT_ARGS...]: DIR/demos_{train,val} -> DIR/ds_{train,val} with `pdfactor extract`, each once
@@ -184,7 +194,7 @@ if [[ $RECIPE == fine ]]; then
     echo "weights: $WORK/fine.safetensors (node: -p policy.stages:=2 -p policy.fine_weights:=...)"
     exit 0
 fi
-if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus ]]; then
+if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus || $RECIPE == nine_tasks_noise ]]; then
     # The shipped weights fine-tuned on the five base tasks and the four harder ones together
     # (stack_three, press_two_buttons, block_in_named_bowl, open_named_drawer; their scenes hold
     # distractors: a fourth block, a third button, a third block and a second bowl, three
@@ -194,14 +204,10 @@ if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus ]]; then
     N=$WORK/nine_tasks_data
     REC=(--cameras front --camera-frame optical)
     record_tasks "$WORK" "${TASKS[@]}"
-    mkdir -p "$N/demos_train" "$N/demos_val"
-    for s in train val; do
-        for b in "$WORK/demos_$s"/*/; do
-            b=${b%/}
-            [[ -e $N/demos_$s/$(basename "$b") ]] || ln -s "$(cd "$b" && pwd)" "$N/demos_$s/$(basename "$b")"
-        done
-    done
-    record_tasks "$N" stack_three press_two_buttons block_in_named_bowl open_named_drawer
+    HARDER=(stack_three press_two_buttons block_in_named_bowl open_named_drawer)
+    link_bags "$WORK/demos_train" "$N/demos_train"
+    link_bags "$WORK/demos_val" "$N/demos_val"
+    record_tasks "$N" "${HARDER[@]}"
     extract_sets "$N" config/sim.yaml
     train_once "$WORK/nine_tasks" "$WORK/nine_tasks.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
         --preset micro --init models/micro.safetensors --steps 4000 --batch 8 --k 32 \
@@ -213,21 +219,37 @@ if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus ]]; then
     if [[ $RECIPE == nine_tasks ]]; then echo "weights: $WORK/nine_tasks.safetensors"; exit 0; fi
     # nine_tasks_focus: 5000 more steps from those weights, with the two tasks they never solved
     # drawn more often and, within each task, the keyframes they fitted worst on their own
-    # training data (below 80% within 2 cm, pdfactor_train.breakdown) three times as often as the rest.
-    FOCUS=()
+    # training data (below 80% within 2 cm, pdfactor_train.breakdown) three times as often as the
+    # rest. FOCUS: the training arguments it shares with nine_tasks_noise.
+    FOCUS=(--preset micro --batch 8 --k 32 --lr 3e-4 --warmup 100 --threads 2 --precision "${PRECISION:-fp32}"
+           --balance task --task-weight stack_blocks=2 --task-weight stack_three=4 --task-weight pick_place_bowl=1.5
+           --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5
+           --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=3
+           --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --ckpt-every 500)
     for k in block_in_named_bowl:0 block_in_named_bowl:3 open_drawer:0 open_named_drawer:0 pick_place_bowl:3 \
              press_two_buttons:3 stack_blocks:3 stack_three:0 stack_three:3 stack_three:4 stack_three:6 \
              stack_three:9 stack_three:10; do
         FOCUS+=(--keyframe-weight "$k=3")
     done
     train_once "$WORK/nine_tasks_focus" "$WORK/nine_tasks_focus.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
-        --preset micro --init "$WORK/nine_tasks.safetensors" --steps 5000 --batch 8 --k 32 \
-        --lr 3e-4 --warmup 100 --seed 1 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
-        --task-weight stack_blocks=2 --task-weight stack_three=4 --task-weight pick_place_bowl=1.5 \
-        --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5 \
-        --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=3 "${FOCUS[@]}" \
-        --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 2500 --ckpt-every 500
-    echo "weights: $WORK/nine_tasks_focus.safetensors"
+        --init "$WORK/nine_tasks.safetensors" --steps 5000 --seed 1 --eval-every 2500 "${FOCUS[@]}"
+    if [[ $RECIPE == nine_tasks_focus ]]; then echo "weights: $WORK/nine_tasks_focus.safetensors"; exit 0; fi
+    # nine_tasks_noise: 4000 more steps from the focus weights with the same draws, on those
+    # scenes and as many new ones (seeds 1100..1119, the same variants) recorded with the
+    # evaluation's depth noise and dropout (record_demos.py --noise). The focus weights' gripper
+    # head had learnt the clean clouds only: on noisy press_button scenes it opened the gripper
+    # for the press in most (docs/experiments.md).
+    NZ=$WORK/nine_tasks_noise_data
+    link_bags "$N/demos_train" "$NZ/demos_train"
+    for t in "${TASKS[@]}" "${HARDER[@]}"; do
+        v=$(variants_of "$t")
+        [[ -d $NZ/demos_train/$(last_bag "$t" "$v" 1119) ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1100 \
+            --variants "$v" "${REC[@]}" --noise --out "$NZ/demos_train" --compress
+    done
+    [[ -f $NZ/ds_train/manifest.json ]] || target/release/pdfactor extract --bags "$NZ/demos_train" --params config/sim.yaml --out "$NZ/ds_train"
+    train_once "$WORK/nine_tasks_noise" "$WORK/nine_tasks_noise.safetensors" --data "$NZ/ds_train" --val "$N/ds_val" \
+        --init "$WORK/nine_tasks_focus.safetensors" --steps 4000 --seed 2 --eval-every 2000 "${FOCUS[@]}"
+    echo "weights: $WORK/nine_tasks_noise.safetensors"
     exit 0
 fi
 if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
@@ -240,7 +262,7 @@ if [[ $RECIPE == two_cameras || $RECIPE == one_camera_finetune ]]; then
     if [[ $RECIPE == two_cameras ]]; then finetune_on_cameras two_cameras front,left; else finetune_on_cameras one_camera_finetune front; fi
     exit 0
 fi
-[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, nine_tasks, nine_tasks_focus, robosuite, robosuite_noise or fine)" >&2; exit 2; }
+[[ $RECIPE == micro ]] || { echo "unknown recipe $RECIPE (micro, press_button, two_cameras, one_camera_finetune, noise_finetune, extra_wordings, calib_finetune, nine_tasks, nine_tasks_focus, nine_tasks_noise, robosuite, robosuite_noise or fine)" >&2; exit 2; }
 
 # Stage 1 (30.4 min): the first 5000 steps of the press_button recipe above (its 7000-step
 # schedule, stopped where its validation levels off), on the data where the colour word is the
