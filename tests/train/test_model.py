@@ -52,7 +52,7 @@ def test_training_initialisation():
             assert float(p.abs().max()) > 0.8 * a, name
 
 
-@pytest.mark.parametrize("name", ["micro", "press_button", "robosuite", "micro_fine"])
+@pytest.mark.parametrize("name", ["micro", "press_button", "robosuite", "micro_fine", "nine_tasks"])
 def test_shipped_weights_load_as_the_micro_network(name):
     """models/*.safetensors are read in the exported layout (every tensor of the config, right
     shapes) and are trained weights, not the seeded initialisation; only the second stage has a
