@@ -58,9 +58,8 @@ from .schedule import alphas_cumprod
 CKPT = "checkpoint.pt"
 #: What a checkpoint written before an option existed ran with.
 CKPT_ARG_DEFAULTS = {"precision": "fp32", "balance": "sample", "task_weight": [], "keyframe_weight": [],
-                     "keyframes": None,
-                     "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04, "aug_calib_m": 0.0,
-                     "aug_calib_deg": 0.0}
+                     "keyframes": None, "w_translation": 1.0, "zoom": 0.0, "zoom_jitter_m": 0.04,
+                     "aug_calib_m": 0.0, "aug_calib_deg": 0.0}
 #: Seed of the validation views' centres (``--zoom``).
 VAL_ZOOM_SEED = 12345
 #: Draws of a batch's keyframes before a second stage's training gives up on empty views.
