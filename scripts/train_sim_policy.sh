@@ -111,12 +111,18 @@ variants_of() {  # variants_of TASK: how many times each training scene is recor
         *) echo 1 ;;
     esac
 }
+record_train() {  # record_train DIR TASK FIRST_SEED [RECORD_ARGS...]: 20 training scenes from FIRST_SEED x variants_of, recorded with REC, once
+    local dir=$1 t=$2 first=$3 v
+    shift 3
+    v=$(variants_of "$t")
+    [[ -d $dir/demos_train/$(last_bag "$t" "$v" $((first + 19))) ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed "$first" \
+        --variants "$v" "${REC[@]}" "$@" --out "$dir/demos_train" --compress
+}
 record_tasks() {  # record_tasks DIR TASK...: 20 training scenes per task x variants_of, 4 validation scenes, recorded with REC
-    local dir=$1 t v
+    local dir=$1 t
     shift
     for t in "$@"; do
-        v=$(variants_of "$t")
-        [[ -d $dir/demos_train/$(last_bag "$t" "$v") ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1000 --variants "$v" "${REC[@]}" --out "$dir/demos_train" --compress
+        record_train "$dir" "$t" 1000
         [[ -d $dir/demos_val/${t}_2003 ]] || $PY scripts/record_demos.py --task "$t" --episodes 4 --seed 2000 "${REC[@]}" --out "$dir/demos_val" --compress
     done
 }
@@ -209,30 +215,29 @@ if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus || $RECIPE == nine_ta
     link_bags "$WORK/demos_val" "$N/demos_val"
     record_tasks "$N" "${HARDER[@]}"
     extract_sets "$N" config/sim.yaml
+    # NINE: the training arguments of all three stages; each adds its own draws.
+    NINE=(--preset micro --batch 8 --k 32 --lr 3e-4 --warmup 100 --threads 2 --precision "${PRECISION:-fp32}"
+          --balance task --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --ckpt-every 500)
     train_once "$WORK/nine_tasks" "$WORK/nine_tasks.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
-        --preset micro --init models/micro.safetensors --steps 4000 --batch 8 --k 32 \
-        --lr 3e-4 --warmup 100 --seed 0 --threads 2 --precision "${PRECISION:-fp32}" --balance task \
+        --init models/micro.safetensors --steps 4000 --seed 0 --eval-every 2000 "${NINE[@]}" \
         --task-weight stack_blocks=2 --task-weight stack_three=2 --task-weight pick_place_bowl=1.5 \
         --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5 \
-        --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=1.5 \
-        --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --eval-every 2000 --ckpt-every 500
+        --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=1.5
     if [[ $RECIPE == nine_tasks ]]; then echo "weights: $WORK/nine_tasks.safetensors"; exit 0; fi
     # nine_tasks_focus: 5000 more steps from those weights, with the two tasks they never solved
     # drawn more often and, within each task, the keyframes they fitted worst on their own
     # training data (below 80% within 2 cm, pdfactor_train.breakdown) three times as often as the
-    # rest. FOCUS: the training arguments it shares with nine_tasks_noise.
-    FOCUS=(--preset micro --batch 8 --k 32 --lr 3e-4 --warmup 100 --threads 2 --precision "${PRECISION:-fp32}"
-           --balance task --task-weight stack_blocks=2 --task-weight stack_three=4 --task-weight pick_place_bowl=1.5
+    # rest. FOCUS: those draws, shared with nine_tasks_noise.
+    FOCUS=(--task-weight stack_blocks=2 --task-weight stack_three=4 --task-weight pick_place_bowl=1.5
            --task-weight press_button=1.5 --task-weight open_drawer=1.5 --task-weight press_two_buttons=1.5
-           --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=3
-           --w-translation 4 --aug-shift-z 0 --time-limit-min 40 --ckpt-every 500)
+           --task-weight block_in_named_bowl=1.5 --task-weight open_named_drawer=3)
     for k in block_in_named_bowl:0 block_in_named_bowl:3 open_drawer:0 open_named_drawer:0 pick_place_bowl:3 \
              press_two_buttons:3 stack_blocks:3 stack_three:0 stack_three:3 stack_three:4 stack_three:6 \
              stack_three:9 stack_three:10; do
         FOCUS+=(--keyframe-weight "$k=3")
     done
     train_once "$WORK/nine_tasks_focus" "$WORK/nine_tasks_focus.safetensors" --data "$N/ds_train" --val "$N/ds_val" \
-        --init "$WORK/nine_tasks.safetensors" --steps 5000 --seed 1 --eval-every 2500 "${FOCUS[@]}"
+        --init "$WORK/nine_tasks.safetensors" --steps 5000 --seed 1 --eval-every 2500 "${NINE[@]}" "${FOCUS[@]}"
     if [[ $RECIPE == nine_tasks_focus ]]; then echo "weights: $WORK/nine_tasks_focus.safetensors"; exit 0; fi
     # nine_tasks_noise: 4000 more steps from the focus weights with the same draws, on those
     # scenes and as many new ones (seeds 1100..1119, the same variants) recorded with the
@@ -242,13 +247,11 @@ if [[ $RECIPE == nine_tasks || $RECIPE == nine_tasks_focus || $RECIPE == nine_ta
     NZ=$WORK/nine_tasks_noise_data
     link_bags "$N/demos_train" "$NZ/demos_train"
     for t in "${TASKS[@]}" "${HARDER[@]}"; do
-        v=$(variants_of "$t")
-        [[ -d $NZ/demos_train/$(last_bag "$t" "$v" 1119) ]] || $PY scripts/record_demos.py --task "$t" --episodes 20 --seed 1100 \
-            --variants "$v" "${REC[@]}" --noise --out "$NZ/demos_train" --compress
+        record_train "$NZ" "$t" 1100 --noise
     done
     [[ -f $NZ/ds_train/manifest.json ]] || target/release/pdfactor extract --bags "$NZ/demos_train" --params config/sim.yaml --out "$NZ/ds_train"
     train_once "$WORK/nine_tasks_noise" "$WORK/nine_tasks_noise.safetensors" --data "$NZ/ds_train" --val "$N/ds_val" \
-        --init "$WORK/nine_tasks_focus.safetensors" --steps 4000 --seed 2 --eval-every 2000 "${FOCUS[@]}"
+        --init "$WORK/nine_tasks_focus.safetensors" --steps 4000 --seed 2 --eval-every 2000 "${NINE[@]}" "${FOCUS[@]}"
     echo "weights: $WORK/nine_tasks_noise.safetensors"
     exit 0
 fi
